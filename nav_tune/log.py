@@ -80,6 +80,77 @@ _STATE_COLUMNS = _cols(
     *[(f"gyro_bias_{a}_radps", "float64", "rad/s", f"gyro bias, body {a}", True) for a in _XYZ],
 )
 
+_ESTIMATE_STATES = (
+    *[
+        (f"p{a}_m", "m", f"centre-of-gravity position {a.upper()} about the log origin")
+        for a in _NED
+    ],
+    *[(f"v{a}_mps", "m/s", f"centre-of-gravity velocity {a.upper()}") for a in _NED],
+    ("qw", "1", "attitude quaternion body→NED, scalar"),
+    ("qx", "1", "attitude quaternion body→NED, x"),
+    ("qy", "1", "attitude quaternion body→NED, y"),
+    ("qz", "1", "attitude quaternion body→NED, z"),
+    *[(f"accel_bias_{a}_mps2", "m/s²", f"accelerometer bias, body {a}") for a in _XYZ],
+    *[(f"gyro_bias_{a}_radps", "rad/s", f"gyro bias, body {a}") for a in _XYZ],
+    ("terrain_m", "m", "terrain height above the NED origin, up positive"),
+)
+
+# A filter or smoother estimate (nav_tune's own EKF replay, the smoother): the 17
+# states of the thesis' eq. 1 in its order, each with its covariance diagonal, plus
+# the attitude error variance about the N, E, D axes (the quaternion block mapped
+# through δθ = 2·vec(δq ⊗ q̂*)).
+_ESTIMATE_COLUMNS = _cols(
+    _TIME,
+    *[(name, "float64", unit, doc) for name, unit, doc in _ESTIMATE_STATES],
+    *[
+        (f"var_{name}", "float64", f"({unit})²", f"covariance diagonal of {name}")
+        for name, unit, _ in _ESTIMATE_STATES
+    ],
+    *[
+        (f"var_att_{a}_rad2", "float64", "rad²", f"attitude error variance about {a.upper()}")
+        for a in _NED
+    ],
+)
+
+
+def _matrix_columns(prefix: str, unit: str, what: str) -> list[tuple[str, str, str, str, bool]]:
+    """Upper triangle of a symmetric ≤3×3 matrix; all but element 00 optional (1-D sensors)."""
+    return [
+        (f"{prefix}_{i}{j}", "float64", unit, f"{what} element ({i}, {j})", (i, j) != (0, 0))
+        for i in range(3)
+        for j in range(i, 3)
+    ]
+
+
+# One measurement update of nav_tune's filter, accepted or not (DESIGN.md's innovation
+# record). Stream ``innovation.<sensor>`` per sensor; meta ``sensor``, ``dim``, ``unit``.
+_INNOVATION_COLUMNS = _cols(
+    _TIME,
+    ("valid_t_ns", "int64", "ns", "measurement validity time: arrival − configured latency"),
+    (
+        "status",
+        "int64",
+        "1",
+        "0 accepted, 1 rejected by the gate, 2 out of range, 3 older than the state history, "
+        "4 filter not initialised, 5 degenerate, 6 sensor disabled",
+    ),
+    ("accepted", "bool", "1", "the update was applied"),
+    ("nis", "float64", "1", "normalised innovation squared yᵀS⁻¹y (0: no innovation formed)"),
+    ("gate_ratio", "float64", "1", "NIS / chi-square gate threshold (> 1 rejects)"),
+    *[
+        (
+            f"innovation_{i}",
+            "float64",
+            "sensor unit",
+            f"measurement − prediction, component {i}",
+            i > 0,
+        )
+        for i in range(3)
+    ],
+    *_matrix_columns("s", "unit²", "innovation covariance S"),
+    *_matrix_columns("r", "unit²", "measurement covariance R"),
+)
+
 KINDS: dict[str, tuple[Column, ...]] = {
     "imu": _cols(
         _TIME,
@@ -166,6 +237,8 @@ KINDS: dict[str, tuple[Column, ...]] = {
         ("innovation_variance", "float64", "unit²", "innovation variance S (NaN: not logged)"),
         ("test_ratio", "float64", "1", "gate test ratio, ≥ 1 rejects (NaN: not logged)"),
     ),
+    "estimate": _ESTIMATE_COLUMNS,
+    "innovation": _INNOVATION_COLUMNS,
 }
 
 

@@ -498,6 +498,109 @@ void test_determinism() {
 
 }  // namespace
 
+/// The structured Φ P Φᵀ of propagate_covariance equals the dense formula it replaces.
+void test_structured_covariance_propagation() {
+  ekf::Config cfg = test_config();
+  cfg.covariance_interval_s = 0.0;
+  Fixed f(cfg);
+  const StateVector x = sample_state();
+  // A full, correlated P: L Lᵀ for a deterministic L.
+  Covariance l = Covariance::Zero();
+  for (int i = 0; i < ekf::kNumStates; ++i) {
+    for (int j = 0; j <= i; ++j) {
+      l(i, j) = 0.01 * std::sin(1.0 + i * 3.0 + j * 7.0) + (i == j ? 0.2 : 0.0);
+    }
+  }
+  const Covariance p0 = l * l.transpose();
+  f.initialise(0.0, x, p0);
+  const Vector3d accel(0.4, -0.3, -9.5), gyro(0.1, -0.2, 0.3);
+  f.propagate(0.01, accel, gyro);  // first sample: ω̇ = 0
+  // Dense reference from the state and P the filter started from.
+  StateVector x_init = x;
+  Covariance p_dense = p0;
+  ekf::normalize_attitude(x_init, p_dense);
+  ekf::ImuInput u{accel, gyro, Vector3d::Zero()};
+  // The filter forms A at the propagated state (after the state step).
+  const Covariance a = ekf::process_jacobian(f.state(), u, cfg.imu_position_m);
+  const Covariance ad = a * 0.01;
+  const Covariance phi = Covariance::Identity() + ad + 0.5 * ad * ad;
+  p_dense = (phi * p_dense * phi.transpose()).eval();
+  const ekf::ProcessNoise& n = cfg.process;
+  for (int i = 0; i < 3; ++i) {
+    p_dense(ekf::kVel + i, ekf::kVel + i) += n.accel_var_m2ps3[i] * 0.01;
+    p_dense(ekf::kAccBias + i, ekf::kAccBias + i) += n.accel_bias_var * 0.01;
+    p_dense(ekf::kGyroBias + i, ekf::kGyroBias + i) += n.gyro_bias_var * 0.01;
+  }
+  for (int i = 0; i < 4; ++i) {
+    p_dense(ekf::kQuat + i, ekf::kQuat + i) += n.quat_var_ps * 0.01;
+  }
+  const StateVector xs = f.state();
+  const double speed2 = xs[ekf::kVel] * xs[ekf::kVel] + xs[ekf::kVel + 1] * xs[ekf::kVel + 1];
+  p_dense(ekf::kTerrain, ekf::kTerrain) +=
+      (n.terrain_var_m2ps + n.terrain_var_per_speed2_s * speed2) * 0.01;
+  StateVector x_after = f.state();
+  ekf::normalize_attitude(x_after, p_dense);
+  const double err = (f.covariance() - p_dense).cwiseAbs().maxCoeff();
+  check(err < 1e-15,
+        "structured Φ P Φᵀ equals the dense product (max |diff| " + std::to_string(err) + ")");
+}
+
+/// The update's P − K(HP) − (HP)ᵀKᵀ + K S Kᵀ equals the Joseph form (I−KH)P(I−KH)ᵀ + KRKᵀ.
+void test_update_covariance_form() {
+  ekf::Config cfg = test_config();
+  cfg.gps.position_latency_s = 0.0;
+  cfg.gps.lever_arm_jacobian = true;
+  Fixed f(cfg);
+  f.initialise(0.0, sample_state(), initial_covariance());
+  const Covariance p0 = f.covariance();
+  const StateVector x0 = f.state();
+  const ekf::Prediction<3> pr = ekf::predict_gps_position(x0, cfg.gps.antenna_position_m, true);
+  const Eigen::Matrix3d r = cfg.gps.position_var_m2.asDiagonal();
+  const Eigen::Matrix3d s = pr.H * p0 * pr.H.transpose() + r;
+  const Eigen::Matrix<double, ekf::kNumStates, 3> k = p0 * pr.H.transpose() * s.inverse();
+  const Covariance ikh = Covariance::Identity() - k * pr.H;
+  Covariance joseph = ikh * p0 * ikh.transpose() + k * r * k.transpose();
+  const Vector3d y(0.02, -0.01, 0.03);  // z − h
+  StateVector x1 = x0 + k * y;
+  ekf::normalize_attitude(x1, joseph);
+  const ekf::InnovationRecord rec = f.update_gps_position(0.0, pr.h + y);
+  check(rec.accepted, "update accepted");
+  const double err = (f.covariance() - joseph).cwiseAbs().maxCoeff();
+  check(err < 1e-14,
+        "update covariance equals the Joseph form (max |diff| " + std::to_string(err) + ")");
+  check((f.state() - x1).cwiseAbs().maxCoeff() < 1e-14, "state update X + K y");
+}
+
+/// Lazy corrections: a stored state reads back as pushed + every later correction, and
+/// states pushed after a correction do not receive it again.
+void test_lazy_history_correction() {
+  ekf::StateHistory<8> h;
+  StateVector a = sample_state();
+  h.push(1.0, a, Vector3d::Zero());
+  StateVector d1 = StateVector::Zero();
+  d1[0] = 0.5;
+  d1[ekf::kQuat + 1] = 1e-3;
+  h.apply_correction(d1);
+  StateVector b = a + d1;
+  b[1] = 7.0;
+  h.push(2.0, b, Vector3d::Zero());
+  StateVector d2 = StateVector::Zero();
+  d2[0] = -0.25;
+  h.apply_correction(d2);
+  ekf::PastState past;
+  check(h.lookup(1.0, past), "lookup of the first entry");
+  StateVector want = a + d1 + d2;
+  want.segment<4>(ekf::kQuat).normalize();
+  check((past.x - want).cwiseAbs().maxCoeff() < 1e-15, "first entry carries both corrections");
+  check(h.lookup(2.0, past), "lookup of the second entry");
+  StateVector want_b = b + d2;
+  want_b.segment<4>(ekf::kQuat).normalize();
+  check((past.x - want_b).cwiseAbs().maxCoeff() < 1e-15,
+        "second entry carries only the later correction");
+  check(h.lookup(1.5, past) && std::fabs(past.x[1] - 0.5 * (a[1] + 7.0)) < 1e-12,
+        "interpolation between corrected entries");
+}
+
 int main() {
   test_jacobians();
   test_invariants_and_no_malloc();
@@ -511,6 +614,9 @@ int main() {
   test_range_update();
   test_static_alignment();
   test_determinism();
+  test_structured_covariance_propagation();
+  test_update_covariance_form();
+  test_lazy_history_correction();
   std::printf("%d checks, %d failed\n", g_checks, g_failures);
   return g_failures == 0 ? 0 : 1;
 }

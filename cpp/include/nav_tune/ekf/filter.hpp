@@ -18,15 +18,22 @@
 // renormalised at every IMU sample; P is untouched there, so nothing needs projecting.
 //
 // Deviations from the printed equations, on purpose: q̇ = ½ Ω(ω̄) q (eq. 3 omits the
-// ½ of the Hamilton kinematics); P⁺ in Joseph form (equal to eq. 10 for the optimal
-// gain, PSD by construction and valid for the heading-restricted gain); the terrain
+// ½ of the Hamilton kinematics); P⁺ in the general (Joseph-equivalent) form
+// P − K(HP) − (HP)ᵀKᵀ + K S Kᵀ, equal to eq. 10 for the optimal gain and valid for the
+// heading-restricted gain too; the terrain
 // state h_t is up positive, so C_sonar has −1 on h_t where eq. 20 prints +1.
 //
 // Latency: each propagated state is kept in a StateHistory ring buffer. An update
 // forms its innovation against the state at (arrival time − sensor latency), and —
 // as the thesis does — applies the correction to the CURRENT state with the current
 // covariance. The same correction δx is added to the stored past states, so a later
-// measurement whose validity time falls before this update does not count it twice.
+// measurement whose validity time falls before this update does not count it twice
+// (StateHistory keeps the sum of corrections, so this is O(1) per update).
+//
+// Cost: the covariance propagation exploits the structure of Φ = I + A dt + ½(A dt)²:
+// only its first ten rows (position, velocity, quaternion) differ from the identity,
+// and only in the first sixteen columns (terrain is decoupled), so Φ P Φᵀ is formed
+// from a 10×16 block product instead of two dense 17×17 products.
 #pragma once
 
 #include <Eigen/Cholesky>
@@ -292,9 +299,24 @@ class Filter {
   void propagate_covariance(const ImuInput& u, double dt) {
     const Covariance a = process_jacobian(x_, u, cfg_.imu_position_m);
     // Φ = exp(A dt) to second order; P ← Φ P Φᵀ + Q dt (eq. 4 over the interval).
-    const Covariance ad = a * dt;
-    const Covariance phi = Covariance::Identity() + ad + 0.5 * ad * ad;
-    p_ = (phi * p_ * phi.transpose()).eval();
+    // Rows 10..16 of A are zero (biases and terrain are random walks), so Φ differs from
+    // I only in rows 0..9, and A's column 16 is zero too: Φ = [T; 0 I] with the 10×17
+    // block T = [Φ₁ 0], Φ₁ (10×16). With P = [P₁₁ P₁₂; P₂₁ P₂₂] split at 10:
+    //   (Φ P Φᵀ)₁₁ = T P Tᵀ,  (Φ P Φᵀ)₁₂ = T P[:, 10:],  (Φ P Φᵀ)₂₂ = P₂₂.
+    constexpr int kTop = 10;
+    constexpr int kRest = kNumStates - kTop;
+    const Eigen::Matrix<double, kTop, kNumStates> a_top = a.topRows<kTop>() * dt;
+    // (A dt)² top rows = A_top · A dt, and A's rows ≥ 10 are zero: only A_top's first 10
+    // columns matter in the product.
+    Eigen::Matrix<double, kTop, kNumStates> phi_top = a_top + 0.5 * a_top.leftCols<kTop>() * a_top;
+    phi_top.leftCols<kTop>().diagonal().array() += 1.0;
+    const Eigen::Matrix<double, kTop, 16> t1 = phi_top.leftCols<16>();
+    const Eigen::Matrix<double, kTop, kNumStates> tp = t1 * p_.topRows<16>();
+    const Eigen::Matrix<double, kTop, kTop> p11 = tp.leftCols<16>() * t1.transpose();
+    const Eigen::Matrix<double, kTop, kRest> p12 = tp.rightCols<kRest>();
+    p_.topLeftCorner<kTop, kTop>() = p11;
+    p_.topRightCorner<kTop, kRest>() = p12;
+    p_.bottomLeftCorner<kRest, kTop>() = p12.transpose();
     const ProcessNoise& n = cfg_.process;
     for (int i = 0; i < 3; ++i) {
       p_(kVel + i, kVel + i) += n.accel_var_m2ps3[i] * dt;
@@ -367,16 +389,19 @@ class Filter {
     return rec;
   }
 
-  /// Gate, then K = P Hᵀ S⁻¹ (eq. 7), X ← X + K y on the current state (eq. 9), P in
-  /// Joseph form (I − KH) P (I − KH)ᵀ + K R Kᵀ — equal to eq. 10 for the optimal gain,
-  /// and symmetric PSD by construction (also for the heading-restricted gain).
+  /// Gate, then K = P Hᵀ S⁻¹ (eq. 7), X ← X + K y on the current state (eq. 9), and
+  /// P ← (I − KH) P (I − KH)ᵀ + K R Kᵀ (Joseph form, valid for any gain, so also for the
+  /// heading-restricted one) evaluated as P − K(HP) − (HP)ᵀKᵀ + K S Kᵀ: the same matrix
+  /// for O(17²·M) instead of two dense 17³ products. For the optimal gain it reduces to
+  /// eq. 10, P − K H P.
   template <int M>
   void apply(InnovationRecord& rec, const Eigen::Matrix<double, M, 1>& y,
              const Eigen::Matrix<double, M, kNumStates>& h, const Eigen::Matrix<double, M, M>& r,
              double gate_chi2, bool heading_only) {
     using MatM = Eigen::Matrix<double, M, M>;
     const Eigen::Matrix<double, M, kNumStates> hp = h * p_;
-    const MatM s = hp * h.transpose() + r;
+    MatM s = hp * h.transpose() + r;
+    s = (0.5 * (s + s.transpose())).eval();  // exactly symmetric, as it is recorded
     rec.innovation.template head<M>() = y;
     rec.S.template topLeftCorner<M, M>() = s;
     rec.R.template topLeftCorner<M, M>() = r;
@@ -403,9 +428,9 @@ class Filter {
     }
     const StateVector dx = k * y;
     x_ += dx;
-    const Covariance ikh = Covariance::Identity() - k * h;
-    p_ = (ikh * p_ * ikh.transpose() + k * r * k.transpose()).eval();
-    normalize_attitude(x_, p_);
+    const Covariance khp = k * hp;
+    p_ += (k * s) * k.transpose() - khp - khp.transpose();
+    normalize_attitude(x_, p_);  // also symmetrises P
     history_.apply_correction(dx);
     rec.accepted = true;
     rec.status = UpdateStatus::kAccepted;

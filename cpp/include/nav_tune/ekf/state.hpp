@@ -52,54 +52,71 @@ struct PastState {
 
 /// Ring buffer of the last `Capacity` propagated states (one per IMU sample).
 ///
-/// lookup(t) interpolates linearly between the two entries bracketing t (the
-/// quaternion is renormalised after interpolation); a t newer than the newest entry
-/// returns the newest entry; a t older than the oldest entry fails (the caller
+/// Corrections: when an update corrects the current state by δx, the stored past
+/// states move with it (so a later, more delayed measurement is compared with the
+/// corrected trajectory and does not count the same information twice). Adding δx to
+/// every entry would cost O(Capacity) per update; instead the buffer keeps C, the sum
+/// of every correction so far, and each entry remembers C at the time it was pushed:
+/// the corrected entry is x_pushed + (C − C_pushed). Same meaning, O(1) per update.
+///
+/// lookup(t) interpolates linearly between the two corrected entries bracketing t
+/// (the quaternion is renormalised after interpolation); a t newer than the newest
+/// entry returns the newest entry; a t older than the oldest entry fails (the caller
 /// records the measurement as not applied). No heap, no exceptions.
 template <std::size_t Capacity>
 class StateHistory {
   static_assert(Capacity >= 2, "the history needs at least two entries to interpolate");
 
+  struct Entry {
+    double t = 0.0;
+    StateVector x = StateVector::Zero();
+    Vector3d gyro = Vector3d::Zero();
+    StateVector correction_at_push = StateVector::Zero();
+  };
+
  public:
   void clear() {
     size_ = 0;
     head_ = 0;
+    correction_.setZero();
   }
   std::size_t size() const { return size_; }
   static constexpr std::size_t capacity() { return Capacity; }
 
   /// Append a state; times must not decrease (the filter guarantees it).
   void push(double t, const StateVector& x, const Vector3d& gyro) {
-    entries_[head_] = PastState{t, x, gyro};
+    Entry& e = entries_[head_];
+    e.t = t;
+    e.x = x;
+    e.gyro = gyro;
+    e.correction_at_push = correction_;
     head_ = (head_ + 1) % Capacity;
     if (size_ < Capacity) {
       ++size_;
     }
   }
 
-  /// Add a correction δx to every stored state (quaternions renormalised), so the past
-  /// trajectory moves with the current state when an update corrects it.
-  void apply_correction(const StateVector& dx) {
-    for (std::size_t i = 0; i < size_; ++i) {
-      PastState& e = entries_[(head_ + Capacity - size_ + i) % Capacity];
-      e.x += dx;
-      e.x.template segment<4>(kQuat).normalize();
-    }
-  }
+  /// Record a correction δx applied to the current state: every stored state moves by δx.
+  void apply_correction(const StateVector& dx) { correction_ += dx; }
 
-  /// The i-th entry, 0 = oldest.
-  const PastState& at(std::size_t i) const {
-    return entries_[(head_ + Capacity - size_ + i) % Capacity];
+  /// The i-th entry, 0 = oldest, with every correction since its push applied and its
+  /// quaternion renormalised.
+  PastState at(std::size_t i) const {
+    PastState out;
+    corrected(i, out);
+    out.x.template segment<4>(kQuat).normalize();
+    return out;
   }
-  const PastState& newest() const { return at(size_ - 1); }
+  PastState newest() const { return at(size_ - 1); }
 
   /// The state at time t; false when the history is empty or t is older than it.
   bool lookup(double t, PastState& out) const {
-    if (size_ == 0 || t < at(0).t) {
+    if (size_ == 0 || t < raw(0).t) {
       return false;
     }
-    if (t >= newest().t) {
-      out = newest();
+    if (t >= raw(size_ - 1).t) {
+      corrected(size_ - 1, out);
+      out.x.template segment<4>(kQuat).normalize();
       return true;
     }
     // Binary search for the last entry with time <= t (times are non-decreasing).
@@ -107,27 +124,41 @@ class StateHistory {
     std::size_t hi = size_ - 1;
     while (hi - lo > 1) {
       const std::size_t mid = lo + (hi - lo) / 2;
-      if (at(mid).t <= t) {
+      if (raw(mid).t <= t) {
         lo = mid;
       } else {
         hi = mid;
       }
     }
-    const PastState& a = at(lo);
-    const PastState& b = at(hi);
+    const Entry& a = raw(lo);
+    const Entry& b = raw(hi);
     const double span = b.t - a.t;
     const double f = span > 0.0 ? (t - a.t) / span : 0.0;
+    // (x_a + C − C_a) + f ((x_b + C − C_b) − (x_a + C − C_a)), C cancels in the difference.
+    const StateVector xa = a.x + (correction_ - a.correction_at_push);
+    const StateVector xb = b.x + (correction_ - b.correction_at_push);
     out.t = t;
-    out.x = a.x + f * (b.x - a.x);
+    out.x = xa + f * (xb - xa);
     out.gyro = a.gyro + f * (b.gyro - a.gyro);
-    out.x.segment<4>(kQuat).normalize();
+    out.x.template segment<4>(kQuat).normalize();
     return true;
   }
 
  private:
-  std::array<PastState, Capacity> entries_{};
+  const Entry& raw(std::size_t i) const {
+    return entries_[(head_ + Capacity - size_ + i) % Capacity];
+  }
+  void corrected(std::size_t i, PastState& out) const {
+    const Entry& e = raw(i);
+    out.t = e.t;
+    out.x = e.x + (correction_ - e.correction_at_push);
+    out.gyro = e.gyro;
+  }
+
+  std::array<Entry, Capacity> entries_{};
   std::size_t head_ = 0;
   std::size_t size_ = 0;
+  StateVector correction_ = StateVector::Zero();  ///< C: sum of every correction so far
 };
 
 }  // namespace nav_tune::ekf

@@ -1,0 +1,337 @@
+// The batch replay driver: pushes a whole log through the filter in one C++ loop.
+//
+// Inputs are column pointers (the caller's arrays, read in place, never copied) in
+// float64 seconds from the log start; each measurement time is its arrival time, the
+// filter subtracts the configured latency. The event order, exactly (the numpy
+// reference implementation nav_tune.replay.reference does the same):
+//
+// 1. Measurements arriving before the first IMU sample give records (not initialised).
+// 2. Each IMU sample i, in order:
+//    a. not initialised, static mode: the sample joins the alignment; once
+//       t_i − t_0 ≥ static duration and the alignment has IMU, magnetometer and GPS
+//       samples, the filter aligns at t_i (§3.2.4). Given mode: samples before the
+//       given time are skipped; the first at or after it initialises the filter there.
+//       The sample that initialises gives the first estimate row.
+//    b. initialised: propagate to t_i (a sample whose time does not increase is
+//       skipped); an estimate row when output_interval_s has passed since the last row.
+//    c. every measurement arriving before t_{i+1}, merged by time over the sensors
+//       (ties in the order GPS position, GPS velocity, magnetometer, sonar, radar),
+//       is applied and gives one innovation record. While aligning, magnetometer, GPS
+//       position and in-range valid sonar samples also join the alignment.
+//
+// The driver allocates (its output vectors); the filter it drives does not.
+#pragma once
+
+#include <Eigen/Core>
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <cstddef>
+#include <cstdint>
+#include <limits>
+#include <memory>
+#include <vector>
+
+#include "nav_tune/ekf/config.hpp"
+#include "nav_tune/ekf/filter.hpp"
+#include "nav_tune/ekf/innovation.hpp"
+#include "nav_tune/ekf/quaternion.hpp"
+#include "nav_tune/ekf/state.hpp"
+
+namespace nav_tune::ekf {
+
+/// Past states kept for latency compensation in replays: 5.1 s at 100 Hz.
+inline constexpr std::size_t kReplayHistory = 512;
+using ReplayFilter = Filter<kReplayHistory>;
+
+inline constexpr int kNumSensors = 5;
+
+/// IMU samples as columns: specific force (m/s²) and rate (rad/s), body FRD.
+struct ImuSeries {
+  const double* t = nullptr;
+  std::array<const double*, 3> accel{};
+  std::array<const double*, 3> gyro{};
+  std::size_t n = 0;
+};
+
+/// A 3-vector measurement (GPS position NED m, GPS velocity NED m/s, magnetometer
+/// field in sensor axes) with the receiver-reported 1σ per axis (NaN: none; may be
+/// null pointers for the magnetometer).
+struct Vector3Series {
+  const double* t = nullptr;
+  std::array<const double*, 3> value{};
+  std::array<const double*, 3> sigma{};
+  std::size_t n = 0;
+};
+
+/// Range readings (m) and their valid-echo flags.
+struct RangeSeries {
+  const double* t = nullptr;
+  const double* range = nullptr;
+  const bool* valid = nullptr;
+  std::size_t n = 0;
+};
+
+struct ReplayInputs {
+  ImuSeries imu;
+  Vector3Series gps_position;
+  Vector3Series gps_velocity;
+  Vector3Series mag;
+  RangeSeries sonar;
+  RangeSeries radar;
+};
+
+/// How the replay starts: static alignment over a period, or a given state at a time.
+struct InitSpec {
+  bool static_mode = true;
+  double static_duration_s = 5.0;
+  double t = 0.0;  ///< given mode: initialisation time, s
+  StateVector x = StateVector::Zero();
+  Covariance p = Covariance::Zero();
+};
+
+/// Estimate rows, row-major: x and p_diag n×17, att_var n×3.
+struct EstimateRows {
+  std::vector<double> t;
+  std::vector<double> x;
+  std::vector<double> p_diag;
+  std::vector<double> att_var;
+};
+
+/// Innovation records of one sensor, row-major: innovation n×dim, s and r n×dim×dim.
+struct InnovationRows {
+  int dim = 0;
+  std::vector<double> t, valid_t, nis, gate_ratio, innovation, s, r;
+  std::vector<std::uint8_t> status;
+
+  void append(const InnovationRecord& rec) {
+    t.push_back(rec.time);
+    valid_t.push_back(rec.valid_time);
+    status.push_back(static_cast<std::uint8_t>(rec.status));
+    nis.push_back(rec.nis);
+    gate_ratio.push_back(rec.gate_ratio);
+    for (int i = 0; i < dim; ++i) {
+      innovation.push_back(rec.innovation[i]);
+      for (int j = 0; j < dim; ++j) {
+        s.push_back(rec.S(i, j));
+        r.push_back(rec.R(i, j));
+      }
+    }
+  }
+};
+
+/// Attitude error variance about N, E, D (rad²): the quaternion block mapped through
+/// δθ = 2·vec(δq ⊗ q̂*) = G δq, G = 2 [−q_v, q_w I + [q_v]×].
+inline Vector3d attitude_variance(const StateVector& x, const Covariance& p) {
+  const Quat q = attitude(x);
+  const Vector3d qv(q[1], q[2], q[3]);
+  Eigen::Matrix<double, 3, 4> g;
+  g.col(0) = -2.0 * qv;
+  g.rightCols<3>() = 2.0 * (q[0] * Matrix3d::Identity() + skew(qv));
+  return (g * p.block<4, 4>(kQuat, kQuat) * g.transpose()).diagonal();
+}
+
+/// Runs a whole log through a ReplayFilter, resumable in chunks (for progress display).
+class Replayer {
+ public:
+  Replayer(const Config& config, const ReplayInputs& inputs, const InitSpec& init,
+           double output_interval_s)
+      : in_(inputs),
+        init_(init),
+        output_interval_s_(output_interval_s),
+        filter_(std::make_unique<ReplayFilter>(config)) {
+    const std::array<int, kNumSensors> dims{3, 3, 1, 1, 1};
+    for (int k = 0; k < kNumSensors; ++k) {
+      records_[k].dim = dims[k];
+    }
+    const std::size_t rows = output_interval_s > 0.0 ? 1024 : inputs.imu.n;
+    estimate_.t.reserve(rows);
+    estimate_.x.reserve(rows * kNumStates);
+    estimate_.p_diag.reserve(rows * kNumStates);
+    estimate_.att_var.reserve(rows * 3);
+  }
+
+  /// Process up to `max_imu_samples` more IMU samples; true when the log is finished.
+  bool run(std::size_t max_imu_samples) {
+    if (next_imu_ == 0 && !started_) {
+      started_ = true;
+      apply_measurements_before(in_.imu.n > 0 ? in_.imu.t[0] : kInf);
+    }
+    const std::size_t end = std::min(in_.imu.n, next_imu_ + max_imu_samples);
+    for (; next_imu_ < end; ++next_imu_) {
+      step_imu(next_imu_);
+      const std::size_t after = next_imu_ + 1;
+      apply_measurements_before(after < in_.imu.n ? in_.imu.t[after] : kInf);
+    }
+    return next_imu_ >= in_.imu.n;
+  }
+
+  std::size_t imu_consumed() const { return next_imu_; }
+  std::size_t imu_propagated() const { return propagated_; }
+  std::size_t imu_skipped() const { return skipped_; }
+  double init_time() const { return init_time_; }
+  const ReplayFilter& filter() const { return *filter_; }
+  EstimateRows& estimate() { return estimate_; }
+  InnovationRows& records(int sensor) { return records_[sensor]; }
+
+ private:
+  static constexpr double kInf = std::numeric_limits<double>::infinity();
+
+  void step_imu(std::size_t i) {
+    const ImuSeries& m = in_.imu;
+    const double t = m.t[i];
+    const Vector3d accel(m.accel[0][i], m.accel[1][i], m.accel[2][i]);
+    const Vector3d gyro(m.gyro[0][i], m.gyro[1][i], m.gyro[2][i]);
+    if (!filter_->initialised()) {
+      try_initialise(t, accel, gyro);
+      if (filter_->initialised()) {
+        emit_row();
+      }
+      return;
+    }
+    if (filter_->propagate(t, accel, gyro) == PropagateStatus::kTimeNotIncreasing) {
+      ++skipped_;
+      return;
+    }
+    ++propagated_;
+    if (estimate_.t.empty() || t - last_row_t_ >= output_interval_s_ - 1e-9) {
+      emit_row();
+    }
+  }
+
+  void try_initialise(double t, const Vector3d& accel, const Vector3d& gyro) {
+    if (!init_.static_mode) {
+      if (t >= init_.t) {
+        filter_->initialise(t, init_.x, init_.p);
+        init_time_ = t;
+      }
+      return;
+    }
+    alignment_.add_imu(accel, gyro);
+    if (t - in_.imu.t[0] >= init_.static_duration_s && filter_->initialise_static(t, alignment_)) {
+      init_time_ = t;
+    }
+  }
+
+  void emit_row() {
+    const StateVector& x = filter_->state();
+    const Covariance& p = filter_->covariance();
+    last_row_t_ = filter_->time();
+    estimate_.t.push_back(last_row_t_);
+    for (int k = 0; k < kNumStates; ++k) {
+      estimate_.x.push_back(x[k]);
+      estimate_.p_diag.push_back(p(k, k));
+    }
+    const Vector3d av = attitude_variance(x, p);
+    estimate_.att_var.insert(estimate_.att_var.end(), av.data(), av.data() + 3);
+  }
+
+  /// Arrival times and count of sensor k (the SensorId order).
+  const double* times(int k) const {
+    switch (k) {
+      case 0:
+        return in_.gps_position.t;
+      case 1:
+        return in_.gps_velocity.t;
+      case 2:
+        return in_.mag.t;
+      case 3:
+        return in_.sonar.t;
+      default:
+        return in_.radar.t;
+    }
+  }
+  std::size_t count(int k) const {
+    const std::array<std::size_t, kNumSensors> n{in_.gps_position.n, in_.gps_velocity.n, in_.mag.n,
+                                                 in_.sonar.n, in_.radar.n};
+    return n[k];
+  }
+  double next_time(int k) const { return cursor_[k] < count(k) ? times(k)[cursor_[k]] : kInf; }
+
+  /// Apply, in time order, every measurement arriving strictly before `t_limit`.
+  void apply_measurements_before(double t_limit) {
+    for (;;) {
+      int best = -1;
+      double best_t = t_limit;
+      for (int k = 0; k < kNumSensors; ++k) {
+        const double tk = next_time(k);
+        if (tk < best_t) {
+          best = k;
+          best_t = tk;
+        }
+      }
+      if (best < 0) {
+        return;
+      }
+      apply(best, cursor_[best]++);
+    }
+  }
+
+  static Vector3d vec3(const std::array<const double*, 3>& cols, std::size_t j) {
+    if (cols[0] == nullptr) {
+      return Vector3d::Constant(NAN);
+    }
+    return Vector3d(cols[0][j], cols[1][j], cols[2][j]);
+  }
+
+  void apply(int k, std::size_t j) {
+    // Measurements before the first IMU sample are outside the alignment window.
+    const bool aligning = init_.static_mode && !filter_->initialised() && in_.imu.n > 0 &&
+                          times(k)[j] >= in_.imu.t[0];
+    InnovationRecord rec;
+    switch (k) {
+      case 0: {
+        const Vector3d pos = vec3(in_.gps_position.value, j);
+        if (aligning) {
+          alignment_.add_gps_position(pos);
+        }
+        rec = filter_->update_gps_position(in_.gps_position.t[j], pos,
+                                           vec3(in_.gps_position.sigma, j));
+        break;
+      }
+      case 1:
+        rec = filter_->update_gps_velocity(in_.gps_velocity.t[j], vec3(in_.gps_velocity.value, j),
+                                           vec3(in_.gps_velocity.sigma, j));
+        break;
+      case 2: {
+        const Vector3d field = vec3(in_.mag.value, j);
+        if (aligning) {
+          alignment_.add_mag(field);
+        }
+        rec = filter_->update_mag(in_.mag.t[j], field);
+        break;
+      }
+      case 3: {
+        const double range = in_.sonar.range[j];
+        const bool valid = in_.sonar.valid[j];
+        const RangeConfig& c = filter_->config().sonar;
+        if (aligning && valid && range >= c.min_range_m && range <= c.max_range_m) {
+          alignment_.add_sonar(range);
+        }
+        rec = filter_->update_sonar(in_.sonar.t[j], range, valid);
+        break;
+      }
+      default:
+        rec = filter_->update_radar(in_.radar.t[j], in_.radar.range[j], in_.radar.valid[j]);
+        break;
+    }
+    records_[k].append(rec);
+  }
+
+  ReplayInputs in_;
+  InitSpec init_;
+  double output_interval_s_;
+  std::unique_ptr<ReplayFilter> filter_;
+  StaticAlignment alignment_;
+  std::size_t next_imu_ = 0;
+  bool started_ = false;
+  std::size_t propagated_ = 0;
+  std::size_t skipped_ = 0;
+  double init_time_ = NAN;
+  double last_row_t_ = 0.0;
+  std::array<std::size_t, kNumSensors> cursor_{};
+  EstimateRows estimate_;
+  std::array<InnovationRows, kNumSensors> records_;
+};
+
+}  // namespace nav_tune::ekf

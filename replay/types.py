@@ -1,0 +1,165 @@
+"""The data that goes into and comes out of a replay, as plain NumPy columns.
+
+Both replay engines — the C++ batch driver (:mod:`nav_tune.replay.driver`) and the
+numpy reference implementation (:mod:`nav_tune.replay.reference`) — take a
+:class:`ReplayInputs` and an :class:`InitialState` and return a :class:`ReplayResult`,
+so their outputs can be compared element by element.
+
+Times are float64 seconds from ``ReplayInputs.t0_ns`` (the filter's clock, DESIGN.md:
+"float64 seconds from the log start"); each measurement time is its arrival (host
+receive) time, and the filter subtracts the configured latency itself. Frames and
+units as :mod:`nav_tune.log`: NED about the log origin, body FRD, SI.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Final
+
+import numpy as np
+import numpy.typing as npt
+
+F64 = npt.NDArray[np.float64]
+
+NUM_STATES: Final = 17
+# State order of the thesis' eq. 1 (cpp/include/nav_tune/ekf/state.hpp).
+STATE_NAMES: Final = (
+    "pn_m", "pe_m", "pd_m",
+    "vn_mps", "ve_mps", "vd_mps",
+    "qw", "qx", "qy", "qz",
+    "accel_bias_x_mps2", "accel_bias_y_mps2", "accel_bias_z_mps2",
+    "gyro_bias_x_radps", "gyro_bias_y_radps", "gyro_bias_z_radps",
+    "terrain_m",
+)  # fmt: skip
+
+# Sensor ids of the innovation records (cpp/include/nav_tune/ekf/innovation.hpp SensorId),
+# in the order the driver processes measurements that arrive at the same time.
+SENSORS: Final = ("gps_position", "gps_velocity", "mag", "sonar", "radar")
+SENSOR_DIMS: Final = {"gps_position": 3, "gps_velocity": 3, "mag": 1, "sonar": 1, "radar": 1}
+
+# UpdateStatus of innovation.hpp, by code.
+STATUS_NAMES: Final = (
+    "accepted",
+    "rejected_gate",
+    "out_of_range",
+    "no_history",
+    "not_initialised",
+    "degenerate",
+    "disabled",
+)
+
+
+def _empty(n: int = 0) -> F64:
+    return np.zeros(n, dtype=np.float64)
+
+
+@dataclass
+class ImuColumns:
+    """IMU samples: specific force (m/s²) and rate (rad/s), body FRD."""
+
+    t_s: F64 = field(default_factory=_empty)
+    accel: tuple[F64, F64, F64] = (_empty(), _empty(), _empty())
+    gyro: tuple[F64, F64, F64] = (_empty(), _empty(), _empty())
+
+
+@dataclass
+class Vector3Columns:
+    """A 3-vector measurement with an optional receiver-reported 1σ per axis (NaN: none).
+
+    GPS position: antenna position NED, m; GPS velocity: antenna velocity NED, m/s;
+    magnetometer: field in sensor axes, T (sigma unused, NaN).
+    """
+
+    t_s: F64 = field(default_factory=_empty)
+    value: tuple[F64, F64, F64] = (_empty(), _empty(), _empty())
+    sigma: tuple[F64, F64, F64] = (_empty(), _empty(), _empty())
+
+
+@dataclass
+class RangeColumns:
+    """Range altimeter readings: range along the sensor axis, m, and the valid-echo flag."""
+
+    t_s: F64 = field(default_factory=_empty)
+    range_m: F64 = field(default_factory=_empty)
+    valid: npt.NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, dtype=bool))
+
+
+@dataclass
+class ReplayInputs:
+    """Every measurement a replay consumes, each stream sorted by time."""
+
+    t0_ns: int
+    imu: ImuColumns
+    gps_position: Vector3Columns = field(default_factory=Vector3Columns)
+    gps_velocity: Vector3Columns = field(default_factory=Vector3Columns)
+    mag: Vector3Columns = field(default_factory=Vector3Columns)
+    sonar: RangeColumns = field(default_factory=RangeColumns)
+    radar: RangeColumns = field(default_factory=RangeColumns)
+
+
+@dataclass
+class InitialState:
+    """How the filter starts.
+
+    ``mode == "static"``: accumulate IMU, magnetometer, GPS position and sonar samples
+    from the first IMU sample for ``static_duration_s`` (and longer, until every
+    sensor alignment needs has given one sample), then align (thesis §3.2.4) at that
+    IMU sample. ``mode == "given"``: start at ``t_s`` from ``x`` (17) and ``p``
+    (17×17); IMU samples before ``t_s`` are skipped.
+    """
+
+    mode: str = "static"
+    static_duration_s: float = 5.0
+    t_s: float = 0.0
+    x: F64 = field(default_factory=lambda: np.zeros(NUM_STATES))
+    p: F64 = field(default_factory=lambda: np.zeros((NUM_STATES, NUM_STATES)))
+
+
+@dataclass
+class InnovationColumns:
+    """Every update of one sensor, accepted or not (the record of DESIGN.md).
+
+    ``innovation`` (n×dim) = z − h(x̂ at valid time); ``s`` and ``r`` (n×dim×dim) the
+    innovation and measurement covariances; ``nis`` = yᵀS⁻¹y; ``gate_ratio`` = NIS /
+    threshold; ``status`` codes of :data:`STATUS_NAMES`. Units of the sensor (m, m/s,
+    rad for the heading, m for ranges).
+    """
+
+    sensor: str
+    t_s: F64
+    valid_t_s: F64
+    status: npt.NDArray[np.uint8]
+    nis: F64
+    gate_ratio: F64
+    innovation: F64
+    s: F64
+    r: F64
+
+    @property
+    def accepted(self) -> npt.NDArray[np.bool_]:
+        return np.asarray(self.status == 0)
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+
+@dataclass
+class ReplayResult:
+    """What a replay produced.
+
+    ``t_s`` (n) the time of each estimate row (an IMU sample time); ``x`` (n×17) the state
+    right after propagating to that sample, in :data:`STATE_NAMES` order; ``p_diag``
+    (n×17) the covariance diagonal at that moment (in the 20 Hz covariance mode, the P
+    of the last covariance propagation or update). ``innovations`` by sensor name.
+    ``init_t_s`` is when the filter initialised (NaN: never).
+    """
+
+    t0_ns: int
+    t_s: F64
+    x: F64
+    p_diag: F64
+    att_var: F64
+    innovations: dict[str, InnovationColumns]
+    init_t_s: float
+    imu_samples: int  # IMU samples propagated (after initialisation)
+    final_p: F64 = field(default_factory=lambda: np.zeros((NUM_STATES, NUM_STATES)))
