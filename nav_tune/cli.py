@@ -30,6 +30,7 @@ from nav_tune.errors import NavTuneError
 COMMAND_MODULES = (
     "nav_tune.commands.ingest",
     "nav_tune.commands.info",
+    "nav_tune.commands.replay",
     "nav_tune.commands.simulate",
 )
 

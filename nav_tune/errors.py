@@ -13,3 +13,7 @@ class FormatError(NavTuneError):
 
 class UnknownFormatError(NavTuneError):
     """An input whose format could not be recognised."""
+
+
+class ConfigError(NavTuneError):
+    """A configuration file or vehicle fact that cannot configure the filter (names the key)."""

@@ -25,6 +25,9 @@ IMU_POSITION_M: Final = "imu_position_m"  # [x, y, z] of IMU 0; instance n: "imu
 SONAR_POSITION_M: Final = "sonar_position_m"
 RADAR_POSITION_M: Final = "radar_position_m"
 MAG_ROTATION: Final = "mag_rotation"  # sensor→body rotation of the magnetometer, 3 rows of 3
+# The site's magnetic declination (rad, east positive) as the recorder knows it (the
+# simulator writes the one it used); without it the replay takes the World Magnetic Model.
+MAG_DECLINATION_RAD: Final = "mag_declination_rad"
 SENSOR_MODELS: Final = "sensor_models"  # {stream kind: "make and model"}
 FILTER_NOISE: Final = "filter_noise"  # the onboard filter's noise settings, keys below
 

@@ -30,10 +30,9 @@
 // measurement whose validity time falls before this update does not count it twice
 // (StateHistory keeps the sum of corrections, so this is O(1) per update).
 //
-// Cost: the covariance propagation exploits the structure of Φ = I + A dt + ½(A dt)²:
-// only its first ten rows (position, velocity, quaternion) differ from the identity,
-// and only in the first sixteen columns (terrain is decoupled), so Φ P Φᵀ is formed
-// from a 10×16 block product instead of two dense 17×17 products.
+// Cost: the covariance propagation exploits the structure of Φ = I + A dt + ½(A dt)²
+// (only the position, velocity and quaternion rows differ from the identity, in a few
+// blocks), and every product is a fixed-size coefficient-based one (lazyProduct).
 #pragma once
 
 #include <Eigen/Cholesky>
@@ -56,16 +55,40 @@ enum class PropagateStatus : unsigned char {
   kGap = 3,                ///< propagated, but dt > max_imu_dt_s so ω̇ was set to 0
 };
 
+/// P ← ½(P + Pᵀ) in place (rounding makes products of symmetric factors drift apart).
+inline void symmetrize(Covariance& p) {
+  const Covariance t = p.transpose();
+  p = 0.5 * (p + t);
+}
+
 /// Project the quaternion block of P through the renormalisation Jacobian (see the
-/// file comment) and renormalise q. `x`'s quaternion must be non-zero.
+/// file comment), renormalise q, and symmetrise P. `x`'s quaternion must be non-zero.
+///
+/// J = (I − q̂q̂ᵀ)/|q| is a rank-one correction of the identity, so J P Jᵀ is formed
+/// from u = P_{:,q} q̂ in O(17·4) instead of two 4×17 products:
+///   row r outside q:  P_{r,q} ← (P_{r,q} − u_r q̂ᵀ)/|q|   (and P_{q,r} the same),
+///   the q block:      P_qq ← (P_qq − q̂u_qᵀ − u_q q̂ᵀ + (q̂ᵀu_q) q̂q̂ᵀ)/|q|².
 inline void normalize_attitude(StateVector& x, Covariance& p) {
   const Quat q = attitude(x);
-  const Eigen::Matrix4d j = normalize_jacobian(q);
-  // J P Jᵀ touches only the quaternion rows and columns.
-  p.middleRows<4>(kQuat) = (j * p.middleRows<4>(kQuat)).eval();
-  p.middleCols<4>(kQuat) = (p.middleCols<4>(kQuat) * j.transpose()).eval();
-  x.segment<4>(kQuat) = q / q.norm();
-  p = (0.5 * (p + p.transpose())).eval();
+  const double n = q.norm();
+  const Quat qh = q / n;
+  symmetrize(p);
+  const Eigen::Matrix<double, kNumStates, 1> u = p.middleCols<4>(kQuat).lazyProduct(qh);
+  const Quat uq = u.segment<4>(kQuat);
+  const double c = qh.dot(uq);
+  const Eigen::Matrix4d block = (p.block<4, 4>(kQuat, kQuat) - qh * uq.transpose() -
+                                 uq * qh.transpose() + c * qh * qh.transpose()) /
+                                (n * n);
+  for (int r = 0; r < kNumStates; ++r) {
+    if (r >= kQuat && r < kQuat + 4) {
+      continue;
+    }
+    const Eigen::Matrix<double, 1, 4> row = (p.block<1, 4>(r, kQuat) - u[r] * qh.transpose()) / n;
+    p.block<1, 4>(r, kQuat) = row;
+    p.block<4, 1>(kQuat, r) = row.transpose();
+  }
+  p.block<4, 4>(kQuat, kQuat) = 0.5 * (block + block.transpose());
+  x.segment<4>(kQuat) = qh;
 }
 
 /// Running sums of a static period for initialisation (§3.2.4). Allocation-free.
@@ -297,26 +320,66 @@ class Filter {
   }
 
   void propagate_covariance(const ImuInput& u, double dt) {
-    const Covariance a = process_jacobian(x_, u, cfg_.imu_position_m);
     // Φ = exp(A dt) to second order; P ← Φ P Φᵀ + Q dt (eq. 4 over the interval).
-    // Rows 10..16 of A are zero (biases and terrain are random walks), so Φ differs from
-    // I only in rows 0..9, and A's column 16 is zero too: Φ = [T; 0 I] with the 10×17
-    // block T = [Φ₁ 0], Φ₁ (10×16). With P = [P₁₁ P₁₂; P₂₁ P₂₂] split at 10:
-    //   (Φ P Φᵀ)₁₁ = T P Tᵀ,  (Φ P Φᵀ)₁₂ = T P[:, 10:],  (Φ P Φᵀ)₂₂ = P₂₂.
-    constexpr int kTop = 10;
-    constexpr int kRest = kNumStates - kTop;
-    const Eigen::Matrix<double, kTop, kNumStates> a_top = a.topRows<kTop>() * dt;
-    // (A dt)² top rows = A_top · A dt, and A's rows ≥ 10 are zero: only A_top's first 10
-    // columns matter in the product.
-    Eigen::Matrix<double, kTop, kNumStates> phi_top = a_top + 0.5 * a_top.leftCols<kTop>() * a_top;
-    phi_top.leftCols<kTop>().diagonal().array() += 1.0;
-    const Eigen::Matrix<double, kTop, 16> t1 = phi_top.leftCols<16>();
-    const Eigen::Matrix<double, kTop, kNumStates> tp = t1 * p_.topRows<16>();
-    const Eigen::Matrix<double, kTop, kTop> p11 = tp.leftCols<16>() * t1.transpose();
-    const Eigen::Matrix<double, kTop, kRest> p12 = tp.rightCols<kRest>();
-    p_.topLeftCorner<kTop, kTop>() = p11;
-    p_.topRightCorner<kTop, kRest>() = p12;
-    p_.bottomLeftCorner<kRest, kTop>() = p12.transpose();
+    // A's only non-zero blocks (eq. 5) are A_pv = I, A_vq, A_vba, A_vbg, A_qq, A_qbg: the
+    // rows of the biases and the terrain are zero. So Φ = I + A dt + ½A²dt² differs from
+    // I only in the position, velocity and quaternion rows, by these blocks
+    //   Φ_pv = dt I, Φ_pq = ½dt² A_vq, Φ_pba = ½dt² A_vba, Φ_pbg = ½dt² A_vbg,
+    //   Φ_vq = dt A_vq + ½dt² A_vq A_qq, Φ_vba = dt A_vba, Φ_vbg = dt A_vbg + ½dt² A_vq A_qbg,
+    //   Φ_qq = I + dt A_qq + ½dt² A_qq², Φ_qbg = dt A_qbg + ½dt² A_qq A_qbg,
+    // and Φ P Φᵀ is formed block by block (≈ 2.4k multiply-adds instead of 2 × 4.9k for
+    // two dense 17×17 products). tests/cpp/test_ekf.cpp checks it against the dense form.
+    const Covariance a = process_jacobian(x_, u, cfg_.imu_position_m);
+    const double h = 0.5 * dt * dt;
+    const Eigen::Matrix<double, 3, 4> a_vq = a.block<3, 4>(kVel, kQuat);
+    const Matrix3d a_vba = a.block<3, 3>(kVel, kAccBias);
+    const Matrix3d a_vbg = a.block<3, 3>(kVel, kGyroBias);
+    const Eigen::Matrix4d a_qq = a.block<4, 4>(kQuat, kQuat);
+    const Eigen::Matrix<double, 4, 3> a_qbg = a.block<4, 3>(kQuat, kGyroBias);
+
+    const Eigen::Matrix<double, 3, 4> f_pq = h * a_vq;
+    const Matrix3d f_pba = h * a_vba;
+    const Matrix3d f_pbg = h * a_vbg;
+    const Eigen::Matrix<double, 3, 4> f_vq = dt * a_vq + h * a_vq.lazyProduct(a_qq);
+    const Matrix3d f_vba = dt * a_vba;
+    const Matrix3d f_vbg = dt * a_vbg + h * a_vq.lazyProduct(a_qbg);
+    const Eigen::Matrix4d f_qq =
+        Eigen::Matrix4d::Identity() + dt * a_qq + h * a_qq.lazyProduct(a_qq);
+    const Eigen::Matrix<double, 4, 3> f_qbg = dt * a_qbg + h * a_qq.lazyProduct(a_qbg);
+
+    // M = Φ_top P (rows 0..9 of Φ P).
+    using Rows3 = Eigen::Matrix<double, 3, kNumStates>;
+    using Rows4 = Eigen::Matrix<double, 4, kNumStates>;
+    const auto pp = p_.middleRows<3>(kPos);
+    const auto pv = p_.middleRows<3>(kVel);
+    const auto pq = p_.middleRows<4>(kQuat);
+    const auto pba = p_.middleRows<3>(kAccBias);
+    const auto pbg = p_.middleRows<3>(kGyroBias);
+    Eigen::Matrix<double, 10, kNumStates> m;
+    m.middleRows<3>(kPos) =
+        pp + dt * pv + f_pq.lazyProduct(pq) + f_pba.lazyProduct(pba) + f_pbg.lazyProduct(pbg);
+    m.middleRows<3>(kVel) =
+        Rows3(pv + f_vq.lazyProduct(pq) + f_vba.lazyProduct(pba) + f_vbg.lazyProduct(pbg));
+    m.middleRows<4>(kQuat) = Rows4(f_qq.lazyProduct(pq) + f_qbg.lazyProduct(pbg));
+
+    // N = M Φ_topᵀ (columns 0..9 of Φ P Φᵀ, rows 0..9).
+    const auto mp = m.middleCols<3>(kPos);
+    const auto mv = m.middleCols<3>(kVel);
+    const auto mq = m.middleCols<4>(kQuat);
+    const auto mba = m.middleCols<3>(kAccBias);
+    const auto mbg = m.middleCols<3>(kGyroBias);
+    Eigen::Matrix<double, 10, 10> nn;
+    nn.middleCols<3>(kPos) = mp + dt * mv + mq.lazyProduct(f_pq.transpose()) +
+                             mba.lazyProduct(f_pba.transpose()) +
+                             mbg.lazyProduct(f_pbg.transpose());
+    nn.middleCols<3>(kVel) = mv + mq.lazyProduct(f_vq.transpose()) +
+                             mba.lazyProduct(f_vba.transpose()) +
+                             mbg.lazyProduct(f_vbg.transpose());
+    nn.middleCols<4>(kQuat) = mq.lazyProduct(f_qq.transpose()) + mbg.lazyProduct(f_qbg.transpose());
+
+    p_.topLeftCorner<10, 10>() = nn;
+    p_.topRightCorner<10, kNumStates - 10>() = m.rightCols<kNumStates - 10>();
+    p_.bottomLeftCorner<kNumStates - 10, 10>() = m.rightCols<kNumStates - 10>().transpose();
     const ProcessNoise& n = cfg_.process;
     for (int i = 0; i < 3; ++i) {
       p_(kVel + i, kVel + i) += n.accel_var_m2ps3[i] * dt;
@@ -399,8 +462,8 @@ class Filter {
              const Eigen::Matrix<double, M, kNumStates>& h, const Eigen::Matrix<double, M, M>& r,
              double gate_chi2, bool heading_only) {
     using MatM = Eigen::Matrix<double, M, M>;
-    const Eigen::Matrix<double, M, kNumStates> hp = h * p_;
-    MatM s = hp * h.transpose() + r;
+    const Eigen::Matrix<double, M, kNumStates> hp = h.lazyProduct(p_);
+    MatM s = hp.lazyProduct(h.transpose()) + r;
     s = (0.5 * (s + s.transpose())).eval();  // exactly symmetric, as it is recorded
     rec.innovation.template head<M>() = y;
     rec.S.template topLeftCorner<M, M>() = s;
@@ -428,8 +491,9 @@ class Filter {
     }
     const StateVector dx = k * y;
     x_ += dx;
-    const Covariance khp = k * hp;
-    p_ += (k * s) * k.transpose() - khp - khp.transpose();
+    const Eigen::Matrix<double, kNumStates, M> ks = k.lazyProduct(s);
+    const Covariance khp = k.lazyProduct(hp);
+    p_ += ks.lazyProduct(k.transpose()) - khp - khp.transpose();
     normalize_attitude(x_, p_);  // also symmetrises P
     history_.apply_correction(dx);
     rec.accepted = true;

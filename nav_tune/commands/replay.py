@@ -1,0 +1,98 @@
+"""``nav-tune replay``: run a log through the C++ EKF and write the estimate."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.table import Table
+
+from nav_tune.commands._inputs import add_log_arguments, load_inputs
+from nav_tune.logfile import save_log
+from nav_tune.progress import progress_bar
+from nav_tune.replay.run import ENGINES, run_replay
+
+NAME = "replay"
+HELP = "replay a log through the EKF: estimate, innovations, errors against truth/onboard"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_log_arguments(parser, many=False)
+    parser.add_argument(
+        "--config",
+        type=Path,
+        help="filter configuration (TOML); unset keys: vehicle facts, Table 2",
+    )
+    parser.add_argument(
+        "-o",
+        "--output",
+        type=Path,
+        help="estimate MCAP to write (states, covariances, innovations)",
+    )
+    parser.add_argument(
+        "--engine",
+        choices=ENGINES,
+        default="native",
+        help="native: the C++ filter (default); reference: the numpy implementation (slow)",
+    )
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    log = load_inputs(args)
+    imu = log.streams.get("imu")
+    with progress_bar("replay", len(imu) if imu is not None else None, args.progress) as advance:
+        outcome = run_replay(log, args.config, engine=args.engine, progress=advance)
+    result: dict[str, Any] = {"log": str(args.log), **outcome.summary}
+    if args.output is not None:
+        save_log(outcome.estimate_log(log), args.output)
+        result["output"] = str(args.output)
+    return result
+
+
+def _fmt(value: Any, digits: int = 3) -> str:
+    if value is None:
+        return "–"
+    if isinstance(value, float):
+        return f"{value:.{digits}g}" if abs(value) < 1e-3 else f"{value:.{digits}f}"
+    return str(value)
+
+
+def render(result: dict[str, Any], console: Console) -> None:
+    console.print(
+        f"{result['log']}: {result['duration_s']:.1f} s, {result['imu_samples']:,} IMU samples "
+        f"in {result['wall_s']:.3f} s ({result['realtime_factor']:,.0f}× real time, "
+        f"{result['engine']}); initialised {result['init']['mode']} at "
+        f"{result['init']['t_s']:.2f} s"
+    )
+    table = Table(title="updates", title_justify="left")
+    for col in ("sensor", "updates", "accepted", "rejected", "other", "mean NIS", "dof"):
+        table.add_column(col, justify="left" if col in ("sensor", "other") else "right")
+    for name, s in result["sensors"].items():
+        other = ", ".join(f"{k} {v}" for k, v in s["other"].items()) or "–"
+        table.add_row(
+            name, str(s["updates"]), str(s["accepted"]), str(s["rejected"]), other,
+            _fmt(s["mean_nis"]), str(s["nis_dof"]),
+        )  # fmt: skip
+    console.print(table)
+    errors = Table(title="errors (RMS)", title_justify="left")
+    for col in ("against", "position m", "horizontal m", "vertical m", "velocity m/s",
+                "attitude °", "within 3σ (pos/vel/att)"):  # fmt: skip
+        errors.add_column(col, justify="left" if col == "against" else "right")
+    for label, key in (("truth", "truth"), ("onboard", "vs_onboard")):
+        e = result.get(key)
+        if e is None:
+            continue
+        within = "/".join(
+            _fmt(e[f"{g}_within_3sigma"], 2) for g in ("position", "velocity", "attitude")
+        )
+        errors.add_row(
+            label, _fmt(e["position_rms_m"]), _fmt(e["horizontal_rms_m"]),
+            _fmt(e["vertical_rms_m"]), _fmt(e["velocity_rms_mps"]), _fmt(e["attitude_rms_deg"]),
+            within,
+        )  # fmt: skip
+    if errors.row_count:
+        console.print(errors)
+    if "output" in result:
+        console.print(f"wrote {result['output']}")

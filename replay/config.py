@@ -1,0 +1,970 @@
+"""The replay filter configuration: a typed model of the C++ EKF's ``ekf::Config``, read from TOML.
+
+:class:`FilterConfig` mirrors ``cpp/include/nav_tune/ekf/config.hpp`` field for field (same
+names, SI units, defaults = the thesis' Table 2 as read in that header) and adds what only the
+replay needs: ``init.mode``, ``init.static_duration_s``, ``gps.min_fix_type`` and the
+``[replay]`` section. Frames as :mod:`nav_tune.log`: positions in body FRD about the centre of
+gravity, m; rotations sensor→body.
+
+The TOML file has the sections ``[filter]`` (the top-level fields of ``ekf::Config``),
+``[process]``, ``[gps]``, ``[mag]``, ``[sonar]``, ``[radar]``, ``[init]`` and ``[replay]``; every
+key carries its unit in its name. A few values may instead be given the way people think of
+them (:data:`ALIASES`: ``mag.declination_deg``, ``mag.heading_sigma_deg``,
+``gps.position_sigma_m``, ``gps.velocity_sigma_mps``), never both spellings in one file.
+
+:func:`resolve_config` takes each value from, in this order, the file, the log's vehicle facts
+(:mod:`nav_tune.vehicle`), and the default; the magnetic declination falls back to the World
+Magnetic Model (``pygeomag``) at the log origin and date before the default 0. Every source is
+recorded under the value's dotted key (``"gps.position_var_m2"``, ``"filter.gravity_mps2"``).
+:func:`config_to_toml` writes a resolved configuration back as a commented file that reads back
+to the identical :class:`FilterConfig`.
+
+Vehicle noise facts are the onboard filter's 1σ values (``filter_noise``). Autopilot EKFs add
+the IMU noise σ once per prediction step of length ``dt_pred`` as a variance (σ·dt_pred)² on a
+velocity (or angle, or bias) state, a variance rate of σ²·dt_pred per second, which is what the
+continuous-time Q of config.hpp holds: ``accel_var_m2ps3 = σ_a²·dt``,
+``accel_bias_var = σ_ba²·dt``, ``gyro_bias_var = σ_bg²·dt``, and, since config.hpp puts
+σ²_ω on each quaternion element where a body-rate noise density d gives σ²_ω = d²/4,
+``quat_var_ps = σ_g²·dt/4``. ``dt_pred`` is the filter's target step (:data:`PREDICTION_DT_S`):
+0.012 s for ArduPilot EKF3, 0.01 s for ArduPilot EKF2 and PX4 EKF2. For another autopilot the
+IMU noise facts are not used. Measurement σ map to variances σ² (a vertical component the
+vehicle does not give keeps its default).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as dt
+import difflib
+import functools
+import json
+import logging
+import math
+import re
+import sys
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Final
+
+import numpy as np
+
+from nav_tune import _native
+from nav_tune import vehicle as vf
+from nav_tune.errors import ConfigError, FormatError
+from nav_tune.log import Origin
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+logger = logging.getLogger(__name__)
+
+Vec3 = tuple[float, float, float]
+Mat3 = tuple[Vec3, Vec3, Vec3]
+
+# Chi-square thresholds at p = 0.9973 (config.hpp kChi2Dof1, kChi2Dof3).
+CHI2_DOF1: Final = 9.0
+CHI2_DOF3: Final = 14.156
+# σ²_ψ = 1 deg², the literal of config.hpp (the float64 nearest to it, one ulp above the
+# product (π/180)**2 computed in float64).
+HEADING_VAR_1DEG_RAD2: Final = 3.0461741978670859934e-4
+
+INIT_MODES: Final = ("auto", "static", "onboard", "truth")
+# Target prediction step of the onboard filter, s, by (autopilot type, filter); None: any
+# filter of that autopilot. ArduPilot AP_NavEKF3 EKF_TARGET_DT = 0.012, AP_NavEKF2 0.01; PX4
+# EKF2 predicts at its 100 Hz filter update rate.
+PREDICTION_DT_S: Final[dict[tuple[str, str | None], float]] = {
+    ("ArduPilot", "EKF2"): 0.01,
+    ("ArduPilot", None): 0.012,
+    ("PX4", None): 0.01,
+}
+ROTATION_TOLERANCE: Final = 1e-6  # max |RᵀR − I| element accepted as orthonormal
+SECTIONS: Final = ("filter", "process", "gps", "mag", "sonar", "radar", "init", "replay")
+Source = str  # "file" | "vehicle" | "default" | "wmm"
+
+
+@dataclass(frozen=True)
+class Bounds:
+    """An interval a number (or each element of a vector) must lie in."""
+
+    lo: float = -math.inf
+    hi: float = math.inf
+    lo_open: bool = False
+    hi_open: bool = False
+
+    def contains(self, x: float) -> bool:
+        above = x > self.lo if self.lo_open else x >= self.lo
+        below = x < self.hi if self.hi_open else x <= self.hi
+        return above and below
+
+    def describe(self) -> str:
+        if self.hi == math.inf:
+            return f"{'>' if self.lo_open else '>='} {self.lo:g}"
+        if self.lo == -math.inf:
+            return f"{'<' if self.hi_open else '<='} {self.hi:g}"
+        left, right = "(" if self.lo_open else "[", ")" if self.hi_open else "]"
+        return f"in {left}{self.lo:g}, {self.hi:g}{right}"
+
+
+ANY: Final = Bounds()
+NONNEG: Final = Bounds(lo=0.0)
+POSITIVE: Final = Bounds(lo=0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class _Meta:
+    kind: str  # "float" | "bool" | "int" | "str" | "vec3" | "mat3"
+    unit: str
+    doc: str
+    bounds: Bounds
+    choices: tuple[str, ...]
+    stream_kind: str | None
+    native: bool
+
+
+_META: Final = "nav_tune.config"
+
+
+def _leaf(
+    default: Any,
+    kind: str,
+    unit: str,
+    doc: str,
+    bounds: Bounds = ANY,
+    *,
+    choices: tuple[str, ...] = (),
+    stream_kind: str | None = None,
+    native: bool = True,
+) -> Any:
+    meta = _Meta(kind, unit, doc, bounds, choices, stream_kind, native)
+    return field(default=default, metadata={_META: meta})
+
+
+_ZERO3: Final[Vec3] = (0.0, 0.0, 0.0)
+_IDENTITY: Final[Mat3] = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+
+
+@dataclass(frozen=True)
+class ProcessNoise:
+    """Continuous-time process noise (thesis eq. 6), variance per second (``ekf::ProcessNoise``)."""
+
+    accel_var_m2ps3: Vec3 = _leaf(  # noqa: RUF009 - a tuple, immutable
+        (0.01, 0.01, 0.01), "vec3", "(m/s)²/s", "Q44..Q66 on the NED velocity states", NONNEG
+    )
+    quat_var_ps: float = _leaf(
+        0.0001,
+        "float",
+        "1/s",
+        "Q7..Q10 on each of q0..q3; a body-rate noise density d (rad/√s) is d²/4",
+        NONNEG,
+    )
+    accel_bias_var: float = _leaf(
+        0.0001, "float", "(m/s²)²/s", "Q11..Q13, accelerometer bias random walk", NONNEG
+    )
+    gyro_bias_var: float = _leaf(
+        0.000001, "float", "(rad/s)²/s", "Q14..Q16, gyro bias random walk", NONNEG
+    )
+    terrain_var_m2ps: float = _leaf(1e-4, "float", "m²/s", "Q17 at rest", NONNEG)
+    terrain_var_per_speed2_s: float = _leaf(
+        1e-3, "float", "s", "Q17 growth: Q17 = terrain_var_m2ps + this · |v_NE|²", NONNEG
+    )
+
+
+@dataclass(frozen=True)
+class GpsConfig:
+    """GPS position and velocity updates (thesis eq. 11-16, ``ekf::GpsConfig``)."""
+
+    enabled: bool = _leaf(True, "bool", "", "apply GPS updates")
+    antenna_position_m: Vec3 = _leaf(_ZERO3, "vec3", "m", "antenna r_GPS, body FRD about the CG")  # noqa: RUF009 - a tuple, immutable
+    position_latency_s: float = _leaf(
+        0.0, "float", "s", "position validity time = arrival − latency", NONNEG
+    )
+    velocity_latency_s: float = _leaf(0.0, "float", "s", "velocity latency", NONNEG)
+    position_var_m2: Vec3 = _leaf(  # noqa: RUF009 - a tuple, immutable
+        (0.0025, 0.0025, 0.0049), "vec3", "m²", "R_GPSpos diagonal N, E, D", NONNEG
+    )
+    velocity_var_m2ps2: Vec3 = _leaf(  # noqa: RUF009 - a tuple, immutable
+        (0.0025, 0.0025, 0.0049), "vec3", "(m/s)²", "R_GPSvel diagonal N, E, D", NONNEG
+    )
+    use_receiver_sigma: bool = _leaf(
+        False, "bool", "", "R = diag(receiver σ · scale)² when the receiver reports σ"
+    )
+    receiver_sigma_scale: float = _leaf(1.0, "float", "1", "scale of the receiver σ", POSITIVE)
+    lever_arm_jacobian: bool = _leaf(
+        False, "bool", "", "exact lever-arm Jacobian (false: eq. 13-14 correction, C = [I 0])"
+    )
+    position_gate_chi2: float = _leaf(CHI2_DOF3, "float", "1", "NIS gate, 3 dof", POSITIVE)
+    velocity_gate_chi2: float = _leaf(CHI2_DOF3, "float", "1", "NIS gate, 3 dof", POSITIVE)
+    min_fix_type: int = _leaf(
+        3,
+        "int",
+        "1",
+        "replay only: fixes below this are not used (MAVLink GPS_FIX_TYPE: 3 = 3D, 6 = RTK fixed)",
+        Bounds(0.0, 6.0),
+        native=False,
+    )
+
+
+@dataclass(frozen=True)
+class MagConfig:
+    """Magnetometer heading update (thesis §3.2.2, ``ekf::MagConfig``)."""
+
+    enabled: bool = _leaf(True, "bool", "", "apply magnetometer heading updates")
+    declination_rad: float = _leaf(
+        0.0, "float", "rad", "magnetic declination, east positive", Bounds(-math.pi, math.pi)
+    )
+    rotation: Mat3 = _leaf(  # noqa: RUF009 - a tuple, immutable
+        _IDENTITY, "mat3", "1", "sensor → body rotation (field_body = rotation · field_sensor)"
+    )
+    latency_s: float = _leaf(0.0, "float", "s", "magnetometer latency", NONNEG)
+    heading_var_rad2: float = _leaf(
+        HEADING_VAR_1DEG_RAD2, "float", "rad²", "σ²_ψ heading noise (Table 2: 1 deg²)", NONNEG
+    )
+    min_horizontal_fraction: float = _leaf(
+        0.05,
+        "float",
+        "1",
+        "no update below this horizontal fraction of |B|",
+        Bounds(0.0, 1.0, hi_open=True),
+    )
+    gate_chi2: float = _leaf(CHI2_DOF1, "float", "1", "NIS gate, 1 dof", POSITIVE)
+
+
+@dataclass(frozen=True)
+class RangeConfig:
+    """One range altimeter, sonar or radar (thesis eq. 19-21, ``ekf::RangeConfig``)."""
+
+    enabled: bool = _leaf(True, "bool", "", "apply range updates")
+    position_m: Vec3 = _leaf(_ZERO3, "vec3", "m", "sensor position, body FRD about the CG")  # noqa: RUF009 - a tuple, immutable
+    latency_s: float = _leaf(0.0, "float", "s", "range latency", NONNEG)
+    min_range_m: float = _leaf(0.2, "float", "m", "readings below are not applied", NONNEG)
+    max_range_m: float = _leaf(10.0, "float", "m", "readings above are not applied", POSITIVE)
+    sigma0_m: float = _leaf(0.05, "float", "m", "R = (sigma0 + sigma_fraction · range)²", NONNEG)
+    sigma_fraction: float = _leaf(0.01, "float", "m/m", "σ growth per metre of range", NONNEG)
+    mount_jacobian: bool = _leaf(
+        False, "bool", "", "exact mount-offset Jacobian (false: eq. 20 correction)"
+    )
+    gate_chi2: float = _leaf(CHI2_DOF1, "float", "1", "NIS gate, 1 dof", POSITIVE)
+
+
+def radar_defaults() -> RangeConfig:
+    """The radar altimeter's defaults (config.hpp ``radar_defaults()``): longer range, coarser."""
+    return RangeConfig(min_range_m=0.5, max_range_m=100.0, sigma0_m=0.2, sigma_fraction=0.01)
+
+
+@dataclass(frozen=True)
+class InitConfig:
+    """How the filter starts: the replay's choice of start and the initial 1σ (``ekf::InitConfig``).
+
+    ``mode``: ``static`` aligns on the first ``static_duration_s`` of IMU, magnetometer and
+    GPS data (thesis §3.2.4); ``onboard`` starts from the autopilot's own estimate; ``truth``
+    from the simulator's truth; ``auto`` lets the replay choose from what the log holds.
+    """
+
+    mode: str = _leaf(
+        "auto",
+        "str",
+        "",
+        "replay only: auto | static | onboard | truth",
+        choices=INIT_MODES,
+        native=False,
+    )
+    static_duration_s: float = _leaf(
+        5.0, "float", "s", "replay only: static alignment period", POSITIVE, native=False
+    )
+    position_sigma_m: float = _leaf(1.0, "float", "m", "initial position 1σ", NONNEG)
+    velocity_sigma_mps: float = _leaf(0.1, "float", "m/s", "initial velocity 1σ", NONNEG)
+    quat_sigma: float = _leaf(
+        0.02, "float", "1", "initial 1σ per quaternion element (≈ 2.3° of attitude)", NONNEG
+    )
+    accel_bias_sigma_mps2: float = _leaf(0.1, "float", "m/s²", "initial accel bias 1σ", NONNEG)
+    gyro_bias_sigma_radps: float = _leaf(0.002, "float", "rad/s", "initial gyro bias 1σ", NONNEG)
+    terrain_sigma_m: float = _leaf(1.0, "float", "m", "initial terrain height 1σ", NONNEG)
+
+
+def _stream(kind: str) -> Any:
+    return _leaf(
+        kind,
+        "str",
+        "",
+        f"log stream of kind {kind} to use ({kind}, {kind}.1, …)",
+        stream_kind=kind,
+        native=False,
+    )
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    """Replay-only settings: output rate and which log streams feed the filter."""
+
+    output_interval_s: float = _leaf(
+        0.0,
+        "float",
+        "s",
+        "interval of estimate rows; 0 = a row per IMU sample",
+        NONNEG,
+        native=False,
+    )
+    imu_stream: str = _stream("imu")
+    gps_position_stream: str = _stream("gps_position")
+    gps_velocity_stream: str = _stream("gps_velocity")
+    mag_stream: str = _stream("mag")
+    sonar_stream: str = _stream("sonar")
+    radar_stream: str = _stream("radar")
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """The whole filter configuration (``ekf::Config``) plus the replay-only settings."""
+
+    gravity_mps2: float = _leaf(9.80665, "float", "m/s²", "g, down positive in NED", POSITIVE)
+    imu_position_m: Vec3 = _leaf(  # noqa: RUF009 - a tuple, immutable
+        _ZERO3, "vec3", "m", "IMU position r_IMU, body FRD about the CG (eq. 3)"
+    )
+    covariance_interval_s: float = _leaf(
+        0.05, "float", "s", "covariance propagation interval; 0 = every IMU sample", NONNEG
+    )
+    max_imu_dt_s: float = _leaf(
+        0.1, "float", "s", "IMU gaps longer than this give ω̇ = 0 for that step", POSITIVE
+    )
+    process: ProcessNoise = field(default_factory=ProcessNoise)
+    gps: GpsConfig = field(default_factory=GpsConfig)
+    mag: MagConfig = field(default_factory=MagConfig)
+    sonar: RangeConfig = field(default_factory=RangeConfig)
+    radar: RangeConfig = field(default_factory=radar_defaults)
+    init: InitConfig = field(default_factory=InitConfig)
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
+
+    def get(self, dotted: str) -> Any:
+        """The value under a dotted key of :data:`FIELDS` (``"gps.position_var_m2"``)."""
+        return _get_path(self, SPECS[dotted].path)
+
+    def to_native(self) -> _native.EkfConfig:
+        """This configuration as a ``nav_tune._native.EkfConfig`` (replay-only fields dropped)."""
+        target = _native.EkfConfig()
+        write_native(self, target)
+        return target
+
+    @classmethod
+    def from_native(cls, native: _native.EkfConfig) -> FilterConfig:
+        """A configuration from a ``nav_tune._native.EkfConfig``; replay-only fields default."""
+        values = {s.dotted: _from_native_value(s, _get_path(native, s.path)) for s in NATIVE_FIELDS}
+        return _build(values)
+
+
+@dataclass(frozen=True)
+class FieldSpec:
+    """One configuration value: where it lives, its type, unit, meaning and valid range."""
+
+    section: str
+    key: str
+    path: tuple[str, ...]  # attribute path in FilterConfig (and in the native EkfConfig)
+    kind: str
+    unit: str
+    doc: str
+    bounds: Bounds
+    choices: tuple[str, ...]
+    stream_kind: str | None
+    native: bool
+    default: Any
+
+    @property
+    def dotted(self) -> str:
+        return f"{self.section}.{self.key}"
+
+
+@dataclass(frozen=True)
+class Alias:
+    """Another spelling of a value, in the unit people think in: ``convert`` maps it."""
+
+    section: str
+    key: str
+    canonical: str
+    kind: str
+    unit: str
+    doc: str
+    bounds: Bounds
+    convert: Callable[[Any], Any]
+
+
+def _squares(v: Vec3) -> Vec3:
+    return (v[0] ** 2, v[1] ** 2, v[2] ** 2)
+
+
+ALIASES: Final = (
+    Alias(
+        "mag",
+        "declination_deg",
+        "declination_rad",
+        "float",
+        "deg",
+        "declination in degrees, east positive",
+        Bounds(-180.0, 180.0),
+        math.radians,
+    ),
+    Alias(
+        "mag",
+        "heading_sigma_deg",
+        "heading_var_rad2",
+        "float",
+        "deg",
+        "1σ heading noise in degrees",
+        NONNEG,
+        lambda s: math.radians(s) ** 2,
+    ),
+    Alias(
+        "gps",
+        "position_sigma_m",
+        "position_var_m2",
+        "vec3",
+        "m",
+        "1σ position noise N, E, D",
+        NONNEG,
+        _squares,
+    ),
+    Alias(
+        "gps",
+        "velocity_sigma_mps",
+        "velocity_var_m2ps2",
+        "vec3",
+        "m/s",
+        "1σ velocity noise N, E, D",
+        NONNEG,
+        _squares,
+    ),
+)
+
+
+def _field_specs() -> tuple[FieldSpec, ...]:
+    default = FilterConfig()
+    specs: list[FieldSpec] = []
+
+    def add(section: str, f: dataclasses.Field[Any], path: tuple[str, ...]) -> None:
+        m: _Meta = f.metadata[_META]
+        value = _get_path(default, path)
+        specs.append(
+            FieldSpec(
+                section,
+                f.name,
+                path,
+                m.kind,
+                m.unit,
+                m.doc,
+                m.bounds,
+                m.choices,
+                m.stream_kind,
+                m.native,
+                value,
+            )
+        )
+
+    for f in dataclasses.fields(FilterConfig):
+        if _META in f.metadata:
+            add("filter", f, (f.name,))
+    for section in SECTIONS[1:]:
+        for f in dataclasses.fields(getattr(default, section)):
+            add(section, f, (section, f.name))
+    return tuple(specs)
+
+
+def _get_path(obj: Any, path: tuple[str, ...]) -> Any:
+    for name in path:
+        obj = getattr(obj, name)
+    return obj
+
+
+FIELDS: Final = _field_specs()
+SPECS: Final = {s.dotted: s for s in FIELDS}
+NATIVE_FIELDS: Final = tuple(s for s in FIELDS if s.native)
+
+
+@dataclass(frozen=True)
+class ResolvedConfig:
+    """A configuration and where each value came from.
+
+    ``sources`` maps every dotted key of :data:`FIELDS` to ``"file"``, ``"vehicle"``,
+    ``"default"`` or (the declination) ``"wmm"``. ``path`` is the file read, if any.
+    """
+
+    config: FilterConfig
+    sources: dict[str, Source]
+    path: Path | None = None
+
+
+# --- value conversion and checks --------------------------------------------------------
+
+
+def _show(raw: Any) -> str:
+    text = repr(raw)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _describe(raw: Any) -> str:
+    if isinstance(raw, (list, tuple, np.ndarray)):
+        return f"{len(raw)}"
+    return f"{type(raw).__name__} {_show(raw)}"
+
+
+def _number(raw: Any, label: str) -> float:
+    if isinstance(raw, (bool, np.bool_)) or not isinstance(
+        raw, (int, float, np.integer, np.floating)
+    ):
+        raise ConfigError(f"{label}: expected a number, got {_describe(raw)}")
+    try:
+        value = float(raw)
+    except OverflowError:
+        value = math.inf
+    if not math.isfinite(value):
+        raise ConfigError(f"{label}: expected a finite number, got {_show(raw)}")
+    return value
+
+
+def _vector(raw: Any, label: str) -> Vec3:
+    if not isinstance(raw, (list, tuple, np.ndarray)) or len(raw) != 3:
+        raise ConfigError(f"{label}: expected 3 numbers, got {_describe(raw)}")
+    x, y, z = (_number(v, label) for v in raw)
+    return (x, y, z)
+
+
+def _matrix(raw: Any, label: str) -> Mat3:
+    if not isinstance(raw, (list, tuple, np.ndarray)) or len(raw) != 3:
+        raise ConfigError(f"{label}: expected 3 rows of 3 numbers, got {_describe(raw)}")
+    a, b, c = (_vector(row, f"{label} row {i}") for i, row in enumerate(raw))
+    return (a, b, c)
+
+
+def _convert(kind: str, raw: Any, label: str) -> Any:
+    if kind == "float":
+        return _number(raw, label)
+    if kind == "vec3":
+        return _vector(raw, label)
+    if kind == "mat3":
+        return _matrix(raw, label)
+    if kind == "bool":
+        if not isinstance(raw, bool):
+            raise ConfigError(f"{label}: expected true or false, got {_describe(raw)}")
+        return raw
+    if kind == "int":
+        if isinstance(raw, bool) or not isinstance(raw, int):
+            raise ConfigError(f"{label}: expected an integer, got {_describe(raw)}")
+        return raw
+    if not isinstance(raw, str):
+        raise ConfigError(f"{label}: expected a string, got {_describe(raw)}")
+    return raw
+
+
+def _check_bounds(bounds: Bounds, value: Any, label: str) -> None:
+    elements = value if isinstance(value, tuple) else (value,)
+    for i, x in enumerate(elements):
+        if not bounds.contains(x):
+            where = f"element {i} " if len(elements) > 1 else ""
+            raise ConfigError(f"{label}: {where}must be {bounds.describe()}, got {x!r}")
+
+
+def _check_rotation(value: Mat3, label: str) -> None:
+    r = np.array(value, dtype=np.float64)
+    error = float(np.max(np.abs(r.T @ r - np.eye(3))))
+    if error > ROTATION_TOLERANCE:
+        raise ConfigError(f"{label}: not orthonormal (max |RᵀR − I| = {error:.3g})")
+    if np.linalg.det(r) < 0:
+        raise ConfigError(f"{label}: a reflection (determinant −1), not a rotation")
+
+
+def _check(spec: FieldSpec, value: Any, label: str) -> None:
+    if spec.kind in ("float", "int", "vec3"):
+        _check_bounds(spec.bounds, value, label)
+    if spec.kind == "mat3":
+        _check_rotation(value, label)
+    if spec.choices and value not in spec.choices:
+        raise ConfigError(f"{label}: must be one of {', '.join(spec.choices)}, got {value!r}")
+    if spec.stream_kind and not re.fullmatch(rf"{spec.stream_kind}(\.[1-9][0-9]*)?", value):
+        raise ConfigError(
+            f"{label}: expected a {spec.stream_kind} stream name "
+            f"({spec.stream_kind} or {spec.stream_kind}.<n>), got {value!r}"
+        )
+
+
+def _parse(spec: FieldSpec, raw: Any, label: str) -> Any:
+    value = _convert(spec.kind, raw, label)
+    _check(spec, value, label)
+    return value
+
+
+# --- the file ------------------------------------------------------------------------------
+
+
+def _suggest(section: str, key: str, known: list[str]) -> str:
+    close = difflib.get_close_matches(key, known, n=1, cutoff=0.6)
+    if close:
+        return f" (did you mean {close[0]!r}?)"
+    elsewhere = [s.section for s in FIELDS if s.key == key and s.section != section]
+    elsewhere += [a.section for a in ALIASES if a.key == key and a.section != section]
+    return f" (did you mean [{elsewhere[0]}] {key}?)" if elsewhere else ""
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
+    try:
+        with path.open("rb") as f:
+            return tomllib.load(f)
+    except OSError as exc:
+        raise ConfigError(f"cannot read config {path}: {exc.strerror or exc}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: not UTF-8 ({exc.reason})") from exc
+
+
+def _file_values(doc: Mapping[str, Any], where: str) -> dict[str, Any]:
+    """Validated canonical values by dotted key from a parsed TOML document."""
+    values: dict[str, Any] = {}
+    for section, table in doc.items():
+        if section not in SECTIONS:
+            hint = _suggest("", section, list(SECTIONS))
+            if not isinstance(table, dict):
+                raise ConfigError(f"{where}{section}: a key outside any section{hint}")
+            raise ConfigError(f"{where}[{section}]: unknown section{hint}")
+        if not isinstance(table, dict):
+            raise ConfigError(f"{where}{section}: expected a [{section}] section, got a value")
+        values.update(_section_values(section, table, where))
+    return values
+
+
+def _section_values(section: str, table: Mapping[str, Any], where: str) -> dict[str, Any]:
+    canonical = [s.key for s in FIELDS if s.section == section]
+    aliases = {a.key: a for a in ALIASES if a.section == section}
+    values: dict[str, Any] = {}
+    given: dict[str, str] = {}  # canonical key → spelling used
+    for key, raw in table.items():
+        label = f"{where}[{section}] {key}"
+        alias = aliases.get(key)
+        name = alias.canonical if alias else key
+        if name not in canonical:
+            raise ConfigError(
+                f"{label}: unknown key{_suggest(section, key, canonical + list(aliases))}"
+            )
+        if name in given:
+            raise ConfigError(f"{label}: the same value as {given[name]}; give only one of them")
+        given[name] = key
+        spec = SPECS[f"{section}.{name}"]
+        if alias is None:
+            values[spec.dotted] = _parse(spec, raw, label)
+            continue
+        value = _convert(alias.kind, raw, label)
+        _check_bounds(alias.bounds, value, label)
+        values[spec.dotted] = alias.convert(value)
+        _check(spec, values[spec.dotted], label)
+    return values
+
+
+# --- vehicle facts -------------------------------------------------------------------------
+
+_DIRECT_FACTS: Final = {
+    vf.IMU_POSITION_M: ("filter.imu_position_m",),
+    vf.GPS_ANTENNA_POSITION_M: ("gps.antenna_position_m",),
+    vf.GPS_DELAY_S: ("gps.position_latency_s", "gps.velocity_latency_s"),
+    vf.GPS_POSITION_DELAY_S: ("gps.position_latency_s",),  # after GPS_DELAY_S: overrides it
+    vf.GPS_VELOCITY_DELAY_S: ("gps.velocity_latency_s",),
+    vf.SONAR_POSITION_M: ("sonar.position_m",),
+    vf.RADAR_POSITION_M: ("radar.position_m",),
+    vf.MAG_ROTATION: ("mag.rotation",),
+    vf.MAG_DECLINATION_RAD: ("mag.declination_rad",),
+}
+_MEASUREMENT_NOISE: Final = {  # filter_noise key → (dotted key, how to map the 1σ)
+    "heading_noise_rad": ("mag.heading_var_rad2", "square"),
+    "range_noise_m": ("sonar.sigma0_m", "same"),
+    "mag_delay_s": ("mag.latency_s", "same"),
+    "range_delay_s": ("sonar.latency_s", "same"),
+}
+_IMU_NOISE: Final = {  # filter_noise key → (dotted key, factor on σ²·dt_pred)
+    "accel_noise_mps2": ("process.accel_var_m2ps3", 1.0),
+    "gyro_noise_radps": ("process.quat_var_ps", 0.25),
+    "accel_bias_noise_mps3": ("process.accel_bias_var", 1.0),
+    "gyro_bias_noise_radps2": ("process.gyro_bias_var", 1.0),
+}
+_GPS_NOISE: Final = {  # dotted key → (horizontal σ key, vertical σ key)
+    "gps.position_var_m2": ("gps_position_noise_m", "gps_vertical_position_noise_m"),
+    "gps.velocity_var_m2ps2": ("gps_velocity_noise_mps", "gps_vertical_velocity_noise_mps"),
+}
+_VEHICLE_LABEL: Final = "vehicle fact"
+
+
+def prediction_dt_s(vehicle: Mapping[str, Any]) -> float | None:
+    """The onboard filter's prediction step for ``vehicle["autopilot"]`` (None: unknown)."""
+    autopilot = vehicle.get(vf.AUTOPILOT)
+    if not isinstance(autopilot, Mapping):
+        return None
+    kind, filt = str(autopilot.get("type", "")), autopilot.get("filter")
+    return PREDICTION_DT_S.get((kind, str(filt))) or PREDICTION_DT_S.get((kind, None))
+
+
+def _vehicle_values(vehicle: Mapping[str, Any]) -> dict[str, tuple[Any, str]]:
+    """Canonical values (unchecked) by dotted key, each with the vehicle fact it came from."""
+    values: dict[str, tuple[Any, str]] = {}
+    for fact, targets in _DIRECT_FACTS.items():
+        if fact in vehicle:
+            for dotted in targets:
+                values[dotted] = (vehicle[fact], f"{_VEHICLE_LABEL} {fact}")
+    noise = vehicle.get(vf.FILTER_NOISE, {})
+    if not isinstance(noise, Mapping):
+        raise ConfigError(
+            f"{_VEHICLE_LABEL} {vf.FILTER_NOISE}: expected a table, got {_show(noise)}"
+        )
+    values.update(_noise_values(noise, prediction_dt_s(vehicle)))
+    return values
+
+
+def _sigma(noise: Mapping[str, Any], key: str) -> float:
+    label = f"{_VEHICLE_LABEL} {vf.FILTER_NOISE}.{key}"
+    value = _number(noise[key], label)
+    _check_bounds(NONNEG, value, label)
+    return value
+
+
+def _noise_values(noise: Mapping[str, Any], dt_pred: float | None) -> dict[str, tuple[Any, str]]:
+    values: dict[str, tuple[Any, str]] = {}
+    used: set[str] = set()
+
+    def label(key: str) -> str:
+        used.add(key)
+        return f"{_VEHICLE_LABEL} {vf.FILTER_NOISE}.{key}"
+
+    for key, (dotted, how) in _MEASUREMENT_NOISE.items():
+        if key in noise:
+            sigma = _sigma(noise, key)
+            values[dotted] = (sigma**2 if how == "square" else sigma, label(key))
+    for key, (dotted, factor) in _IMU_NOISE.items():
+        if key in noise and dt_pred is not None:
+            var = factor * _sigma(noise, key) ** 2 * dt_pred
+            values[dotted] = ((var, var, var) if dotted.endswith("m2ps3") else var, label(key))
+    for dotted, (h_key, v_key) in _GPS_NOISE.items():
+        default = list(SPECS[dotted].default)
+        if h_key in noise:
+            default[0] = default[1] = _sigma(noise, h_key) ** 2
+            values[dotted] = (tuple(default), label(h_key))
+        if v_key in noise:
+            default[2] = _sigma(noise, v_key) ** 2
+            values[dotted] = (tuple(default), label(v_key))
+    for key in sorted(set(noise) - used):
+        why = (
+            "no prediction step known for this autopilot"
+            if key in _IMU_NOISE
+            else "no filter value"
+        )
+        logger.debug("vehicle filter_noise.%s not used (%s)", key, why)
+    return values
+
+
+# --- magnetic declination ------------------------------------------------------------------
+
+
+def decimal_year(date: dt.date | dt.datetime | float | None) -> float:
+    """A date as a decimal year (2025.5 is 2 July 2025); None: today (UTC)."""
+    if date is None:
+        date = dt.datetime.now(dt.timezone.utc).date()
+    if isinstance(date, dt.date):
+        day = date.date() if isinstance(date, dt.datetime) else date
+        start, end = dt.date(day.year, 1, 1), dt.date(day.year + 1, 1, 1)
+        return day.year + (day - start).days / (end - start).days
+    return _number(date, "date")
+
+
+# WMM coefficient sets that pygeomag ships, by first year of their five-year life span.
+_WMM_EPOCHS: Final = (2010, 2015, 2020, 2025)
+
+
+@functools.lru_cache(maxsize=len(_WMM_EPOCHS))
+def _geomag(epoch: int) -> Any:
+    from pygeomag import GeoMag  # type: ignore[import-untyped]  # noqa: PLC0415 - only for WMM
+
+    return GeoMag(base_year=epoch)
+
+
+def wmm_declination_rad(lat_deg: float, lon_deg: float, height_m: float, year: float) -> float:
+    """Magnetic declination (rad, east positive) of the World Magnetic Model at a place.
+
+    ``height_m`` above the WGS-84 ellipsoid, ``year`` a decimal year. Outside 2010-2030 (the
+    models pygeomag ships) the nearest model is extrapolated, with a warning.
+    """
+    epoch = max(e for e in _WMM_EPOCHS if e <= max(year, _WMM_EPOCHS[0]))
+    outside = not _WMM_EPOCHS[0] <= year < _WMM_EPOCHS[-1] + 5
+    if outside:
+        logger.warning("WMM declination for %.2f extrapolated from WMM-%d", year, epoch)
+    result = _geomag(epoch).calculate(
+        glat=lat_deg,
+        glon=lon_deg,
+        alt=height_m / 1000.0,
+        time=year,
+        allow_date_outside_lifespan=outside,
+    )
+    if float(result.h) < 2000.0:  # nT: the WMM's blackout zone around the magnetic poles
+        logger.warning("WMM declination unreliable near the magnetic pole (H = %.0f nT)", result.h)
+    return math.radians(float(result.d))
+
+
+def _origin(origin: Origin | Mapping[str, Any]) -> Origin:
+    if isinstance(origin, Origin):
+        return origin
+    try:
+        return Origin.from_dict(origin)
+    except FormatError as exc:
+        raise ConfigError(f"origin: {exc}") from exc
+
+
+# --- resolution ------------------------------------------------------------------------------
+
+
+def resolve_config(
+    path: Path | None,
+    vehicle: Mapping[str, Any],
+    *,
+    origin: Origin | Mapping[str, Any] | None = None,
+    date: dt.date | dt.datetime | float | None = None,
+) -> ResolvedConfig:
+    """The filter configuration of a replay: each value from the file at ``path`` (if given),
+    else the vehicle facts, else the default; the declination, when neither gives it, from the
+    World Magnetic Model at ``origin`` (geodetic, height above the ellipsoid) on ``date`` (a
+    date, datetime or decimal year; None: today), or 0 without an origin.
+
+    Raises :class:`~nav_tune.errors.ConfigError` naming the offending key or vehicle fact.
+    """
+    file_values = _file_values(_read_toml(path), f"{path}: ") if path is not None else {}
+    vehicle_values = _vehicle_values(vehicle)
+    values: dict[str, Any] = {}
+    sources: dict[str, Source] = {}
+    for spec in FIELDS:
+        if spec.dotted in file_values:
+            values[spec.dotted], sources[spec.dotted] = file_values[spec.dotted], "file"
+        elif spec.dotted in vehicle_values:
+            raw, label = vehicle_values[spec.dotted]
+            values[spec.dotted], sources[spec.dotted] = _parse(spec, raw, label), "vehicle"
+        elif spec.dotted == "mag.declination_rad" and origin is not None:
+            o = _origin(origin)
+            values[spec.dotted] = wmm_declination_rad(
+                o.lat_deg, o.lon_deg, o.height_m, decimal_year(date)
+            )
+            sources[spec.dotted] = "wmm"
+        else:
+            values[spec.dotted], sources[spec.dotted] = spec.default, "default"
+    config = _build(values)
+    _cross_check(config, sources, f"{path}: " if path is not None else "")
+    return ResolvedConfig(config, sources, path)
+
+
+def _build(values: Mapping[str, Any]) -> FilterConfig:
+    """A FilterConfig from values by dotted key; missing keys keep their default."""
+    default = FilterConfig()
+    top = {s.key: values[s.dotted] for s in FIELDS if s.section == "filter" and s.dotted in values}
+    for section in SECTIONS[1:]:
+        sub = {
+            s.key: values[s.dotted] for s in FIELDS if s.section == section and s.dotted in values
+        }
+        top[section] = dataclasses.replace(getattr(default, section), **sub)
+    return dataclasses.replace(default, **top)
+
+
+def _cross_check(config: FilterConfig, sources: Mapping[str, Source], where: str) -> None:
+    for name in ("sonar", "radar"):
+        rng: RangeConfig = getattr(config, name)
+        if rng.max_range_m <= rng.min_range_m:
+            key = f"{name}.max_range_m"
+            origin = where if sources.get(key) == "file" else ""
+            raise ConfigError(
+                f"{origin}[{name}] max_range_m: must be greater than min_range_m "
+                f"({rng.min_range_m!r}), got {rng.max_range_m!r}"
+            )
+
+
+# --- native ---------------------------------------------------------------------------------
+
+
+def _to_native_value(spec: FieldSpec, value: Any) -> Any:
+    if spec.kind in ("vec3", "mat3"):
+        return np.array(value, dtype=np.float64)
+    return value
+
+
+def _from_native_value(spec: FieldSpec, value: Any) -> Any:
+    if spec.kind == "vec3":
+        x, y, z = (float(v) for v in np.asarray(value, dtype=np.float64).reshape(3))
+        return (x, y, z)
+    if spec.kind == "mat3":
+        m = np.asarray(value, dtype=np.float64).reshape(3, 3)
+        return tuple(tuple(float(v) for v in row) for row in m)
+    return bool(value) if spec.kind == "bool" else float(value)
+
+
+def write_native(config: FilterConfig, target: Any) -> None:
+    """Set every native field of ``target`` (an ``EkfConfig``) from ``config``.
+
+    Nested structs are read, changed and assigned back whole (``sub = c.gps; sub.x = …;
+    c.gps = sub``), which works whether the binding returns copies or references.
+    """
+    subs: dict[str, Any] = {}
+    for spec in NATIVE_FIELDS:
+        value = _to_native_value(spec, _get_path(config, spec.path))
+        if len(spec.path) == 1:
+            setattr(target, spec.key, value)
+            continue
+        sub = subs.get(spec.section)
+        if sub is None:
+            sub = subs[spec.section] = getattr(target, spec.section)
+        setattr(sub, spec.key, value)
+    for section, sub in subs.items():
+        setattr(target, section, sub)
+
+
+# --- writing TOML ----------------------------------------------------------------------------
+
+
+def _toml_value(kind: str, value: Any) -> str:
+    if kind == "bool":
+        return "true" if value else "false"
+    if kind == "int":
+        return str(int(value))
+    if kind == "str":
+        return json.dumps(value)  # a JSON string with ASCII escapes is a TOML basic string
+    if kind == "float":
+        return repr(float(value))  # shortest repr: reads back to the same float64
+    if kind == "vec3":
+        return "[" + ", ".join(repr(float(v)) for v in value) + "]"
+    return "[" + ", ".join(_toml_value("vec3", row) for row in value) + "]"
+
+
+_SECTION_DOCS: Final = {
+    "filter": "Filter-wide settings (the top level of ekf::Config).",
+    "process": "Continuous-time process noise Q (thesis eq. 6), variance per second.",
+    "gps": "GPS position and velocity updates (eq. 11-16).",
+    "mag": "Magnetometer heading update (§3.2.2).",
+    "sonar": "Sonar altimeter (eq. 19-21).",
+    "radar": "Radar altimeter (eq. 19-21; defaults: longer range, coarser than the sonar).",
+    "init": "Filter start: mode and the initial 1σ.",
+    "replay": "Replay only: output rate and the log streams that feed the filter.",
+}
+
+
+def _toml_lines(resolved: ResolvedConfig) -> Iterator[str]:
+    yield "# nav_tune replay filter configuration (SI units; the unit is in each key's name)."
+    yield "# Precedence: this file > the log's vehicle facts > the thesis' Table 2 defaults."
+    yield "# Trailing comments: unit; where the value came from when this file was written."
+    for section in SECTIONS:
+        yield ""
+        yield f"# {_SECTION_DOCS[section]}"
+        yield f"[{section}]"
+        for spec in FIELDS:
+            if spec.section != section:
+                continue
+            value = _get_path(resolved.config, spec.path)
+            source = resolved.sources.get(spec.dotted)
+            unit = spec.unit if spec.unit not in ("", "1") else ""
+            note = "; ".join(p for p in (unit, f"source: {source}" if source else "") if p)
+            yield f"# {spec.doc}"
+            line = f"{spec.key} = {_toml_value(spec.kind, value)}"
+            yield f"{line}  # {note}" if note else line
+
+
+def config_to_toml(resolved: ResolvedConfig) -> str:
+    """A complete, commented TOML document of ``resolved`` (every key, its unit and source)
+    that :func:`resolve_config` reads back to the identical :class:`FilterConfig`."""
+    return "\n".join(_toml_lines(resolved)) + "\n"

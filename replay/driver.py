@@ -1,0 +1,289 @@
+"""Replay a normalized log through the C++ EKF: the log's streams in, a ReplayResult out.
+
+The whole log runs inside C++ (:class:`nav_tune._native.Replayer`): the columns are
+handed over once and read in place, the loop runs with the GIL released, in chunks
+so that a progress bar can move. :func:`replay_inputs` chooses and converts the
+streams (the one place that knows which stream feeds which update);
+:func:`initial_state` decides how the filter starts.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from typing import Final
+
+import numpy as np
+
+from nav_tune import _native
+from nav_tune.errors import NavTuneError
+from nav_tune.log import Log, Stream
+from nav_tune.replay.config import FilterConfig
+from nav_tune.replay.types import (
+    F64,
+    NUM_STATES,
+    SENSORS,
+    STATE_NAMES,
+    ImuColumns,
+    InitialState,
+    InnovationColumns,
+    RangeColumns,
+    ReplayInputs,
+    ReplayResult,
+    Vector3Columns,
+)
+
+log = logging.getLogger(__name__)
+
+CHUNK_IMU_SAMPLES: Final = 50_000  # IMU samples per GIL-released call (progress granularity)
+
+# A static period: gyro within this of its mean and |f| within this of g.
+_STATIC_GYRO_STD_RADPS: Final = 0.02
+_STATIC_ACCEL_STD_MPS2: Final = 0.5
+
+
+def _seconds(stream: Stream, t0_ns: int) -> F64:
+    return (stream.t_ns - t0_ns).astype(np.float64) * 1e-9
+
+
+def _imu_stream(log_: Log, name: str) -> Stream:
+    if name not in log_:
+        raise NavTuneError(
+            f"the log has no {name!r} stream to replay (streams: {list(log_.streams)})"
+        )
+    stream = log_[name]
+    if stream.meta.get("segment") == "batch":
+        raise NavTuneError(
+            f"stream {name!r} holds IMU batch segments (bursts, not a continuous series); "
+            "choose a continuous IMU stream with [replay] imu_stream"
+        )
+    if len(stream) < 2:
+        raise NavTuneError(f"stream {name!r} has {len(stream)} samples: nothing to replay")
+    return stream
+
+
+def _finite_rows(*columns: F64) -> np.ndarray:
+    ok = np.ones(len(columns[0]), dtype=bool)
+    for c in columns:
+        ok &= np.isfinite(c)
+    return ok
+
+
+def _vector(
+    stream: Stream | None,
+    t0_ns: int,
+    names: tuple[str, str, str],
+    sigma: tuple[str, str, str] | None,
+    keep: np.ndarray | None = None,
+) -> Vector3Columns:
+    if stream is None or len(stream) == 0:
+        return Vector3Columns()
+    values = [np.asarray(stream[n], dtype=np.float64) for n in names]
+    ok = _finite_rows(*values) if keep is None else keep & _finite_rows(*values)
+    nan = np.full(len(stream), np.nan)
+    sig = [
+        np.asarray(stream[n], dtype=np.float64) if n in stream.columns else nan
+        for n in (sigma or ("", "", ""))
+    ]
+    return Vector3Columns(
+        t_s=np.ascontiguousarray(_seconds(stream, t0_ns)[ok]),
+        value=tuple(np.ascontiguousarray(v[ok]) for v in values),  # type: ignore[arg-type]
+        sigma=tuple(np.ascontiguousarray(s[ok]) for s in sig),  # type: ignore[arg-type]
+    )
+
+
+def _range(stream: Stream | None, t0_ns: int) -> RangeColumns:
+    if stream is None or len(stream) == 0:
+        return RangeColumns()
+    rng = np.asarray(stream["range_m"], dtype=np.float64)
+    return RangeColumns(
+        t_s=_seconds(stream, t0_ns),
+        range_m=np.ascontiguousarray(rng),
+        valid=np.ascontiguousarray(stream["valid"] & np.isfinite(rng)),
+    )
+
+
+def replay_inputs(log_: Log, config: FilterConfig) -> ReplayInputs:
+    """The columns a replay consumes: IMU instance ``config.replay.imu_stream``, GPS
+    position with a fix of at least ``config.gps.min_fix_type`` (3-D by default),
+    GPS velocity, magnetometer, sonar and radar instance 0. Rows with non-finite
+    values are dropped. Time zero is the first sample of the log."""
+    imu = _imu_stream(log_, config.replay.imu_stream)
+    span = log_.time_span_ns
+    t0_ns = span[0] if span else int(imu.t_ns[0])
+    gps = log_.streams.get("gps_position")
+    fix_ok = None
+    if gps is not None:
+        fix_ok = np.asarray(gps["fix_type"] >= max(config.gps.min_fix_type, 0))
+    accel = tuple(np.asarray(imu[f"accel_{a}_mps2"], dtype=np.float64) for a in "xyz")
+    gyro = tuple(np.asarray(imu[f"gyro_{a}_radps"], dtype=np.float64) for a in "xyz")
+    ok = _finite_rows(*accel, *gyro)
+    return ReplayInputs(
+        t0_ns=t0_ns,
+        imu=ImuColumns(
+            t_s=np.ascontiguousarray(_seconds(imu, t0_ns)[ok]),
+            accel=tuple(np.ascontiguousarray(a[ok]) for a in accel),  # type: ignore[arg-type]
+            gyro=tuple(np.ascontiguousarray(g[ok]) for g in gyro),  # type: ignore[arg-type]
+        ),
+        gps_position=_vector(
+            gps, t0_ns, ("pn_m", "pe_m", "pd_m"), ("sigma_n_m", "sigma_e_m", "sigma_d_m"), fix_ok
+        ),
+        gps_velocity=_vector(
+            log_.streams.get("gps_velocity"),
+            t0_ns,
+            ("vn_mps", "ve_mps", "vd_mps"),
+            ("sigma_vn_mps", "sigma_ve_mps", "sigma_vd_mps"),
+        ),
+        mag=_vector(log_.streams.get("mag"), t0_ns, ("mag_x_t", "mag_y_t", "mag_z_t"), None),
+        sonar=_range(log_.streams.get("sonar"), t0_ns),
+        radar=_range(log_.streams.get("radar"), t0_ns),
+    )
+
+
+def _looks_static(inputs: ReplayInputs, duration_s: float) -> bool:
+    """The first ``duration_s`` of IMU data are at rest (small gyro and |f| scatter)."""
+    t = inputs.imu.t_s
+    window = t <= t[0] + duration_s
+    if t[-1] - t[0] < duration_s or window.sum() < 10:
+        return False
+    gyro = np.stack([g[window] for g in inputs.imu.gyro], axis=1)
+    f_norm = np.linalg.norm(np.stack([a[window] for a in inputs.imu.accel], axis=1), axis=1)
+    return bool(
+        gyro.std(axis=0).max() < _STATIC_GYRO_STD_RADPS and f_norm.std() < _STATIC_ACCEL_STD_MPS2
+    )
+
+
+def _state_stream(log_: Log, mode: str) -> Stream:
+    name = "truth" if mode == "truth" else "onboard_estimate"
+    if name not in log_ or len(log_[name]) == 0:
+        raise NavTuneError(f"[init] mode = {mode!r} but the log has no {name!r} stream")
+    return log_[name]
+
+
+def _given_state(log_: Log, inputs: ReplayInputs, config: FilterConfig, mode: str) -> InitialState:
+    """Start from the truth or the onboard estimate at its first sample inside the IMU span."""
+    ref = _state_stream(log_, mode)
+    t_ref = _seconds(ref, inputs.t0_ns)
+    k = int(np.searchsorted(t_ref, inputs.imu.t_s[0]))
+    if k >= len(ref):
+        raise NavTuneError(f"the {ref.name!r} stream ends before the IMU data begins")
+    x = np.zeros(NUM_STATES)
+    names = STATE_NAMES[:16]
+    for i, n in enumerate(names):
+        if n in ref.columns and math.isfinite(float(ref[n][k])):
+            x[i] = float(ref[n][k])
+    x[16] = _terrain_guess(inputs, float(t_ref[k]), x[2])
+    c = config.init
+    sigma = np.array(
+        [c.position_sigma_m] * 3
+        + [c.velocity_sigma_mps] * 3
+        + [c.quat_sigma] * 4
+        + [c.accel_bias_sigma_mps2] * 3
+        + [c.gyro_bias_sigma_radps] * 3
+        + [c.terrain_sigma_m]
+    )
+    return InitialState(mode="given", t_s=float(t_ref[k]), x=x, p=np.diag(sigma**2))
+
+
+def _terrain_guess(inputs: ReplayInputs, t_s: float, pd_m: float) -> float:
+    """Terrain height (up positive) under the vehicle at t_s: CG height less the first
+    valid sonar range after t_s, or the ground at the CG's height when there is none."""
+    s = inputs.sonar
+    valid = np.flatnonzero(s.valid & (s.t_s >= t_s))
+    if len(valid):
+        return -pd_m - float(s.range_m[valid[0]])
+    return -pd_m
+
+
+def initial_state(log_: Log, inputs: ReplayInputs, config: FilterConfig) -> InitialState:
+    """How the filter starts, by ``config.init.mode``: "static" alignment over the first
+    ``static_duration_s``; "onboard" or "truth" state at the first sample; "auto":
+    static when the data start at rest, else the onboard estimate, else the truth."""
+    mode = config.init.mode
+    if mode == "auto":
+        if _looks_static(inputs, config.init.static_duration_s):
+            mode = "static"
+        elif "onboard_estimate" in log_:
+            mode = "onboard"
+        elif "truth" in log_:
+            mode = "truth"
+        else:
+            raise NavTuneError(
+                "the log does not start at rest and has no onboard estimate to start from; "
+                'set [init] mode = "static" to align anyway'
+            )
+        log.info("initialisation: %s", mode)
+    if mode == "static":
+        return InitialState(mode="static", static_duration_s=config.init.static_duration_s)
+    return _given_state(log_, inputs, config, mode)
+
+
+def _native_columns(inputs: ReplayInputs) -> dict[str, np.ndarray]:
+    cols: dict[str, np.ndarray] = {"imu.t": inputs.imu.t_s}
+    for i, axis in enumerate("xyz"):
+        cols[f"imu.a{axis}"] = inputs.imu.accel[i]
+        cols[f"imu.g{axis}"] = inputs.imu.gyro[i]
+    for name in ("gps_position", "gps_velocity", "mag"):
+        v: Vector3Columns = getattr(inputs, name)
+        cols[f"{name}.t"] = v.t_s
+        for i in range(3):
+            cols[f"{name}.v{i}"] = v.value[i]
+            if len(v.sigma[i]) == len(v.t_s):
+                cols[f"{name}.sigma{i}"] = v.sigma[i]
+    for name in ("sonar", "radar"):
+        r: RangeColumns = getattr(inputs, name)
+        cols[f"{name}.t"], cols[f"{name}.range"], cols[f"{name}.valid"] = r.t_s, r.range_m, r.valid
+    return {k: np.ascontiguousarray(v) for k, v in cols.items()}
+
+
+def replay(
+    inputs: ReplayInputs,
+    config: FilterConfig,
+    init: InitialState,
+    progress: Callable[[int], None] | None = None,
+) -> ReplayResult:
+    """Run the C++ replay; ``progress(n)`` is told of every n IMU samples consumed."""
+    replayer = _native.Replayer(
+        config.to_native(),
+        _native_columns(inputs),
+        init.mode == "static",
+        init.static_duration_s,
+        init.t_s,
+        np.asarray(init.x, dtype=np.float64),
+        np.asarray(init.p, dtype=np.float64),
+        config.replay.output_interval_s,
+    )
+    done = False
+    consumed = 0
+    while not done:
+        done = replayer.run(CHUNK_IMU_SAMPLES)
+        if progress is not None:
+            progress(replayer.imu_consumed - consumed)
+        consumed = replayer.imu_consumed
+    est = replayer.take_estimate()
+    innovations = {}
+    for sensor_id, sensor in enumerate(SENSORS):
+        r = replayer.take_records(sensor_id)
+        innovations[sensor] = InnovationColumns(
+            sensor=sensor,
+            t_s=r["t"],
+            valid_t_s=r["valid_t"],
+            status=r["status"],
+            nis=r["nis"],
+            gate_ratio=r["gate_ratio"],
+            innovation=r["innovation"],
+            s=r["s"],
+            r=r["r"],
+        )
+    return ReplayResult(
+        t0_ns=inputs.t0_ns,
+        t_s=est["t"],
+        x=est["x"],
+        p_diag=est["p_diag"],
+        att_var=est["att_var"],
+        innovations=innovations,
+        init_t_s=float(replayer.init_time),
+        imu_samples=int(replayer.imu_propagated),
+        final_p=np.asarray(replayer.final_covariance),
+    )

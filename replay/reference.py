@@ -1,0 +1,1151 @@
+"""A straightforward numpy implementation of the replay EKF: the baseline and independent check.
+
+This module re-implements, in plain Python + numpy, the 17-state EKF of the thesis' §3.2
+(cpp/include/nav_tune/ekf/) and the replay driver semantics of the C++ batch driver, so
+the two can be run on the same :class:`~nav_tune.replay.types.ReplayInputs` and compared
+element by element (they agree to rounding). It is written from the equations, not
+transliterated from the C++: dense 17×17 matrices, Φ = I + A dt + ½(A dt)² as a matrix
+product, P ← J P Jᵀ with the dense 17×17 renormalisation Jacobian, ``np.linalg`` solves, and
+quaternion helpers built from the Hamilton product.
+
+Conventions (DESIGN.md): time in float64 seconds from ``ReplayInputs.t0_ns``; position and
+velocity NED about the log origin, m and m/s; attitude a Hamilton quaternion, scalar first,
+body FRD → NED; accelerometers measure specific force (level at rest: (0, 0, −g)), m/s²;
+rates rad/s; terrain height h_t UP positive, m (so a range sensor reads
+−(x_D + (T r)_D) − h_t); the magnetometer field in sensor axes, any unit (only its
+direction is used). State order: :data:`~nav_tune.replay.types.STATE_NAMES`.
+
+Filter, as the C++ (file comment of filter.hpp for the reasons):
+
+* state propagation at every IMU sample: constant acceleration over the step for position
+  and velocity, exact attitude integration q ⊗ exp(ω̄ dt) for a rate constant over the step,
+  ω̇̄ by differencing successive gyro samples (0 after a gap longer than max_imu_dt_s);
+* covariance propagation once covariance_interval_s has accumulated:
+  P ← Φ P Φᵀ + Q dt with A evaluated at the propagated state;
+* after every covariance propagation and every update: q ← q/|q| and P ← J P Jᵀ;
+* an update forms its innovation against the state at (arrival − latency), read from a
+  512-entry history corrected lazily (entry = x_pushed + (C_now − C_push), C the running
+  sum of applied corrections), and corrects the current state with the current P;
+  P ← P − K(HP) − (HP)ᵀKᵀ + K S Kᵀ (the Joseph form for any gain), symmetrised;
+* the magnetometer update is heading only: the quaternion rows of K are projected on the
+  rotation about Down.
+
+The configuration is read by attribute with the field names of config.hpp
+(``cfg.gps.antenna_position_m``, ``cfg.process.accel_var_m2ps3``, …): any object tree with
+those names works (the :class:`FilterConfigLike` protocol).
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import IntEnum
+from typing import Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from nav_tune.replay.types import (
+    F64,
+    NUM_STATES,
+    SENSOR_DIMS,
+    SENSORS,
+    InitialState,
+    InnovationColumns,
+    RangeColumns,
+    ReplayInputs,
+    ReplayResult,
+)
+
+HISTORY_CAPACITY = 512  # entries, one per IMU sample (the driver's Filter<512>)
+PROGRESS_EVERY = 1000  # IMU samples between progress callbacks
+
+# Slices of the state vector (thesis eq. 1).
+POS = slice(0, 3)
+VEL = slice(3, 6)
+QUAT = slice(6, 10)
+ACC_BIAS = slice(10, 13)
+GYRO_BIAS = slice(13, 16)
+TERRAIN = 16
+
+
+class UpdateStatus(IntEnum):
+    """Why an update was or was not applied (innovation.hpp UpdateStatus)."""
+
+    ACCEPTED = 0
+    REJECTED_GATE = 1
+    OUT_OF_RANGE = 2
+    NO_HISTORY = 3
+    NOT_INITIALISED = 4
+    DEGENERATE = 5
+    DISABLED = 6
+
+
+class PropagateStatus(IntEnum):
+    """Result of one IMU propagation (filter.hpp PropagateStatus)."""
+
+    OK = 0
+    NOT_INITIALISED = 1
+    TIME_NOT_INCREASING = 2
+    GAP = 3
+
+
+# --------------------------------------------------------------------------- configuration
+
+
+class ProcessNoiseLike(Protocol):
+    """cfg.process: continuous-time process noise, variance per second (eq. 6)."""
+
+    @property
+    def accel_var_m2ps3(self) -> npt.ArrayLike: ...
+    @property
+    def quat_var_ps(self) -> float: ...
+    @property
+    def accel_bias_var(self) -> float: ...
+    @property
+    def gyro_bias_var(self) -> float: ...
+    @property
+    def terrain_var_m2ps(self) -> float: ...
+    @property
+    def terrain_var_per_speed2_s(self) -> float: ...
+
+
+class GpsConfigLike(Protocol):
+    """cfg.gps: GPS position and velocity (eq. 11–16)."""
+
+    @property
+    def enabled(self) -> bool: ...
+    @property
+    def antenna_position_m(self) -> npt.ArrayLike: ...
+    @property
+    def position_latency_s(self) -> float: ...
+    @property
+    def velocity_latency_s(self) -> float: ...
+    @property
+    def position_var_m2(self) -> npt.ArrayLike: ...
+    @property
+    def velocity_var_m2ps2(self) -> npt.ArrayLike: ...
+    @property
+    def use_receiver_sigma(self) -> bool: ...
+    @property
+    def receiver_sigma_scale(self) -> float: ...
+    @property
+    def lever_arm_jacobian(self) -> bool: ...
+    @property
+    def position_gate_chi2(self) -> float: ...
+    @property
+    def velocity_gate_chi2(self) -> float: ...
+
+
+class MagConfigLike(Protocol):
+    """cfg.mag: heading-only magnetometer update (§3.2.2)."""
+
+    @property
+    def enabled(self) -> bool: ...
+    @property
+    def declination_rad(self) -> float: ...
+    @property
+    def rotation(self) -> npt.ArrayLike: ...
+    @property
+    def latency_s(self) -> float: ...
+    @property
+    def heading_var_rad2(self) -> float: ...
+    @property
+    def min_horizontal_fraction(self) -> float: ...
+    @property
+    def gate_chi2(self) -> float: ...
+
+
+class RangeConfigLike(Protocol):
+    """cfg.sonar / cfg.radar: one range altimeter (eq. 19–21)."""
+
+    @property
+    def enabled(self) -> bool: ...
+    @property
+    def position_m(self) -> npt.ArrayLike: ...
+    @property
+    def latency_s(self) -> float: ...
+    @property
+    def min_range_m(self) -> float: ...
+    @property
+    def max_range_m(self) -> float: ...
+    @property
+    def sigma0_m(self) -> float: ...
+    @property
+    def sigma_fraction(self) -> float: ...
+    @property
+    def mount_jacobian(self) -> bool: ...
+    @property
+    def gate_chi2(self) -> float: ...
+
+
+class InitConfigLike(Protocol):
+    """cfg.init: initial 1σ after a static alignment."""
+
+    @property
+    def position_sigma_m(self) -> float: ...
+    @property
+    def velocity_sigma_mps(self) -> float: ...
+    @property
+    def quat_sigma(self) -> float: ...
+    @property
+    def accel_bias_sigma_mps2(self) -> float: ...
+    @property
+    def gyro_bias_sigma_radps(self) -> float: ...
+    @property
+    def terrain_sigma_m(self) -> float: ...
+
+
+class FilterConfigLike(Protocol):
+    """The whole filter configuration, field names of config.hpp's Config."""
+
+    @property
+    def gravity_mps2(self) -> float: ...
+    @property
+    def imu_position_m(self) -> npt.ArrayLike: ...
+    @property
+    def covariance_interval_s(self) -> float: ...
+    @property
+    def max_imu_dt_s(self) -> float: ...
+    @property
+    def process(self) -> ProcessNoiseLike: ...
+    @property
+    def gps(self) -> GpsConfigLike: ...
+    @property
+    def mag(self) -> MagConfigLike: ...
+    @property
+    def sonar(self) -> RangeConfigLike: ...
+    @property
+    def radar(self) -> RangeConfigLike: ...
+    @property
+    def init(self) -> InitConfigLike: ...
+
+
+def _vec(v: npt.ArrayLike) -> F64:
+    """A configured 3-vector (tuple, list or array) as a fresh float64 array."""
+    return np.array(v, dtype=np.float64).reshape(3)
+
+
+@dataclass(frozen=True)
+class RangeParams:
+    """A range sensor's configuration, converted once (numpy vectors, plain floats)."""
+
+    enabled: bool
+    position_m: F64
+    latency_s: float
+    min_range_m: float
+    max_range_m: float
+    sigma0_m: float
+    sigma_fraction: float
+    mount_jacobian: bool
+    gate_chi2: float
+
+    @classmethod
+    def of(cls, c: RangeConfigLike) -> RangeParams:
+        return cls(
+            bool(c.enabled),
+            _vec(c.position_m),
+            float(c.latency_s),
+            float(c.min_range_m),
+            float(c.max_range_m),
+            float(c.sigma0_m),
+            float(c.sigma_fraction),
+            bool(c.mount_jacobian),
+            float(c.gate_chi2),
+        )
+
+
+@dataclass(frozen=True)
+class Params:
+    """The configuration as the filter reads it: converted once, so the loop does no parsing.
+
+    ``q_diag`` is the diagonal of the continuous Q of eq. 6 without the terrain row
+    (which depends on the speed); ``init_sigma`` the 17 initial 1σ of a static alignment.
+    """
+
+    gravity: float
+    imu_position: F64
+    covariance_interval_s: float
+    max_imu_dt_s: float
+    q_diag: F64
+    terrain_var_m2ps: float
+    terrain_var_per_speed2_s: float
+    gps_enabled: bool
+    antenna: F64
+    gps_pos_latency: float
+    gps_vel_latency: float
+    gps_pos_var: F64
+    gps_vel_var: F64
+    use_receiver_sigma: bool
+    receiver_sigma_scale: float
+    lever_arm_jacobian: bool
+    gps_pos_gate: float
+    gps_vel_gate: float
+    mag_enabled: bool
+    declination: float
+    mag_rotation: F64
+    mag_latency: float
+    heading_var: float
+    min_horizontal_fraction: float
+    mag_gate: float
+    sonar: RangeParams
+    radar: RangeParams
+    init_sigma: F64
+
+    @classmethod
+    def of(cls, cfg: FilterConfigLike) -> Params:
+        p, g, m, i = cfg.process, cfg.gps, cfg.mag, cfg.init
+        q_diag = np.zeros(NUM_STATES)
+        q_diag[VEL] = _vec(p.accel_var_m2ps3)
+        q_diag[QUAT] = float(p.quat_var_ps)
+        q_diag[ACC_BIAS] = float(p.accel_bias_var)
+        q_diag[GYRO_BIAS] = float(p.gyro_bias_var)
+        init_sigma = np.array(
+            [float(i.position_sigma_m)] * 3
+            + [float(i.velocity_sigma_mps)] * 3
+            + [float(i.quat_sigma)] * 4
+            + [float(i.accel_bias_sigma_mps2)] * 3
+            + [float(i.gyro_bias_sigma_radps)] * 3
+            + [float(i.terrain_sigma_m)]
+        )
+        return cls(
+            gravity=float(cfg.gravity_mps2),
+            imu_position=_vec(cfg.imu_position_m),
+            covariance_interval_s=float(cfg.covariance_interval_s),
+            max_imu_dt_s=float(cfg.max_imu_dt_s),
+            q_diag=q_diag,
+            terrain_var_m2ps=float(p.terrain_var_m2ps),
+            terrain_var_per_speed2_s=float(p.terrain_var_per_speed2_s),
+            gps_enabled=bool(g.enabled),
+            antenna=_vec(g.antenna_position_m),
+            gps_pos_latency=float(g.position_latency_s),
+            gps_vel_latency=float(g.velocity_latency_s),
+            gps_pos_var=_vec(g.position_var_m2),
+            gps_vel_var=_vec(g.velocity_var_m2ps2),
+            use_receiver_sigma=bool(g.use_receiver_sigma),
+            receiver_sigma_scale=float(g.receiver_sigma_scale),
+            lever_arm_jacobian=bool(g.lever_arm_jacobian),
+            gps_pos_gate=float(g.position_gate_chi2),
+            gps_vel_gate=float(g.velocity_gate_chi2),
+            mag_enabled=bool(m.enabled),
+            declination=float(m.declination_rad),
+            mag_rotation=np.array(m.rotation, dtype=np.float64).reshape(3, 3),
+            mag_latency=float(m.latency_s),
+            heading_var=float(m.heading_var_rad2),
+            min_horizontal_fraction=float(m.min_horizontal_fraction),
+            mag_gate=float(m.gate_chi2),
+            sonar=RangeParams.of(cfg.sonar),
+            radar=RangeParams.of(cfg.radar),
+            init_sigma=init_sigma,
+        )
+
+
+# ------------------------------------------------------------------------ quaternion helpers
+
+
+def quat_multiply(a: F64, b: F64) -> F64:
+    """Hamilton product a ⊗ b = (a₀b₀ − a·b, a₀b + b₀a + a × b), scalar first."""
+    a0, a1, a2, a3 = a.tolist()
+    b0, b1, b2, b3 = b.tolist()
+    return np.array(
+        [
+            a0 * b0 - (a1 * b1 + a2 * b2 + a3 * b3),
+            a0 * b1 + b0 * a1 + (a2 * b3 - a3 * b2),
+            a0 * b2 + b0 * a2 + (a3 * b1 - a1 * b3),
+            a0 * b3 + b0 * a3 + (a1 * b2 - a2 * b1),
+        ]
+    )
+
+
+def quat_conjugate(q: F64) -> F64:
+    """q* = (q₀, −q₁, −q₂, −q₃)."""
+    return np.array([q[0], -q[1], -q[2], -q[3]])
+
+
+def quat_left_matrix(q: F64) -> F64:
+    """L(q), 4×4, with q ⊗ p = L(q) p."""
+    q0, q1, q2, q3 = q.tolist()
+    return np.array([[q0, -q1, -q2, -q3], [q1, q0, -q3, q2], [q2, q3, q0, -q1], [q3, -q2, q1, q0]])
+
+
+def quat_right_matrix(p: F64) -> F64:
+    """R(p), 4×4, with q ⊗ p = R(p) q."""
+    p0, p1, p2, p3 = p.tolist()
+    return np.array([[p0, -p1, -p2, -p3], [p1, p0, p3, -p2], [p2, -p3, p0, p1], [p3, p2, -p1, p0]])
+
+
+_CONJ = np.diag([1.0, -1.0, -1.0, -1.0])  # ∂q*/∂q
+_EYE4 = np.eye(4)
+_EYE17 = np.eye(NUM_STATES)
+
+
+def rotation_matrix(q: F64) -> F64:
+    """T(q), 3×3, body → NED: T v = vec(q ⊗ (0, v) ⊗ q*).
+
+    Homogeneous: for a non-unit q it is |q|² times a rotation (as the C++'s quadratic form).
+    """
+    m = quat_left_matrix(q) @ quat_right_matrix(quat_conjugate(q))
+    return np.ascontiguousarray(m[1:, 1:])
+
+
+def rotate_jacobian(q: F64, v: F64) -> F64:
+    """∂(T(q) v)/∂q, 3×4: the product rule on vec(q ⊗ p ⊗ q*) with p = (0, v)."""
+    p = np.array([0.0, v[0], v[1], v[2]])
+    d = (
+        quat_right_matrix(quat_multiply(p, quat_conjugate(q)))
+        + quat_left_matrix(quat_multiply(q, p)) @ _CONJ
+    )
+    return np.ascontiguousarray(d[1:, :])
+
+
+def omega_matrix(w: F64) -> F64:
+    """Ω(ω) of eq. 3, 4×4: Ω(ω) q = q ⊗ (0, ω)."""
+    return quat_right_matrix(np.array([0.0, w[0], w[1], w[2]]))
+
+
+def xi_matrix(q: F64) -> F64:
+    """Ξ(q), 4×3: Ξ(q) ω = q ⊗ (0, ω)."""
+    return np.ascontiguousarray(quat_left_matrix(q)[:, 1:])
+
+
+def quat_from_rotation_vector(theta: F64) -> F64:
+    """exp(θ): the unit quaternion of a rotation by |θ| rad about θ."""
+    angle = math.sqrt(float(theta @ theta))
+    if angle < 1e-8:
+        # Second-order series: exact to double precision here, and no 0/0.
+        return np.array([1.0 - 0.125 * angle * angle, *(0.5 * theta).tolist()])
+    s = math.sin(0.5 * angle) / angle
+    return np.array([math.cos(0.5 * angle), *(s * theta).tolist()])
+
+
+def quat_from_euler(roll: float, pitch: float, yaw: float) -> F64:
+    """Z-Y-X Euler angles (rad) → q = q_z(yaw) ⊗ q_y(pitch) ⊗ q_x(roll)."""
+    qz = quat_from_rotation_vector(np.array([0.0, 0.0, yaw]))
+    qy = quat_from_rotation_vector(np.array([0.0, pitch, 0.0]))
+    qx = quat_from_rotation_vector(np.array([roll, 0.0, 0.0]))
+    return quat_multiply(quat_multiply(qz, qy), qx)
+
+
+def quat_yaw(q: F64) -> float:
+    """Heading ψ (rad, −π..π) of the Z-Y-X Euler angles: atan2(T₁₀, T₀₀); homogeneous in q."""
+    t = rotation_matrix(q)
+    return math.atan2(t[1, 0], t[0, 0])
+
+
+def quat_yaw_jacobian(q: F64) -> F64:
+    """∂ψ/∂q, 1×4: ψ = atan2(T₁₀, T₀₀), T e_x = T₍:,0₎ differentiated by rotate_jacobian."""
+    t = rotation_matrix(q)
+    d = rotate_jacobian(q, np.array([1.0, 0.0, 0.0]))
+    n, c = float(t[1, 0]), float(t[0, 0])
+    return np.asarray((c * d[1] - n * d[0]) / (n * n + c * c)).reshape(1, 4)
+
+
+def wrap_pi(a: float) -> float:
+    """Wrap an angle to (−π, π] (fmod, as the C++)."""
+    a = math.fmod(a + math.pi, 2.0 * math.pi)
+    if a <= 0.0:
+        a += 2.0 * math.pi
+    return a - math.pi
+
+
+def skew(v: F64) -> F64:
+    """[v]×, 3×3: [v]× u = v × u."""
+    x, y, z = v.tolist()
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def cross(a: F64, b: F64) -> F64:
+    """a × b (component formula: np.cross costs ~10 µs on 3-vectors)."""
+    a1, a2, a3 = a.tolist()
+    b1, b2, b3 = b.tolist()
+    return np.array([a2 * b3 - a3 * b2, a3 * b1 - a1 * b3, a1 * b2 - a2 * b1])
+
+
+def attitude_error_jacobian(q: F64) -> F64:
+    """G, 3×4: δθ = G δq = 2 vec(δq ⊗ q̂*) (small rotation in NED of a quaternion error)."""
+    return 2.0 * quat_right_matrix(quat_conjugate(q))[1:, :]
+
+
+# ------------------------------------------------------------------------------ models
+
+
+def cg_specific_force(x: F64, accel: F64, gyro: F64, omega_dot: F64, r_imu: F64) -> F64:
+    """ā − ω̇̄ × r_IMU − ω̄ × (ω̄ × r_IMU), body FRD, m/s² (eq. 3's bracket)."""
+    a = accel - x[ACC_BIAS]
+    w = gyro - x[GYRO_BIAS]
+    return a - cross(omega_dot, r_imu) - cross(w, cross(w, r_imu))
+
+
+def process_function(
+    x: F64, accel: F64, gyro: F64, omega_dot: F64, r_imu: F64, *, gravity: float
+) -> F64:
+    """Ẋ = F(X, a, ω) of eq. 3 with the ½ of q̇ = ½ q ⊗ (0, ω̄)."""
+    f = np.zeros(NUM_STATES)
+    q = x[QUAT]
+    f[POS] = x[VEL]
+    f[VEL] = rotation_matrix(q) @ cg_specific_force(x, accel, gyro, omega_dot, r_imu)
+    f[5] += gravity
+    f[QUAT] = 0.5 * omega_matrix(gyro - x[GYRO_BIAS]) @ q
+    return f
+
+
+def process_jacobian(x: F64, accel: F64, gyro: F64, omega_dot: F64, r_imu: F64) -> F64:
+    """A = ∂F/∂X (eq. 5), 17×17, ω̇̄ an input.
+
+    With c(ω) = ω × (ω × r): dc = −[ω × r]× dω − [ω]× [r]× dω, and ∂ω̄/∂b_ω = −I.
+    """
+    a = np.zeros((NUM_STATES, NUM_STATES))
+    q = x[QUAT]
+    t = rotation_matrix(q)
+    w = gyro - x[GYRO_BIAS]
+    a[POS, VEL] = np.eye(3)
+    a[VEL, QUAT] = rotate_jacobian(q, cg_specific_force(x, accel, gyro, omega_dot, r_imu))
+    a[VEL, ACC_BIAS] = -t
+    dc_dw = -skew(skew(w) @ r_imu) - skew(w) @ skew(r_imu)
+    a[VEL, GYRO_BIAS] = t @ dc_dw
+    a[QUAT, QUAT] = 0.5 * omega_matrix(w)
+    a[QUAT, GYRO_BIAS] = -0.5 * xi_matrix(q)
+    return a
+
+
+def predict_gps_position(x: F64, r_gps: F64, full: bool) -> tuple[F64, F64]:
+    """(h, H) of the antenna position: h = x + T r_GPS (eq. 11); H = [I 0] (eq. 13) or exact."""
+    q = x[QUAT]
+    h = x[POS] + rotation_matrix(q) @ r_gps
+    hm = np.zeros((3, NUM_STATES))
+    hm[:, POS] = np.eye(3)
+    if full:
+        hm[:, QUAT] = rotate_jacobian(q, r_gps)
+    return h, hm
+
+
+def predict_gps_velocity(x: F64, gyro: F64, r_gps: F64, full: bool) -> tuple[F64, F64]:
+    """(h, H) of the antenna velocity: h = v + T (ω̄ × r_GPS) (eq. 12); H = eq. 14 or exact."""
+    q = x[QUAT]
+    t = rotation_matrix(q)
+    w = gyro - x[GYRO_BIAS]
+    lever = skew(w) @ r_gps
+    h = x[VEL] + t @ lever
+    hm = np.zeros((3, NUM_STATES))
+    hm[:, VEL] = np.eye(3)
+    if full:
+        hm[:, QUAT] = rotate_jacobian(q, lever)
+        hm[:, GYRO_BIAS] = t @ skew(r_gps)  # ω̄ × r = −[r]× ω̄, ∂ω̄/∂b_ω = −I
+    return h, hm
+
+
+def predict_heading(x: F64) -> tuple[F64, F64]:
+    """(h, H) of the heading (§3.2.2, eq. 17): h = ψ(q)."""
+    hm = np.zeros((1, NUM_STATES))
+    hm[:, QUAT] = quat_yaw_jacobian(x[QUAT])
+    return np.array([quat_yaw(x[QUAT])]), hm
+
+
+def predict_range(x: F64, r_mount: F64, full: bool) -> tuple[F64, F64]:
+    """(h, H) of a range altimeter: h = −(x_D + (T r)_D) − h_t (eq. 19–20, h_t up)."""
+    q = x[QUAT]
+    h = -(x[2] + (rotation_matrix(q) @ r_mount)[2]) - x[TERRAIN]
+    hm = np.zeros((1, NUM_STATES))
+    hm[0, 2] = -1.0
+    hm[0, TERRAIN] = -1.0
+    if full:
+        hm[0, QUAT] = -rotate_jacobian(q, r_mount)[2]
+    return np.array([h]), hm
+
+
+def normalize_attitude(x: F64, p: F64) -> tuple[F64, F64]:
+    """q ← q/|q| and P ← J P Jᵀ, J = blockdiag(I₆, (I − q̂q̂ᵀ)/|q|, I₇), then symmetrised."""
+    q = x[QUAT]
+    n = math.sqrt(float(q @ q))
+    u = q / n
+    j = _EYE17.copy()
+    j[QUAT, QUAT] = (_EYE4 - np.outer(u, u)) / n
+    p = j @ p @ j.T
+    x = x.copy()
+    x[QUAT] = q / n
+    return x, 0.5 * (p + p.T)
+
+
+def spd_inverse(s: F64) -> F64 | None:
+    """S⁻¹ of a symmetric positive definite S; None when S is not positive definite
+    (Cholesky fails; a non-finite S counts as not positive definite)."""
+    if s.shape == (1, 1):
+        v = float(s[0, 0])
+        return np.array([[1.0 / v]]) if v > 0.0 and math.isfinite(v) else None
+    try:
+        np.linalg.cholesky(s)
+    except np.linalg.LinAlgError:
+        return None
+    return np.asarray(np.linalg.inv(s))
+
+
+# ------------------------------------------------------------------------ static alignment
+
+
+@dataclass
+class StaticAlignment:
+    """Running sums of a static period (§3.2.4): IMU, magnetometer (sensor axes),
+    GPS antenna position (NED, m) and sonar range (m)."""
+
+    accel_sum: F64 = field(default_factory=lambda: np.zeros(3))
+    gyro_sum: F64 = field(default_factory=lambda: np.zeros(3))
+    mag_sum: F64 = field(default_factory=lambda: np.zeros(3))
+    gps_sum: F64 = field(default_factory=lambda: np.zeros(3))
+    range_sum: float = 0.0
+    imu_count: int = 0
+    mag_count: int = 0
+    gps_count: int = 0
+    range_count: int = 0
+
+    def add_imu(self, accel: F64, gyro: F64) -> None:
+        self.accel_sum = self.accel_sum + accel
+        self.gyro_sum = self.gyro_sum + gyro
+        self.imu_count += 1
+
+    def add_mag(self, field_sensor: F64) -> None:
+        self.mag_sum = self.mag_sum + field_sensor
+        self.mag_count += 1
+
+    def add_gps_position(self, antenna_ned: F64) -> None:
+        self.gps_sum = self.gps_sum + antenna_ned
+        self.gps_count += 1
+
+    def add_sonar(self, range_m: float) -> None:
+        self.range_sum += range_m
+        self.range_count += 1
+
+    def ready(self) -> bool:
+        """Alignment needs at least one IMU, one magnetometer and one GPS sample."""
+        return self.imu_count >= 1 and self.mag_count >= 1 and self.gps_count >= 1
+
+
+def align_static(s: StaticAlignment, prm: Params) -> tuple[F64, F64] | None:
+    """Initial (x, P) from a static period (§3.2.4), None without enough samples.
+
+    At rest f = Tᵀ (0, 0, −g) gives roll and pitch; the levelled field gives the heading
+    (plus the declination); velocity and accelerometer bias 0; gyro bias the mean rate;
+    position the mean antenna position less the lever arm; terrain = CG height less the
+    mount-corrected mean sonar range (at the sonar mount without sonar samples).
+    """
+    if not s.ready():
+        return None
+    f = s.accel_sum / s.imu_count
+    roll = math.atan2(-f[1], -f[2])
+    pitch = math.atan2(f[0], math.sqrt(f[1] * f[1] + f[2] * f[2]))
+    m_body = prm.mag_rotation @ (s.mag_sum / s.mag_count)
+    m_level = rotation_matrix(quat_from_euler(roll, pitch, 0.0)) @ m_body
+    yaw = wrap_pi(math.atan2(-m_level[1], m_level[0]) + prm.declination)
+    q = quat_from_euler(roll, pitch, yaw)
+    t = rotation_matrix(q)
+    x = np.zeros(NUM_STATES)
+    x[POS] = s.gps_sum / s.gps_count - t @ prm.antenna
+    x[QUAT] = q
+    x[GYRO_BIAS] = s.gyro_sum / s.imu_count
+    range_m = s.range_sum / s.range_count if s.range_count > 0 else 0.0
+    x[TERRAIN] = -(x[2] + (t @ prm.sonar.position_m)[2]) - range_m
+    p = np.diag(prm.init_sigma * prm.init_sigma)
+    return normalize_attitude(x, p)
+
+
+# ------------------------------------------------------------------------------ history
+
+
+class History:
+    """The last ``capacity`` propagated states, corrected lazily.
+
+    Each entry keeps (t, x as pushed, raw gyro, C at push); the corrected entry is
+    x + (C_now − C_push), C the running sum of the corrections applied so far.
+    """
+
+    def __init__(self, capacity: int = HISTORY_CAPACITY) -> None:
+        self.capacity = capacity
+        self._t: list[float] = []
+        self._x: list[F64] = []
+        self._gyro: list[F64] = []
+        self._c: list[F64] = []
+
+    def clear(self) -> None:
+        self._t.clear()
+        self._x.clear()
+        self._gyro.clear()
+        self._c.clear()
+
+    def __len__(self) -> int:
+        return len(self._t)
+
+    def push(self, t: float, x: F64, gyro: F64, c: F64) -> None:
+        """Append a state (times non-decreasing); the oldest entry goes when full."""
+        if len(self._t) == self.capacity:
+            del self._t[0], self._x[0], self._gyro[0], self._c[0]
+        self._t.append(t)
+        self._x.append(x.copy())
+        self._gyro.append(gyro.copy())
+        self._c.append(c.copy())
+
+    def _corrected(self, i: int, c_now: F64) -> F64:
+        return np.asarray(self._x[i] + (c_now - self._c[i]))
+
+    def lookup(self, t: float, c_now: F64) -> tuple[F64, F64] | None:
+        """(x, gyro) at time t with unit quaternion; None if empty or t is older than it.
+
+        Linear interpolation of the two bracketing corrected entries; the newest entry
+        for a t at or after it.
+        """
+        n = len(self._t)
+        if n == 0 or t < self._t[0]:
+            return None
+        if t >= self._t[-1]:
+            x, gyro = self._corrected(n - 1, c_now), self._gyro[-1]
+        else:
+            # First entry with time > t (clamped: a NaN t interpolates to NaN, as the C++).
+            hi = min(max(bisect.bisect_right(self._t, t), 1), n - 1)
+            lo = hi - 1
+            span = self._t[hi] - self._t[lo]
+            f = (t - self._t[lo]) / span if span > 0.0 else 0.0
+            a, b = self._corrected(lo, c_now), self._corrected(hi, c_now)
+            x = a + f * (b - a)
+            gyro = self._gyro[lo] + f * (self._gyro[hi] - self._gyro[lo])
+        q = x[QUAT]
+        x[QUAT] = q / math.sqrt(float(q @ q))
+        return x, np.asarray(gyro)
+
+
+# ------------------------------------------------------------------------------ filter
+
+
+@dataclass
+class UpdateRecord:
+    """One update, as innovation.hpp's InnovationRecord (zeros where nothing was formed)."""
+
+    time: float
+    valid_time: float
+    dim: int
+    status: UpdateStatus = UpdateStatus.NOT_INITIALISED
+    innovation: F64 = field(init=False)  # dim
+    s: F64 = field(init=False)  # dim × dim
+    r: F64 = field(init=False)  # dim × dim
+    nis: float = 0.0
+    gate_ratio: float = 0.0
+
+    def __post_init__(self) -> None:
+        self.innovation = np.zeros(self.dim)
+        self.s = np.zeros((self.dim, self.dim))
+        self.r = np.zeros((self.dim, self.dim))
+
+
+class ReferenceFilter:
+    """The 17-state EKF of §3.2 in numpy (same contract as filter.hpp's Filter<512>)."""
+
+    def __init__(self, cfg: Params, history_capacity: int = HISTORY_CAPACITY) -> None:
+        self.cfg = cfg
+        self.initialised = False
+        self.time = 0.0
+        self.x = np.zeros(NUM_STATES)
+        self.p = np.zeros((NUM_STATES, NUM_STATES))
+        self.correction_sum = np.zeros(NUM_STATES)
+        self.history = History(history_capacity)
+        self._have_gyro = False
+        self._last_gyro = np.zeros(3)
+        self._cov_dt = 0.0
+
+    # -- initialisation
+
+    def initialise(self, t: float, x: F64, p: F64) -> None:
+        """Start at time t from (x, P); the quaternion is renormalised, P projected."""
+        self.x, self.p = normalize_attitude(np.array(x, dtype=np.float64), np.array(p))
+        self.time = t
+        self.initialised = True
+        self._have_gyro = False
+        self._cov_dt = 0.0
+        self._last_gyro = np.zeros(3)
+        self.correction_sum = np.zeros(NUM_STATES)
+        self.history.clear()
+        self.history.push(t, self.x, self._last_gyro, self.correction_sum)
+
+    def initialise_static(self, t: float, s: StaticAlignment) -> bool:
+        """Start from a static period (§3.2.4); False (nothing changed) if it lacks data."""
+        aligned = align_static(s, self.cfg)
+        if aligned is None:
+            return False
+        self.initialise(t, *aligned)
+        return True
+
+    # -- propagation
+
+    def propagate(self, t: float, accel: F64, gyro: F64) -> PropagateStatus:
+        """Propagate to the IMU sample at t (specific force m/s², rate rad/s, body FRD)."""
+        if not self.initialised:
+            return PropagateStatus.NOT_INITIALISED
+        dt = t - self.time
+        if not dt > 0.0:
+            if not self._have_gyro and dt == 0.0:
+                # A sample exactly at the initialisation time: only its rate is kept.
+                self._last_gyro = gyro
+                self._have_gyro = True
+            return PropagateStatus.TIME_NOT_INCREASING
+        gap = dt > self.cfg.max_imu_dt_s
+        omega_dot = np.zeros(3)
+        if self._have_gyro and not gap:
+            omega_dot = (gyro - self._last_gyro) / dt
+        self._propagate_state(accel, gyro, omega_dot, dt)
+        self.time = t
+        self._last_gyro = gyro
+        self._have_gyro = True
+        self._cov_dt += dt
+        if self._cov_dt >= self.cfg.covariance_interval_s - 1e-9:
+            self._propagate_covariance(accel, gyro, omega_dot, self._cov_dt)
+            self._cov_dt = 0.0
+        self.history.push(t, self.x, gyro, self.correction_sum)
+        return PropagateStatus.GAP if gap else PropagateStatus.OK
+
+    def _propagate_state(self, accel: F64, gyro: F64, omega_dot: F64, dt: float) -> None:
+        x = self.x.copy()
+        c = self.cfg
+        f = cg_specific_force(x, accel, gyro, omega_dot, c.imu_position)
+        acc = rotation_matrix(x[QUAT]) @ f
+        acc[2] += c.gravity
+        # Constant acceleration over the step: exact ½at² for a constant input.
+        x[POS] = x[POS] + x[VEL] * dt + (0.5 * dt * dt) * acc
+        x[VEL] = x[VEL] + acc * dt
+        # Exact attitude integration for a rate constant over the step.
+        q = quat_multiply(x[QUAT], quat_from_rotation_vector((gyro - x[GYRO_BIAS]) * dt))
+        x[QUAT] = q / math.sqrt(float(q @ q))
+        self.x = x
+
+    def _propagate_covariance(self, accel: F64, gyro: F64, omega_dot: F64, dt: float) -> None:
+        c = self.cfg
+        ad = process_jacobian(self.x, accel, gyro, omega_dot, c.imu_position) * dt
+        phi = _EYE17 + ad + 0.5 * (ad @ ad)
+        q_diag = c.q_diag.copy()
+        speed2 = self.x[3] ** 2 + self.x[4] ** 2
+        q_diag[TERRAIN] = c.terrain_var_m2ps + c.terrain_var_per_speed2_s * speed2
+        p = phi @ self.p @ phi.T + np.diag(q_diag * dt)
+        self.x, self.p = normalize_attitude(self.x, p)
+
+    # -- updates
+
+    def update_gps_position(self, t: float, pos_ned: F64, sigma: F64) -> UpdateRecord:
+        """GPS antenna position (NED, m) arriving at t; sigma the receiver 1σ (NaN: none)."""
+        c = self.cfg
+        rec = UpdateRecord(t, t - c.gps_pos_latency, 3)
+        past = self._ready(rec, c.gps_enabled)
+        if past is None:
+            return rec
+        h, hm = predict_gps_position(past[0], c.antenna, c.lever_arm_jacobian)
+        r = self._gps_r(c.gps_pos_var, sigma)
+        self._apply(rec, pos_ned - h, hm, r, c.gps_pos_gate, heading_only=False)
+        return rec
+
+    def update_gps_velocity(self, t: float, vel_ned: F64, sigma: F64) -> UpdateRecord:
+        """GPS antenna velocity (NED, m/s) arriving at t; sigma as for position."""
+        c = self.cfg
+        rec = UpdateRecord(t, t - c.gps_vel_latency, 3)
+        past = self._ready(rec, c.gps_enabled)
+        if past is None:
+            return rec
+        h, hm = predict_gps_velocity(past[0], past[1], c.antenna, c.lever_arm_jacobian)
+        r = self._gps_r(c.gps_vel_var, sigma)
+        self._apply(rec, vel_ned - h, hm, r, c.gps_vel_gate, heading_only=False)
+        return rec
+
+    def update_mag(self, t: float, field_sensor: F64) -> UpdateRecord:
+        """Heading-only magnetometer update (§3.2.2) from the field in sensor axes."""
+        c = self.cfg
+        rec = UpdateRecord(t, t - c.mag_latency, 1)
+        past = self._ready(rec, c.mag_enabled)
+        if past is None:
+            return rec
+        # The field in NED with the attitude of the validity time: the dip drops out.
+        m = rotation_matrix(past[0][QUAT]) @ (c.mag_rotation @ field_sensor)
+        if not math.hypot(m[0], m[1]) > c.min_horizontal_fraction * math.sqrt(float(m @ m)):
+            rec.status = UpdateStatus.DEGENERATE
+            return rec
+        h, hm = predict_heading(past[0])
+        psi_meas = h[0] + wrap_pi(c.declination - math.atan2(m[1], m[0]))
+        y = np.array([wrap_pi(psi_meas - h[0])])
+        self._apply(rec, y, hm, np.array([[c.heading_var]]), c.mag_gate, heading_only=True)
+        return rec
+
+    def update_sonar(self, t: float, range_m: float, valid: bool) -> UpdateRecord:
+        """Sonar range (m) arriving at t; valid: the sensor reported an echo."""
+        return self._update_range(self.cfg.sonar, t, range_m, valid)
+
+    def update_radar(self, t: float, range_m: float, valid: bool) -> UpdateRecord:
+        """Radar altimeter range (m) arriving at t."""
+        return self._update_range(self.cfg.radar, t, range_m, valid)
+
+    def lookup(self, t: float) -> tuple[F64, F64] | None:
+        """(x, raw gyro) at time t from the lazily corrected history (None: too old)."""
+        return self.history.lookup(t, self.correction_sum)
+
+    def _update_range(self, c: RangeParams, t: float, range_m: float, valid: bool) -> UpdateRecord:
+        rec = UpdateRecord(t, t - c.latency_s, 1)
+        past = self._ready(rec, c.enabled)
+        if past is None:
+            return rec
+        if not valid or not (c.min_range_m <= range_m <= c.max_range_m):
+            rec.status = UpdateStatus.OUT_OF_RANGE
+            return rec
+        h, hm = predict_range(past[0], c.position_m, c.mount_jacobian)
+        sigma = c.sigma0_m + c.sigma_fraction * range_m  # eq. 21, R = f(h)
+        y = np.array([range_m - h[0]])
+        self._apply(rec, y, hm, np.array([[sigma * sigma]]), c.gate_chi2, heading_only=False)
+        return rec
+
+    def _ready(self, rec: UpdateRecord, enabled: bool) -> tuple[F64, F64] | None:
+        if not self.initialised:
+            rec.status = UpdateStatus.NOT_INITIALISED
+            return None
+        if not enabled:
+            rec.status = UpdateStatus.DISABLED
+            return None
+        past = self.lookup(rec.valid_time)
+        if past is None:
+            rec.status = UpdateStatus.NO_HISTORY
+        return past
+
+    def _gps_r(self, configured: F64, sigma: F64) -> F64:
+        var = configured.copy()
+        if self.cfg.use_receiver_sigma:
+            s = sigma * self.cfg.receiver_sigma_scale
+            use = np.isfinite(s) & (s > 0.0)
+            var[use] = s[use] ** 2
+        return np.diag(var)
+
+    def _apply(
+        self, rec: UpdateRecord, y: F64, hm: F64, r: F64, gate: float, *, heading_only: bool
+    ) -> None:
+        """Gate on NIS, then K = P Hᵀ S⁻¹ (eq. 7), X ← X + K y (eq. 9), P Joseph-equivalent."""
+        hp = hm @ self.p
+        s = hp @ hm.T + r
+        s = 0.5 * (s + s.T)  # exactly symmetric, as recorded (and as the C++)
+        rec.innovation, rec.s, rec.r = y.copy(), s, r
+        s_inv = spd_inverse(s)
+        if s_inv is None or not np.all(np.isfinite(y)):
+            rec.nis = rec.gate_ratio = math.nan
+            rec.status = UpdateStatus.DEGENERATE
+            return
+        rec.nis = float(y @ s_inv @ y)
+        rec.gate_ratio = rec.nis / gate
+        if not rec.gate_ratio <= 1.0:
+            rec.status = UpdateStatus.REJECTED_GATE
+            return
+        k = (s_inv @ hp).T  # P Hᵀ S⁻¹, P and S symmetric
+        if heading_only:
+            # Rotations about Down: d/dδ [(cos δ/2, 0, 0, sin δ/2) ⊗ q] at δ = 0.
+            v = 0.5 * quat_multiply(np.array([0.0, 0.0, 0.0, 1.0]), self.x[QUAT])
+            k[QUAT] = (np.outer(v, v) / float(v @ v)) @ k[QUAT]
+        dx = k @ y
+        p = self.p - k @ hp - hp.T @ k.T + k @ s @ k.T
+        self.x, self.p = normalize_attitude(self.x + dx, 0.5 * (p + p.T))
+        self.correction_sum = self.correction_sum + dx
+        rec.status = UpdateStatus.ACCEPTED
+
+
+# ------------------------------------------------------------------------------ driver
+
+
+@dataclass
+class _Measurements:
+    """Every measurement of the inputs, merged by time (ties: SENSORS order)."""
+
+    t: F64
+    sensor: npt.NDArray[np.int64]
+    index: npt.NDArray[np.int64]
+
+    @classmethod
+    def merge(cls, inputs: ReplayInputs) -> _Measurements:
+        times = [np.asarray(getattr(inputs, name).t_s, dtype=np.float64) for name in SENSORS]
+        t = np.concatenate(times)
+        sensor = np.concatenate([np.full(len(ts), k, dtype=np.int64) for k, ts in enumerate(times)])
+        index = np.concatenate([np.arange(len(ts), dtype=np.int64) for ts in times])
+        order = np.lexsort((index, sensor, t))
+        return cls(t[order], sensor[order], index[order])
+
+
+class _Columns:
+    """Preallocated innovation columns of one sensor, filled record by record."""
+
+    def __init__(self, name: str, n: int) -> None:
+        d = SENSOR_DIMS[name]
+        self.name = name
+        self.t = np.zeros(n)
+        self.valid_t = np.zeros(n)
+        self.status = np.zeros(n, dtype=np.uint8)
+        self.nis = np.zeros(n)
+        self.gate = np.zeros(n)
+        self.innov = np.zeros((n, d))
+        self.s = np.zeros((n, d, d))
+        self.r = np.zeros((n, d, d))
+
+    def put(self, i: int, rec: UpdateRecord) -> None:
+        self.t[i], self.valid_t[i] = rec.time, rec.valid_time
+        self.status[i] = rec.status
+        self.nis[i], self.gate[i] = rec.nis, rec.gate_ratio
+        self.innov[i], self.s[i], self.r[i] = rec.innovation, rec.s, rec.r
+
+    def columns(self) -> InnovationColumns:
+        return InnovationColumns(
+            self.name, self.t, self.valid_t, self.status, self.nis, self.gate,
+            self.innov, self.s, self.r,
+        )  # fmt: skip
+
+
+def _xyz(cols: tuple[F64, F64, F64]) -> F64:
+    return np.column_stack([np.asarray(c, dtype=np.float64) for c in cols]).reshape(-1, 3)
+
+
+class _Driver:
+    """The replay event loop of helper_issue5_driver_semantics.md (one instance per run)."""
+
+    def __init__(self, inputs: ReplayInputs, prm: Params, init: InitialState) -> None:
+        if init.mode not in ("static", "given"):
+            raise ValueError(f"InitialState.mode must be 'static' or 'given', not {init.mode!r}")
+        self.prm = prm
+        self.init = init
+        self.filter = ReferenceFilter(prm)
+        self.align = StaticAlignment()
+        self.meas = _Measurements.merge(inputs)
+        self.cursor = 0
+        self.vec = {
+            "gps_position": (_xyz(inputs.gps_position.value), _xyz(inputs.gps_position.sigma)),
+            "gps_velocity": (_xyz(inputs.gps_velocity.value), _xyz(inputs.gps_velocity.sigma)),
+            "mag": (_xyz(inputs.mag.value), _xyz(inputs.mag.sigma)),
+        }
+        self.ranges = {"sonar": inputs.sonar, "radar": inputs.radar}
+        self.out = {
+            name: _Columns(name, len(getattr(inputs, name).t_s)) for name in SENSORS
+        }  # fmt: skip
+        self.t0 = math.inf
+        n = len(inputs.imu.t_s)
+        self.rows_t = np.zeros(n)
+        self.rows_x = np.zeros((n, NUM_STATES))
+        self.rows_p = np.zeros((n, NUM_STATES))
+        self.rows_att = np.zeros((n, 3))
+        self.n_rows = 0
+        self.last_row_t = -math.inf
+        self.imu_samples = 0
+        self.init_t = math.nan
+
+    def process_until(self, t_next: float) -> None:
+        """Process every measurement with t_m < t_next (all that remain for t_next = +inf)."""
+        m = self.meas
+        last = t_next == math.inf
+        while self.cursor < len(m.t) and (last or m.t[self.cursor] < t_next):
+            k = self.cursor
+            self._measure(SENSORS[int(m.sensor[k])], int(m.index[k]), float(m.t[k]))
+            self.cursor += 1
+
+    def _measure(self, name: str, i: int, t: float) -> None:
+        f = self.filter
+        aligning = self.init.mode == "static" and not f.initialised and t >= self.t0
+        if name in self.vec:
+            value, sigma = self.vec[name][0][i], self.vec[name][1][i]
+            if name == "gps_position":
+                if aligning:
+                    self.align.add_gps_position(value)
+                rec = f.update_gps_position(t, value, sigma)
+            elif name == "gps_velocity":
+                rec = f.update_gps_velocity(t, value, sigma)
+            else:
+                if aligning:
+                    self.align.add_mag(value)
+                rec = f.update_mag(t, value)
+        else:
+            cols: RangeColumns = self.ranges[name]
+            range_m, valid = float(cols.range_m[i]), bool(cols.valid[i])
+            if name == "sonar":
+                s = self.prm.sonar
+                if aligning and valid and s.min_range_m <= range_m <= s.max_range_m:
+                    self.align.add_sonar(range_m)
+                rec = f.update_sonar(t, range_m, valid)
+            else:
+                rec = f.update_radar(t, range_m, valid)
+        self.out[name].put(i, rec)
+
+    def try_initialise(self, t: float, accel: F64, gyro: F64) -> bool:
+        """Step 2a: accumulate / initialise; True when the filter started at this sample."""
+        f = self.filter
+        if self.init.mode == "static":
+            self.align.add_imu(accel, gyro)
+            if t - self.t0 >= self.init.static_duration_s and self.align.ready():
+                f.initialise_static(t, self.align)
+        elif t >= self.init.t_s:
+            x = np.asarray(self.init.x, dtype=np.float64).reshape(NUM_STATES)
+            p = np.asarray(self.init.p, dtype=np.float64).reshape(NUM_STATES, NUM_STATES)
+            f.initialise(t, x, p)
+        if f.initialised:
+            self.init_t = t
+            self.emit()
+        return f.initialised
+
+    def step(self, t: float, accel: F64, gyro: F64, interval: float) -> None:
+        """Step 2b: propagate and maybe emit a row."""
+        status = self.filter.propagate(t, accel, gyro)
+        if status == PropagateStatus.TIME_NOT_INCREASING:
+            return
+        self.imu_samples += 1
+        if self.n_rows == 0 or t - self.last_row_t >= interval - 1e-9:
+            self.emit()
+
+    def emit(self) -> None:
+        """An estimate row: time, state, diag P and the attitude error variance (rad²)."""
+        f, k = self.filter, self.n_rows
+        g = attitude_error_jacobian(f.x[QUAT])
+        self.rows_t[k] = f.time
+        self.rows_x[k] = f.x
+        self.rows_p[k] = np.diagonal(f.p)
+        self.rows_att[k] = ((g @ f.p[QUAT, QUAT]) * g).sum(axis=1)  # diag(G P_qq Gᵀ)
+        self.n_rows += 1
+        self.last_row_t = f.time
+
+    def result(self, t0_ns: int) -> ReplayResult:
+        k = self.n_rows
+        return ReplayResult(
+            t0_ns=t0_ns,
+            t_s=self.rows_t[:k].copy(),
+            x=self.rows_x[:k].copy(),
+            p_diag=self.rows_p[:k].copy(),
+            att_var=self.rows_att[:k].copy(),
+            innovations={name: cols.columns() for name, cols in self.out.items()},
+            init_t_s=self.init_t,
+            imu_samples=self.imu_samples,
+            final_p=self.filter.p.copy(),
+        )
+
+
+def reference_replay(
+    inputs: ReplayInputs,
+    config: FilterConfigLike,
+    init: InitialState,
+    output_interval_s: float = 0.0,
+    progress: Callable[[int], None] | None = None,
+) -> ReplayResult:
+    """Replay ``inputs`` through the numpy EKF with the C++ batch driver's semantics.
+
+    ``output_interval_s``: minimum spacing of estimate rows, s (0: one row per propagated
+    IMU sample). ``progress(k)`` is told of every k IMU samples consumed (increments, as
+    :func:`nav_tune.replay.driver.replay` and the CLI's progress bar): every
+    :data:`PROGRESS_EVERY` samples, then the rest; the calls sum to the number of IMU
+    samples. The inputs are not modified.
+    """
+    drv = _Driver(inputs, Params.of(config), init)
+    t_imu = np.asarray(inputs.imu.t_s, dtype=np.float64)
+    accel, gyro = _xyz(inputs.imu.accel), _xyz(inputs.imu.gyro)
+    n = len(t_imu)
+    drv.t0 = float(t_imu[0]) if n else math.inf
+    drv.process_until(drv.t0)  # before IMU 0: not initialised, not aligned
+    t_list = t_imu.tolist()
+    for i, t in enumerate(t_list):
+        if not drv.filter.initialised:
+            drv.try_initialise(t, accel[i], gyro[i])
+        else:
+            drv.step(t, accel[i], gyro[i], output_interval_s)
+        drv.process_until(t_list[i + 1] if i + 1 < n else math.inf)
+        if progress is not None and (i + 1) % PROGRESS_EVERY == 0:
+            progress(PROGRESS_EVERY)
+    if progress is not None and n % PROGRESS_EVERY:
+        progress(n % PROGRESS_EVERY)
+    return drv.result(inputs.t0_ns)

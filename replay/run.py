@@ -1,0 +1,123 @@
+"""One replay of a log, end to end: configuration, inputs, the engine, the summary.
+
+:func:`run_replay` is what ``nav-tune replay`` calls and what a notebook calls:
+it resolves the configuration (file > the log's vehicle facts > thesis Table 2),
+chooses the streams and the initialisation, runs the C++ driver (or the numpy
+reference implementation), and measures the result against the log's truth and
+onboard estimate when it has them.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Final
+
+from nav_tune.log import Log
+from nav_tune.replay import driver
+from nav_tune.replay.config import ResolvedConfig, config_to_toml, resolve_config
+from nav_tune.replay.estimate import estimate_log, estimate_stream
+from nav_tune.replay.metrics import consistency, errors_against, rms_summary, sensor_summary
+from nav_tune.replay.reference import reference_replay
+from nav_tune.replay.types import InitialState, ReplayInputs, ReplayResult
+
+ENGINES: Final = ("native", "reference")
+GPS_EPOCH: Final = dt.datetime(1980, 1, 6, tzinfo=dt.timezone.utc)
+_HEADLINE: Final = ("position_rms_m", "velocity_rms_mps", "attitude_rms_deg")
+
+
+@dataclass
+class ReplayOutcome:
+    """A finished replay: its result, the configuration it ran with, and its summary."""
+
+    result: ReplayResult
+    resolved: ResolvedConfig
+    inputs: ReplayInputs
+    init: InitialState
+    summary: dict[str, Any]
+
+    def estimate_log(self, source: Log) -> Log:
+        """The estimate file's contents (states, covariance diagonals, innovation records)."""
+        return estimate_log(self.result, source, config_to_toml(self.resolved), self.summary)
+
+
+def log_date(log: Log) -> dt.datetime | None:
+    """The flight's date from the first GPS time tag (GPS time, close enough for a
+    magnetic model), or None when the log has none."""
+    gps = log.streams.get("gps_position")
+    if gps is None or "sensor_time_ns" not in gps.columns or len(gps) == 0:
+        return None
+    t_ns = int(gps["sensor_time_ns"][0])
+    if t_ns <= 0:
+        return None
+    return GPS_EPOCH + dt.timedelta(microseconds=t_ns // 1000)
+
+
+def run_replay(
+    log: Log,
+    config_path: Path | None = None,
+    *,
+    engine: str = "native",
+    progress: Callable[[int], None] | None = None,
+) -> ReplayOutcome:
+    """Replay ``log`` through the filter and summarise the result (see the module doc)."""
+    resolved = resolve_config(config_path, log.vehicle, origin=log.origin, date=log_date(log))
+    cfg = resolved.config
+    inputs = driver.replay_inputs(log, cfg)
+    init = driver.initial_state(log, inputs, cfg)
+    start = time.perf_counter()
+    if engine == "native":
+        result = driver.replay(inputs, cfg, init, progress)
+    else:
+        result = reference_replay(inputs, cfg, init, cfg.replay.output_interval_s, progress)
+    wall_s = time.perf_counter() - start
+    summary = summarize(log, result, inputs, init, wall_s)
+    summary["engine"] = engine
+    summary["config"] = {
+        "path": str(config_path) if config_path else None,
+        "sources": dict(sorted(Counter(resolved.sources.values()).items())),
+    }
+    return ReplayOutcome(result, resolved, inputs, init, summary)
+
+
+def _against(log: Log, result: ReplayResult, name: str) -> dict[str, Any] | None:
+    if name not in log or len(log[name]) == 0 or len(result.t_s) == 0:
+        return None
+    err = errors_against(estimate_stream(result), log[name])
+    if len(err) == 0:
+        return None
+    return {**rms_summary(err), **consistency(err, result.p_diag, result.att_var)}
+
+
+def summarize(
+    log: Log, result: ReplayResult, inputs: ReplayInputs, init: InitialState, wall_s: float
+) -> dict[str, Any]:
+    """The replay's JSON summary: counts, speed, per-sensor statistics, and errors
+    against the truth (top level) and the onboard estimate (``vs_onboard``)."""
+    t = inputs.imu.t_s
+    duration_s = float(t[-1] - t[0]) if len(t) > 1 else 0.0
+    summary: dict[str, Any] = {
+        "duration_s": duration_s,
+        "imu_samples": result.imu_samples,
+        "wall_s": wall_s,
+        "realtime_factor": duration_s / wall_s if wall_s > 0 else None,
+        "init": {"mode": init.mode, "t_s": result.init_t_s},
+        "estimate_rows": len(result.t_s),
+        "sensors": {
+            name: sensor_summary(innov)
+            for name, innov in result.innovations.items()
+            if len(innov) > 0
+        },
+    }
+    truth = _against(log, result, "truth")
+    if truth is not None:
+        summary.update({k: truth[k] for k in _HEADLINE})
+        summary["truth"] = truth
+    onboard = _against(log, result, "onboard_estimate")
+    if onboard is not None:
+        summary["vs_onboard"] = onboard
+    return summary
