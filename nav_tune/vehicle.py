@@ -28,6 +28,9 @@ MAG_ROTATION: Final = "mag_rotation"  # sensor→body rotation of the magnetomet
 # The site's magnetic declination (rad, east positive) as the recorder knows it (the
 # simulator writes the one it used); without it the replay takes the World Magnetic Model.
 MAG_DECLINATION_RAD: Final = "mag_declination_rad"
+# Compass calibration, sensor axes: reading = soft_iron · field + hard_iron (T; 3 rows of 3).
+MAG_HARD_IRON_T: Final = "mag_hard_iron_t"
+MAG_SOFT_IRON: Final = "mag_soft_iron"
 SENSOR_MODELS: Final = "sensor_models"  # {stream kind: "make and model"}
 FILTER_NOISE: Final = "filter_noise"  # the onboard filter's noise settings, keys below
 

@@ -115,7 +115,7 @@ POSITIVE: Final = Bounds(lo=0.0, lo_open=True)
 
 @dataclass(frozen=True)
 class _Meta:
-    kind: str  # "float" | "bool" | "int" | "str" | "vec3" | "mat3"
+    kind: str  # "float" | "bool" | "int" | "str" | "vec3" | "mat3" (a rotation) | "matrix3"
     unit: str
     doc: str
     bounds: Bounds
@@ -230,6 +230,18 @@ class MagConfig:
         Bounds(0.0, 1.0, hi_open=True),
     )
     gate_chi2: float = _leaf(CHI2_DOF1, "float", "1", "NIS gate, 1 dof", POSITIVE)
+    # Compass calibration, applied to the readings before the filter sees them (as an
+    # autopilot's sensor layer does): field = soft_iron⁻¹ (reading − hard_iron).
+    hard_iron_t: Vec3 = _leaf(  # noqa: RUF009 - a tuple, immutable
+        _ZERO3, "vec3", "T", "hard-iron offset in the reading, sensor axes", native=False
+    )
+    soft_iron: Mat3 = _leaf(  # noqa: RUF009 - a tuple, immutable
+        _IDENTITY,
+        "matrix3",
+        "1",
+        "soft-iron distortion S of the reading (reading = S·field + hard_iron)",
+        native=False,
+    )
 
 
 @dataclass(frozen=True)
@@ -329,6 +341,13 @@ class FilterConfig:
     max_imu_dt_s: float = _leaf(
         0.1, "float", "s", "IMU gaps longer than this give ω̇ = 0 for that step", POSITIVE
     )
+    # Replay only: IMU samples are stamped with their arrival time less this, so the
+    # estimate is timed like the truth and every sensor latency (GPS, magnetometer,
+    # altimeters) is its own arrival − validity delay, not one relative to the IMU's.
+    imu_latency_s: float = _leaf(
+        0.0, "float", "s", "IMU latency: arrival − validity time of its samples", NONNEG,
+        native=False,
+    )  # fmt: skip
     process: ProcessNoise = field(default_factory=ProcessNoise)
     gps: GpsConfig = field(default_factory=GpsConfig)
     mag: MagConfig = field(default_factory=MagConfig)
@@ -540,7 +559,7 @@ def _convert(kind: str, raw: Any, label: str) -> Any:
         return _number(raw, label)
     if kind == "vec3":
         return _vector(raw, label)
-    if kind == "mat3":
+    if kind in ("mat3", "matrix3"):
         return _matrix(raw, label)
     if kind == "bool":
         if not isinstance(raw, bool):
@@ -577,6 +596,8 @@ def _check(spec: FieldSpec, value: Any, label: str) -> None:
         _check_bounds(spec.bounds, value, label)
     if spec.kind == "mat3":
         _check_rotation(value, label)
+    if spec.kind == "matrix3" and not abs(np.linalg.det(np.array(value))) > 1e-6:
+        raise ConfigError(f"{label}: the matrix must be invertible")
     if spec.choices and value not in spec.choices:
         raise ConfigError(f"{label}: must be one of {', '.join(spec.choices)}, got {value!r}")
     if spec.stream_kind and not re.fullmatch(rf"{spec.stream_kind}(\.[1-9][0-9]*)?", value):
@@ -670,6 +691,8 @@ _DIRECT_FACTS: Final = {
     vf.RADAR_POSITION_M: ("radar.position_m",),
     vf.MAG_ROTATION: ("mag.rotation",),
     vf.MAG_DECLINATION_RAD: ("mag.declination_rad",),
+    vf.MAG_HARD_IRON_T: ("mag.hard_iron_t",),
+    vf.MAG_SOFT_IRON: ("mag.soft_iron",),
 }
 _MEASUREMENT_NOISE: Final = {  # filter_noise key → (dotted key, how to map the 1σ)
     "heading_noise_rad": ("mag.heading_var_rad2", "square"),

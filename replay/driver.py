@@ -93,6 +93,23 @@ def _vector(
     )
 
 
+def _calibrated(mag: Vector3Columns, config: FilterConfig) -> Vector3Columns:
+    """Compass calibration of the readings: field = soft_iron⁻¹ (reading − hard_iron)."""
+    if len(mag.t_s) == 0:
+        return mag
+    reading = np.stack(mag.value, axis=1) - np.asarray(config.mag.hard_iron_t)
+    field = np.linalg.solve(np.asarray(config.mag.soft_iron), reading.T).T
+    return Vector3Columns(
+        t_s=mag.t_s,
+        value=(
+            np.ascontiguousarray(field[:, 0]),
+            np.ascontiguousarray(field[:, 1]),
+            np.ascontiguousarray(field[:, 2]),
+        ),
+        sigma=mag.sigma,
+    )
+
+
 def _range(stream: Stream | None, t0_ns: int) -> RangeColumns:
     if stream is None or len(stream) == 0:
         return RangeColumns()
@@ -105,14 +122,16 @@ def _range(stream: Stream | None, t0_ns: int) -> RangeColumns:
 
 
 def replay_inputs(log_: Log, config: FilterConfig) -> ReplayInputs:
-    """The columns a replay consumes: IMU instance ``config.replay.imu_stream``, GPS
-    position with a fix of at least ``config.gps.min_fix_type`` (3-D by default),
-    GPS velocity, magnetometer, sonar and radar instance 0. Rows with non-finite
-    values are dropped. Time zero is the first sample of the log."""
+    """The columns a replay consumes, from the streams ``config.replay`` names (instance
+    0 of each kind by default): IMU, GPS position with a fix of at least
+    ``config.gps.min_fix_type`` (3-D by default), GPS velocity, magnetometer
+    (calibrated), sonar and radar. Rows with non-finite values are dropped. Time zero is the first sample of the log; IMU
+    samples are timed at arrival − ``config.imu_latency_s``."""
     imu = _imu_stream(log_, config.replay.imu_stream)
     span = log_.time_span_ns
     t0_ns = span[0] if span else int(imu.t_ns[0])
-    gps = log_.streams.get("gps_position")
+    chosen = config.replay
+    gps = log_.streams.get(chosen.gps_position_stream)
     fix_ok = None
     if gps is not None:
         fix_ok = np.asarray(gps["fix_type"] >= max(config.gps.min_fix_type, 0))
@@ -122,7 +141,7 @@ def replay_inputs(log_: Log, config: FilterConfig) -> ReplayInputs:
     return ReplayInputs(
         t0_ns=t0_ns,
         imu=ImuColumns(
-            t_s=np.ascontiguousarray(_seconds(imu, t0_ns)[ok]),
+            t_s=np.ascontiguousarray(_seconds(imu, t0_ns)[ok] - config.imu_latency_s),
             accel=tuple(np.ascontiguousarray(a[ok]) for a in accel),  # type: ignore[arg-type]
             gyro=tuple(np.ascontiguousarray(g[ok]) for g in gyro),  # type: ignore[arg-type]
         ),
@@ -130,14 +149,19 @@ def replay_inputs(log_: Log, config: FilterConfig) -> ReplayInputs:
             gps, t0_ns, ("pn_m", "pe_m", "pd_m"), ("sigma_n_m", "sigma_e_m", "sigma_d_m"), fix_ok
         ),
         gps_velocity=_vector(
-            log_.streams.get("gps_velocity"),
+            log_.streams.get(chosen.gps_velocity_stream),
             t0_ns,
             ("vn_mps", "ve_mps", "vd_mps"),
             ("sigma_vn_mps", "sigma_ve_mps", "sigma_vd_mps"),
         ),
-        mag=_vector(log_.streams.get("mag"), t0_ns, ("mag_x_t", "mag_y_t", "mag_z_t"), None),
-        sonar=_range(log_.streams.get("sonar"), t0_ns),
-        radar=_range(log_.streams.get("radar"), t0_ns),
+        mag=_calibrated(
+            _vector(
+                log_.streams.get(chosen.mag_stream), t0_ns, ("mag_x_t", "mag_y_t", "mag_z_t"), None
+            ),
+            config,
+        ),
+        sonar=_range(log_.streams.get(chosen.sonar_stream), t0_ns),
+        radar=_range(log_.streams.get(chosen.radar_stream), t0_ns),
     )
 
 

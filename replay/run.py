@@ -27,6 +27,7 @@ from nav_tune.replay.types import InitialState, ReplayInputs, ReplayResult
 
 ENGINES: Final = ("native", "reference")
 GPS_EPOCH: Final = dt.datetime(1980, 1, 6, tzinfo=dt.timezone.utc)
+_TIMINGS: Final = ("wall_s", "realtime_factor")
 _HEADLINE: Final = ("position_rms_m", "velocity_rms_mps", "attitude_rms_deg")
 
 
@@ -41,8 +42,13 @@ class ReplayOutcome:
     summary: dict[str, Any]
 
     def estimate_log(self, source: Log) -> Log:
-        """The estimate file's contents (states, covariance diagonals, innovation records)."""
-        return estimate_log(self.result, source, config_to_toml(self.resolved), self.summary)
+        """The estimate file's contents (states, covariance diagonals, innovation records).
+
+        The summary goes in without its timings (wall_s, realtime_factor): the file is a
+        function of the log and the configuration only, so a replay is byte-reproducible.
+        """
+        summary = {k: v for k, v in self.summary.items() if k not in _TIMINGS}
+        return estimate_log(self.result, source, config_to_toml(self.resolved), summary)
 
 
 def log_date(log: Log) -> dt.datetime | None:

@@ -524,7 +524,7 @@ def _strategy(spec: FieldSpec) -> st.SearchStrategy[Any]:
         return _float(spec)
     if spec.kind == "vec3":
         return st.tuples(_float(spec), _float(spec), _float(spec))
-    if spec.kind == "mat3":
+    if spec.kind in ("mat3", "matrix3"):
         return _rotations()
     if spec.kind == "bool":
         return st.booleans()

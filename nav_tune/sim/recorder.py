@@ -266,6 +266,11 @@ def vehicle_facts(cfg: SimConfig, ports: list[PortTraffic]) -> dict[str, Any]:
         facts[vehicle.RADAR_POSITION_M] = cfg.vector("radar.position_m").tolist()
     if "mag" in names:
         facts[vehicle.MAG_ROTATION] = mag_rotation(cfg).tolist()
+        # The site's declination, as an operator looks it up for the flight.
+        facts[vehicle.MAG_DECLINATION_RAD] = math.radians(cfg.number("mag.declination_deg"))
+        # The compass calibration, as if done perfectly before the flight.
+        facts[vehicle.MAG_HARD_IRON_T] = cfg.vector("mag.hard_iron_t").tolist()
+        facts[vehicle.MAG_SOFT_IRON] = cfg.matrix("mag.soft_iron").tolist()
     facts[vehicle.SENSOR_MODELS] = {p.name: p.device for p in ports}
     return facts
 

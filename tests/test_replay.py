@@ -1,0 +1,156 @@
+"""``nav-tune replay`` and the C++ batch driver: agreement with the numpy reference,
+determinism, the estimate file, the step API, JSON keys and user errors."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nav_tune import _native
+from nav_tune.cli import main
+from nav_tune.log import Log, Stream
+from nav_tune.logfile import load_log, save_log
+from nav_tune.replay import driver
+from nav_tune.replay.config import FilterConfig, resolve_config
+from nav_tune.replay.estimate import result_from_log
+from nav_tune.replay.reference import reference_replay
+from nav_tune.replay.types import ReplayResult
+
+SimLog = Callable[..., Log]
+
+
+def _both(log: Log, cfg: FilterConfig) -> tuple[ReplayResult, ReplayResult]:
+    inputs = driver.replay_inputs(log, cfg)
+    init = driver.initial_state(log, inputs, cfg)
+    native = driver.replay(inputs, cfg, init)
+    reference = reference_replay(inputs, cfg, init, cfg.replay.output_interval_s)
+    return native, reference
+
+
+def _assert_agree(a: ReplayResult, b: ReplayResult) -> None:
+    assert a.init_t_s == b.init_t_s and a.imu_samples == b.imu_samples
+    np.testing.assert_array_equal(a.t_s, b.t_s)
+    np.testing.assert_allclose(a.x, b.x, rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(a.p_diag, b.p_diag, rtol=1e-9, atol=1e-14)
+    np.testing.assert_allclose(a.att_var, b.att_var, rtol=1e-9, atol=1e-16)
+    for name, ra in a.innovations.items():
+        rb = b.innovations[name]
+        np.testing.assert_array_equal(ra.status, rb.status, err_msg=name)
+        np.testing.assert_allclose(ra.innovation, rb.innovation, rtol=1e-7, atol=1e-10)
+        np.testing.assert_allclose(ra.nis, rb.nis, rtol=1e-7, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    "covariance_interval_s, exact_jacobians", [(0.05, False), (0.0, True)], ids=["20Hz", "every"]
+)
+def test_cpp_agrees_with_numpy_reference(
+    simulated_log: SimLog, covariance_interval_s: float, exact_jacobians: bool
+) -> None:
+    """The issue's independent check: both engines give the same states and records."""
+    log = simulated_log("aggressive", 25.0, seed=2)
+    cfg = resolve_config(None, log.vehicle, origin=log.origin).config
+    cfg = dataclasses.replace(
+        cfg,
+        covariance_interval_s=covariance_interval_s,
+        gps=dataclasses.replace(cfg.gps, lever_arm_jacobian=exact_jacobians),
+        sonar=dataclasses.replace(cfg.sonar, mount_jacobian=exact_jacobians),
+    )
+    native, reference = _both(log, cfg)
+    assert native.imu_samples > 1500
+    assert (native.innovations["gps_position"].status == 0).sum() > 50
+    _assert_agree(native, reference)
+
+
+def test_replay_is_deterministic_byte_for_byte(simulated_log: SimLog, tmp_path: Path) -> None:
+    log = simulated_log("fig16", 20.0)
+    source = tmp_path / "log.mcap"
+    save_log(log, source)
+    outputs: list[bytes] = []
+    for k in range(2):
+        out = tmp_path / f"estimate{k}.mcap"
+        assert main(["replay", str(source), "-o", str(out), "--json"]) == 0
+        outputs.append(out.read_bytes())
+    assert outputs[0] == outputs[1]
+
+
+def test_estimate_file_reads_back(
+    simulated_log: SimLog, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    log = simulated_log("fig16", 20.0)
+    source = tmp_path / "log.mcap"
+    save_log(log, source)
+    out = tmp_path / "estimate.mcap"
+    assert main(["replay", str(source), "-o", str(out), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    for key in ("duration_s", "imu_samples", "wall_s", "realtime_factor", "sensors",
+                "position_rms_m", "velocity_rms_mps", "attitude_rms_deg"):  # fmt: skip
+        assert key in summary, key
+    assert summary["imu_samples"] > 1000 and summary["realtime_factor"] > 10
+    for sensor in ("gps_position", "gps_velocity", "mag"):
+        s = summary["sensors"][sensor]
+        assert s["accepted"] + s["rejected"] + sum(s["other"].values()) == s["updates"] > 0
+        assert s["mean_nis"] is not None
+    back = load_log(out)
+    assert {"estimate", "innovation.gps_position", "truth"} <= set(back.streams)
+    result = result_from_log(back)
+    assert len(result.t_s) == summary["estimate_rows"]
+    assert "toml" in back.metadata["nav_tune.config"]
+
+
+def test_step_api_matches_batch(simulated_log: SimLog) -> None:
+    """The notebook API (one call per sample) gives the batch driver's states."""
+    log = simulated_log("fig16", 20.0)
+    cfg = resolve_config(None, log.vehicle, origin=log.origin).config
+    inputs = driver.replay_inputs(log, cfg)
+    batch = driver.replay(inputs, cfg, driver.initial_state(log, inputs, cfg))
+    k0 = int(np.searchsorted(inputs.imu.t_s, batch.init_t_s))
+    f = _native.Ekf(cfg.to_native())
+    p0 = np.diag(np.full(17, 0.01))
+    x0 = batch.x[0]
+    f.initialise(batch.init_t_s, x0, p0)
+    g = inputs.gps_position
+    j = int(np.searchsorted(g.t_s, batch.init_t_s, side="right"))
+    for i in range(k0 + 1, k0 + 400):
+        t = inputs.imu.t_s[i]
+        f.propagate(t, np.array([a[i] for a in inputs.imu.accel]),
+                    np.array([w[i] for w in inputs.imu.gyro]))  # fmt: skip
+        while j < len(g.t_s) and g.t_s[j] < inputs.imu.t_s[i + 1]:
+            rec = f.update_gps_position(g.t_s[j], np.array([v[j] for v in g.value]))
+            assert rec["dim"] == 3 and rec["S"].shape == (3, 3)
+            j += 1
+    assert f.initialised and f.time == inputs.imu.t_s[k0 + 399]
+    assert np.linalg.norm(f.state[6:10]) == pytest.approx(1.0, abs=1e-12)
+    # Different initial P and only GPS position updates: close to, not equal to, the batch.
+    row = int(np.searchsorted(batch.t_s, f.time))
+    assert np.abs(f.state[:3] - batch.x[row, :3]).max() < 0.5
+
+
+def test_config_errors_are_user_errors(
+    simulated_log: SimLog, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    log = simulated_log("fig16", 20.0)
+    source = tmp_path / "log.mcap"
+    save_log(log, source)
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[gps]\nposition_latncy_s = 0.1\n", encoding="utf-8")
+    assert main(["replay", str(source), "--config", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "position_latncy_s" in err and "position_latency_s" in err
+    assert main(["replay", str(tmp_path / "missing.mcap")]) == 2
+
+
+def test_log_without_imu_is_a_user_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    log = Log()
+    log.add(Stream("mag", {"t_ns": np.array([1, 2]), "mag_x_t": np.zeros(2), "mag_y_t": np.zeros(2),
+                           "mag_z_t": np.zeros(2)}))  # fmt: skip
+    path = tmp_path / "nomu.mcap"
+    save_log(log, path)
+    assert main(["replay", str(path)]) == 2
+    assert "no 'imu' stream" in capsys.readouterr().err
