@@ -711,6 +711,7 @@ _GPS_NOISE: Final = {  # dotted key → (horizontal σ key, vertical σ key)
     "gps.velocity_var_m2ps2": ("gps_velocity_noise_mps", "gps_vertical_velocity_noise_mps"),
 }
 _VEHICLE_LABEL: Final = "vehicle fact"
+VERTICAL_TO_HORIZONTAL_SIGMA: Final = 1.5
 
 
 def prediction_dt_s(vehicle: Mapping[str, Any]) -> float | None:
@@ -722,7 +723,9 @@ def prediction_dt_s(vehicle: Mapping[str, Any]) -> float | None:
     return PREDICTION_DT_S.get((kind, str(filt))) or PREDICTION_DT_S.get((kind, None))
 
 
-def _vehicle_values(vehicle: Mapping[str, Any]) -> dict[str, tuple[Any, str]]:
+def _vehicle_values(
+    vehicle: Mapping[str, Any], imu_rate_hz: float | None = None
+) -> dict[str, tuple[Any, str]]:
     """Canonical values (unchecked) by dotted key, each with the vehicle fact it came from."""
     values: dict[str, tuple[Any, str]] = {}
     for fact, targets in _DIRECT_FACTS.items():
@@ -734,7 +737,19 @@ def _vehicle_values(vehicle: Mapping[str, Any]) -> dict[str, tuple[Any, str]]:
         raise ConfigError(
             f"{_VEHICLE_LABEL} {vf.FILTER_NOISE}: expected a table, got {_show(noise)}"
         )
-    values.update(_noise_values(noise, prediction_dt_s(vehicle)))
+    dt_pred = prediction_dt_s(vehicle)
+    if dt_pred is not None and imu_rate_hz is not None and imu_rate_hz * dt_pred < 0.5:
+        # The onboard filter's IMU noise describes the IMU it predicts with (hundreds of
+        # Hz of delta angles); samples logged far slower than its prediction rate (an
+        # ArduPilot IMU message at 25 Hz) are aliased and need the larger defaults.
+        logger.info(
+            "IMU noise of the onboard filter not used: the replayed IMU runs at %.0f Hz, "
+            "below half the onboard prediction rate of %.0f Hz",
+            imu_rate_hz,
+            1.0 / dt_pred,
+        )
+        dt_pred = None
+    values.update(_noise_values(noise, dt_pred))
     return values
 
 
@@ -765,6 +780,9 @@ def _noise_values(noise: Mapping[str, Any], dt_pred: float | None) -> dict[str, 
         default = list(SPECS[dotted].default)
         if h_key in noise:
             default[0] = default[1] = _sigma(noise, h_key) ** 2
+            # Without a vertical figure: GNSS height is about 1.5× worse than a horizontal
+            # coordinate (VDOP/HDOP), not the RTK default of Table 2.
+            default[2] = (VERTICAL_TO_HORIZONTAL_SIGMA * _sigma(noise, h_key)) ** 2
             values[dotted] = (tuple(default), label(h_key))
         if v_key in noise:
             default[2] = _sigma(noise, v_key) ** 2
@@ -844,16 +862,21 @@ def resolve_config(
     *,
     origin: Origin | Mapping[str, Any] | None = None,
     date: dt.date | dt.datetime | float | None = None,
+    imu_rate_hz: float | None = None,
 ) -> ResolvedConfig:
     """The filter configuration of a replay: each value from the file at ``path`` (if given),
     else the vehicle facts, else the default; the declination, when neither gives it, from the
     World Magnetic Model at ``origin`` (geodetic, height above the ellipsoid) on ``date`` (a
     date, datetime or decimal year; None: today), or 0 without an origin.
 
+    ``imu_rate_hz``, the rate of the IMU stream to replay, decides whether the onboard
+    filter's IMU noise facts apply (not when the log's IMU is far slower than the
+    onboard filter's prediction rate).
+
     Raises :class:`~nav_tune.errors.ConfigError` naming the offending key or vehicle fact.
     """
     file_values = _file_values(_read_toml(path), f"{path}: ") if path is not None else {}
-    vehicle_values = _vehicle_values(vehicle)
+    vehicle_values = _vehicle_values(vehicle, imu_rate_hz)
     values: dict[str, Any] = {}
     sources: dict[str, Source] = {}
     for spec in FIELDS:

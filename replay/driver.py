@@ -189,9 +189,19 @@ def _given_state(log_: Log, inputs: ReplayInputs, config: FilterConfig, mode: st
     """Start from the truth or the onboard estimate at its first sample inside the IMU span."""
     ref = _state_stream(log_, mode)
     t_ref = _seconds(ref, inputs.t0_ns)
-    k = int(np.searchsorted(t_ref, inputs.imu.t_s[0]))
-    if k >= len(ref):
-        raise NavTuneError(f"the {ref.name!r} stream ends before the IMU data begins")
+    # The first sample inside the IMU span with a complete position and attitude (an
+    # autopilot logs NaN attitude before its filter has aligned).
+    usable = (t_ref >= inputs.imu.t_s[0]) & _finite_rows(
+        *(
+            np.asarray(ref[n], dtype=np.float64)
+            for n in ("pn_m", "pe_m", "pd_m", "qw", "qx", "qy", "qz")
+        )
+    )
+    if not usable.any():
+        raise NavTuneError(
+            f"the {ref.name!r} stream has no complete position and attitude inside the IMU data"
+        )
+    k = int(np.flatnonzero(usable)[0])
     x = np.zeros(NUM_STATES)
     names = STATE_NAMES[:16]
     for i, n in enumerate(names):

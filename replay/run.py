@@ -10,6 +10,7 @@ onboard estimate when it has them.
 from __future__ import annotations
 
 import datetime as dt
+import logging
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -26,6 +27,7 @@ from nav_tune.replay.reference import reference_replay
 from nav_tune.replay.types import InitialState, ReplayInputs, ReplayResult
 
 ENGINES: Final = ("native", "reference")
+logger = logging.getLogger(__name__)
 GPS_EPOCH: Final = dt.datetime(1980, 1, 6, tzinfo=dt.timezone.utc)
 _TIMINGS: Final = ("wall_s", "realtime_factor")
 _HEADLINE: Final = ("position_rms_m", "velocity_rms_mps", "attitude_rms_deg")
@@ -63,6 +65,12 @@ def log_date(log: Log) -> dt.datetime | None:
     return GPS_EPOCH + dt.timedelta(microseconds=t_ns // 1000)
 
 
+def _imu_rate_hz(log: Log, config_path: Path | None) -> float | None:
+    """Rate of the IMU stream the configuration will replay (None: not in the log)."""
+    name = resolve_config(config_path, {}).config.replay.imu_stream
+    return log[name].rate_hz if name in log else None
+
+
 def run_replay(
     log: Log,
     config_path: Path | None = None,
@@ -71,7 +79,13 @@ def run_replay(
     progress: Callable[[int], None] | None = None,
 ) -> ReplayOutcome:
     """Replay ``log`` through the filter and summarise the result (see the module doc)."""
-    resolved = resolve_config(config_path, log.vehicle, origin=log.origin, date=log_date(log))
+    resolved = resolve_config(
+        config_path,
+        log.vehicle,
+        origin=log.origin,
+        date=log_date(log),
+        imu_rate_hz=_imu_rate_hz(log, config_path),
+    )
     cfg = resolved.config
     inputs = driver.replay_inputs(log, cfg)
     init = driver.initial_state(log, inputs, cfg)
@@ -99,6 +113,27 @@ def _against(log: Log, result: ReplayResult, name: str) -> dict[str, Any] | None
     return {**rms_summary(err), **consistency(err, result.p_diag, result.att_var)}
 
 
+MIN_INERTIAL_RATE_HZ: Final = 20.0
+
+
+def _warnings(inputs: ReplayInputs) -> list[str]:
+    """What makes this replay's estimate weaker than the filter can do (logged, and in the
+    summary)."""
+    out = []
+    t = inputs.imu.t_s
+    rate = (len(t) - 1) / (t[-1] - t[0]) if len(t) > 1 and t[-1] > t[0] else 0.0
+    if rate < MIN_INERTIAL_RATE_HZ:
+        out.append(
+            f"the IMU stream runs at {rate:.1f} Hz, too slow to integrate motion "
+            f"(below {MIN_INERTIAL_RATE_HZ:.0f} Hz): expect a poor estimate"
+        )
+    if len(inputs.gps_position.t_s) == 0:
+        out.append("no usable GPS position: the estimate is dead reckoning")
+    for w in out:
+        logger.warning("%s", w)
+    return out
+
+
 def summarize(
     log: Log, result: ReplayResult, inputs: ReplayInputs, init: InitialState, wall_s: float
 ) -> dict[str, Any]:
@@ -107,6 +142,7 @@ def summarize(
     t = inputs.imu.t_s
     duration_s = float(t[-1] - t[0]) if len(t) > 1 else 0.0
     summary: dict[str, Any] = {
+        "warnings": _warnings(inputs),
         "duration_s": duration_s,
         "imu_samples": result.imu_samples,
         "wall_s": wall_s,

@@ -251,13 +251,25 @@ def test_onboard_noise_maps_to_continuous_variances(
     assert p.accel_bias_var == pytest.approx(0.003**2 * dt_pred, rel=1e-12)
     assert p.gyro_bias_var == pytest.approx(0.001**2 * dt_pred, rel=1e-12)
     g, m, s = r.config.gps, r.config.mag, r.config.sonar
-    assert g.position_var_m2 == pytest.approx((0.25, 0.25, 0.0049))  # vertical: default
+    # No vertical figure: 1.5× the horizontal σ, (1.5 · 0.5)².
+    assert g.position_var_m2 == pytest.approx((0.25, 0.25, 0.5625))
     assert g.velocity_var_m2ps2 == pytest.approx((0.09, 0.09, 0.25))
     assert m.heading_var_rad2 == pytest.approx(0.25) and m.latency_s == 0.02
     assert s.sigma0_m == 0.1 and s.latency_s == 0.04
     for key in ("process.quat_var_ps", "gps.position_var_m2", "sonar.sigma0_m", "mag.latency_s"):
         assert r.sources[key] == "vehicle"
     assert r.sources["radar.sigma0_m"] == "default"
+
+
+@pytest.mark.parametrize(("imu_rate_hz", "used"), [(400.0, True), (50.0, True), (25.0, False)])
+def test_imu_noise_applies_only_to_an_imu_near_the_onboard_rate(
+    imu_rate_hz: float, used: bool
+) -> None:
+    """ArduPilot EKF3 predicts at 83 Hz: a 25 Hz logged IMU is not what its noise describes."""
+    vehicle = {vf.AUTOPILOT: {"type": "ArduPilot"}, vf.FILTER_NOISE: NOISE}
+    r = resolve_config(None, vehicle, imu_rate_hz=imu_rate_hz)
+    assert (r.sources["process.accel_var_m2ps3"] == "vehicle") is used
+    assert r.sources["gps.position_var_m2"] == "vehicle"  # measurement noise maps anyway
 
 
 def test_imu_noise_of_an_unknown_autopilot_is_not_used() -> None:
