@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.nav_tune-installed
 SOURCES_CPP := $(wildcard cpp/include/nav_tune/*.hpp cpp/include/nav_tune/*/*.hpp cpp/src/*.cpp)
 CPP_TESTS   := $(wildcard tests/cpp/*.cpp)
 
-.PHONY: demo test lint format check-wheel fuzz bench sample-capture clean
+.PHONY: demo test lint format check-wheel fuzz bench golden sample-capture clean
 
 $(STAMP): pyproject.toml CMakeLists.txt $(SOURCES_CPP)
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -48,6 +48,11 @@ fuzz: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench_decoders.py
+	$(BIN)/python bench/bench_replay.py
+
+## Regenerate the replay golden file after an intended numerical change (commit the diff).
+golden: $(STAMP)
+	$(BIN)/python tools/make_replay_golden.py tests/golden/replay_fig18.json
 
 ## Regenerate examples/sample_capture.mcap (a test checks it is up to date).
 sample-capture: $(STAMP)

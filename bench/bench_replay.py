@@ -1,0 +1,143 @@
+"""EKF replay speed: the C++ batch driver against the numpy reference, in one run.
+
+Both engines replay the same long simulated mission (``nav-tune simulate --scenario
+mission``: 30 minutes, 100 Hz IMU, GPS 5 Hz, magnetometer 20 Hz, sonar and radar
+10 Hz) with the same configuration, in the two covariance modes of the issue: P
+propagated at every IMU sample, and at the thesis' 20 Hz. The figure is IMU samples
+per second of wall time (one core; the C++ runs with the GIL released), best of
+``--repeat`` runs for the C++, one run for the numpy reference (it takes tens of
+seconds). The two outputs are also compared: the reference is an independent check.
+
+Usage: ``python bench/bench_replay.py [--log mission_log.mcap] [--repeat 5] [--json]``.
+Without ``--log`` the mission is simulated and decoded first (about a minute), and
+kept in build/bench/ for the next run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import io
+import json
+import os
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from nav_tune.cli import main as cli_main
+from nav_tune.log import Log
+from nav_tune.logfile import load_log, save_log
+from nav_tune.parsers.ingest import ingest
+from nav_tune.replay import driver
+from nav_tune.replay.config import FilterConfig, resolve_config
+from nav_tune.replay.reference import reference_replay
+from nav_tune.replay.types import ReplayResult
+
+CACHE = Path("build/bench/mission_log.mcap")
+MODES = {"every sample": 0.0, "20 Hz (thesis)": 0.05}
+
+
+def _mission_log(path: Path | None) -> Log:
+    if path is not None:
+        return load_log(path)
+    if CACHE.exists():
+        return load_log(CACHE)
+    CACHE.parent.mkdir(parents=True, exist_ok=True)
+    capture = CACHE.with_name("mission_capture.mcap")
+    args = ["simulate", "--scenario", "mission", "--seed", "3", "-o", str(capture), "--json"]
+    with contextlib.redirect_stdout(io.StringIO()):
+        if cli_main(args) != 0:
+            raise SystemExit("simulation failed")
+    log = ingest([capture])
+    save_log(log, CACHE)
+    return log
+
+
+def _native_rate(
+    inputs: Any, cfg: FilterConfig, init: Any, repeat: int
+) -> tuple[float, ReplayResult]:
+    best, result = float("inf"), None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        result = driver.replay(inputs, cfg, init)
+        best = min(best, time.perf_counter() - t0)
+    assert result is not None
+    return result.imu_samples / best, result
+
+
+def _reference_rate(inputs: Any, cfg: FilterConfig, init: Any) -> tuple[float, ReplayResult]:
+    t0 = time.perf_counter()
+    result = reference_replay(inputs, cfg, init, cfg.replay.output_interval_s)
+    return result.imu_samples / (time.perf_counter() - t0), result
+
+
+def _machine() -> str:
+    """CPU model and core count (from /proc/cpuinfo where there is one)."""
+    model = platform.processor() or platform.machine()
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.exists():
+        for line in cpuinfo.read_text(encoding="utf-8", errors="replace").splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    return f"{model}, {os.cpu_count()} cores"
+
+
+def run(log: Log, repeat: int) -> dict[str, Any]:
+    base = resolve_config(None, log.vehicle, origin=log.origin).config
+    inputs = driver.replay_inputs(log, base)
+    init = driver.initial_state(log, inputs, base)
+    rows = []
+    for label, interval in MODES.items():
+        cfg = dataclasses.replace(base, covariance_interval_s=interval)
+        native_rate, native = _native_rate(inputs, cfg, init, repeat)
+        numpy_rate, reference = _reference_rate(inputs, cfg, init)
+        rows.append(
+            {
+                "covariance": label,
+                "imu_samples": native.imu_samples,
+                "cpp_samples_per_s": native_rate,
+                "numpy_samples_per_s": numpy_rate,
+                "ratio": native_rate / numpy_rate,
+                "max_state_difference": float(np.abs(native.x - reference.x).max()),
+            }
+        )
+    return {
+        "flight_s": float(inputs.imu.t_s[-1] - inputs.imu.t_s[0]),
+        "machine": _machine(),
+        "python": platform.python_version(),
+        "modes": rows,
+    }
+
+
+def _print(result: dict[str, Any]) -> None:
+    print(f"EKF replay of a {result['flight_s'] / 60:.0f}-minute mission on {result['machine']}")
+    print(
+        f"{'covariance':<16} {'C++ samples/s':>14} {'numpy samples/s':>16} {'ratio':>8} {'max |Δx|':>10}"
+    )
+    for r in result["modes"]:
+        print(
+            f"{r['covariance']:<16} {r['cpp_samples_per_s']:>14,.0f} {r['numpy_samples_per_s']:>16,.0f}"
+            f" {r['ratio']:>7,.0f}× {r['max_state_difference']:>10.1e}"
+        )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--log", type=Path, help="normalized log to replay (default: the mission)")
+    parser.add_argument("--repeat", type=int, default=5, help="C++ runs per mode (best is kept)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    args = parser.parse_args()
+    result = run(_mission_log(args.log), args.repeat)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        _print(result)
+
+
+if __name__ == "__main__":
+    main()
