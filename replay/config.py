@@ -82,6 +82,8 @@ PREDICTION_DT_S: Final[dict[tuple[str, str | None], float]] = {
 }
 ROTATION_TOLERANCE: Final = 1e-6  # max |RᵀR − I| element accepted as orthonormal
 SECTIONS: Final = ("filter", "process", "gps", "mag", "sonar", "radar", "init", "replay")
+# Sections of the same file that other stages read (nav_tune.smoother.config: [smoother]).
+OTHER_SECTIONS: Final = ("smoother",)
 Source = str  # "file" | "vehicle" | "default" | "wmm"
 
 
@@ -625,7 +627,8 @@ def _suggest(section: str, key: str, known: list[str]) -> str:
     return f" (did you mean [{elsewhere[0]}] {key}?)" if elsewhere else ""
 
 
-def _read_toml(path: Path) -> dict[str, Any]:
+def read_toml(path: Path) -> dict[str, Any]:
+    """The parsed TOML document at ``path`` (ConfigError with the reason when it is not)."""
     try:
         with path.open("rb") as f:
             return tomllib.load(f)
@@ -641,8 +644,10 @@ def _file_values(doc: Mapping[str, Any], where: str) -> dict[str, Any]:
     """Validated canonical values by dotted key from a parsed TOML document."""
     values: dict[str, Any] = {}
     for section, table in doc.items():
+        if section in OTHER_SECTIONS:
+            continue  # read and checked by its own stage
         if section not in SECTIONS:
-            hint = _suggest("", section, list(SECTIONS))
+            hint = _suggest("", section, [*SECTIONS, *OTHER_SECTIONS])
             if not isinstance(table, dict):
                 raise ConfigError(f"{where}{section}: a key outside any section{hint}")
             raise ConfigError(f"{where}[{section}]: unknown section{hint}")
@@ -875,7 +880,7 @@ def resolve_config(
 
     Raises :class:`~nav_tune.errors.ConfigError` naming the offending key or vehicle fact.
     """
-    file_values = _file_values(_read_toml(path), f"{path}: ") if path is not None else {}
+    file_values = _file_values(read_toml(path), f"{path}: ") if path is not None else {}
     vehicle_values = _vehicle_values(vehicle, imu_rate_hz)
     values: dict[str, Any] = {}
     sources: dict[str, Source] = {}
