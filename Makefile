@@ -17,11 +17,14 @@ $(STAMP): pyproject.toml CMakeLists.txt $(SOURCES_CPP)
 	touch $(STAMP)
 
 ## The main job on the built-in default: simulate the thesis' figure 16 flight,
-## decode the capture through the real parsers into a normalized log, show it.
+## decode the capture through the real parsers into a normalized log, replay it
+## through the C++ EKF (thesis Table 2 defaults + the simulator's latencies).
 demo: $(STAMP)
 	mkdir -p build/demo
 	$(BIN)/nav-tune simulate --scenario fig16 --seed 1 -o build/demo/fig16_capture.mcap
 	$(BIN)/nav-tune ingest build/demo/fig16_capture.mcap -o build/demo/fig16_log.mcap
+	$(BIN)/nav-tune replay build/demo/fig16_log.mcap --config examples/simulator_latencies.toml \
+		-o build/demo/fig16_estimate.mcap
 
 ## The whole test suite: lint, type checks, formatting, unit and property tests.
 test: $(STAMP) lint

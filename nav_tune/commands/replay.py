@@ -9,9 +9,11 @@ from typing import Any
 from rich.console import Console
 from rich.table import Table
 
+from nav_tune.atomic import atomic_output
 from nav_tune.commands._inputs import add_log_arguments, load_inputs
 from nav_tune.logfile import save_log
 from nav_tune.progress import progress_bar
+from nav_tune.replay.config import config_to_toml
 from nav_tune.replay.run import ENGINES, run_replay
 
 NAME = "replay"
@@ -32,6 +34,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="estimate MCAP to write (states, covariances, innovations)",
     )
     parser.add_argument(
+        "--write-config",
+        type=Path,
+        metavar="TOML",
+        help="write the resolved configuration (every key, its unit and source) to TOML",
+    )
+    parser.add_argument(
         "--engine",
         choices=ENGINES,
         default="native",
@@ -48,6 +56,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if args.output is not None:
         save_log(outcome.estimate_log(log), args.output)
         result["output"] = str(args.output)
+    if args.write_config is not None:
+        with atomic_output(args.write_config) as f:
+            f.write(config_to_toml(outcome.resolved).encode("utf-8"))
+        result["config_written"] = str(args.write_config)
     return result
 
 
@@ -94,5 +106,8 @@ def render(result: dict[str, Any], console: Console) -> None:
         )  # fmt: skip
     if errors.row_count:
         console.print(errors)
-    if "output" in result:
-        console.print(f"wrote {result['output']}")
+    for warning in result.get("warnings", []):
+        console.print(f"[yellow]warning:[/yellow] {warning}")
+    for key in ("output", "config_written"):
+        if key in result:
+            console.print(f"wrote {result[key]}")
