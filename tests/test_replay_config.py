@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import datetime as dt
+import json
 import math
 import sys
 from pathlib import Path
@@ -21,6 +23,7 @@ from nav_tune.errors import ConfigError, NavTuneError
 from nav_tune.log import Origin
 from nav_tune.replay.config import (
     FIELDS,
+    SECTIONS,
     SPECS,
     FieldSpec,
     FilterConfig,
@@ -579,3 +582,70 @@ def test_random_valid_configs_round_trip(
 def test_gps_config_is_frozen() -> None:
     with pytest.raises(dataclasses.FrozenInstanceError):
         setattr(GpsConfig(), "enabled", False)  # noqa: B010 - frozen
+
+
+# --- untrusted files: any bytes give a configuration or one ConfigError --------------------
+
+_TOML_SCALARS = (
+    st.booleans()
+    | st.integers(-(10**6), 10**6)
+    | st.floats(allow_nan=True, allow_infinity=True)
+    | st.text(max_size=8)
+)
+_TOML_VALUES = (
+    _TOML_SCALARS
+    | st.lists(_TOML_SCALARS, max_size=4)
+    | st.lists(st.lists(st.floats(-2, 2), min_size=3, max_size=3), max_size=4)
+)
+_KNOWN_KEYS = [*sorted({s.key for s in FIELDS}), "declination_deg", "position_sigma_m", "bogus"]
+
+
+def _toml_literal(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return (
+            "nan"
+            if math.isnan(value)
+            else ("inf" if value > 0 else "-inf")
+            if math.isinf(value)
+            else repr(value)
+        )
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, str):
+        return json.dumps(value)
+    return "[" + ", ".join(_toml_literal(v) for v in value) + "]"
+
+
+@given(
+    st.dictionaries(
+        st.sampled_from([*SECTIONS, "smoother", "nope"]),
+        st.dictionaries(st.sampled_from(_KNOWN_KEYS), _TOML_VALUES, max_size=6),
+        max_size=5,
+    )
+)
+def test_any_toml_document_gives_a_config_or_a_config_error(
+    tmp_path_factory: pytest.TempPathFactory, doc: dict[str, dict[str, Any]]
+) -> None:
+    text = "".join(
+        f"[{section}]\n" + "".join(f"{k} = {_toml_literal(v)}\n" for k, v in table.items())
+        for section, table in doc.items()
+    )
+    path = tmp_path_factory.mktemp("fuzz") / "c.toml"
+    path.write_text(text, encoding="utf-8")
+    try:
+        resolved = resolve_config(path, {})
+    except ConfigError:
+        return
+    assert isinstance(resolved.config, FilterConfig)
+
+
+@given(st.binary(max_size=200))
+def test_any_bytes_give_a_config_or_a_config_error(
+    tmp_path_factory: pytest.TempPathFactory, data: bytes
+) -> None:
+    path = tmp_path_factory.mktemp("bytes") / "c.toml"
+    path.write_bytes(data)
+    with contextlib.suppress(ConfigError):
+        resolve_config(path, {})
