@@ -23,10 +23,20 @@ execute_process(
 list(APPEND CMAKE_PREFIX_PATH "${_cmeel_prefix}")
 find_package(Eigen3 3.4 CONFIG REQUIRED)
 
-nanobind_add_module(_native STABLE_ABI NB_STATIC cpp/src/native.cpp)
+# NOMINSIZE: nanobind compiles with -Os by default (smaller bindings); the fixed-size
+# Eigen code of the EKF replay runs ~3x slower at -Os than at -O3.
+nanobind_add_module(_native STABLE_ABI NB_STATIC NOMINSIZE cpp/src/native.cpp)
 target_include_directories(_native PRIVATE cpp/include)
 target_link_libraries(_native PRIVATE Eigen3::Eigen)
 target_compile_options(_native PRIVATE -Wall -Wextra -Wpedantic)
+
+# Optional: compile for the build machine's CPU (AVX2/FMA/AVX-512 where present). Faster
+# EKF replay, but the wheel then runs only on CPUs with the same instruction sets, and
+# FMA contraction changes the last bits of the results (still deterministic per build).
+option(NAV_TUNE_NATIVE_ARCH "Compile _native with -march=native" OFF)
+if(NAV_TUNE_NATIVE_ARCH)
+  target_compile_options(_native PRIVATE -march=native)
+endif()
 
 install(TARGETS _native LIBRARY DESTINATION nav_tune)
 # The C++ headers ship inside the wheel so flight code can compile the exact

@@ -23,10 +23,13 @@ Filter, as the C++ (file comment of filter.hpp for the reasons):
 * covariance propagation once covariance_interval_s has accumulated:
   P ← Φ P Φᵀ + Q dt with A evaluated at the propagated state;
 * after every covariance propagation and every update: q ← q/|q| and P ← J P Jᵀ;
+* the filter starts on an IMU sample and takes that sample's rate as its first rate (the
+  first history entry's, and the first ω̇ differences against it);
 * an update forms its innovation against the state at (arrival − latency), read from a
   512-entry history corrected lazily (entry = x_pushed + (C_now − C_push), C the running
   sum of applied corrections), and corrects the current state with the current P;
-  P ← P − K(HP) − (HP)ᵀKᵀ + K S Kᵀ (the Joseph form for any gain), symmetrised;
+  P ← P − K(HP) − (HP)ᵀKᵀ + K S Kᵀ (the Joseph form for any gain), symmetrised; a
+  non-finite or not positive definite S is degenerate (nothing applied);
 * the magnetometer update is heading only: the quaternion rows of K are projected on the
   rotation about Down.
 
@@ -570,7 +573,10 @@ def normalize_attitude(x: F64, p: F64) -> tuple[F64, F64]:
 
 def spd_inverse(s: F64) -> F64 | None:
     """S⁻¹ of a symmetric positive definite S; None when S is not positive definite
-    (Cholesky fails; a non-finite S counts as not positive definite)."""
+    (Cholesky fails) or not finite (NaN from a diverged P or the yaw Jacobian at pitch
+    ±90°: LAPACK's Cholesky does not fail on NaN, it returns NaN)."""
+    if not np.all(np.isfinite(s)):
+        return None
     if s.shape == (1, 1):
         v = float(s[0, 0])
         return np.array([[1.0 / v]]) if v > 0.0 and math.isfinite(v) else None
@@ -752,24 +758,30 @@ class ReferenceFilter:
 
     # -- initialisation
 
-    def initialise(self, t: float, x: F64, p: F64) -> None:
-        """Start at time t from (x, P); the quaternion is renormalised, P projected."""
+    def initialise(self, t: float, x: F64, p: F64, gyro: F64 | None = None) -> None:
+        """Start at time t from (x, P); the quaternion is renormalised, P projected.
+
+        ``gyro``: the raw rate (rad/s, body FRD) of the IMU sample at t the filter starts
+        on; it is the first history entry's rate and the first propagation differences
+        against it. Without it the entry has rate 0 and the first step takes ω̇ = 0.
+        """
         self.x, self.p = normalize_attitude(np.array(x, dtype=np.float64), np.array(p))
         self.time = t
         self.initialised = True
-        self._have_gyro = False
+        self._have_gyro = gyro is not None
         self._cov_dt = 0.0
-        self._last_gyro = np.zeros(3)
+        self._last_gyro = np.zeros(3) if gyro is None else np.array(gyro, dtype=np.float64)
         self.correction_sum = np.zeros(NUM_STATES)
         self.history.clear()
         self.history.push(t, self.x, self._last_gyro, self.correction_sum)
 
-    def initialise_static(self, t: float, s: StaticAlignment) -> bool:
-        """Start from a static period (§3.2.4); False (nothing changed) if it lacks data."""
+    def initialise_static(self, t: float, s: StaticAlignment, gyro: F64 | None = None) -> bool:
+        """Start from a static period (§3.2.4); False (nothing changed) if it lacks data.
+        ``gyro`` as for :meth:`initialise`."""
         aligned = align_static(s, self.cfg)
         if aligned is None:
             return False
-        self.initialise(t, *aligned)
+        self.initialise(t, *aligned, gyro=gyro)
         return True
 
     # -- propagation
@@ -922,7 +934,7 @@ class ReferenceFilter:
         s = hp @ hm.T + r
         s = 0.5 * (s + s.T)  # exactly symmetric, as recorded (and as the C++)
         rec.innovation, rec.s, rec.r = y.copy(), s, r
-        s_inv = spd_inverse(s)
+        s_inv = spd_inverse(s)  # None also for a non-finite S
         if s_inv is None or not np.all(np.isfinite(y)):
             rec.nis = rec.gate_ratio = math.nan
             rec.status = UpdateStatus.DEGENERATE
@@ -1071,11 +1083,11 @@ class _Driver:
         if self.init.mode == "static":
             self.align.add_imu(accel, gyro)
             if t - self.t0 >= self.init.static_duration_s and self.align.ready():
-                f.initialise_static(t, self.align)
+                f.initialise_static(t, self.align, gyro)
         elif t >= self.init.t_s:
             x = np.asarray(self.init.x, dtype=np.float64).reshape(NUM_STATES)
             p = np.asarray(self.init.p, dtype=np.float64).reshape(NUM_STATES, NUM_STATES)
-            f.initialise(t, x, p)
+            f.initialise(t, x, p, gyro)
         if f.initialised:
             self.init_t = t
             self.emit()

@@ -10,11 +10,13 @@
 #include <nanobind/eigen/dense.h>
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
+#include <nanobind/stl/optional.h>
 #include <nanobind/stl/string.h>
 #include <nanobind/stl/tuple.h>
 
 #include <cstdint>
 #include <cstring>
+#include <optional>
 #include <utility>
 #include <vector>
 
@@ -357,10 +359,18 @@ void bind_ekf(nb::module_& m) {
       .def(nb::init<const Config&>(), nb::arg("config"))
       .def(
           "initialise",
-          [](StepFilter& f, double t, const Vec17& x, const Mat17& p) {
-            f.filter->initialise(t, x, p);
+          [](StepFilter& f, double t, const Vec17& x, const Mat17& p,
+             const std::optional<Vec3>& gyro) {
+            if (gyro.has_value()) {
+              f.filter->initialise(t, x, p, *gyro);
+            } else {
+              f.filter->initialise(t, x, p);
+            }
           },
-          nb::arg("t"), nb::arg("x"), nb::arg("p"), "Start from state x (17) and P (17x17) at t.")
+          nb::arg("t"), nb::arg("x"), nb::arg("p"), nb::arg("gyro") = nb::none(),
+          "Start from state x (17) and P (17x17) at t; gyro: the raw rate (rad/s, body) of "
+          "the IMU sample at t (first history entry and first rate difference), None: 0 "
+          "and the first propagation takes d(omega)/dt = 0.")
       .def(
           "propagate",
           [](StepFilter& f, double t, const Vec3& accel, const Vec3& gyro) {

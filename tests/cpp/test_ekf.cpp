@@ -601,6 +601,44 @@ void test_lazy_history_correction() {
         "interpolation between corrected entries");
 }
 
+/// A non-finite S (diverged P) is degenerate and changes nothing; initialise with a gyro
+/// rate gives the first history entry that rate and the first step a differenced ω̇.
+void test_nonfinite_s_and_initial_rate() {
+  ekf::Config cfg = test_config();
+  cfg.gps.position_latency_s = 0.0;
+  Fixed f(cfg);
+  Covariance p = initial_covariance();
+  p(0, 0) = NAN;
+  f.initialise(0.0, sample_state(), p);
+  const StateVector before = f.state();
+  const ekf::InnovationRecord r = f.update_gps_position(0.0, Vector3d(10.0, -4.0, -20.0));
+  check(r.status == ekf::UpdateStatus::kDegenerate && !r.accepted, "NaN S is degenerate");
+  check(std::isnan(r.nis), "degenerate NIS is NaN");
+  check(std::memcmp(f.state().data(), before.data(), sizeof(double) * 17) == 0,
+        "degenerate update leaves the state");
+
+  const Vector3d w0(0.3, -0.2, 0.1), w1(0.5, 0.1, -0.2);
+  const Vector3d accel(0.2, 0.1, -kG);
+  Fixed a(test_config());
+  a.initialise(0.0, sample_state(), initial_covariance(), w0);
+  ekf::PastState first;
+  check(a.history().lookup(0.0, first) && first.gyro == w0, "first history entry has the rate");
+  // The same as the old way of supplying it: a sample exactly at the initialisation time.
+  Fixed b(test_config());
+  b.initialise(0.0, sample_state(), initial_covariance());
+  check(b.propagate(0.0, accel, w0) == ekf::PropagateStatus::kTimeNotIncreasing,
+        "sample at the initialisation time only gives the rate");
+  a.propagate(0.01, accel, w1);
+  b.propagate(0.01, accel, w1);
+  check(std::memcmp(a.state().data(), b.state().data(), sizeof(double) * 17) == 0,
+        "initialise(gyro): first step differences the rates");
+  Fixed c(test_config());
+  c.initialise(0.0, sample_state(), initial_covariance());
+  c.propagate(0.01, accel, w1);
+  check((c.state() - a.state()).cwiseAbs().maxCoeff() > 0.0,
+        "without the rate the first step takes omega-dot = 0");
+}
+
 int main() {
   test_jacobians();
   test_invariants_and_no_malloc();
@@ -617,6 +655,7 @@ int main() {
   test_structured_covariance_propagation();
   test_update_covariance_form();
   test_lazy_history_correction();
+  test_nonfinite_s_and_initial_rate();
   std::printf("%d checks, %d failed\n", g_checks, g_failures);
   return g_failures == 0 ? 0 : 1;
 }

@@ -18,9 +18,9 @@
 // renormalised at every IMU sample; P is untouched there, so nothing needs projecting.
 //
 // Deviations from the printed equations, on purpose: q̇ = ½ Ω(ω̄) q (eq. 3 omits the
-// ½ of the Hamilton kinematics); P⁺ in the general (Joseph-equivalent) form
-// P − K(HP) − (HP)ᵀKᵀ + K S Kᵀ, equal to eq. 10 for the optimal gain and valid for the
-// heading-restricted gain too; the terrain
+// ½ of the Hamilton kinematics); P⁺ always equals the Joseph form (valid for any gain):
+// for the optimal gain it is evaluated as eq. 10 in Gram form, P − W Wᵀ, for the
+// heading-restricted gain as P − K(HP) − (HP)ᵀKᵀ + K S Kᵀ (see apply()); the terrain
 // state h_t is up positive, so C_sonar has −1 on h_t where eq. 20 prints +1.
 //
 // Latency: each propagated state is kept in a StateHistory ring buffer. An update
@@ -30,15 +30,35 @@
 // measurement whose validity time falls before this update does not count it twice
 // (StateHistory keeps the sum of corrections, so this is O(1) per update).
 //
-// Cost: the covariance propagation exploits the structure of Φ = I + A dt + ½(A dt)²
-// (only the position, velocity and quaternion rows differ from the identity, in a few
-// blocks), and every product is a fixed-size coefficient-based one (lazyProduct).
+// Symmetry: P is kept EXACTLY symmetric by construction. Every covariance operation
+// (propagation, update, the renormalisation projection) computes the upper triangle, or a
+// block and its transpose from the same numbers, and mirrors it; no operation reads an
+// entry that was computed differently from its transposed twin. So no ½(P + Pᵀ) pass is
+// needed (only a P handed in from outside, initialise(), is symmetrised once), and the
+// result does not depend on summation order or FMA contraction of the two halves.
+//
+// Cost (what the hot paths exploit; tests/cpp/test_ekf.cpp checks each against the dense
+// formula it replaces):
+// * covariance propagation: Φ = I + A dt + ½(A dt)² differs from I only in the position,
+//   velocity and quaternion rows, in a few blocks (propagate_covariance()); Φ P Φᵀ is
+//   formed as Mᵀ = P Φ_topᵀ, combinations of P's contiguous 17-long columns, then the
+//   upper triangle of Φ_top Mᵀ for the 10×10 corner (≈ 1.6k + 0.5k multiply-adds);
+// * updates: G = P Hᵀ from H's non-zero entries only (GPS without lever-arm Jacobian and
+//   the range sensors without mount Jacobian: columns of P, no multiply at all); for the
+//   optimal gain P⁺ = P − W Wᵀ, W = G L⁻ᵀ, L = chol(S) (the Gram form of eq. 10: exactly
+//   symmetric, half of a Joseph evaluation); the heading-restricted gain keeps the general
+//   Joseph-equivalent form, upper triangle only;
+// * the renormalisation Jacobian is a rank-one correction applied to the four quaternion
+//   rows and columns only (project_attitude()).
+// Every product is a fixed-size coefficient-based one (lazyProduct or plain loops): the
+// blocked GEMM path Eigen would pick at this size is slower and not allocation-free.
 #pragma once
 
-#include <Eigen/Cholesky>
 #include <Eigen/Core>
+#include <array>
 #include <cmath>
 #include <cstddef>
+#include <type_traits>
 
 #include "nav_tune/ekf/config.hpp"
 #include "nav_tune/ekf/innovation.hpp"
@@ -55,40 +75,163 @@ enum class PropagateStatus : unsigned char {
   kGap = 3,                ///< propagated, but dt > max_imu_dt_s so ω̇ was set to 0
 };
 
-/// P ← ½(P + Pᵀ) in place (rounding makes products of symmetric factors drift apart).
+/// P ← ½(P + Pᵀ) in place (for a P from outside; the filter keeps its own P symmetric).
 inline void symmetrize(Covariance& p) {
   const Covariance t = p.transpose();
   p = 0.5 * (p + t);
 }
 
-/// Project the quaternion block of P through the renormalisation Jacobian (see the
-/// file comment), renormalise q, and symmetrise P. `x`'s quaternion must be non-zero.
+/// Copy the upper triangle of P onto the lower one.
+inline void mirror_upper(Covariance& p) {
+  for (int c = 1; c < kNumStates; ++c) {
+    for (int r = 0; r < c; ++r) {
+      p(c, r) = p(r, c);
+    }
+  }
+}
+
+/// P_rc ← P_rc − Σ_m A(r, m) B(c, m) on the upper triangle (r ≤ c), i.e. P − A Bᵀ there;
+/// the lower triangle is left for mirror_upper(). Plain loops over contiguous columns
+/// (the compiler vectorises the inner one); no temporaries.
+template <int K>
+inline void subtract_upper(Covariance& p, const Eigen::Matrix<double, kNumStates, K>& a,
+                           const Eigen::Matrix<double, kNumStates, K>& b) {
+  for (int c = 0; c < kNumStates; ++c) {
+    double bc[K];
+    for (int m = 0; m < K; ++m) {
+      bc[m] = b(c, m);
+    }
+    double* pc = p.data() + static_cast<std::ptrdiff_t>(c) * kNumStates;
+    for (int r = 0; r <= c; ++r) {
+      double acc = a(r, 0) * bc[0];
+#pragma GCC unroll 4
+      for (int m = 1; m < K; ++m) {
+        acc += a(r, m) * bc[m];
+      }
+      pc[r] -= acc;
+    }
+  }
+}
+
+/// acc[r] = Σ_t c[t] · src[Cols_t·LD + r] (+ a0[r] if Own ≥ 1) (+ d · a1[r] if Own = 2),
+/// r = 0..len−1 (len ≤ 17): a combination of columns stored LD apart, the building block
+/// of the covariance propagation. Written with Eigen's packet primitives: the column
+/// offsets are compile-time constants and the T broadcast coefficients stay in registers
+/// (Eigen's lazy products of these shapes, and plain loops, reload and re-broadcast them
+/// for every packet). The scalar tail does the same operations in the same order.
+template <int LD, int Own, int... Cols>
+inline void combine_columns(const double* src, const double* c, const double* a0, double d,
+                            const double* a1, int len, double* acc) {
+  namespace ei = Eigen::internal;
+  using Packet = ei::packet_traits<double>::type;
+  constexpr int kSize = ei::packet_traits<double>::size;
+  constexpr int kT = sizeof...(Cols);
+  constexpr std::array<int, kT> cols{Cols...};
+  Packet cb[kT];
+  for (int t = 0; t < kT; ++t) {
+    cb[t] = ei::pset1<Packet>(c[t]);
+  }
+  const Packet db = ei::pset1<Packet>(d);
+  int r = 0;
+  for (; r + kSize <= len; r += kSize) {
+    Packet v = ei::pmul(cb[0], ei::ploadu<Packet>(src + cols[0] * LD + r));
+    for (int t = 1; t < kT; ++t) {
+      v = ei::pmadd(cb[t], ei::ploadu<Packet>(src + cols[t] * LD + r), v);
+    }
+    if constexpr (Own >= 1) {
+      v = ei::padd(v, ei::ploadu<Packet>(a0 + r));
+    }
+    if constexpr (Own == 2) {
+      v = ei::pmadd(db, ei::ploadu<Packet>(a1 + r), v);
+    }
+    ei::pstoreu(acc + r, v);
+  }
+  for (; r < len; ++r) {
+    double v = c[0] * src[cols[0] * LD + r];
+    for (int t = 1; t < kT; ++t) {
+      v = ei::pmadd(c[t], src[cols[t] * LD + r], v);
+    }
+    if constexpr (Own >= 1) {
+      v += a0[r];
+    }
+    if constexpr (Own == 2) {
+      v = ei::pmadd(d, a1[r], v);
+    }
+    acc[r] = v;
+  }
+}
+
+/// Renormalise q and project P through the renormalisation Jacobian (file comment),
+/// for an exactly symmetric P; P stays exactly symmetric. `x`'s quaternion must be
+/// non-zero.
 ///
-/// J = (I − q̂q̂ᵀ)/|q| is a rank-one correction of the identity, so J P Jᵀ is formed
-/// from u = P_{:,q} q̂ in O(17·4) instead of two 4×17 products:
-///   row r outside q:  P_{r,q} ← (P_{r,q} − u_r q̂ᵀ)/|q|   (and P_{q,r} the same),
-///   the q block:      P_qq ← (P_qq − q̂u_qᵀ − u_q q̂ᵀ + (q̂ᵀu_q) q̂q̂ᵀ)/|q|².
-inline void normalize_attitude(StateVector& x, Covariance& p) {
+/// J = (I − q̂q̂ᵀ)/|q| is a rank-one correction of the identity on the quaternion, so
+/// J P Jᵀ changes only the four quaternion rows and columns, and is formed from
+/// u = P_{:,q} q̂ in O(17·4) instead of two 4×17 products:
+///   column q_k outside the q rows:  P_{:,q_k} ← (P_{:,q_k} − u q̂_k)/|q|  (rows mirrored),
+///   the q block:  P_qq ← (P_qq − q̂u_qᵀ − u_q q̂ᵀ + (q̂ᵀu_q) q̂q̂ᵀ)/|q|²  (upper, mirrored).
+inline void project_attitude(StateVector& x, Covariance& p) {
   const Quat q = attitude(x);
-  const double n = q.norm();
-  const Quat qh = q / n;
-  symmetrize(p);
-  const Eigen::Matrix<double, kNumStates, 1> u = p.middleCols<4>(kQuat).lazyProduct(qh);
+  const double inv_n = 1.0 / q.norm();
+  const Quat qh = q * inv_n;
+  const StateVector u = p.middleCols<4>(kQuat).lazyProduct(qh);
   const Quat uq = u.segment<4>(kQuat);
   const double c = qh.dot(uq);
-  const Eigen::Matrix4d block = (p.block<4, 4>(kQuat, kQuat) - qh * uq.transpose() -
-                                 uq * qh.transpose() + c * qh * qh.transpose()) /
-                                (n * n);
-  for (int r = 0; r < kNumStates; ++r) {
-    if (r >= kQuat && r < kQuat + 4) {
-      continue;
-    }
-    const Eigen::Matrix<double, 1, 4> row = (p.block<1, 4>(r, kQuat) - u[r] * qh.transpose()) / n;
-    p.block<1, 4>(r, kQuat) = row;
-    p.block<4, 1>(kQuat, r) = row.transpose();
+  const Eigen::Matrix4d pqq = p.block<4, 4>(kQuat, kQuat);
+  for (int k = 0; k < 4; ++k) {
+    p.col(kQuat + k) = (p.col(kQuat + k) - qh[k] * u) * inv_n;
   }
-  p.block<4, 4>(kQuat, kQuat) = 0.5 * (block + block.transpose());
+  for (int k = 0; k < 4; ++k) {
+    for (int r = 0; r < kQuat; ++r) {
+      p(kQuat + k, r) = p(r, kQuat + k);
+    }
+    for (int r = kQuat + 4; r < kNumStates; ++r) {
+      p(kQuat + k, r) = p(r, kQuat + k);
+    }
+  }
+  const double inv_n2 = inv_n * inv_n;
+  for (int j = 0; j < 4; ++j) {
+    for (int i = 0; i <= j; ++i) {
+      const double b = (pqq(i, j) - qh[i] * uq[j] - uq[i] * qh[j] + c * qh[i] * qh[j]) * inv_n2;
+      p(kQuat + i, kQuat + j) = b;
+      p(kQuat + j, kQuat + i) = b;
+    }
+  }
   x.segment<4>(kQuat) = qh;
+}
+
+/// Project the quaternion block of P through the renormalisation Jacobian (see the
+/// file comment), renormalise q; P is symmetrised first, so any P will do (the filter's
+/// hot paths call project_attitude() directly on their exactly symmetric P).
+inline void normalize_attitude(StateVector& x, Covariance& p) {
+  symmetrize(p);
+  project_attitude(x, p);
+}
+
+/// Cholesky factor S = L Lᵀ of a small symmetric S (lower L); false when a pivot is not
+/// positive (S not positive definite, or NaN).
+template <int M>
+inline bool small_cholesky(const Eigen::Matrix<double, M, M>& s, Eigen::Matrix<double, M, M>& l) {
+  l.setZero();
+  for (int j = 0; j < M; ++j) {
+    double d = s(j, j);
+    for (int k = 0; k < j; ++k) {
+      d -= l(j, k) * l(j, k);
+    }
+    if (!(d > 0.0)) {
+      return false;
+    }
+    l(j, j) = std::sqrt(d);
+    const double inv = 1.0 / l(j, j);
+    for (int i = j + 1; i < M; ++i) {
+      double v = s(i, j);
+      for (int k = 0; k < j; ++k) {
+        v -= l(i, k) * l(j, k);
+      }
+      l(i, j) = v * inv;
+    }
+  }
+  return true;
 }
 
 /// Running sums of a static period for initialisation (§3.2.4). Allocation-free.
@@ -175,29 +318,24 @@ class Filter {
   const Covariance& covariance() const { return p_; }
   const History& history() const { return history_; }
 
-  /// Start from a given state and covariance at time t (the quaternion is renormalised).
-  void initialise(double t, const StateVector& x, const Covariance& p) {
-    t_ = t;
-    x_ = x;
-    p_ = p;
-    normalize_attitude(x_, p_);
-    initialised_ = true;
-    have_gyro_ = false;
-    cov_dt_ = 0.0;
-    last_gyro_ = Vector3d::Zero();
-    history_.clear();
-    history_.push(t_, x_, last_gyro_);
+  /// Start from a given state and covariance at time t (P is symmetrised, the quaternion
+  /// renormalised and P projected). Without a rate the first history entry has ω = 0 and
+  /// the first propagation takes ω̇ = 0 (unless a sample at exactly t gives the rate).
+  void initialise(double t, const StateVector& x, const Covariance& p) { start(t, x, p, nullptr); }
+
+  /// As initialise(t, x, p), with the raw gyro sample (rad/s, body FRD) of the IMU sample
+  /// at t the filter starts on: the first history entry carries that rate (latency
+  /// compensation of GPS velocity reads it) and the first propagation differences the
+  /// rates, ω̇ = (ω₁ − ω₀)/dt, as every later one.
+  void initialise(double t, const StateVector& x, const Covariance& p, const Vector3d& gyro) {
+    start(t, x, p, &gyro);
   }
 
   /// Start from a static period (§3.2.4); false (filter untouched) if it lacks data.
-  bool initialise_static(double t, const StaticAlignment& s) {
-    StateVector x;
-    Covariance p;
-    if (!align_static(s, cfg_, x, p)) {
-      return false;
-    }
-    initialise(t, x, p);
-    return true;
+  bool initialise_static(double t, const StaticAlignment& s) { return start_static(t, s, nullptr); }
+  /// As initialise_static(t, s), with the rate of the IMU sample at t (see initialise()).
+  bool initialise_static(double t, const StaticAlignment& s, const Vector3d& gyro) {
+    return start_static(t, s, &gyro);
   }
 
   /// Propagate the state to the IMU sample time t with its specific force (m/s²) and
@@ -306,6 +444,29 @@ class Filter {
   }
 
  private:
+  void start(double t, const StateVector& x, const Covariance& p, const Vector3d* gyro) {
+    t_ = t;
+    x_ = x;
+    p_ = p;
+    normalize_attitude(x_, p_);  // symmetrises the given P once; from here it stays so
+    initialised_ = true;
+    have_gyro_ = gyro != nullptr;
+    cov_dt_ = 0.0;
+    last_gyro_ = gyro != nullptr ? *gyro : Vector3d::Zero();
+    history_.clear();
+    history_.push(t_, x_, last_gyro_);
+  }
+
+  bool start_static(double t, const StaticAlignment& s, const Vector3d* gyro) {
+    StateVector x;
+    Covariance p;
+    if (!align_static(s, cfg_, x, p)) {
+      return false;
+    }
+    start(t, x, p, gyro);
+    return true;
+  }
+
   void propagate_state(const ImuInput& u, double dt) {
     const Vector3d acc =
         rotation_matrix(attitude(x_)) * cg_specific_force(x_, u, cfg_.imu_position_m) +
@@ -323,63 +484,92 @@ class Filter {
     // Φ = exp(A dt) to second order; P ← Φ P Φᵀ + Q dt (eq. 4 over the interval).
     // A's only non-zero blocks (eq. 5) are A_pv = I, A_vq, A_vba, A_vbg, A_qq, A_qbg: the
     // rows of the biases and the terrain are zero. So Φ = I + A dt + ½A²dt² differs from
-    // I only in the position, velocity and quaternion rows, by these blocks
+    // I only in its top 10 rows (position, velocity, quaternion), by these blocks
     //   Φ_pv = dt I, Φ_pq = ½dt² A_vq, Φ_pba = ½dt² A_vba, Φ_pbg = ½dt² A_vbg,
     //   Φ_vq = dt A_vq + ½dt² A_vq A_qq, Φ_vba = dt A_vba, Φ_vbg = dt A_vbg + ½dt² A_vq A_qbg,
     //   Φ_qq = I + dt A_qq + ½dt² A_qq², Φ_qbg = dt A_qbg + ½dt² A_qq A_qbg,
-    // and Φ P Φᵀ is formed block by block (≈ 2.4k multiply-adds instead of 2 × 4.9k for
-    // two dense 17×17 products). tests/cpp/test_ekf.cpp checks it against the dense form.
-    const Covariance a = process_jacobian(x_, u, cfg_.imu_position_m);
+    // and with Φ_top those 10 rows:
+    //   Mᵀ = P Φ_topᵀ (17×10): column j is a combination of P's columns (contiguous, the
+    //        SIMD direction) with the non-zero coefficients of Φ's row j; its rows 10..16
+    //        are the new P_{10..16, 0..9} (Φ is the identity there);
+    //   N = Φ_top Mᵀ (10×10, the new top-left corner): row i combines rows 0..15 of Mᵀ
+    //        with the same coefficients of Φ's row i; only its upper triangle is formed,
+    //        and written to both halves of P.
+    // The bottom-right 7×7 block (biases, terrain) only gets Q dt. ≈ 97·17 + 97·5.5
+    // multiply-adds in all, instead of 2·17³ for two dense products.
+    const ProcessJacobianBlocks a = process_jacobian_blocks(x_, u, cfg_.imu_position_m);
     const double h = 0.5 * dt * dt;
-    const Eigen::Matrix<double, 3, 4> a_vq = a.block<3, 4>(kVel, kQuat);
-    const Matrix3d a_vba = a.block<3, 3>(kVel, kAccBias);
-    const Matrix3d a_vbg = a.block<3, 3>(kVel, kGyroBias);
-    const Eigen::Matrix4d a_qq = a.block<4, 4>(kQuat, kQuat);
-    const Eigen::Matrix<double, 4, 3> a_qbg = a.block<4, 3>(kQuat, kGyroBias);
-
-    const Eigen::Matrix<double, 3, 4> f_pq = h * a_vq;
-    const Matrix3d f_pba = h * a_vba;
-    const Matrix3d f_pbg = h * a_vbg;
-    const Eigen::Matrix<double, 3, 4> f_vq = dt * a_vq + h * a_vq.lazyProduct(a_qq);
-    const Matrix3d f_vba = dt * a_vba;
-    const Matrix3d f_vbg = dt * a_vbg + h * a_vq.lazyProduct(a_qbg);
+    const Eigen::Matrix<double, 3, 4> f_pq = h * a.vq;
+    const Matrix3d f_pba = h * a.vba;
+    const Matrix3d f_pbg = h * a.vbg;
+    const Eigen::Matrix<double, 3, 4> f_vq = dt * a.vq + h * a.vq.lazyProduct(a.qq);
+    const Matrix3d f_vba = dt * a.vba;
+    const Matrix3d f_vbg = dt * a.vbg + h * a.vq.lazyProduct(a.qbg);
     const Eigen::Matrix4d f_qq =
-        Eigen::Matrix4d::Identity() + dt * a_qq + h * a_qq.lazyProduct(a_qq);
-    const Eigen::Matrix<double, 4, 3> f_qbg = dt * a_qbg + h * a_qq.lazyProduct(a_qbg);
+        Eigen::Matrix4d::Identity() + dt * a.qq + h * a.qq.lazyProduct(a.qq);
+    const Eigen::Matrix<double, 4, 3> f_qbg = dt * a.qbg + h * a.qq.lazyProduct(a.qbg);
 
-    // M = Φ_top P (rows 0..9 of Φ P).
-    using Rows3 = Eigen::Matrix<double, 3, kNumStates>;
-    using Rows4 = Eigen::Matrix<double, 4, kNumStates>;
-    const auto pp = p_.middleRows<3>(kPos);
-    const auto pv = p_.middleRows<3>(kVel);
-    const auto pq = p_.middleRows<4>(kQuat);
-    const auto pba = p_.middleRows<3>(kAccBias);
-    const auto pbg = p_.middleRows<3>(kGyroBias);
-    Eigen::Matrix<double, 10, kNumStates> m;
-    m.middleRows<3>(kPos) =
-        pp + dt * pv + f_pq.lazyProduct(pq) + f_pba.lazyProduct(pba) + f_pbg.lazyProduct(pbg);
-    m.middleRows<3>(kVel) =
-        Rows3(pv + f_vq.lazyProduct(pq) + f_vba.lazyProduct(pba) + f_vbg.lazyProduct(pbg));
-    m.middleRows<4>(kQuat) = Rows4(f_qq.lazyProduct(pq) + f_qbg.lazyProduct(pbg));
+    // Row j of Φ_top: an identity term (position rows: also dt on the velocity), and
+    // coefficients on the quaternion and bias states; the same rows serve both products.
+    std::array<std::array<double, 10>, 3> c_p;  // on states 6..15
+    std::array<std::array<double, 10>, 3> c_v;  // on states 6..15
+    std::array<std::array<double, 7>, 4> c_q;   // on states 6..9, 13..15
+    for (int j = 0; j < 3; ++j) {
+      c_p[j] = {f_pq(j, 0),  f_pq(j, 1),  f_pq(j, 2),  f_pq(j, 3),  f_pba(j, 0),
+                f_pba(j, 1), f_pba(j, 2), f_pbg(j, 0), f_pbg(j, 1), f_pbg(j, 2)};
+      c_v[j] = {f_vq(j, 0),  f_vq(j, 1),  f_vq(j, 2),  f_vq(j, 3),  f_vba(j, 0),
+                f_vba(j, 1), f_vba(j, 2), f_vbg(j, 0), f_vbg(j, 1), f_vbg(j, 2)};
+    }
+    for (int j = 0; j < 4; ++j) {
+      c_q[j] = {f_qq(j, 0),  f_qq(j, 1),  f_qq(j, 2), f_qq(j, 3),
+                f_qbg(j, 0), f_qbg(j, 1), f_qbg(j, 2)};
+    }
+    // Φ_top's row j applied to the LD-strided rows/columns of src (row i's own entry at
+    // own + i·LD), for len entries, into acc.
+    auto apply_row = [&](auto ld_tag, int j, const double* src, const double* own, int len,
+                         double* acc) {
+      constexpr int kLd = decltype(ld_tag)::value;
+      if (j < kVel) {
+        combine_columns<kLd, 2, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15>(
+            src, c_p[j].data(), own + j * kLd, dt, own + (j + 3) * kLd, len, acc);
+      } else if (j < kQuat) {
+        combine_columns<kLd, 1, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15>(
+            src, c_v[j - kVel].data(), own + j * kLd, 0.0, nullptr, len, acc);
+      } else {
+        combine_columns<kLd, 0, 6, 7, 8, 9, 13, 14, 15>(src, c_q[j - kQuat].data(), nullptr, 0.0,
+                                                        nullptr, len, acc);
+      }
+    };
+    constexpr int kTop = 10;
+    using Ld17 = std::integral_constant<int, kNumStates>;
+    using Ld10 = std::integral_constant<int, kTop>;
 
-    // N = M Φ_topᵀ (columns 0..9 of Φ P Φᵀ, rows 0..9).
-    const auto mp = m.middleCols<3>(kPos);
-    const auto mv = m.middleCols<3>(kVel);
-    const auto mq = m.middleCols<4>(kQuat);
-    const auto mba = m.middleCols<3>(kAccBias);
-    const auto mbg = m.middleCols<3>(kGyroBias);
-    Eigen::Matrix<double, 10, 10> nn;
-    nn.middleCols<3>(kPos) = mp + dt * mv + mq.lazyProduct(f_pq.transpose()) +
-                             mba.lazyProduct(f_pba.transpose()) +
-                             mbg.lazyProduct(f_pbg.transpose());
-    nn.middleCols<3>(kVel) = mv + mq.lazyProduct(f_vq.transpose()) +
-                             mba.lazyProduct(f_vba.transpose()) +
-                             mbg.lazyProduct(f_vbg.transpose());
-    nn.middleCols<4>(kQuat) = mq.lazyProduct(f_qq.transpose()) + mbg.lazyProduct(f_qbg.transpose());
-
-    p_.topLeftCorner<10, 10>() = nn;
-    p_.topRightCorner<10, kNumStates - 10>() = m.rightCols<kNumStates - 10>();
-    p_.bottomLeftCorner<kNumStates - 10, 10>() = m.rightCols<kNumStates - 10>().transpose();
+    // Mᵀ = P Φ_topᵀ, stored row-major (mt[k·10 + j] = Mᵀ(k, j)) so that the second
+    // product combines contiguous rows.
+    std::array<double, kNumStates * kTop> mt;
+    std::array<double, kNumStates> acc;
+    for (int j = 0; j < kTop; ++j) {
+      apply_row(Ld17{}, j, p_.data(), p_.data(), kNumStates, acc.data());
+      for (int k = 0; k < kNumStates; ++k) {
+        mt[k * kTop + j] = acc[k];
+      }
+    }
+    // The off-diagonal blocks: P_{10..16, 0..9} = rows 10..16 of Mᵀ, and its transpose.
+    for (int k = kTop; k < kNumStates; ++k) {
+      for (int j = 0; j < kTop; ++j) {
+        p_(j, k) = mt[k * kTop + j];
+        p_(k, j) = mt[k * kTop + j];
+      }
+    }
+    // N = Φ_top Mᵀ: row i of N combines rows of Mᵀ with the coefficients of Φ's row i;
+    // only j ≥ i is formed, and written to P(i, j) and P(j, i).
+    for (int i = 0; i < kTop; ++i) {
+      apply_row(Ld10{}, i, &mt[i], &mt[i], kTop - i, acc.data());
+      for (int j = i; j < kTop; ++j) {
+        p_(i, j) = acc[j - i];
+        p_(j, i) = acc[j - i];
+      }
+    }
     const ProcessNoise& n = cfg_.process;
     for (int i = 0; i < 3; ++i) {
       p_(kVel + i, kVel + i) += n.accel_var_m2ps3[i] * dt;
@@ -391,7 +581,7 @@ class Filter {
     }
     const double speed2 = x_[kVel] * x_[kVel] + x_[kVel + 1] * x_[kVel + 1];
     p_(kTerrain, kTerrain) += (n.terrain_var_m2ps + n.terrain_var_per_speed2_s * speed2) * dt;
-    normalize_attitude(x_, p_);
+    project_attitude(x_, p_);
   }
 
   InnovationRecord begin(SensorId id, double t, double latency, int dim) const {
@@ -452,52 +642,100 @@ class Filter {
     return rec;
   }
 
-  /// Gate, then K = P Hᵀ S⁻¹ (eq. 7), X ← X + K y on the current state (eq. 9), and
-  /// P ← (I − KH) P (I − KH)ᵀ + K R Kᵀ (Joseph form, valid for any gain, so also for the
-  /// heading-restricted one) evaluated as P − K(HP) − (HP)ᵀKᵀ + K S Kᵀ: the same matrix
-  /// for O(17²·M) instead of two dense 17³ products. For the optimal gain it reduces to
-  /// eq. 10, P − K H P.
+  /// Gate, then K = P Hᵀ S⁻¹ (eq. 7), X ← X + K y on the current state (eq. 9), and P⁺
+  /// equal to the Joseph form (I − KH) P (I − KH)ᵀ + K R Kᵀ:
+  /// * optimal gain: the Joseph form equals eq. 10, P − K H P = P − G S⁻¹ Gᵀ with
+  ///   G = P Hᵀ; with S = L Lᵀ and W = G L⁻ᵀ that is P − W Wᵀ (and K y = W L⁻¹ y, NIS =
+  ///   |L⁻¹ y|²). O(17²·M/2), exactly symmetric.
+  /// * heading-restricted gain (not optimal): P − K Gᵀ − G Kᵀ + K S Kᵀ, the Joseph form
+  ///   multiplied out, as P − K Gᵀ − E Kᵀ with E = G − K S, on the upper triangle.
+  /// G is formed from H's non-zero entries only (skipping exact zeros changes no sum).
+  /// A non-finite S (NaN from a diverged P or the yaw Jacobian at pitch ±90°) or y, or an
+  /// S that is not positive definite, is kDegenerate.
   template <int M>
   void apply(InnovationRecord& rec, const Eigen::Matrix<double, M, 1>& y,
              const Eigen::Matrix<double, M, kNumStates>& h, const Eigen::Matrix<double, M, M>& r,
              double gate_chi2, bool heading_only) {
     using MatM = Eigen::Matrix<double, M, M>;
-    const Eigen::Matrix<double, M, kNumStates> hp = h.lazyProduct(p_);
-    MatM s = hp.lazyProduct(h.transpose()) + r;
+    using VecM = Eigen::Matrix<double, M, 1>;
+    using Gain = Eigen::Matrix<double, kNumStates, M>;
+    Gain g;  // G = P Hᵀ = (H P)ᵀ, P symmetric
+    for (int i = 0; i < M; ++i) {
+      g.col(i).setZero();
+      for (int j = 0; j < kNumStates; ++j) {
+        if (h(i, j) != 0.0) {
+          g.col(i) += h(i, j) * p_.col(j);
+        }
+      }
+    }
+    MatM s = h.lazyProduct(g) + r;
     s = (0.5 * (s + s.transpose())).eval();  // exactly symmetric, as it is recorded
     rec.innovation.template head<M>() = y;
     rec.S.template topLeftCorner<M, M>() = s;
     rec.R.template topLeftCorner<M, M>() = r;
-    const Eigen::LLT<MatM> llt(s);
-    if (llt.info() != Eigen::Success || !y.allFinite()) {
+    MatM l;
+    if (!s.allFinite() || !y.allFinite() || !small_cholesky<M>(s, l)) {
       rec.nis = NAN;
       rec.gate_ratio = NAN;
       rec.status = UpdateStatus::kDegenerate;
       return;
     }
-    rec.nis = y.dot(llt.solve(y));
+    VecM z = y;  // z = L⁻¹ y (forward substitution)
+    for (int i = 0; i < M; ++i) {
+      for (int k = 0; k < i; ++k) {
+        z[i] -= l(i, k) * z[k];
+      }
+      z[i] /= l(i, i);
+    }
+    rec.nis = z.squaredNorm();
     rec.gate_ratio = rec.nis / gate_chi2;
     if (!(rec.gate_ratio <= 1.0)) {
       rec.status = UpdateStatus::kRejectedGate;
       return;
     }
-    // K = P Hᵀ S⁻¹ = (S⁻¹ H P)ᵀ since P and S are symmetric.
-    Eigen::Matrix<double, kNumStates, M> k = llt.solve(hp).transpose();
-    if (heading_only) {
-      // Direction of a rotation about Down: d/dδ [(cos δ/2, 0, 0, sin δ/2) ⊗ q] at δ = 0.
-      const Quat v = 0.5 * quat_multiply(Quat(0.0, 0.0, 0.0, 1.0), attitude(x_));
-      const Eigen::Matrix4d proj = v * v.transpose() / v.squaredNorm();
-      k.template middleRows<4>(kQuat) = (proj * k.template middleRows<4>(kQuat)).eval();
+    StateVector dx;
+    const bool heading = M == 1 && heading_only;  // heading-only updates are 1-D
+    if constexpr (M == 1) {
+      if (heading) {
+        update_heading_only(g.col(0), s(0, 0), y[0], dx);
+      }
     }
-    const StateVector dx = k * y;
-    x_ += dx;
-    const Eigen::Matrix<double, kNumStates, M> ks = k.lazyProduct(s);
-    const Covariance khp = k.lazyProduct(hp);
-    p_ += ks.lazyProduct(k.transpose()) - khp - khp.transpose();
-    normalize_attitude(x_, p_);  // also symmetrises P
+    if (!heading) {
+      Gain w = g;  // W = G L⁻ᵀ, column by column
+      for (int j = 0; j < M; ++j) {
+        for (int k = 0; k < j; ++k) {
+          w.col(j) -= l(j, k) * w.col(k);
+        }
+        w.col(j) *= 1.0 / l(j, j);
+      }
+      dx = w.lazyProduct(z);
+      x_ += dx;
+      subtract_upper<M>(p_, w, w);
+    }
+    mirror_upper(p_);
+    project_attitude(x_, p_);
     history_.apply_correction(dx);
     rec.accepted = true;
     rec.status = UpdateStatus::kAccepted;
+  }
+
+  /// The heading-only correction (§3.2.2) for G = P Hᵀ, S and y: K = G/S with the
+  /// quaternion rows projected on the rotation about Down; X ← X + K y; the upper
+  /// triangle of P ← P − K Gᵀ − G Kᵀ + K S Kᵀ = P − K Gᵀ − E Kᵀ, E = G − S K.
+  void update_heading_only(const StateVector& g, double s, double y, StateVector& dx) {
+    StateVector k = g / s;
+    // Direction of a rotation about Down: d/dδ [(cos δ/2, 0, 0, sin δ/2) ⊗ q] at δ = 0.
+    const Quat v = 0.5 * quat_multiply(Quat(0.0, 0.0, 0.0, 1.0), attitude(x_));
+    k.segment<4>(kQuat) = (v.dot(k.segment<4>(kQuat)) / v.squaredNorm()) * v;
+    dx = k * y;
+    x_ += dx;
+    Eigen::Matrix<double, kNumStates, 2> a;
+    Eigen::Matrix<double, kNumStates, 2> b;
+    a.col(0) = k;
+    a.col(1) = g - s * k;
+    b.col(0) = g;
+    b.col(1) = k;
+    subtract_upper<2>(p_, a, b);
   }
 
   Config cfg_;

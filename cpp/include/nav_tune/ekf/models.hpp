@@ -39,23 +39,49 @@ inline StateVector process_function(const StateVector& x, const ImuInput& u, con
   return f;
 }
 
-/// A = ∂F/∂X (eq. 5), with ω̇̄ treated as an input (differencing two rates with the
+/// The non-zero blocks of A = ∂F/∂X (eq. 5) besides A_pv = I; every other block is zero
+/// (the rows of the biases and the terrain, and the position row but for A_pv). The
+/// filter's covariance propagation works on these blocks only; process_jacobian()
+/// assembles the dense A from them (so the tests' finite-difference check of A checks
+/// exactly what the filter uses).
+struct ProcessJacobianBlocks {
+  Eigen::Matrix<double, 3, 4> vq;   ///< ∂v̇/∂q
+  Matrix3d vba;                     ///< ∂v̇/∂b_a = −T
+  Matrix3d vbg;                     ///< ∂v̇/∂b_ω
+  Eigen::Matrix4d qq;               ///< ∂q̇/∂q = ½Ω(ω̄)
+  Eigen::Matrix<double, 4, 3> qbg;  ///< ∂q̇/∂b_ω = −½Ξ(q)
+};
+
+/// The blocks of A (eq. 5), with ω̇̄ treated as an input (differencing two rates with the
 /// same bias estimate cancels the bias).
-inline Covariance process_jacobian(const StateVector& x, const ImuInput& u, const Vector3d& r_imu) {
-  Covariance a = Covariance::Zero();
+inline ProcessJacobianBlocks process_jacobian_blocks(const StateVector& x, const ImuInput& u,
+                                                     const Vector3d& r_imu) {
+  ProcessJacobianBlocks a;
   const Quat q = attitude(x);
   const Matrix3d rot = rotation_matrix(q);
   const Vector3d w = u.gyro - gyro_bias(x);
-  a.block<3, 3>(kPos, kVel).setIdentity();
-  a.block<3, 4>(kVel, kQuat) = rotate_jacobian(q, cg_specific_force(x, u, r_imu));
-  a.block<3, 3>(kVel, kAccBias) = -rot;
+  a.vq = rotate_jacobian(q, cg_specific_force(x, u, r_imu));
+  a.vba = -rot;
   // c(ω) = ω × (ω × r) = ω (ω·r) − r (ω·ω);  ∂c/∂ω = (ω·r) I + ω rᵀ − 2 r ωᵀ, and
   // ∂ω̄/∂b_ω = −I with a minus sign in front of c: + R ∂c/∂ω.
   const Matrix3d dc =
       w.dot(r_imu) * Matrix3d::Identity() + w * r_imu.transpose() - 2.0 * r_imu * w.transpose();
-  a.block<3, 3>(kVel, kGyroBias) = rot * dc;
-  a.block<4, 4>(kQuat, kQuat) = 0.5 * omega_matrix(w);
-  a.block<4, 3>(kQuat, kGyroBias) = -0.5 * xi_matrix(q);
+  a.vbg = rot * dc;
+  a.qq = 0.5 * omega_matrix(w);
+  a.qbg = -0.5 * xi_matrix(q);
+  return a;
+}
+
+/// A = ∂F/∂X (eq. 5), dense (tests and tools; the filter uses the blocks).
+inline Covariance process_jacobian(const StateVector& x, const ImuInput& u, const Vector3d& r_imu) {
+  const ProcessJacobianBlocks b = process_jacobian_blocks(x, u, r_imu);
+  Covariance a = Covariance::Zero();
+  a.block<3, 3>(kPos, kVel).setIdentity();
+  a.block<3, 4>(kVel, kQuat) = b.vq;
+  a.block<3, 3>(kVel, kAccBias) = b.vba;
+  a.block<3, 3>(kVel, kGyroBias) = b.vbg;
+  a.block<4, 4>(kQuat, kQuat) = b.qq;
+  a.block<4, 3>(kQuat, kGyroBias) = b.qbg;
   return a;
 }
 

@@ -11,7 +11,8 @@
 //       t_i − t_0 ≥ static duration and the alignment has IMU, magnetometer and GPS
 //       samples, the filter aligns at t_i (§3.2.4). Given mode: samples before the
 //       given time are skipped; the first at or after it initialises the filter there.
-//       The sample that initialises gives the first estimate row.
+//       The sample that initialises gives the first estimate row, and its gyro rate
+//       is the filter's first rate (history entry and ω̇ of the first propagation).
 //    b. initialised: propagate to t_i (a sample whose time does not increase is
 //       skipped); an estimate row when output_interval_s has passed since the last row.
 //    c. every measurement arriving before t_{i+1}, merged by time over the sensors
@@ -104,19 +105,37 @@ struct InnovationRows {
   std::vector<double> t, valid_t, nis, gate_ratio, innovation, s, r;
   std::vector<std::uint8_t> status;
 
+  /// Room for n records (the driver knows the count: one record per measurement).
+  void reserve(std::size_t n) {
+    const std::size_t d = static_cast<std::size_t>(dim);
+    for (std::vector<double>* v : {&t, &valid_t, &nis, &gate_ratio}) {
+      v->reserve(n);
+    }
+    innovation.reserve(n * d);
+    s.reserve(n * d * d);
+    r.reserve(n * d * d);
+    status.reserve(n);
+  }
+
   void append(const InnovationRecord& rec) {
     t.push_back(rec.time);
     valid_t.push_back(rec.valid_time);
     status.push_back(static_cast<std::uint8_t>(rec.status));
     nis.push_back(rec.nis);
     gate_ratio.push_back(rec.gate_ratio);
+    const double* in = rec.innovation.data();
+    innovation.insert(innovation.end(), in, in + dim);
+    // Row-major dim×dim corners of the 3×3 (column-major) S and R.
+    std::array<double, 9> sm{};
+    std::array<double, 9> rm{};
     for (int i = 0; i < dim; ++i) {
-      innovation.push_back(rec.innovation[i]);
       for (int j = 0; j < dim; ++j) {
-        s.push_back(rec.S(i, j));
-        r.push_back(rec.R(i, j));
+        sm[i * dim + j] = rec.S(i, j);
+        rm[i * dim + j] = rec.R(i, j);
       }
     }
+    s.insert(s.end(), sm.begin(), sm.begin() + dim * dim);
+    r.insert(r.end(), rm.begin(), rm.begin() + dim * dim);
   }
 };
 
@@ -128,7 +147,9 @@ inline Vector3d attitude_variance(const StateVector& x, const Covariance& p) {
   Eigen::Matrix<double, 3, 4> g;
   g.col(0) = -2.0 * qv;
   g.rightCols<3>() = 2.0 * (q[0] * Matrix3d::Identity() + skew(qv));
-  return (g * p.block<4, 4>(kQuat, kQuat) * g.transpose()).diagonal();
+  // diag(G P_qq Gᵀ)_i = g_i P_qq g_iᵀ: only the diagonal is formed.
+  const Eigen::Matrix<double, 3, 4> gp = g.lazyProduct(p.block<4, 4>(kQuat, kQuat));
+  return gp.cwiseProduct(g).rowwise().sum();
 }
 
 /// Runs a whole log through a ReplayFilter, resumable in chunks (for progress display).
@@ -143,6 +164,8 @@ class Replayer {
     const std::array<int, kNumSensors> dims{3, 3, 1, 1, 1};
     for (int k = 0; k < kNumSensors; ++k) {
       records_[k].dim = dims[k];
+      records_[k].reserve(count(k));
+      next_t_[k] = next_time(k);
     }
     const std::size_t rows = output_interval_s > 0.0 ? 1024 : inputs.imu.n;
     estimate_.t.reserve(rows);
@@ -202,13 +225,14 @@ class Replayer {
   void try_initialise(double t, const Vector3d& accel, const Vector3d& gyro) {
     if (!init_.static_mode) {
       if (t >= init_.t) {
-        filter_->initialise(t, init_.x, init_.p);
+        filter_->initialise(t, init_.x, init_.p, gyro);
         init_time_ = t;
       }
       return;
     }
     alignment_.add_imu(accel, gyro);
-    if (t - in_.imu.t[0] >= init_.static_duration_s && filter_->initialise_static(t, alignment_)) {
+    if (t - in_.imu.t[0] >= init_.static_duration_s &&
+        filter_->initialise_static(t, alignment_, gyro)) {
       init_time_ = t;
     }
   }
@@ -218,10 +242,9 @@ class Replayer {
     const Covariance& p = filter_->covariance();
     last_row_t_ = filter_->time();
     estimate_.t.push_back(last_row_t_);
-    for (int k = 0; k < kNumStates; ++k) {
-      estimate_.x.push_back(x[k]);
-      estimate_.p_diag.push_back(p(k, k));
-    }
+    estimate_.x.insert(estimate_.x.end(), x.data(), x.data() + kNumStates);
+    const StateVector d = p.diagonal();
+    estimate_.p_diag.insert(estimate_.p_diag.end(), d.data(), d.data() + kNumStates);
     const Vector3d av = attitude_variance(x, p);
     estimate_.att_var.insert(estimate_.att_var.end(), av.data(), av.data() + 3);
   }
@@ -254,16 +277,17 @@ class Replayer {
       int best = -1;
       double best_t = t_limit;
       for (int k = 0; k < kNumSensors; ++k) {
-        const double tk = next_time(k);
-        if (tk < best_t) {
+        if (next_t_[k] < best_t) {  // strict: ties go to the lower sensor id
           best = k;
-          best_t = tk;
+          best_t = next_t_[k];
         }
       }
       if (best < 0) {
         return;
       }
-      apply(best, cursor_[best]++);
+      const std::size_t j = cursor_[best]++;
+      next_t_[best] = next_time(best);
+      apply(best, j);
     }
   }
 
@@ -330,6 +354,7 @@ class Replayer {
   double init_time_ = NAN;
   double last_row_t_ = 0.0;
   std::array<std::size_t, kNumSensors> cursor_{};
+  std::array<double, kNumSensors> next_t_{};  ///< arrival time at each cursor (inf: done)
   EstimateRows estimate_;
   std::array<InnovationRows, kNumSensors> records_;
 };

@@ -57,7 +57,13 @@ struct PastState {
 /// corrected trajectory and does not count the same information twice). Adding δx to
 /// every entry would cost O(Capacity) per update; instead the buffer keeps C, the sum
 /// of every correction so far, and each entry remembers C at the time it was pushed:
-/// the corrected entry is x_pushed + (C − C_pushed). Same meaning, O(1) per update.
+/// the corrected entry is x_pushed + (C − C_pushed). That is exactly (up to rounding)
+/// what adding δx to every entry would give, in O(1) per update. It is NOT exactly the
+/// trajectory the current state went through: the filter renormalises its quaternion
+/// (q ← q/|q|) after each correction, a stored entry gets the plain sum of the
+/// corrections and is renormalised once, at lookup. Both are q + Σδq to first order;
+/// they differ at second order in the quaternion corrections (O(|δq|²) per pair of
+/// corrections), far below the filter's attitude uncertainty.
 ///
 /// lookup(t) interpolates linearly between the two corrected entries bracketing t
 /// (the quaternion is renormalised after interpolation); a t newer than the newest
