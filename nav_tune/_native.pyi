@@ -81,6 +81,7 @@ class EkfConfig:
     imu_position_m: F64Array
     covariance_interval_s: float
     max_imu_dt_s: float
+    imu_samples_instantaneous: bool
     process: EkfProcessNoise
     gps: EkfGpsConfig
     mag: EkfMagConfig
@@ -92,7 +93,12 @@ class EkfConfig:
 class Ekf:
     def __init__(self, config: EkfConfig) -> None: ...
     def initialise(
-        self, t: float, x: F64Array, p: F64Array, gyro: F64Array | None = None
+        self,
+        t: float,
+        x: F64Array,
+        p: F64Array,
+        accel: F64Array | None = None,
+        gyro: F64Array | None = None,
     ) -> None: ...
     def propagate(self, t: float, accel: F64Array, gyro: F64Array) -> int: ...
     def update_gps_position(

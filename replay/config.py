@@ -343,6 +343,13 @@ class FilterConfig:
     max_imu_dt_s: float = _leaf(
         0.1, "float", "s", "IMU gaps longer than this give ω̇ = 0 for that step", POSITIVE
     )
+    imu_samples_instantaneous: bool = _leaf(
+        True,
+        "bool",
+        "",
+        "IMU samples are instantaneous values (a step integrates the mean of its two "
+        "samples); false: means over the interval ending at the stamp (delta-angle IMUs)",
+    )
     # Replay only: IMU samples are stamped with their arrival time less this, so the
     # estimate is timed like the truth and every sensor latency (GPS, magnetometer,
     # altimeters) is its own arrival − validity delay, not one relative to the IMU's.

@@ -213,6 +213,8 @@ class FilterConfigLike(Protocol):
     @property
     def max_imu_dt_s(self) -> float: ...
     @property
+    def imu_samples_instantaneous(self) -> bool: ...
+    @property
     def process(self) -> ProcessNoiseLike: ...
     @property
     def gps(self) -> GpsConfigLike: ...
@@ -272,6 +274,7 @@ class Params:
     imu_position: F64
     covariance_interval_s: float
     max_imu_dt_s: float
+    imu_trapezoid: bool
     q_diag: F64
     terrain_var_m2ps: float
     terrain_var_per_speed2_s: float
@@ -318,6 +321,7 @@ class Params:
             imu_position=_vec(cfg.imu_position_m),
             covariance_interval_s=float(cfg.covariance_interval_s),
             max_imu_dt_s=float(cfg.max_imu_dt_s),
+            imu_trapezoid=bool(cfg.imu_samples_instantaneous),
             q_diag=q_diag,
             terrain_var_m2ps=float(p.terrain_var_m2ps),
             terrain_var_per_speed2_s=float(p.terrain_var_per_speed2_s),
@@ -753,35 +757,44 @@ class ReferenceFilter:
         self.correction_sum = np.zeros(NUM_STATES)
         self.history = History(history_capacity)
         self._have_gyro = False
+        self._last_accel = np.zeros(3)
         self._last_gyro = np.zeros(3)
         self._cov_dt = 0.0
 
     # -- initialisation
 
-    def initialise(self, t: float, x: F64, p: F64, gyro: F64 | None = None) -> None:
+    def initialise(
+        self, t: float, x: F64, p: F64, accel: F64 | None = None, gyro: F64 | None = None
+    ) -> None:
         """Start at time t from (x, P); the quaternion is renormalised, P projected.
 
-        ``gyro``: the raw rate (rad/s, body FRD) of the IMU sample at t the filter starts
-        on; it is the first history entry's rate and the first propagation differences
-        against it. Without it the entry has rate 0 and the first step takes ω̇ = 0.
+        ``accel``, ``gyro``: the raw IMU sample (m/s², rad/s, body FRD) at t the filter
+        starts on; its rate is the first history entry's, and the first propagation
+        differences against it and takes the trapezoid mean with it. Without it the
+        entry has rate 0 and the first step uses its own sample alone with ω̇ = 0.
         """
+        if accel is None or gyro is None:
+            accel = gyro = None
         self.x, self.p = normalize_attitude(np.array(x, dtype=np.float64), np.array(p))
         self.time = t
         self.initialised = True
         self._have_gyro = gyro is not None
         self._cov_dt = 0.0
         self._last_gyro = np.zeros(3) if gyro is None else np.array(gyro, dtype=np.float64)
+        self._last_accel = np.zeros(3) if accel is None else np.array(accel, dtype=np.float64)
         self.correction_sum = np.zeros(NUM_STATES)
         self.history.clear()
         self.history.push(t, self.x, self._last_gyro, self.correction_sum)
 
-    def initialise_static(self, t: float, s: StaticAlignment, gyro: F64 | None = None) -> bool:
+    def initialise_static(
+        self, t: float, s: StaticAlignment, accel: F64 | None = None, gyro: F64 | None = None
+    ) -> bool:
         """Start from a static period (§3.2.4); False (nothing changed) if it lacks data.
-        ``gyro`` as for :meth:`initialise`."""
+        ``accel``, ``gyro`` as for :meth:`initialise`."""
         aligned = align_static(s, self.cfg)
         if aligned is None:
             return False
-        self.initialise(t, *aligned, gyro=gyro)
+        self.initialise(t, *aligned, accel=accel, gyro=gyro)
         return True
 
     # -- propagation
@@ -793,21 +806,28 @@ class ReferenceFilter:
         dt = t - self.time
         if not dt > 0.0:
             if not self._have_gyro and dt == 0.0:
-                # A sample exactly at the initialisation time: only its rate is kept.
+                # A sample exactly at the initialisation time: only remembered.
+                self._last_accel = accel
                 self._last_gyro = gyro
                 self._have_gyro = True
             return PropagateStatus.TIME_NOT_INCREASING
         gap = dt > self.cfg.max_imu_dt_s
         omega_dot = np.zeros(3)
+        step_accel, step_gyro = accel, gyro
         if self._have_gyro and not gap:
             omega_dot = (gyro - self._last_gyro) / dt
-        self._propagate_state(accel, gyro, omega_dot, dt)
+            if self.cfg.imu_trapezoid:
+                # Instantaneous samples at both ends of the step: integrate their mean.
+                step_accel = 0.5 * (accel + self._last_accel)
+                step_gyro = 0.5 * (gyro + self._last_gyro)
+        self._propagate_state(step_accel, step_gyro, omega_dot, dt)
         self.time = t
+        self._last_accel = accel
         self._last_gyro = gyro
         self._have_gyro = True
         self._cov_dt += dt
         if self._cov_dt >= self.cfg.covariance_interval_s - 1e-9:
-            self._propagate_covariance(accel, gyro, omega_dot, self._cov_dt)
+            self._propagate_covariance(step_accel, step_gyro, omega_dot, self._cov_dt)
             self._cov_dt = 0.0
         self.history.push(t, self.x, gyro, self.correction_sum)
         return PropagateStatus.GAP if gap else PropagateStatus.OK
@@ -1083,11 +1103,11 @@ class _Driver:
         if self.init.mode == "static":
             self.align.add_imu(accel, gyro)
             if t - self.t0 >= self.init.static_duration_s and self.align.ready():
-                f.initialise_static(t, self.align, gyro)
+                f.initialise_static(t, self.align, accel, gyro)
         elif t >= self.init.t_s:
             x = np.asarray(self.init.x, dtype=np.float64).reshape(NUM_STATES)
             p = np.asarray(self.init.p, dtype=np.float64).reshape(NUM_STATES, NUM_STATES)
-            f.initialise(t, x, p, gyro)
+            f.initialise(t, x, p, accel, gyro)
         if f.initialised:
             self.init_t = t
             self.emit()

@@ -58,6 +58,7 @@ def default_config() -> Any:
         imu_position_m=(0.0, 0.0, 0.0),
         covariance_interval_s=0.05,
         max_imu_dt_s=0.1,
+        imu_samples_instantaneous=True,
         process=SimpleNamespace(
             accel_var_m2ps3=(0.01, 0.01, 0.01),
             quat_var_ps=1e-4,

@@ -343,6 +343,7 @@ void bind_ekf(nb::module_& m) {
       .def_rw("imu_position_m", &Config::imu_position_m)
       .def_rw("covariance_interval_s", &Config::covariance_interval_s)
       .def_rw("max_imu_dt_s", &Config::max_imu_dt_s)
+      .def_rw("imu_samples_instantaneous", &Config::imu_samples_instantaneous)
       .def_rw("process", &Config::process)
       .def_rw("gps", &Config::gps)
       .def_rw("mag", &Config::mag)
@@ -360,17 +361,18 @@ void bind_ekf(nb::module_& m) {
       .def(
           "initialise",
           [](StepFilter& f, double t, const Vec17& x, const Mat17& p,
-             const std::optional<Vec3>& gyro) {
-            if (gyro.has_value()) {
-              f.filter->initialise(t, x, p, *gyro);
+             const std::optional<Vec3>& accel, const std::optional<Vec3>& gyro) {
+            if (accel.has_value() && gyro.has_value()) {
+              f.filter->initialise(t, x, p, *accel, *gyro);
             } else {
               f.filter->initialise(t, x, p);
             }
           },
-          nb::arg("t"), nb::arg("x"), nb::arg("p"), nb::arg("gyro") = nb::none(),
-          "Start from state x (17) and P (17x17) at t; gyro: the raw rate (rad/s, body) of "
-          "the IMU sample at t (first history entry and first rate difference), None: 0 "
-          "and the first propagation takes d(omega)/dt = 0.")
+          nb::arg("t"), nb::arg("x"), nb::arg("p"), nb::arg("accel") = nb::none(),
+          nb::arg("gyro") = nb::none(),
+          "Start from state x (17) and P (17x17) at t; accel, gyro: the raw IMU sample at t "
+          "(m/s^2, rad/s, body) the filter starts on (first history entry, first rate "
+          "difference and trapezoid step), None: unknown.")
       .def(
           "propagate",
           [](StepFilter& f, double t, const Vec3& accel, const Vec3& gyro) {

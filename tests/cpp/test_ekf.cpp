@@ -620,7 +620,7 @@ void test_nonfinite_s_and_initial_rate() {
   const Vector3d w0(0.3, -0.2, 0.1), w1(0.5, 0.1, -0.2);
   const Vector3d accel(0.2, 0.1, -kG);
   Fixed a(test_config());
-  a.initialise(0.0, sample_state(), initial_covariance(), w0);
+  a.initialise(0.0, sample_state(), initial_covariance(), accel, w0);
   ekf::PastState first;
   check(a.history().lookup(0.0, first) && first.gyro == w0, "first history entry has the rate");
   // The same as the old way of supplying it: a sample exactly at the initialisation time.
@@ -639,6 +639,27 @@ void test_nonfinite_s_and_initial_rate() {
         "without the rate the first step takes omega-dot = 0");
 }
 
+/// Instantaneous IMU samples integrate by the trapezoid: a yaw rate ramping linearly
+/// from 0 to 1 rad/s over 1 s turns exactly 0.5 rad; as interval means (delta-angle
+/// IMUs) the same samples turn Σ ω_k dt = 0.505 rad.
+void test_trapezoid_integration() {
+  for (const bool instantaneous : {true, false}) {
+    ekf::Config cfg;
+    cfg.imu_samples_instantaneous = instantaneous;
+    Fixed f(cfg);
+    StateVector x = StateVector::Zero();
+    x[ekf::kQuat] = 1.0;
+    const Vector3d level(0.0, 0.0, -kG);
+    f.initialise(0.0, x, initial_covariance(), level, Vector3d::Zero());
+    for (int k = 1; k <= 100; ++k) {
+      f.propagate(0.01 * k, level, Vector3d(0.0, 0.0, 0.01 * k));
+    }
+    const double yaw = ekf::quat_yaw(ekf::attitude(f.state()));
+    check_near(yaw, instantaneous ? 0.5 : 0.505, 1e-12,
+               instantaneous ? "trapezoid: ramp turns 0.5 rad" : "interval means: 0.505 rad");
+  }
+}
+
 int main() {
   test_jacobians();
   test_invariants_and_no_malloc();
@@ -655,6 +676,7 @@ int main() {
   test_structured_covariance_propagation();
   test_update_covariance_form();
   test_lazy_history_correction();
+  test_trapezoid_integration();
   test_nonfinite_s_and_initial_rate();
   std::printf("%d checks, %d failed\n", g_checks, g_failures);
   return g_failures == 0 ? 0 : 1;

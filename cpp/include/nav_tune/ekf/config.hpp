@@ -129,6 +129,13 @@ struct Config {
   double covariance_interval_s = 0.05;
   /// IMU gaps longer than this do not form ω̇ by differencing (ω̇ = 0 for that step).
   double max_imu_dt_s = 0.1;
+  /// How an IMU sample relates to time. true: an instantaneous value at its time stamp
+  /// (MAVLink HIGHRES_IMU, the simulator, most logged IMUs), so a step from t₀ to t₁
+  /// integrates the mean of the two samples (trapezoid) — using the later sample alone
+  /// would shift the motion by half a sample (0.45° of heading at 90°/s and 100 Hz).
+  /// false: the mean over the interval ending at the stamp (delta-angle/delta-velocity
+  /// IMUs, e.g. NovAtel CORRIMUDATA), used as it is.
+  bool imu_samples_instantaneous = true;
   ProcessNoise process;
   GpsConfig gps;
   MagConfig mag;

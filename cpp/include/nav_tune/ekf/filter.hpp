@@ -319,23 +319,28 @@ class Filter {
   const History& history() const { return history_; }
 
   /// Start from a given state and covariance at time t (P is symmetrised, the quaternion
-  /// renormalised and P projected). Without a rate the first history entry has ω = 0 and
-  /// the first propagation takes ω̇ = 0 (unless a sample at exactly t gives the rate).
+  /// renormalised and P projected). Without the IMU sample at t the first history entry
+  /// has ω = 0 and the first propagation uses its own sample alone with ω̇ = 0 (unless a
+  /// sample at exactly t gives it).
   void initialise(double t, const StateVector& x, const Covariance& p) { start(t, x, p, nullptr); }
 
-  /// As initialise(t, x, p), with the raw gyro sample (rad/s, body FRD) of the IMU sample
-  /// at t the filter starts on: the first history entry carries that rate (latency
-  /// compensation of GPS velocity reads it) and the first propagation differences the
-  /// rates, ω̇ = (ω₁ − ω₀)/dt, as every later one.
-  void initialise(double t, const StateVector& x, const Covariance& p, const Vector3d& gyro) {
-    start(t, x, p, &gyro);
+  /// As initialise(t, x, p), with the raw IMU sample (specific force m/s², rate rad/s,
+  /// body FRD) at t the filter starts on: the first history entry carries that rate
+  /// (latency compensation of GPS velocity reads it) and the first propagation treats
+  /// it as every later one (ω̇ = (ω₁ − ω₀)/dt, the trapezoid mean of the two samples).
+  void initialise(double t, const StateVector& x, const Covariance& p, const Vector3d& accel,
+                  const Vector3d& gyro) {
+    const ImuInput sample{accel, gyro, Vector3d::Zero()};
+    start(t, x, p, &sample);
   }
 
   /// Start from a static period (§3.2.4); false (filter untouched) if it lacks data.
   bool initialise_static(double t, const StaticAlignment& s) { return start_static(t, s, nullptr); }
-  /// As initialise_static(t, s), with the rate of the IMU sample at t (see initialise()).
-  bool initialise_static(double t, const StaticAlignment& s, const Vector3d& gyro) {
-    return start_static(t, s, &gyro);
+  /// As initialise_static(t, s), with the IMU sample at t (see initialise()).
+  bool initialise_static(double t, const StaticAlignment& s, const Vector3d& accel,
+                         const Vector3d& gyro) {
+    const ImuInput sample{accel, gyro, Vector3d::Zero()};
+    return start_static(t, s, &sample);
   }
 
   /// Propagate the state to the IMU sample time t with its specific force (m/s²) and
@@ -348,7 +353,8 @@ class Filter {
     const double dt = t - t_;
     if (!(dt > 0.0)) {
       if (!have_gyro_ && dt == 0.0) {
-        // First sample exactly at the initialisation time: only remember the rate.
+        // First sample exactly at the initialisation time: only remember it.
+        last_accel_ = accel;
         last_gyro_ = gyro;
         have_gyro_ = true;
       }
@@ -359,9 +365,14 @@ class Filter {
     if (have_gyro_ && !gap) {
       // Differencing bias-corrected rates: the (common) bias estimate cancels.
       u.omega_dot = (gyro - last_gyro_) / dt;
+      if (cfg_.imu_samples_instantaneous) {
+        u.accel = 0.5 * (accel + last_accel_);  // trapezoid (see Config)
+        u.gyro = 0.5 * (gyro + last_gyro_);
+      }
     }
     propagate_state(u, dt);
     t_ = t;
+    last_accel_ = accel;
     last_gyro_ = gyro;
     have_gyro_ = true;
     cov_dt_ += dt;
@@ -444,26 +455,27 @@ class Filter {
   }
 
  private:
-  void start(double t, const StateVector& x, const Covariance& p, const Vector3d* gyro) {
+  void start(double t, const StateVector& x, const Covariance& p, const ImuInput* sample) {
     t_ = t;
     x_ = x;
     p_ = p;
     normalize_attitude(x_, p_);  // symmetrises the given P once; from here it stays so
     initialised_ = true;
-    have_gyro_ = gyro != nullptr;
+    have_gyro_ = sample != nullptr;
     cov_dt_ = 0.0;
-    last_gyro_ = gyro != nullptr ? *gyro : Vector3d::Zero();
+    last_accel_ = sample != nullptr ? sample->accel : Vector3d::Zero();
+    last_gyro_ = sample != nullptr ? sample->gyro : Vector3d::Zero();
     history_.clear();
     history_.push(t_, x_, last_gyro_);
   }
 
-  bool start_static(double t, const StaticAlignment& s, const Vector3d* gyro) {
+  bool start_static(double t, const StaticAlignment& s, const ImuInput* sample) {
     StateVector x;
     Covariance p;
     if (!align_static(s, cfg_, x, p)) {
       return false;
     }
-    start(t, x, p, gyro);
+    start(t, x, p, sample);
     return true;
   }
 
@@ -743,6 +755,7 @@ class Filter {
   bool have_gyro_ = false;
   double t_ = 0.0;
   double cov_dt_ = 0.0;
+  Vector3d last_accel_ = Vector3d::Zero();  ///< previous IMU sample (trapezoid mean)
   Vector3d last_gyro_ = Vector3d::Zero();
   StateVector x_ = StateVector::Zero();
   Covariance p_ = Covariance::Zero();

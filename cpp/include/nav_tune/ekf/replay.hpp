@@ -225,14 +225,14 @@ class Replayer {
   void try_initialise(double t, const Vector3d& accel, const Vector3d& gyro) {
     if (!init_.static_mode) {
       if (t >= init_.t) {
-        filter_->initialise(t, init_.x, init_.p, gyro);
+        filter_->initialise(t, init_.x, init_.p, accel, gyro);
         init_time_ = t;
       }
       return;
     }
     alignment_.add_imu(accel, gyro);
     if (t - in_.imu.t[0] >= init_.static_duration_s &&
-        filter_->initialise_static(t, alignment_, gyro)) {
+        filter_->initialise_static(t, alignment_, accel, gyro)) {
       init_time_ = t;
     }
   }
