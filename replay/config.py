@@ -321,6 +321,16 @@ class ReplayConfig:
         NONNEG,
         native=False,
     )
+    time_source: str = _leaf(
+        "host",
+        "str",
+        "",
+        "host: each sample's receive time (DESIGN.md); sensor: its sensor's own time tag "
+        "mapped onto host time by a robust clock fit (removes serial read jitter; streams "
+        "without tags keep host time)",
+        choices=("sensor", "host"),
+        native=False,
+    )
     imu_stream: str = _stream("imu")
     gps_position_stream: str = _stream("gps_position")
     gps_velocity_stream: str = _stream("gps_velocity")

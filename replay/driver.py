@@ -15,8 +15,10 @@ from collections.abc import Callable
 from typing import Final
 
 import numpy as np
+import numpy.typing as npt
 
 from nav_tune import _native
+from nav_tune.clock import fit_clock
 from nav_tune.errors import NavTuneError
 from nav_tune.log import Log, Stream
 from nav_tune.replay.config import FilterConfig
@@ -35,6 +37,7 @@ from nav_tune.replay.types import (
 )
 
 log = logging.getLogger(__name__)
+_MIN_CLOCK_SAMPLES: Final = 10
 
 CHUNK_IMU_SAMPLES: Final = 50_000  # IMU samples per GIL-released call (progress granularity)
 
@@ -45,6 +48,42 @@ _STATIC_ACCEL_STD_MPS2: Final = 0.5
 
 def _seconds(stream: Stream, t0_ns: int) -> F64:
     return (stream.t_ns - t0_ns).astype(np.float64) * 1e-9
+
+
+def sensor_time_on_host(stream: Stream) -> npt.NDArray[np.int64] | None:
+    """The stream's own time tags mapped onto host time, or None when it has none
+    usable (no tags, tags equal to t_ns, too few, not increasing, or no clean fit).
+
+    The host receive time of serial data carries the read jitter of the recorder
+    (a poll every 10 ms adds 0–10 ms); the sensor's clock does not. The robust fit
+    (nav_tune.clock) gives host ≈ offset + (1 + drift)·sensor; its offset is moved to
+    the lower envelope of the delays (1st percentile), so a mapped time is the
+    sensor's time plus its fixed latency — what a configured latency means.
+    """
+    if "sensor_time_ns" not in stream.columns or len(stream) < _MIN_CLOCK_SAMPLES:
+        return None
+    sensor = stream["sensor_time_ns"]
+    if np.array_equal(sensor, stream.t_ns) or np.any(np.diff(sensor) <= 0):
+        return None
+    try:
+        fit = fit_clock(sensor, stream.t_ns)
+    except NavTuneError:
+        return None
+    if fit.outliers > 0.1 * len(stream):
+        log.warning("%s: its time tags fit host time badly; host time used", stream.name)
+        return None
+    mapped = fit.to_host(sensor)
+    floor = int(np.percentile((stream.t_ns - mapped).astype(np.float64), 1.0))
+    return np.asarray(mapped + floor, dtype=np.int64)
+
+
+def _times(stream: Stream, t0_ns: int, config: FilterConfig) -> F64:
+    """Sample times in replay seconds, by ``config.replay.time_source``."""
+    if config.replay.time_source == "sensor":
+        mapped = sensor_time_on_host(stream)
+        if mapped is not None:
+            return (mapped - t0_ns).astype(np.float64) * 1e-9
+    return _seconds(stream, t0_ns)
 
 
 def _imu_stream(log_: Log, name: str) -> Stream:
@@ -70,9 +109,12 @@ def _finite_rows(*columns: F64) -> np.ndarray:
     return ok
 
 
+Clock = Callable[[Stream], F64]  # a stream's sample times in replay seconds
+
+
 def _vector(
     stream: Stream | None,
-    t0_ns: int,
+    clock: Clock,
     names: tuple[str, str, str],
     sigma: tuple[str, str, str] | None,
     keep: np.ndarray | None = None,
@@ -87,7 +129,7 @@ def _vector(
         for n in (sigma or ("", "", ""))
     ]
     return Vector3Columns(
-        t_s=np.ascontiguousarray(_seconds(stream, t0_ns)[ok]),
+        t_s=np.ascontiguousarray(clock(stream)[ok]),
         value=tuple(np.ascontiguousarray(v[ok]) for v in values),  # type: ignore[arg-type]
         sigma=tuple(np.ascontiguousarray(s[ok]) for s in sig),  # type: ignore[arg-type]
     )
@@ -110,12 +152,12 @@ def _calibrated(mag: Vector3Columns, config: FilterConfig) -> Vector3Columns:
     )
 
 
-def _range(stream: Stream | None, t0_ns: int) -> RangeColumns:
+def _range(stream: Stream | None, clock: Clock) -> RangeColumns:
     if stream is None or len(stream) == 0:
         return RangeColumns()
     rng = np.asarray(stream["range_m"], dtype=np.float64)
     return RangeColumns(
-        t_s=_seconds(stream, t0_ns),
+        t_s=np.ascontiguousarray(clock(stream)),
         range_m=np.ascontiguousarray(rng),
         valid=np.ascontiguousarray(stream["valid"] & np.isfinite(rng)),
     )
@@ -125,12 +167,17 @@ def replay_inputs(log_: Log, config: FilterConfig) -> ReplayInputs:
     """The columns a replay consumes, from the streams ``config.replay`` names (instance
     0 of each kind by default): IMU, GPS position with a fix of at least
     ``config.gps.min_fix_type`` (3-D by default), GPS velocity, magnetometer
-    (calibrated), sonar and radar. Rows with non-finite values are dropped. Time zero is the first sample of the log; IMU
-    samples are timed at arrival − ``config.imu_latency_s``."""
+    (calibrated), sonar and radar. Rows with non-finite values are dropped. Time zero
+    is the first sample of the log; samples are timed by ``config.replay.time_source``,
+    IMU samples less ``config.imu_latency_s``."""
     imu = _imu_stream(log_, config.replay.imu_stream)
     span = log_.time_span_ns
     t0_ns = span[0] if span else int(imu.t_ns[0])
     chosen = config.replay
+
+    def clock(stream: Stream) -> F64:
+        return _times(stream, t0_ns, config)
+
     gps = log_.streams.get(chosen.gps_position_stream)
     fix_ok = None
     if gps is not None:
@@ -141,27 +188,27 @@ def replay_inputs(log_: Log, config: FilterConfig) -> ReplayInputs:
     return ReplayInputs(
         t0_ns=t0_ns,
         imu=ImuColumns(
-            t_s=np.ascontiguousarray(_seconds(imu, t0_ns)[ok] - config.imu_latency_s),
+            t_s=np.ascontiguousarray(clock(imu)[ok] - config.imu_latency_s),
             accel=tuple(np.ascontiguousarray(a[ok]) for a in accel),  # type: ignore[arg-type]
             gyro=tuple(np.ascontiguousarray(g[ok]) for g in gyro),  # type: ignore[arg-type]
         ),
         gps_position=_vector(
-            gps, t0_ns, ("pn_m", "pe_m", "pd_m"), ("sigma_n_m", "sigma_e_m", "sigma_d_m"), fix_ok
+            gps, clock, ("pn_m", "pe_m", "pd_m"), ("sigma_n_m", "sigma_e_m", "sigma_d_m"), fix_ok
         ),
         gps_velocity=_vector(
             log_.streams.get(chosen.gps_velocity_stream),
-            t0_ns,
+            clock,
             ("vn_mps", "ve_mps", "vd_mps"),
             ("sigma_vn_mps", "sigma_ve_mps", "sigma_vd_mps"),
         ),
         mag=_calibrated(
             _vector(
-                log_.streams.get(chosen.mag_stream), t0_ns, ("mag_x_t", "mag_y_t", "mag_z_t"), None
+                log_.streams.get(chosen.mag_stream), clock, ("mag_x_t", "mag_y_t", "mag_z_t"), None
             ),
             config,
         ),
-        sonar=_range(log_.streams.get(chosen.sonar_stream), t0_ns),
-        radar=_range(log_.streams.get(chosen.radar_stream), t0_ns),
+        sonar=_range(log_.streams.get(chosen.sonar_stream), clock),
+        radar=_range(log_.streams.get(chosen.radar_stream), clock),
     )
 
 

@@ -154,3 +154,19 @@ def test_log_without_imu_is_a_user_error(
     save_log(log, path)
     assert main(["replay", str(path)]) == 2
     assert "no 'imu' stream" in capsys.readouterr().err
+
+
+def test_sensor_time_source_removes_read_jitter(simulated_log: SimLog) -> None:
+    """With a jittery recorder (3 ms), sensor time tags mapped by the clock fit time the
+    IMU and GPS far better than host receive times."""
+    log = simulated_log("fig16", 20.0, seed=4, recorder__read_jitter_s=0.003)
+    imu = log["imu"]
+    mapped = driver.sensor_time_on_host(imu)
+    assert mapped is not None
+    # The simulator reads every 10 ms: host delay = latency + transmission + wait + jitter.
+    host_delay = np.diff(imu.t_ns) * 1e-9
+    mapped_step = np.diff(mapped) * 1e-9
+    assert np.std(mapped_step) < 0.1 * np.std(host_delay)
+    assert abs(np.median(mapped_step) - 0.01) < 1e-6  # the IMU's own 100 Hz
+    assert np.all(mapped <= imu.t_ns + 1_000_000)  # lower envelope: not later than receipt
+    assert driver.sensor_time_on_host(log["mag"]) is None  # HMR2300: no time tags
