@@ -32,6 +32,7 @@ COMMAND_MODULES = (
     "nav_tune.commands.info",
     "nav_tune.commands.replay",
     "nav_tune.commands.simulate",
+    "nav_tune.commands.smooth",
 )
 
 EXIT_OK, EXIT_INTERNAL, EXIT_USER = 0, 1, 2

@@ -1,0 +1,103 @@
+"""``nav-tune smooth``: smooth a log with the GTSAM factor graph and write the reference."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from nav_tune.commands._inputs import add_log_arguments, load_inputs
+from nav_tune.commands.replay import render as render_replay
+from nav_tune.logfile import save_log
+from nav_tune.smoother.run import run_smoother
+from nav_tune.smoother.solve import Progress as ProgressCallback
+
+NAME = "smooth"
+HELP = "smooth a log with the GTSAM factor graph: reference trajectory, σ, residuals, errors"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_log_arguments(parser, many=False)
+    parser.add_argument(
+        "--config",
+        type=Path,
+        help="filter configuration (TOML) with an optional [smoother] section; unset keys: "
+        "vehicle facts, Table 2, the smoother's defaults",
+    )
+    parser.add_argument(
+        "-o",
+        "--output",
+        type=Path,
+        help="reference MCAP to write (the estimate format: states, σ, residuals)",
+    )
+
+
+@contextlib.contextmanager
+def _progress(enabled: bool) -> Iterator[ProgressCallback | None]:
+    """A ``progress(description, done, total)`` drawing one bar on stderr (None: off)."""
+    if not enabled:
+        yield None
+        return
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+               TimeElapsedColumn())  # fmt: skip
+    with Progress(*columns, console=Console(stderr=True), transient=True) as bar:
+        task = bar.add_task("smooth", total=None)
+
+        def update(description: str, done: int, total: int) -> None:
+            bar.update(task, description=description, completed=done, total=total)
+
+        yield update
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    log = load_inputs(args)
+    with _progress(args.progress) as progress:
+        outcome = run_smoother(log, args.config, progress=progress)
+    result: dict[str, Any] = {"log": str(args.log), **outcome.summary}
+    if args.output is not None:
+        save_log(outcome.estimate_log(log), args.output)
+        result["output"] = str(args.output)
+    return result
+
+
+def _calibration_rows(calibration: dict[str, Any]) -> list[tuple[str, str, str]]:
+    rows = []
+    if "gps_lever_arm_m" in calibration:
+        value = ", ".join(f"{v:.3f}" for v in calibration["gps_lever_arm_m"])
+        sigma = calibration.get("gps_lever_arm_sigma_m")
+        shown = ", ".join(f"{s:.3f}" for s in sigma) if sigma else "–"
+        rows.append(("GPS lever arm (m, body FRD)", value, shown))
+    for name in ("gps_position", "gps_velocity"):
+        key = f"{name}_time_offset_s"
+        if key in calibration:
+            sigma = calibration.get(f"{name}_time_offset_sigma_s")
+            rows.append((
+                f"{name.replace('_', ' ')} time offset (s; latency "
+                f"{calibration[f'{name}_latency_s']:.4f})",
+                f"{calibration[key]:.4f}",
+                f"{sigma:.4f}" if sigma is not None else "–",
+            ))  # fmt: skip
+    return rows
+
+
+def render(result: dict[str, Any], console: Console) -> None:
+    console.print(
+        f"smoother: {result['keyframes']:,} keyframes, {result['factors']:,} factors, "
+        f"{result['solver']} solver, {result['iterations']} iterations, error "
+        f"{result['initial_error']:.6g} → {result['final_error']:.6g}"
+    )
+    render_replay({**result, "engine": "smoother"}, console)
+    rows = _calibration_rows(result.get("calibration") or {})
+    if rows:
+        table = Table(title="calibration", title_justify="left")
+        for col in ("variable", "value", "1σ"):
+            table.add_column(col, justify="left" if col == "variable" else "right")
+        for row in rows:
+            table.add_row(*row)
+        console.print(table)

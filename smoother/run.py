@@ -1,0 +1,121 @@
+"""One smoothing of a log, end to end: configuration, the EKF guess, the graph, the solver,
+the result and its summary.
+
+:func:`run_smoother` is what ``nav-tune smooth`` calls: it resolves the filter configuration
+exactly as :func:`nav_tune.replay.run.run_replay` does (file > vehicle facts > Table 2) and
+reads the file's ``[smoother]`` section, replays the log through the C++ EKF (its
+initialisation is the smoother's prior, its states the initial values; it takes a fraction of
+the smoothing time), builds and solves the graph, and measures the smoothed trajectory with the
+same metrics as the replay (against the truth and the onboard estimate).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Final
+
+from nav_tune.log import Log
+from nav_tune.replay import driver
+from nav_tune.replay.config import ResolvedConfig, config_to_toml, resolve_config
+from nav_tune.replay.estimate import estimate_log
+from nav_tune.replay.run import log_date, summarize
+from nav_tune.replay.types import InitialState, ReplayInputs, ReplayResult
+from nav_tune.smoother.config import SmootherConfig, read_smoother_config
+from nav_tune.smoother.graph import SmootherGraph, build_graph
+from nav_tune.smoother.output import calibration_summary, smoothed_result
+from nav_tune.smoother.solve import Progress, Solution, solve
+
+logger = logging.getLogger(__name__)
+SOURCE: Final = "nav_tune smoother"
+_TIMINGS: Final = ("wall_s", "realtime_factor", "stage_s")
+
+
+@dataclass
+class SmootherOutcome:
+    """A finished smoothing: the result (the EKF result's shape), what produced it, its
+    summary."""
+
+    result: ReplayResult
+    resolved: ResolvedConfig
+    smoother: SmootherConfig
+    inputs: ReplayInputs
+    init: InitialState
+    graph: SmootherGraph
+    solution: Solution
+    summary: dict[str, Any]
+
+    def estimate_log(self, source: Log) -> Log:
+        """The reference file's contents: the estimate format of the replay (same streams,
+        records), its ``source`` "nav_tune smoother"; the summary without timings."""
+        summary = {k: v for k, v in self.summary.items() if k not in _TIMINGS}
+        out = estimate_log(self.result, source, config_to_toml(self.resolved), summary)
+        out["estimate"].meta["source"] = SOURCE
+        return out
+
+
+def _imu_rate_hz(log: Log, config_path: Path | None) -> float | None:
+    name = resolve_config(config_path, {}).config.replay.imu_stream
+    return log[name].rate_hz if name in log else None
+
+
+def run_smoother(
+    log: Log,
+    config_path: Path | None = None,
+    *,
+    progress: Progress | None = None,
+) -> SmootherOutcome:
+    """Smooth ``log`` (see the module doc); ``progress(description, done, total)`` follows
+    the stages and the solver's iterations."""
+    smoother = read_smoother_config(config_path)
+    resolved = resolve_config(
+        config_path,
+        log.vehicle,
+        origin=log.origin,
+        date=log_date(log),
+        imu_rate_hz=_imu_rate_hz(log, config_path),
+    )
+    cfg = resolved.config
+    start = time.perf_counter()
+    inputs = driver.replay_inputs(log, cfg)
+    init = driver.initial_state(log, inputs, cfg)
+    if progress is not None:
+        progress("EKF replay (initial guess)", 0, 1)
+    ekf = driver.replay(inputs, cfg, init)
+    t_ekf = time.perf_counter()
+    if progress is not None:
+        progress("building the graph", 0, 1)
+    sg = build_graph(inputs, cfg, smoother, ekf)
+    t_graph = time.perf_counter()
+    duration = float(sg.keyframe_t_s[-1] - sg.keyframe_t_s[0])
+    solution = solve(sg, smoother, duration, progress)
+    t_solve = time.perf_counter()
+    if progress is not None:
+        progress("marginals and output", 0, 1)
+    result = smoothed_result(sg, solution, cfg, inputs.t0_ns)
+    wall_s = time.perf_counter() - start
+    summary = summarize(log, result, inputs, init, wall_s)
+    summary.update(
+        engine="smoother",
+        solver=solution.solver,
+        iterations=solution.iterations,
+        initial_error=solution.initial_error,
+        final_error=solution.final_error,
+        keyframes=len(sg.keyframe_t_s),
+        factors=len(sg.factors),
+        calibration=calibration_summary(sg, solution, cfg),
+        stage_s={
+            "ekf": t_ekf - start,
+            "graph": t_graph - t_ekf,
+            "solve": t_solve - t_graph,
+            "output": time.perf_counter() - t_solve,
+        },
+        config={
+            "path": str(config_path) if config_path else None,
+            "sources": dict(sorted(Counter(resolved.sources.values()).items())),
+        },
+    )
+    return SmootherOutcome(result, resolved, smoother, inputs, init, sg, solution, summary)
