@@ -18,13 +18,16 @@ $(STAMP): pyproject.toml CMakeLists.txt $(SOURCES_CPP)
 
 ## The main job on the built-in default: simulate the thesis' figure 16 flight,
 ## decode the capture through the real parsers into a normalized log, replay it
-## through the C++ EKF (thesis Table 2 defaults + the simulator's latencies).
+## through the C++ EKF (thesis Table 2 defaults + the simulator's latencies) and
+## smooth it into a reference trajectory with the GTSAM smoother.
 demo: $(STAMP)
 	mkdir -p build/demo
 	$(BIN)/nav-tune simulate --scenario fig16 --seed 1 -o build/demo/fig16_capture.mcap
 	$(BIN)/nav-tune ingest build/demo/fig16_capture.mcap -o build/demo/fig16_log.mcap
 	$(BIN)/nav-tune replay build/demo/fig16_log.mcap --config examples/simulator_latencies.toml \
 		-o build/demo/fig16_estimate.mcap
+	$(BIN)/nav-tune smooth build/demo/fig16_log.mcap --config examples/simulator_latencies.toml \
+		-o build/demo/fig16_reference.mcap
 
 ## The whole test suite: lint, type checks, formatting, unit and property tests.
 test: $(STAMP) lint
@@ -52,6 +55,7 @@ fuzz: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python bench/bench_decoders.py
 	$(BIN)/python bench/bench_replay.py
+	$(BIN)/python bench/bench_smoother.py
 
 ## Regenerate the replay golden file after an intended numerical change (commit the diff).
 golden: $(STAMP)

@@ -10,15 +10,13 @@ seconds). The two outputs are also compared: the reference is an independent che
 
 Usage: ``python bench/bench_replay.py [--log mission_log.mcap] [--repeat 5] [--json]``.
 Without ``--log`` the mission is simulated and decoded first (about a minute), and
-kept in build/bench/ for the next run.
+kept in build/bench/ for the next run (bench/_missions.py).
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
-import io
 import json
 import os
 import platform
@@ -27,34 +25,20 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from _missions import mission_log
 
-from nav_tune.cli import main as cli_main
 from nav_tune.log import Log
-from nav_tune.logfile import load_log, save_log
-from nav_tune.parsers.ingest import ingest
+from nav_tune.logfile import load_log
 from nav_tune.replay import driver
 from nav_tune.replay.config import FilterConfig, resolve_config
 from nav_tune.replay.reference import reference_replay
 from nav_tune.replay.types import ReplayResult
 
-CACHE = Path("build/bench/mission_log.mcap")
 MODES = {"every sample": 0.0, "20 Hz (thesis)": 0.05}
 
 
 def _mission_log(path: Path | None) -> Log:
-    if path is not None:
-        return load_log(path)
-    if CACHE.exists():
-        return load_log(CACHE)
-    CACHE.parent.mkdir(parents=True, exist_ok=True)
-    capture = CACHE.with_name("mission_capture.mcap")
-    args = ["simulate", "--scenario", "mission", "--seed", "3", "-o", str(capture), "--json"]
-    with contextlib.redirect_stdout(io.StringIO()):
-        if cli_main(args) != 0:
-            raise SystemExit("simulation failed")
-    log = ingest([capture])
-    save_log(log, CACHE)
-    return log
+    return load_log(path) if path is not None else mission_log(30)
 
 
 def _native_rate(

@@ -383,13 +383,14 @@ class _Context:
     kin: _Kinematics
 
 
-def _add_imu_factors(
-    b: _Builder, timeline: Timeline, config: FilterConfig, kf: F64, bias: F64
-) -> None:
+def imu_factors(timeline: Timeline, config: FilterConfig, kf: F64, bias: F64) -> list[Any]:
+    """One CombinedImuFactor per keyframe interval: the timeline's samples preintegrated
+    from keyframe k to k + 1 about the bias guess ``bias[k]`` (accel, gyro)."""
     params = imu_params(config)
     seg, dt, acc, gyr = timeline.intervals()
     bounds = np.searchsorted(seg, np.arange(len(kf)))  # first interval of each segment
     acc_rows, gyr_rows, dt_list = acc.tolist(), gyr.tolist(), dt.tolist()
+    factors = []
     for k in range(len(kf) - 1):
         start, stop = int(bounds[k]), int(bounds[k + 1])
         pim = gtsam.PreintegratedCombinedMeasurements(
@@ -401,7 +402,8 @@ def _add_imu_factors(
             raise NavTuneError(
                 f"no IMU data between keyframes at {kf[k]:.3f} s and {kf[k + 1]:.3f} s"
             )
-        b.add(gtsam.CombinedImuFactor(X(k), V(k), X(k + 1), V(k + 1), B(k), B(k + 1), pim), k + 1)
+        factors.append(gtsam.CombinedImuFactor(X(k), V(k), X(k + 1), V(k + 1), B(k), B(k + 1), pim))
+    return factors
 
 
 # --- measurements ---------------------------------------------------------------------------
@@ -802,7 +804,8 @@ def build_graph(
         inputs, config, smoother, kf, guess, calib,
         _Kinematics.of(timeline, guess, config.gravity_mps2),
     )  # fmt: skip
-    _add_imu_factors(b, timeline, config, kf, bias)
+    for k, factor in enumerate(imu_factors(timeline, config, kf, bias)):
+        b.add(factor, k + 1)
     _add_gps(b, ctx)
     _add_heading(b, ctx)
     _add_range(b, ctx, "sonar")
