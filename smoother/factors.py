@@ -51,10 +51,15 @@ _ZERO3X3: Final = np.zeros((3, 3))
 
 
 def _vec3(x: F64 | Sequence[float], name: str) -> Vec3:
-    a = np.asarray(x, dtype=np.float64).reshape(-1)
-    if a.shape != (3,) or not np.all(np.isfinite(a)):
+    # Plain-float checks: numpy's isfinite/all on a 3-vector cost ~0.6 s over the
+    # factors of a 30-minute flight.
+    try:
+        v0, v1, v2 = (float(c) for c in np.asarray(x, dtype=np.float64).reshape(-1))
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be 3 finite numbers, got {x!r}") from None
+    if not (math.isfinite(v0) and math.isfinite(v1) and math.isfinite(v2)):
         raise ValueError(f"{name} must be 3 finite numbers, got {x!r}")
-    return float(a[0]), float(a[1]), float(a[2])
+    return v0, v1, v2
 
 
 def _skew(a: Sequence[float] | F64) -> F64:
