@@ -296,9 +296,12 @@ def imu_timeline(inputs: ReplayInputs, kf: F64) -> Timeline:
     """The :class:`Timeline` of ``inputs``' IMU between keyframes ``kf`` (``accel_cg`` is the
     raw specific force until :func:`with_cg_force` moves it to the CG)."""
     imu = inputs.imu
-    t = imu.t_s
-    acc = np.stack(imu.accel, axis=1)
-    gyr = np.stack(imu.gyro, axis=1)
+    # Samples that do not advance time (a recorder read returning several at once) are
+    # skipped, as the filter skips them: they would make zero-length intervals.
+    advancing = np.concatenate([[True], np.diff(imu.t_s) > 0])
+    t = imu.t_s[advancing]
+    acc = np.stack(imu.accel, axis=1)[advancing]
+    gyr = np.stack(imu.gyro, axis=1)[advancing]
     inside = np.flatnonzero((t >= kf[0]) & (t <= kf[-1]))
     on_kf = np.isin(t[inside], kf)
     samples = inside[~on_kf]

@@ -18,11 +18,13 @@ import gtsam
 import numpy as np
 import pytest
 from gtsam.symbol_shorthand import L, O, V, X
+from scipy.spatial.transform import Rotation
 
 from nav_tune.cli import main
 from nav_tune.errors import ConfigError
 from nav_tune.log import Log
 from nav_tune.logfile import load_log, save_log
+from nav_tune.parsers.ingest import ingest
 from nav_tune.replay.estimate import estimate_stream, result_from_log
 from nav_tune.replay.metrics import errors_against
 from nav_tune.replay.run import run_replay
@@ -436,3 +438,21 @@ def test_smoother_config_errors_name_the_key(table: dict[str, Any], message: str
     with pytest.raises(ConfigError) as info:
         smoother_config_from(table, "f.toml: ")
     assert message in str(info.value) and str(info.value).startswith("f.toml: ")
+
+
+def test_repeated_imu_times_are_skipped_as_the_filter_skips_them() -> None:
+    """The bundled capture's recorder sometimes returns several IMU samples in one read
+    (equal host times): the smoother skips them like the EKF instead of dividing by a
+    zero interval."""
+    log = ingest([Path(__file__).resolve().parents[1] / "examples" / "sample_capture.mcap"])
+    assert (np.diff(log["imu"].t_ns) == 0).sum() > 10
+    outcome = run_smoother(log)
+    r = outcome.result
+    assert np.isfinite(r.x).all() and np.isfinite(r.p_diag).all()
+    gps = log["gps_position"]
+    # On the ground, still: the smoothed antenna position (CG + R·lever arm) stays within
+    # 5 cm of the mean GPS fix.
+    arm = np.asarray(log.vehicle["gps_antenna_position_m"])
+    antenna = r.x[:, :3] + Rotation.from_quat(r.x[:, [7, 8, 9, 6]]).apply(arm)
+    mean_fix = np.array([gps["pn_m"].mean(), gps["pe_m"].mean(), gps["pd_m"].mean()])
+    assert np.abs(antenna - mean_fix).max() < 0.05
