@@ -210,7 +210,7 @@ def consistency(err: ErrorSeries, p_diag: F64, att_var: F64) -> dict[str, Any]:
     ``err.index`` points into. ``<group>_within_3sigma``: the fraction of samples with
     every axis |e_i| ≤ 3σ_i; ``nees_<group>_mean``: the mean of Σ e_i²/σ_i² over the
     three axes (diagonal NEES, expected 3 for a consistent filter; correlations between
-    axes ignored). None with no samples.
+    axes ignored). None with no samples (or no finite σ).
     """
     p = np.asarray(p_diag, dtype=np.float64)[err.index]
     a = np.asarray(att_var, dtype=np.float64)[err.index]
@@ -221,9 +221,9 @@ def consistency(err: ErrorSeries, p_diag: F64, att_var: F64) -> dict[str, Any]:
     }
     out: dict[str, Any] = {}
     for name, (e, var) in groups.items():
-        within = np.all(np.abs(e) <= 3.0 * np.sqrt(var), axis=1)
+        known = np.all(np.isfinite(var), axis=1)  # rows without σ (no marginals) don't count
+        within = np.all(np.abs(e[known]) <= 3.0 * np.sqrt(var[known]), axis=1)
         out[f"{name}_within_3sigma"] = _fraction(np.asarray(within, dtype=bool))
-    for name, (e, var) in groups.items():
         with np.errstate(divide="ignore", invalid="ignore"):
-            out[f"nees_{name}_mean"] = _mean(np.sum(e**2 / var, axis=1))
+            out[f"nees_{name}_mean"] = _mean(np.sum(e[known] ** 2 / var[known], axis=1))
     return out

@@ -42,6 +42,10 @@ LAMBDA_INITIAL: Final = 1e-5
 LAMBDA_FACTOR: Final = 10.0
 LAMBDA_MIN: Final = LAMBDA_INITIAL
 LAMBDA_MAX: Final = 1e5
+# Damping of an ill-conditioned system's marginals: information λ = 1e-2 on every tangent
+# coordinate, i.e. a 10 m / 10 rad / 10 m/s prior, negligible beside what the GPS and IMU
+# give (σ of centimetres and tenths of a degree).
+MARGINAL_DAMPING: Final = 1e-2
 
 
 @dataclass
@@ -117,7 +121,15 @@ def solve_batch(
         accepted = False
         while lam <= LAMBDA_MAX:
             trials += 1
-            delta = damping.damped(linear, lam).optimize()
+            try:
+                delta = damping.damped(linear, lam).optimize()
+            except RuntimeError as exc:
+                # As GTSAM's own LM: an indeterminate (too poorly conditioned) damped
+                # system is a failed trial; more damping makes it definite.
+                if "Indeterminate" not in str(exc):
+                    raise
+                lam *= LAMBDA_FACTOR
+                continue
             trial = values.retract(delta)
             trial_error = float(graph.error(trial))
             if trial_error <= error:
@@ -139,8 +151,31 @@ def solve_batch(
         "LM: %d iterations (%d linear solves), error %.6g → %.6g",
         iterations, trials, initial_error, error,
     )  # fmt: skip
-    marginals = gtsam.Marginals(graph, values) if smoother.marginals else None
+    marginals = _marginals(graph, values, damping) if smoother.marginals else None
     return Solution(values, "batch", iterations, initial_error, error, marginals)
+
+
+def _marginals(graph: Any, values: Any, damping: _Damping) -> Any:
+    """gtsam.Marginals at the solution; when the system is too poorly conditioned for an
+    exact factorisation (GTSAM's IndeterminateLinearSystem, e.g. a variable that only a
+    25 Hz aliased IMU constrains), the marginals of the system with MARGINAL_DAMPING added,
+    which changes well-determined σ negligibly; None, with a warning, when even that fails."""
+    try:
+        return gtsam.Marginals(graph, values)
+    except RuntimeError as exc:
+        if "Indeterminate" not in str(exc):
+            raise
+    try:
+        damped = damping.damped(graph.linearize(values), MARGINAL_DAMPING)
+        logger.warning(
+            "marginals: ill-conditioned system, computed with λ = %g damping", MARGINAL_DAMPING
+        )
+        return gtsam.Marginals(damped, values)
+    except RuntimeError as exc:
+        if "Indeterminate" not in str(exc):
+            raise
+    logger.warning("marginals: the system is indeterminate; no σ in the output")
+    return None
 
 
 def _chunks(sg: SmootherGraph, size: int) -> list[tuple[list[int], range]]:

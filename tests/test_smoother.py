@@ -32,6 +32,8 @@ from nav_tune.smoother.config import SmootherConfig, read_smoother_config, smoot
 from nav_tune.smoother.graph import gps_position_offset_factor
 from nav_tune.smoother.run import run_smoother
 
+from .conftest import shared_data
+
 SimLog = Callable[..., Log]
 
 # The simulator's default latencies (nav_tune/sim/config.py), as tests/test_replay_scenarios.py.
@@ -456,3 +458,14 @@ def test_repeated_imu_times_are_skipped_as_the_filter_skips_them() -> None:
     antenna = r.x[:, :3] + Rotation.from_quat(r.x[:, [7, 8, 9, 6]]).apply(arm)
     mean_fix = np.array([gps["pn_m"].mean(), gps["pe_m"].mean(), gps["pd_m"].mean()])
     assert np.abs(antenna - mean_fix).max() < 0.05
+
+
+def test_ardupilot_copter43_smooths_close_to_ekf3() -> None:
+    """A real log whose 25 Hz IMU leaves the graph ill-conditioned: the solver treats an
+    indeterminate damped system as a failed LM trial, and the result still follows the
+    onboard EKF3 (σ may be absent: then no 3σ figures are claimed)."""
+    log = ingest([shared_data("ardupilot-copter43", "2023-07-06_10-12-18.bin")])
+    s = run_smoother(log).summary
+    onboard = s["vs_onboard"]
+    assert onboard["horizontal_rms_m"] < 0.5 and onboard["attitude_rms_deg"] < 3.0
+    assert onboard["position_within_3sigma"] is None or onboard["position_within_3sigma"] > 0.5
