@@ -467,3 +467,53 @@ def residuals(factor: Any, values: Any) -> F64:
         raise TypeError(f"{type(factor).__name__} has no unwhitened error")
     out: F64 = -np.asarray(unwhitened(values), dtype=np.float64).reshape(-1)
     return out
+
+
+def gps_position_offset_factor(
+    pose_key: int,
+    vel_key: int,
+    offset_key: int,
+    *,
+    z_ned: F64,
+    body_rate_radps: F64,
+    lever_arm_m: F64,
+    noise: Any,
+    arm_key: int | None = None,
+) -> Any:
+    """GPS position valid δ before its keyframe, the antenna moved back along its whole velocity.
+
+    :func:`gps_position_factor`'s offset form moves the antenna by the CG velocity only (e = t + R r − v δ −
+    z), which in the aggressive scenario's pirouettes (antenna 1.2 m from the CG at 90°/s:
+    1.9 m/s about it) biases δ towards zero — half the injected 30 ms came back. Here the
+    antenna velocity is v + R(ω × r) with ω the known body rate at the keyframe (gyro − the
+    EKF's bias); r is ``lever_arm_m`` or the ``Point3`` variable ``arm_key``. Keys (pose, vel,
+    offset[, arm]); GTSAM's sign, error h − z:
+
+        e = t + R r − δ (v + R(ω × r)) − z
+        ∂e/∂δθ = −R[r]× + δ R[ω × r]×   ∂e/∂δt = R   ∂e/∂v = −δ I   ∂e/∂δ = −(v + R(ω × r))
+        ∂e/∂r = R (I − δ [ω]×)
+    """
+    z = np.asarray(z_ned, dtype=np.float64).reshape(3).copy()
+    w = np.asarray(body_rate_radps, dtype=np.float64).reshape(3).copy()
+    fixed = np.asarray(lever_arm_m, dtype=np.float64).reshape(3).copy()
+    skew_w = _skew(w)
+    keys = [pose_key, vel_key, offset_key] + ([] if arm_key is None else [arm_key])
+
+    def error(_: Any, values: Any, jac: Any) -> F64:
+        m = values.atPose3(pose_key).matrix()
+        rot = m[:3, :3]
+        v = values.atVector(vel_key)
+        d = values.atDouble(offset_key)
+        r = fixed if arm_key is None else values.atPoint3(arm_key)
+        wr = skew_w @ r
+        antenna_v = v + rot @ wr
+        if jac is not None:
+            jac[0] = np.hstack((rot @ (d * _skew(wr) - _skew(r)), rot))
+            jac[1] = np.eye(3) * -d
+            jac[2] = -antenna_v.reshape(3, 1)
+            if arm_key is not None:
+                jac[3] = rot @ (np.eye(3) - d * skew_w)
+        out: F64 = m[:3, 3] + rot @ r - d * antenna_v - z
+        return out
+
+    return gtsam.CustomFactor(noise, keys, error)

@@ -26,7 +26,7 @@ Factors:
   gyro (rad/s)²/Hz = 4·``quat_var_ps`` (config.hpp puts d²/4 on each quaternion element), bias
   random walks ``accel_bias_var`` / ``gyro_bias_var``;
 - GPS position on its keyframe (lever arm, optional lever-arm calibration; with the time-offset
-  calibration :func:`gps_position_offset_factor`, which moves the antenna back along its
+  calibration :func:`~nav_tune.smoother.factors.gps_position_offset_factor`, which moves the antenna back along its
   whole velocity, lever-arm rotation included);
 - GPS velocity at its validity instant between keyframes a and b (interpolated velocity, the
   lever-arm term with the gyro rate there, the rotation from b back to that instant taken from
@@ -458,7 +458,7 @@ def _add_gps(b: _Builder, ctx: _Context) -> None:
         if rate is None or offset_key is None:
             f = factors.gps_position_factor(X(k), z, noise, arm, arm_key=calib.get("gps_lever_arm"))
         else:
-            f = gps_position_offset_factor(
+            f = factors.gps_position_offset_factor(
                 X(k), V(k), offset_key, z_ned=z, body_rate_radps=rate[i], lever_arm_m=arm,
                 noise=noise, arm_key=calib.get("gps_lever_arm"),
             )  # fmt: skip
@@ -497,62 +497,6 @@ def _antenna_accel_ned(inputs: ReplayInputs, guess: _Guess, t: F64, config: Filt
     after = _antenna_velocity(inputs, guess, t + h, arm)
     before = _antenna_velocity(inputs, guess, t - h, arm)
     return np.asarray((after - before) / (2.0 * h), dtype=np.float64)
-
-
-def gps_position_offset_factor(
-    pose_key: int,
-    vel_key: int,
-    offset_key: int,
-    *,
-    z_ned: F64,
-    body_rate_radps: F64,
-    lever_arm_m: F64,
-    noise: Any,
-    arm_key: int | None = None,
-) -> Any:
-    """GPS position valid δ before its keyframe, the antenna moved back along its whole velocity.
-
-    Interim, until :func:`nav_tune.smoother.factors.gps_position_factor` takes the rate:
-    that factor's offset form moves the antenna by the CG velocity only (e = t + R r − v δ −
-    z), which in the aggressive scenario's pirouettes (antenna 1.2 m from the CG at 90°/s:
-    1.9 m/s about it) biases δ towards zero — half the injected 30 ms came back. Here the
-    antenna velocity is v + R(ω × r) with ω the known body rate at the keyframe (gyro − the
-    EKF's bias); r is ``lever_arm_m`` or the ``Point3`` variable ``arm_key``. Keys (pose, vel,
-    offset[, arm]); GTSAM's sign, error h − z:
-
-        e = t + R r − δ (v + R(ω × r)) − z
-        ∂e/∂δθ = −R[r]× + δ R[ω × r]×   ∂e/∂δt = R   ∂e/∂v = −δ I   ∂e/∂δ = −(v + R(ω × r))
-        ∂e/∂r = R (I − δ [ω]×)
-    """
-    z = np.asarray(z_ned, dtype=np.float64).reshape(3).copy()
-    w = np.asarray(body_rate_radps, dtype=np.float64).reshape(3).copy()
-    fixed = np.asarray(lever_arm_m, dtype=np.float64).reshape(3).copy()
-    skew_w = _skew(w)
-    keys = [pose_key, vel_key, offset_key] + ([] if arm_key is None else [arm_key])
-
-    def error(_: Any, values: Any, jac: Any) -> F64:
-        m = values.atPose3(pose_key).matrix()
-        rot = m[:3, :3]
-        v = values.atVector(vel_key)
-        d = values.atDouble(offset_key)
-        r = fixed if arm_key is None else values.atPoint3(arm_key)
-        wr = skew_w @ r
-        antenna_v = v + rot @ wr
-        if jac is not None:
-            jac[0] = np.hstack((rot @ (d * _skew(wr) - _skew(r)), rot))
-            jac[1] = np.eye(3) * -d
-            jac[2] = -antenna_v.reshape(3, 1)
-            if arm_key is not None:
-                jac[3] = rot @ (np.eye(3) - d * skew_w)
-        out: F64 = m[:3, 3] + rot @ r - d * antenna_v - z
-        return out
-
-    return gtsam.CustomFactor(noise, keys, error)
-
-
-def _skew(a: F64) -> F64:
-    """[a]×: _skew(a) @ b = a × b."""
-    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
 
 
 def _add_gps_velocity(b: _Builder, ctx: _Context) -> None:

@@ -29,7 +29,7 @@ from nav_tune.replay.estimate import estimate_stream, result_from_log
 from nav_tune.replay.metrics import errors_against
 from nav_tune.replay.run import run_replay
 from nav_tune.smoother.config import SmootherConfig, read_smoother_config, smoother_config_from
-from nav_tune.smoother.graph import gps_position_offset_factor
+from nav_tune.smoother.factors import gps_position_offset_factor
 from nav_tune.smoother.run import run_smoother
 
 from .conftest import shared_data
