@@ -31,6 +31,10 @@ Keys (units in their names):
 ``calibrate_gps_lever_arm``, ``gps_lever_arm_sigma_m``
     estimate the GPS antenna position (one Point3 for the log, prior: the configured lever arm
     with this 1σ per axis, m).
+``calibrate_imu_lever_arm``, ``imu_lever_arm_sigma_m``
+    estimate the IMU position r_IMU (one Point3, prior: the configured one with this 1σ):
+    the IMU factors become functions of it through the preintegrated deltas' first-order
+    sensitivity to the CG correction −ω̇ × r − ω × (ω × r).
 ``calibrate_gps_time_offsets``, ``gps_time_offset_sigma_s``
     estimate a time offset δ of the GPS position and of the GPS velocity (s; the measurement
     was valid at keyframe time − δ, so the true latency is the configured one + δ; prior 0 with
@@ -84,6 +88,8 @@ class SmootherConfig:
     relative_error_tol: float = 1e-4
     calibrate_gps_lever_arm: bool = False
     gps_lever_arm_sigma_m: float = 0.5
+    calibrate_imu_lever_arm: bool = False
+    imu_lever_arm_sigma_m: float = 0.5
     calibrate_gps_time_offsets: bool = False
     gps_time_offset_sigma_s: float = 0.1
     marginals: bool = True
@@ -166,6 +172,11 @@ _KEYS: Final = {
     "calibrate_gps_lever_arm": ("calibrate_gps_lever_arm", _flag),
     "gps_lever_arm_sigma_m": (
         "gps_lever_arm_sigma_m",
+        lambda r, lab: _number(r, lab, positive=True),
+    ),
+    "calibrate_imu_lever_arm": ("calibrate_imu_lever_arm", _flag),
+    "imu_lever_arm_sigma_m": (
+        "imu_lever_arm_sigma_m",
         lambda r, lab: _number(r, lab, positive=True),
     ),
     "calibrate_gps_time_offsets": ("calibrate_gps_time_offsets", _flag),

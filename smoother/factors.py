@@ -517,3 +517,50 @@ def gps_position_offset_factor(
         return out
 
     return gtsam.CustomFactor(noise, keys, error)
+
+
+def imu_lever_arm_factor(
+    imu: gtsam.CombinedImuFactor, arm_key: int, d_p: F64, d_v: F64, arm0_m: F64
+) -> gtsam.NonlinearFactor:
+    """A CombinedImuFactor whose IMU lever arm r_IMU is the Point3 variable ``arm_key``.
+
+    The factor was preintegrated with the specific force moved to the CG for the lever arm
+    ``arm0_m``: f_cg = f − M r, M = [ω̇]× + [ω]×², so its preintegrated Δp, Δv are linear in
+    r: Δ(r) = Δ(r₀) + D (r − r₀) with the sensitivities ``d_p``, ``d_v`` (3×3, body frame of
+    keyframe i; :func:`nav_tune.smoother.graph.imu_lever_arm_sensitivity`). The IMU error
+    e = state_j.localCoordinates(predict(state_i)) then changes, to first order, by
+    u = R_jᵀR_i D δr in its position and velocity rows (checked against GTSAM in the tests).
+    This factor is that: whitened error W e₀(x) + W u(x, δr) (noise Unit), keys
+    (x_i, v_i, x_j, v_j, b_i, b_j, r). Jacobians: GTSAM's own (whitened) for e₀ plus
+        ∂u/∂θ_i = −R_jᵀR_i [D δr]×,  ∂u/∂θ_j = [R_jᵀR_i D δr]×,  ∂u/∂r = R_jᵀR_i D,
+    each multiplied by the position / velocity columns of W.
+    """
+    keys = list(imu.keys())
+    xi, xj = keys[0], keys[2]
+    model: Any = imu.noiseModel()  # a Gaussian (the stubs type it as the base class)
+    w = np.asarray(model.R(), dtype=np.float64)  # 15×15 square-root information
+    w_p, w_v = w[:, 3:6], w[:, 6:9]
+    dp = np.asarray(d_p, dtype=np.float64).reshape(3, 3).copy()
+    dv = np.asarray(d_v, dtype=np.float64).reshape(3, 3).copy()
+    r0 = np.asarray(arm0_m, dtype=np.float64).reshape(3).copy()
+    widths = (6, 3, 6, 3, 6, 6)
+    starts = np.cumsum((0, *widths))
+
+    def error(_: Any, values: Any, jac: Any) -> F64:
+        ri = values.atPose3(xi).rotation().matrix()
+        rj = values.atPose3(xj).rotation().matrix()
+        rr = rj.T @ ri
+        dr = np.asarray(values.atPoint3(arm_key), dtype=np.float64) - r0
+        up, uv = rr @ (dp @ dr), rr @ (dv @ dr)
+        out: F64 = np.asarray(imu.whitenedError(values), dtype=np.float64) + w_p @ up + w_v @ uv
+        if jac is not None:
+            a, _b = imu.linearize(values).jacobian()
+            for n in range(6):
+                jac[n] = a[:, starts[n] : starts[n + 1]].copy()
+            ap, av = dp @ dr, dv @ dr
+            jac[0][:, :3] += w_p @ (-rr @ _skew(ap)) + w_v @ (-rr @ _skew(av))
+            jac[2][:, :3] += w_p @ _skew(up) + w_v @ _skew(uv)
+            jac[6] = w_p @ rr @ dp + w_v @ rr @ dv
+        return out
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(15), [*keys, arm_key], error)

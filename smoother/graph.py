@@ -409,6 +409,50 @@ def imu_factors(timeline: Timeline, config: FilterConfig, kf: F64, bias: F64) ->
     return factors
 
 
+def _skew_rows(v: F64) -> F64:
+    """[v]× for each row of v (n×3 → n×3×3)."""
+    out = np.zeros((len(v), 3, 3))
+    out[:, 0, 1], out[:, 0, 2], out[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+    out[:, 1, 0], out[:, 2, 0], out[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
+    return out
+
+
+def imu_lever_arm_sensitivity(
+    timeline: Timeline, kf: F64, bias: F64, gyro_bias: F64
+) -> tuple[F64, F64]:
+    """∂Δp/∂r and ∂Δv/∂r (each (K−1)×3×3, body frame of the interval's first keyframe) of
+    the preintegrated IMU deltas with respect to the IMU lever arm r.
+
+    The preintegration integrates f_cg = f − M r per interval (M = [ω̇]× + [ω]×², the
+    trapezoid mean of its two points, ω = gyro − ``gyro_bias`` per point as
+    :func:`with_cg_force` uses), rotated by ΔR at the start of the interval (as GTSAM does;
+    checked against GTSAM in the tests): Δv' = Δv + ΔR f dt, Δp' = Δp + Δv dt + ½ΔR f dt²,
+    ΔR' = ΔR Exp((ω̄ − b_g) dt) with b_g the keyframe's bias guess ``bias[k, 3:]``.
+    """
+    w = timeline.gyro - gyro_bias
+    w_dot = np.gradient(w, timeline.t_s, axis=0) if len(timeline.t_s) > 1 else np.zeros_like(w)
+    sw = _skew_rows(w)
+    m_pt = _skew_rows(w_dot) + sw @ sw
+    dt_all = np.diff(timeline.t_s)
+    keep = dt_all > MIN_DT_S
+    m_int = (0.5 * (m_pt[:-1] + m_pt[1:]))[keep]
+    seg, dt, _acc, gyr = timeline.intervals()
+    d_p = np.zeros((len(kf) - 1, 3, 3))
+    d_v = np.zeros((len(kf) - 1, 3, 3))
+    rot = np.eye(3)
+    current = -1
+    for i in range(len(dt)):
+        k = int(seg[i])
+        if k != current:
+            rot, current = np.eye(3), k
+        h = float(dt[i])
+        rm = rot @ m_int[i]
+        d_p[k] += d_v[k] * h - 0.5 * rm * h * h
+        d_v[k] -= rm * h
+        rot = rot @ Rotation.from_rotvec((gyr[i] - bias[k, 3:]) * h).as_matrix()
+    return d_p, d_v
+
+
 # --- measurements ---------------------------------------------------------------------------
 
 
@@ -685,6 +729,10 @@ def _add_priors(b: _Builder, ctx: _Context, x0: F64, has_terrain: bool) -> None:
         arm = np.asarray(config.gps.antenna_position_m, dtype=np.float64)
         noise = gtsam.noiseModel.Isotropic.Sigma(3, smoother.gps_lever_arm_sigma_m)
         b.add(gtsam.PriorFactorPoint3(calib["gps_lever_arm"], arm, noise), 0)
+    if "imu_lever_arm" in calib:
+        arm = np.asarray(config.imu_position_m, dtype=np.float64)
+        noise = gtsam.noiseModel.Isotropic.Sigma(3, smoother.imu_lever_arm_sigma_m)
+        b.add(gtsam.PriorFactorPoint3(calib["imu_lever_arm"], arm, noise), 0)
     for name in ("gps_position_time_offset", "gps_velocity_time_offset"):
         if name in calib:
             noise = _sigma(smoother.gps_time_offset_sigma_s)
@@ -708,6 +756,8 @@ def _initial_values(
             values.insert(T(k), float(terrain[k]))
     if "gps_lever_arm" in calib:
         values.insert(calib["gps_lever_arm"], np.asarray(config.gps.antenna_position_m, float))
+    if "imu_lever_arm" in calib:
+        values.insert(calib["imu_lever_arm"], np.asarray(config.imu_position_m, float))
     for name in ("gps_position_time_offset", "gps_velocity_time_offset"):
         if name in calib:
             values.insert(calib[name], 0.0)
@@ -719,6 +769,8 @@ def calibration_keys(smoother: SmootherConfig) -> dict[str, int]:
     keys: dict[str, int] = {}
     if smoother.calibrate_gps_lever_arm:
         keys["gps_lever_arm"] = L(0)
+    if smoother.calibrate_imu_lever_arm:
+        keys["imu_lever_arm"] = gtsam.symbol("I", 0)
     if smoother.calibrate_gps_time_offsets:
         keys["gps_position_time_offset"] = O(0)
         keys["gps_velocity_time_offset"] = W(0)
@@ -751,7 +803,16 @@ def build_graph(
         inputs, config, smoother, kf, guess, calib,
         _Kinematics.of(timeline, guess, config.gravity_mps2),
     )  # fmt: skip
-    for k, factor in enumerate(imu_factors(timeline, config, kf, bias)):
+    imu = imu_factors(timeline, config, kf, bias)
+    if "imu_lever_arm" in calib:
+        gyro_bias = guess.linear(timeline.t_s, slice(13, 16))
+        d_p, d_v = imu_lever_arm_sensitivity(timeline, kf, bias, gyro_bias)
+        r0 = np.asarray(config.imu_position_m, dtype=np.float64)
+        imu = [
+            factors.imu_lever_arm_factor(f, calib["imu_lever_arm"], d_p[k], d_v[k], r0)
+            for k, f in enumerate(imu)
+        ]
+    for k, factor in enumerate(imu):
         b.add(factor, k + 1)
     _add_gps(b, ctx)
     _add_heading(b, ctx)

@@ -301,10 +301,11 @@ def calibration_summary(sg: SmootherGraph, sol: Solution, config: FilterConfig) 
             return None
         return np.sqrt(np.diag(np.asarray(sol.covariance(key)))).tolist()
 
-    if "gps_lever_arm" in keys:
-        key = keys["gps_lever_arm"]
-        out["gps_lever_arm_m"] = np.asarray(sol.values.atVector(key)).tolist()
-        out["gps_lever_arm_sigma_m"] = sigma(key)
+    for name in ("gps_lever_arm", "imu_lever_arm"):
+        if name in keys:
+            key = keys[name]
+            out[f"{name}_m"] = np.asarray(sol.values.atVector(key)).tolist()
+            out[f"{name}_sigma_m"] = sigma(key)
     latency = {
         "gps_position": config.gps.position_latency_s,
         "gps_velocity": config.gps.velocity_latency_s,

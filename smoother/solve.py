@@ -71,7 +71,7 @@ def _converged(smoother: SmootherConfig, before: float, after: float) -> bool:
 
 # Tangent dimension of each variable, by symbol (X pose, V velocity, B bias, T terrain, L lever
 # arm, O / W time offsets).
-_DIMS: Final = {"X": 6, "V": 3, "B": 6, "T": 1, "L": 3, "O": 1, "W": 1}
+_DIMS: Final = {"X": 6, "V": 3, "B": 6, "T": 1, "L": 3, "I": 3, "O": 1, "W": 1}
 
 
 class _Damping:

@@ -245,6 +245,24 @@ def test_time_offset_calibration_recovers_the_latencies(
     )
 
 
+def test_imu_lever_arm_calibration_recovers_the_imu_position(
+    simulated_log: SimLog, tmp_path: Path
+) -> None:
+    """The simulator's IMU 30 cm forward, 10 cm left, 20 cm below the CG, configured at the
+    CG: the calibration variable recovers it (forward/right within 3 cm, down within 3σ)."""
+    true_arm = [0.3, -0.1, 0.2]
+    log = simulated_log("aggressive", 60.0, seed=3, imu__position_m=true_arm)
+    latencies = recorded_latencies(log)
+    latencies["filter"] = {"imu_position_m": [0.0, 0.0, 0.0]}  # type: ignore[dict-item]
+    text = _toml(latencies) + "[smoother]\ncalibrate_imu_lever_arm = true\n"
+    cal = run_smoother(log, _write(tmp_path, "imu.toml", text)).summary["calibration"]
+    error = np.array(cal["imu_lever_arm_m"]) - np.array(true_arm)
+    sigma = np.array(cal["imu_lever_arm_sigma_m"])
+    assert np.all(np.abs(error[:2]) < 0.03), cal
+    assert abs(error[2]) < 3.0 * sigma[2] and sigma[2] < 0.1, cal
+    assert np.all(sigma[:2] < 0.04), cal
+
+
 def _random_values(rng: np.random.Generator, with_arm: bool) -> Any:
     values = gtsam.Values()
     rot = gtsam.Rot3.Expmap(rng.normal(0.0, 1.5, 3))
@@ -433,7 +451,7 @@ def test_smoother_config_defaults_and_values(tmp_path: Path) -> None:
         ({"max_iterations": 0}, "[smoother] max_iterations: must be >= 1"),
         ({"marginals": 1}, "[smoother] marginals: expected true or false"),
         ({"gps_lever_arm_sigma_m": -1.0}, "[smoother] gps_lever_arm_sigma_m: must be > 0"),
-        ({"calibrate_lever_arm": True}, "did you mean 'calibrate_gps_lever_arm'?"),
+        ({"calibrate_gps_levr_arm": True}, "did you mean 'calibrate_gps_lever_arm'?"),
     ],
 )
 def test_smoother_config_errors_name_the_key(table: dict[str, Any], message: str) -> None:

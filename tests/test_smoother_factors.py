@@ -490,3 +490,84 @@ def test_robust_argument_errors() -> None:
 def test_residuals_rejects_a_factor_without_error() -> None:
     with pytest.raises(TypeError):
         factors.residuals(object(), gtsam.Values())
+
+
+# --- IMU lever-arm calibration ----------------------------------------------------------------
+
+
+def _imu_params() -> Any:
+    p = gtsam.PreintegrationCombinedParams.MakeSharedD(9.81)
+    p.setAccelerometerCovariance(np.eye(3) * 0.01)
+    p.setGyroscopeCovariance(np.eye(3) * 1e-4)
+    p.setIntegrationCovariance(np.eye(3) * 1e-8)
+    p.setBiasAccCovariance(np.eye(3) * 1e-4)
+    p.setBiasOmegaCovariance(np.eye(3) * 1e-6)
+    return p
+
+
+def _pim(accel: F64, gyro: F64, dt: float) -> Any:
+    pim = gtsam.PreintegratedCombinedMeasurements(_imu_params(), gtsam.imuBias.ConstantBias())
+    for a, g in zip(accel, gyro, strict=True):
+        pim.integrateMeasurement(a, g, dt)
+    return pim
+
+
+def _lever_arm_sensitivity(m: F64, gyro: F64, dt: float) -> tuple[F64, F64]:
+    """The smoother's recursion (graph.imu_lever_arm_sensitivity) for per-sample M."""
+    rot, d_p, d_v = np.eye(3), np.zeros((3, 3)), np.zeros((3, 3))
+    for k in range(len(m)):
+        d_p = d_p + d_v * dt - 0.5 * rot @ m[k] * dt * dt
+        d_v = d_v - rot @ m[k] * dt
+        rot = rot @ gtsam.Rot3.Expmap(gyro[k] * dt).matrix()
+    return d_p, d_v
+
+
+def test_imu_lever_arm_sensitivity_matches_gtsam_preintegration() -> None:
+    """Preintegrating f − M δr instead of f moves GTSAM's Δp, Δv by exactly D δr."""
+    rng = np.random.default_rng(7)
+    n, dt = 25, 0.01
+    accel = rng.normal(size=(n, 3)) + np.array([0.0, 0.0, -9.81])
+    gyro = rng.normal(size=(n, 3)) * 0.8
+    m = rng.normal(size=(n, 3, 3))
+    dr = np.array([2e-4, -1e-4, 3e-4])
+    base = _pim(accel, gyro, dt)
+    moved = _pim(accel - np.einsum("kij,j->ki", m, dr), gyro, dt)
+    d_p, d_v = _lever_arm_sensitivity(m, gyro, dt)
+    np.testing.assert_allclose(moved.deltaPij() - base.deltaPij(), d_p @ dr, rtol=1e-4, atol=1e-12)
+    np.testing.assert_allclose(moved.deltaVij() - base.deltaVij(), d_v @ dr, rtol=1e-4, atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_imu_lever_arm_factor_value_and_jacobians(seed: int) -> None:
+    """At r = r₀ the factor is the IMU factor (whitened); its lever-arm terms' Jacobians
+    (the difference to the plain factor) agree with central finite differences."""
+    rng = np.random.default_rng(seed)
+    n, dt = 20, 0.01
+    accel = rng.normal(size=(n, 3)) + np.array([0.0, 0.0, -9.81])
+    gyro = rng.normal(size=(n, 3)) * 0.5
+    imu = gtsam.CombinedImuFactor(X(0), V(0), X(1), V(1), B(0), B(1), _pim(accel, gyro, dt))
+    d_p, d_v = rng.normal(size=(3, 3)) * 0.01, rng.normal(size=(3, 3)) * 0.1
+    r0 = rng.normal(size=3) * 0.2
+    arm = gtsam.symbol("I", 0)
+    wrapped = factors.imu_lever_arm_factor(imu, arm, d_p, d_v, r0)
+    values = _values({
+        X(0): _pose(rng), V(0): rng.normal(size=3), X(1): _pose(rng), V(1): rng.normal(size=3),
+        B(0): _bias(rng), B(1): _bias(rng), arm: r0,
+    })  # fmt: skip
+    np.testing.assert_allclose(
+        wrapped.unwhitenedError(values), imu.whitenedError(values), rtol=1e-12, atol=1e-12
+    )
+    values.update(arm, r0 + rng.normal(size=3) * 0.05)
+
+    def extra(v: Any) -> F64:
+        return np.asarray(wrapped.unwhitenedError(v) - imu.whitenedError(v), dtype=np.float64)
+
+    got = _analytic(wrapped, values)
+    plain = [*_analytic(imu, values), np.zeros((15, 3))]
+    want = _numerical(wrapped, values, fn=extra)
+    for key, g, p, w in zip(wrapped.keys(), got, plain, want, strict=True):
+        # The random states are far from what the IMU measured: the whitened errors are
+        # O(10⁵), and differencing two of them (wrapped − plain) at a 1e-6 step leaves
+        # ~1e-5 of rounding in these O(0.1) derivatives, hence the tolerance.
+        np.testing.assert_allclose(g - p, w, rtol=2e-3, atol=1e-4 * (1.0 + np.abs(w).max()),
+                                   err_msg=str(key))  # fmt: skip
