@@ -10,7 +10,8 @@ Keys (units in their names):
 
 ``keyframes``
     ``"gps"`` (default): a keyframe at the validity instant (arrival − latency) of every GPS
-    position measurement, or a number, a minimum keyframe rate in Hz: the GPS keyframes plus
+    position measurement, and every 0.5 s through gaps between them (an outage); or a
+    number, a minimum keyframe rate in Hz: the GPS keyframes plus
     extra ones wherever two would be more than 1/rate apart (a GPS outage, a slow receiver).
     GPS position factors always sit on keyframes.
 ``robust_kernel``

@@ -11,7 +11,8 @@ time − the offset).
 Keyframes: the first at the filter's initialisation instant (the EKF's first estimate row, so
 the prior is the filter's own initialisation), then one at the validity instant (arrival −
 ``gps.position_latency_s``) of every GPS position measurement after it, extra ones where
-``[smoother] keyframes`` asks for a minimum rate, and a last one at the last IMU sample.
+``[smoother] keyframes`` asks for a minimum rate (by default every MAX_KEYFRAME_GAP_S through
+a GPS outage), and a last one at the last IMU sample.
 
 Factors:
 
@@ -76,6 +77,7 @@ I64 = npt.NDArray[np.int64]
 INTEGRATION_VAR: Final = 1e-8  # integration covariance of the preintegration (m²/s)
 MERGE_S: Final = 0.02  # keyframes closer than this to the previous one are not added (a
 # very short IMU factor is nearly rigid: it makes the marginals ill-conditioned)
+MAX_KEYFRAME_GAP_S: Final = 0.5  # keyframe spacing in GPS outages, s
 MIN_DT_S: Final = 1e-9  # shorter IMU sub-intervals (a keyframe on a sample) are skipped
 MEASUREMENT_SENSORS: Final = ("gps_position", "gps_velocity", "mag", "sonar", "radar")
 
@@ -204,13 +206,16 @@ def keyframe_times(
         times.append(t_end)
     t = np.asarray(times, dtype=np.float64)
     if smoother.keyframe_rate_hz is not None:
-        t = _densify(t, 1.0 / float(smoother.keyframe_rate_hz))
-    elif len(t) < 3:
+        return _densify(t, 1.0 / float(smoother.keyframe_rate_hz))
+    if len(t) < 3:
         raise NavTuneError(
             "no GPS position after the initialisation to place keyframes on; "
             "set [smoother] keyframes to a rate in Hz"
         )
-    return t
+    # Through a GPS outage, keyframes every MAX_KEYFRAME_GAP_S: the magnetometer and
+    # altimeter samples of the outage then attach to a keyframe near them (not all to the
+    # outage's two ends, fused into over-confident factors rotated over seconds of gyro).
+    return _densify(t, MAX_KEYFRAME_GAP_S)
 
 
 def _densify(t: F64, max_gap_s: float) -> F64:

@@ -163,9 +163,12 @@ def _assert_covered(summary: dict[str, Any]) -> None:
         assert truth[f"{group}_within_3sigma"] >= 0.95, (group, truth)
 
 
-@pytest.mark.parametrize("scenario", ["fig16", "fig18"])
+@pytest.mark.parametrize(
+    ("scenario", "duration_s"),
+    [("fig16", 45.0), ("fig17", 45.0), ("fig18", 45.0), ("ground-run", 60.0), ("mission", 180.0)],
+)
 def test_smoother_beats_the_ekf_and_its_sigma_covers_its_errors(
-    simulated_log: SimLog, tmp_path: Path, scenario: str
+    simulated_log: SimLog, tmp_path: Path, scenario: str, duration_s: float
 ) -> None:
     """The same log and configuration through the EKF and the smoother: the smoother's RMS
     against the truth is lower for position, velocity and attitude, and its marginal 3σ
@@ -175,7 +178,7 @@ def test_smoother_beats_the_ekf_and_its_sigma_covers_its_errors(
     simulator's: the magnetometer arrives ~17 ms after its sample instant, not 10 ms, and the
     GPS velocity 3–8 ms later than 0.12 s; the smoother, which weighs every sample on both
     sides of an instant, follows such mistimed data more closely than the filter."""
-    ekf, smoothed = _compare(simulated_log(scenario, 45.0, seed=3), tmp_path)
+    ekf, smoothed = _compare(simulated_log(scenario, duration_s, seed=3), tmp_path)
     for key in HEADLINE:
         assert smoothed[key] < ekf[key], (key, smoothed[key], ekf[key])
     _assert_covered(smoothed)
@@ -350,8 +353,9 @@ def test_isam2_agrees_with_batch(simulated_log: SimLog, tmp_path: Path) -> None:
 
 
 def test_keyframe_rate_fills_a_gps_outage(simulated_log: SimLog, tmp_path: Path) -> None:
-    """fig17 loses GPS from 15 to 30 s: with ``keyframes = 5`` the outage still has
-    keyframes every 0.2 s (GPS epochs only: one 15 s IMU factor)."""
+    """fig17 loses GPS from 15 to 30 s: with ``keyframes = 5`` the outage has keyframes
+    every 0.2 s; with GPS keyframes (the default) every MAX_KEYFRAME_GAP_S (0.5 s), so its
+    magnetometer and altimeter samples attach near where they were taken."""
     log = simulated_log("fig17", 45.0, seed=1)
     counts = {}
     for name, value in (("gps", '"gps"'), ("rate", "5")):
@@ -362,7 +366,7 @@ def test_keyframe_rate_fills_a_gps_outage(simulated_log: SimLog, tmp_path: Path)
         inside = (t_sim > 16.0) & (t_sim < 29.0)
         counts[name] = int(inside.sum())
         assert np.diff(kf).min() > 0
-    assert counts["gps"] == 0
+    assert 23 <= counts["gps"] <= 27  # 13 s at 0.5 s
     assert counts["rate"] >= 60
 
 
