@@ -3,11 +3,9 @@ under build/bench/ (the same seed gives the same flight)."""
 
 from __future__ import annotations
 
-import contextlib
-import io
 from pathlib import Path
 
-from nav_tune.cli import main as cli_main
+from nav_tune.commands.simulate import simulate_capture
 from nav_tune.log import Log
 from nav_tune.logfile import load_log, save_log
 from nav_tune.parsers.ingest import ingest
@@ -23,11 +21,7 @@ def mission_log(minutes: int) -> Log:
         return load_log(path)
     CACHE.mkdir(parents=True, exist_ok=True)
     capture = CACHE / f"mission_{minutes}min_capture.mcap"
-    args = ["simulate", "--scenario", "mission", "--duration", str(60 * minutes),
-            "--seed", str(SEED), "-o", str(capture), "--json"]  # fmt: skip
-    with contextlib.redirect_stdout(io.StringIO()):
-        if cli_main(args) != 0:
-            raise SystemExit("simulation failed")
+    simulate_capture("mission", capture, duration_s=60.0 * minutes, seed=SEED)
     log = ingest([capture])
     save_log(log, path)
     return log

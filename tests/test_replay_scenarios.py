@@ -18,42 +18,15 @@ from nav_tune.replay.estimate import estimate_stream
 from nav_tune.replay.metrics import ErrorSeries, errors_against
 from nav_tune.replay.run import ReplayOutcome, run_replay
 
+from .conftest import NOISE_FREE, SIMULATOR_LATENCIES
+
 SimLog = Callable[..., Log]
-
-# The simulator's default latencies (nav_tune/sim/config.py).
-TRUE_LATENCIES = """
-[filter]
-imu_latency_s = 0.008
-[gps]
-position_latency_s = 0.05
-velocity_latency_s = 0.12
-[mag]
-latency_s = 0.01
-[sonar]
-latency_s = 0.02
-[radar]
-latency_s = 0.02
-"""
-
-NOISE_FREE = {
-    "imu.accel_noise_mps2": 0, "imu.gyro_noise_radps": 0, "imu.accel_bias_mps2": [0, 0, 0],
-    "imu.gyro_bias_radps": [0, 0, 0], "imu.accel_bias_walk_mps3": 0,
-    "imu.gyro_bias_walk_radps2": 0, "imu.accel_scale_error": [0, 0, 0],
-    "imu.gyro_scale_error": [0, 0, 0], "imu.accel_resolution_mps2": 0,
-    "imu.gyro_resolution_radps": 0, "imu.vibration_amplitude_mps2": 0,
-    "imu.vibration_amplitude_radps": 0, "gps.position_noise_m": [0, 0, 0],
-    "gps.gauss_markov_sigma_m": [0, 0, 0], "gps.velocity_noise_mps": [0, 0, 0],
-    "gps.outlier_rate": 0, "mag.noise_t": 0, "sonar.noise_m": 0, "sonar.noise_fraction": 0,
-    "sonar.dropout_rate": 0, "sonar.spurious_rate": 0, "radar.noise_m": 0,
-    "radar.noise_fraction": 0, "radar.resolution_m": 0, "recorder.read_jitter_s": 0,
-}  # fmt: skip
 
 
 @pytest.fixture(scope="module")
-def config_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    path = tmp_path_factory.mktemp("cfg") / "true_latencies.toml"
-    path.write_text(TRUE_LATENCIES, encoding="utf-8")
-    return path
+def config_file() -> Path:
+    """The simulator's default latencies (examples/simulator_latencies.toml)."""
+    return SIMULATOR_LATENCIES
 
 
 def _replay(log: Log, config: Path) -> tuple[ReplayOutcome, ErrorSeries]:

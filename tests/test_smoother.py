@@ -32,37 +32,14 @@ from nav_tune.smoother.config import SmootherConfig, read_smoother_config, smoot
 from nav_tune.smoother.factors import gps_position_offset_factor
 from nav_tune.smoother.run import run_smoother
 
-from .conftest import shared_data
+from .conftest import NOISE_FREE, SIMULATOR_LATENCIES, shared_data
 
 SimLog = Callable[..., Log]
 
-# The simulator's default latencies (nav_tune/sim/config.py), as tests/test_replay_scenarios.py.
-TRUE_LATENCIES = """
-[filter]
-imu_latency_s = 0.008
-[gps]
-position_latency_s = 0.05
-velocity_latency_s = 0.12
-[mag]
-latency_s = 0.01
-[sonar]
-latency_s = 0.02
-[radar]
-latency_s = 0.02
-"""
+# The simulator's default latencies (examples/simulator_latencies.toml), as a TOML text to
+# extend with [smoother] sections.
+TRUE_LATENCIES = SIMULATOR_LATENCIES.read_text(encoding="utf-8")
 
-NOISE_FREE = {
-    "imu.accel_noise_mps2": 0, "imu.gyro_noise_radps": 0, "imu.accel_bias_mps2": [0, 0, 0],
-    "imu.gyro_bias_radps": [0, 0, 0], "imu.accel_bias_walk_mps3": 0,
-    "imu.gyro_bias_walk_radps2": 0, "imu.accel_scale_error": [0, 0, 0],
-    "imu.gyro_scale_error": [0, 0, 0], "imu.accel_resolution_mps2": 0,
-    "imu.gyro_resolution_radps": 0, "imu.vibration_amplitude_mps2": 0,
-    "imu.vibration_amplitude_radps": 0, "gps.position_noise_m": [0, 0, 0],
-    "gps.gauss_markov_sigma_m": [0, 0, 0], "gps.velocity_noise_mps": [0, 0, 0],
-    "gps.outlier_rate": 0, "mag.noise_t": 0, "sonar.noise_m": 0, "sonar.noise_fraction": 0,
-    "sonar.dropout_rate": 0, "sonar.spurious_rate": 0, "radar.noise_m": 0,
-    "radar.noise_fraction": 0, "radar.resolution_m": 0, "recorder.read_jitter_s": 0,
-}  # fmt: skip
 
 # (stream, [section] key of the latency, simulator rate key, simulator latency key)
 _PORTS = (

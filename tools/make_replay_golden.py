@@ -15,8 +15,6 @@ and commit the diff.
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import sys
 import tempfile
@@ -25,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from nav_tune.cli import main as cli_main
+from nav_tune.commands.simulate import simulate_capture
 from nav_tune.parsers.ingest import ingest
 from nav_tune.replay.run import run_replay
 
@@ -36,12 +34,7 @@ def golden_record() -> dict[str, Any]:
     """Simulate, decode and replay the golden flight; the record the file holds."""
     with tempfile.TemporaryDirectory() as tmp:
         capture = Path(tmp) / "capture.mcap"
-        args = ["simulate", "--scenario", SCENARIO, "--duration", str(DURATION_S),
-                "--seed", str(SEED), "-o", str(capture), "--json"]  # fmt: skip
-        with contextlib.redirect_stdout(io.StringIO()):
-            status = cli_main(args)
-        if status != 0:
-            raise RuntimeError("simulation failed")
+        simulate_capture(SCENARIO, capture, duration_s=DURATION_S, seed=SEED)
         log = ingest([capture])
     result = run_replay(log).result
     rows = slice(0, None, ROW_STEP)

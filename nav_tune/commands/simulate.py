@@ -79,32 +79,55 @@ def _scenario(name: str | None) -> Scenario:
     return scenarios[name]
 
 
-def run(args: argparse.Namespace) -> dict[str, Any]:
-    if args.list:
-        return _listing()
-    scenario = _scenario(args.scenario)
-    if args.output is None:
-        raise NavTuneError("give -o capture.mcap, the file to write")
-    duration = scenario.default_duration_s if args.duration is None else args.duration
+def simulate_capture(
+    scenario_name: str | None,
+    output: Path,
+    *,
+    duration_s: float | None = None,
+    seed: int = 0,
+    settings: Mapping[str, Any] | None = None,
+    progress: bool = False,
+) -> dict[str, Any]:
+    """Fly ``scenario_name`` for ``duration_s`` (default: the scenario's) with ``seed`` and
+    the ``settings`` overrides (dotted keys, values as ``--set`` parses them) and write the
+    raw capture to ``output``; the summary ``nav-tune simulate --json`` prints."""
+    scenario = _scenario(scenario_name)
+    duration = scenario.default_duration_s if duration_s is None else duration_s
     if not (math.isfinite(duration) and 0 < duration <= MAX_DURATION_S):
         raise NavTuneError(f"--duration must be in (0, {MAX_DURATION_S:g}] s, got {duration}")
-    assignments = config.apply_assignments(args.assignments)
+    overrides = dict(settings or {})
     try:
         scenario_layer = {k: config.validate(k, v) for k, v in scenario.settings.items()}
     except NavTuneError as exc:
         raise NavTuneError(f"scenario {scenario.name}: {exc}") from None
-    cfg = config.build_config([scenario_layer, assignments])
+    cfg = config.build_config([scenario_layer, overrides])
     trajectory = scenario.build(duration)
-    plan = simulate_reads(trajectory, cfg, args.seed, scenario.name)
-    with progress_bar("writing capture", plan.total_bytes, args.progress) as advance:
-        summary = write_capture(plan, args.output, advance)
+    plan = simulate_reads(trajectory, cfg, seed, scenario.name)
+    with progress_bar("writing capture", plan.total_bytes, progress) as advance:
+        summary = write_capture(plan, output, advance)
     return {
         "scenario": scenario.name,
         "duration_s": trajectory.duration_s,
-        "seed": args.seed,
-        "settings": {k: assignments[k] for k in assignments},
+        "seed": seed,
+        "settings": overrides,
         **summary,
     }
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    if args.list:
+        return _listing()
+    _scenario(args.scenario)  # the scenario error comes before the missing -o
+    if args.output is None:
+        raise NavTuneError("give -o capture.mcap, the file to write")
+    return simulate_capture(
+        args.scenario,
+        args.output,
+        duration_s=args.duration,
+        seed=args.seed,
+        settings=config.apply_assignments(args.assignments),
+        progress=args.progress,
+    )
 
 
 def render(result: dict[str, Any], console: Console) -> None:
