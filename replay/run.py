@@ -71,6 +71,28 @@ def _imu_rate_hz(log: Log, config_path: Path | None) -> float | None:
     return log[name].rate_hz if name in log else None
 
 
+def resolve_for_log(log: Log, config_path: Path | None) -> ResolvedConfig:
+    """The filter configuration a replay or a smoothing of ``log`` runs with: the file,
+    else the log's vehicle facts, else Table 2; the declination from the World Magnetic
+    Model at the log's origin and date; the onboard IMU noise only for an IMU near the
+    onboard filter's rate."""
+    return resolve_config(
+        config_path,
+        log.vehicle,
+        origin=log.origin,
+        date=log_date(log),
+        imu_rate_hz=_imu_rate_hz(log, config_path),
+    )
+
+
+def config_summary(resolved: ResolvedConfig) -> dict[str, Any]:
+    """The summary's ``config``: the file read and how many values came from each source."""
+    return {
+        "path": str(resolved.path) if resolved.path is not None else None,
+        "sources": dict(sorted(Counter(resolved.sources.values()).items())),
+    }
+
+
 def run_replay(
     log: Log,
     config_path: Path | None = None,
@@ -79,13 +101,7 @@ def run_replay(
     progress: Callable[[int], None] | None = None,
 ) -> ReplayOutcome:
     """Replay ``log`` through the filter and summarise the result (see the module doc)."""
-    resolved = resolve_config(
-        config_path,
-        log.vehicle,
-        origin=log.origin,
-        date=log_date(log),
-        imu_rate_hz=_imu_rate_hz(log, config_path),
-    )
+    resolved = resolve_for_log(log, config_path)
     cfg = resolved.config
     inputs = driver.replay_inputs(log, cfg)
     init = driver.initial_state(log, inputs, cfg)
@@ -97,10 +113,7 @@ def run_replay(
     wall_s = time.perf_counter() - start
     summary = summarize(log, result, inputs, init, wall_s)
     summary["engine"] = engine
-    summary["config"] = {
-        "path": str(config_path) if config_path else None,
-        "sources": dict(sorted(Counter(resolved.sources.values()).items())),
-    }
+    summary["config"] = config_summary(resolved)
     return ReplayOutcome(result, resolved, inputs, init, summary)
 
 

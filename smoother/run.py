@@ -13,16 +13,15 @@ from __future__ import annotations
 
 import logging
 import time
-from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
 
 from nav_tune.log import Log
 from nav_tune.replay import driver
-from nav_tune.replay.config import ResolvedConfig, config_to_toml, resolve_config
+from nav_tune.replay.config import ResolvedConfig, config_to_toml
 from nav_tune.replay.estimate import estimate_log
-from nav_tune.replay.run import log_date, summarize
+from nav_tune.replay.run import config_summary, resolve_for_log, summarize
 from nav_tune.replay.types import InitialState, ReplayInputs, ReplayResult
 from nav_tune.smoother.config import SmootherConfig, read_smoother_config
 from nav_tune.smoother.graph import SmootherGraph, build_graph
@@ -57,11 +56,6 @@ class SmootherOutcome:
         return out
 
 
-def _imu_rate_hz(log: Log, config_path: Path | None) -> float | None:
-    name = resolve_config(config_path, {}).config.replay.imu_stream
-    return log[name].rate_hz if name in log else None
-
-
 def run_smoother(
     log: Log,
     config_path: Path | None = None,
@@ -71,13 +65,7 @@ def run_smoother(
     """Smooth ``log`` (see the module doc); ``progress(description, done, total)`` follows
     the stages and the solver's iterations."""
     smoother = read_smoother_config(config_path)
-    resolved = resolve_config(
-        config_path,
-        log.vehicle,
-        origin=log.origin,
-        date=log_date(log),
-        imu_rate_hz=_imu_rate_hz(log, config_path),
-    )
+    resolved = resolve_for_log(log, config_path)
     cfg = resolved.config
     start = time.perf_counter()
     inputs = driver.replay_inputs(log, cfg)
@@ -113,9 +101,6 @@ def run_smoother(
             "solve": t_solve - t_graph,
             "output": time.perf_counter() - t_solve,
         },
-        config={
-            "path": str(config_path) if config_path else None,
-            "sources": dict(sorted(Counter(resolved.sources.values()).items())),
-        },
+        config=config_summary(resolved),
     )
     return SmootherOutcome(result, resolved, smoother, inputs, init, sg, solution, summary)
