@@ -5,7 +5,7 @@ This module re-implements, in plain Python + numpy, the 17-state EKF of the thes
 the two can be run on the same :class:`~nav_tune.replay.types.ReplayInputs` and compared
 element by element (they agree to rounding). It is written from the equations, not
 transliterated from the C++: dense 17×17 matrices, Φ = I + A dt + ½(A dt)² as a matrix
-product, P ← J P Jᵀ with the dense 17×17 renormalisation Jacobian, ``np.linalg`` solves, and
+product (position rows from the velocity rows, as the mean step), P ← J P Jᵀ with the dense 17×17 renormalisation Jacobian, ``np.linalg`` solves, and
 quaternion helpers built from the Hamilton product.
 
 Conventions (DESIGN.md): time in float64 seconds from ``ReplayInputs.t0_ns``; position and
@@ -21,7 +21,9 @@ Filter, as the C++ (file comment of filter.hpp for the reasons):
   and velocity, exact attitude integration q ⊗ exp(ω̄ dt) for a rate constant over the step,
   ω̇̄ by differencing successive gyro samples (0 after a gap longer than max_imu_dt_s);
 * covariance propagation once covariance_interval_s has accumulated:
-  P ← Φ P Φᵀ + Q dt with A evaluated at the propagated state;
+  P ← Φ P Φᵀ + Q dt with A evaluated at the propagated state, Φ = I + A dt + ½(A dt)²
+  but for the position rows, Φ_p = e_p + (dt/2)(e_v + Φ_v) (the derivative of the mean
+  step p⁺ = p + (dt/2)(v + v⁺));
 * after every covariance propagation and every update: q ← q/|q| and P ← J P Jᵀ;
 * the filter starts on an IMU sample and takes that sample's rate as its first rate (the
   first history entry's, and the first ω̇ differences against it);
@@ -850,6 +852,9 @@ class ReferenceFilter:
         c = self.cfg
         ad = process_jacobian(self.x, accel, gyro, omega_dot, c.imu_position) * dt
         phi = _EYE17 + ad + 0.5 * (ad @ ad)
+        # Position rows: the mean step p⁺ = p + (dt/2)(v + v⁺) differentiated with
+        # ∂v⁺/∂X = Φ_v (the C++ forms them this way; third order away from the series).
+        phi[POS] = _EYE17[POS] + (0.5 * dt) * (_EYE17[VEL] + phi[VEL])
         q_diag = c.q_diag.copy()
         speed2 = self.x[3] ** 2 + self.x[4] ** 2
         q_diag[TERRAIN] = c.terrain_var_m2ps + c.terrain_var_per_speed2_s * speed2

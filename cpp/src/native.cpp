@@ -144,12 +144,12 @@ namespace ekf = nav_tune::ekf;
 using DoubleColumn = nb::ndarray<const double, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
 using BoolColumn = nb::ndarray<const bool, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
 
-/// A NumPy array of the given shape owning a moved std::vector.
+/// A NumPy array of the given shape owning a moved column (no copy).
 template <typename T>
-nb::ndarray<nb::numpy, T> owned_array(std::vector<T>&& values,
+nb::ndarray<nb::numpy, T> owned_array(ekf::Column<T>&& values,
                                       std::initializer_list<size_t> shape) {
-  auto* owned = new std::vector<T>(std::move(values));
-  nb::capsule owner(owned, [](void* p) noexcept { delete static_cast<std::vector<T>*>(p); });
+  auto* owned = new ekf::Column<T>(std::move(values));
+  nb::capsule owner(owned, [](void* p) noexcept { delete static_cast<ekf::Column<T>*>(p); });
   return nb::ndarray<nb::numpy, T>(owned->data(), shape, owner);
 }
 

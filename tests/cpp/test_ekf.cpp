@@ -523,7 +523,11 @@ void test_structured_covariance_propagation() {
   // The filter forms A at the propagated state (after the state step).
   const Covariance a = ekf::process_jacobian(f.state(), u, cfg.imu_position_m);
   const Covariance ad = a * 0.01;
-  const Covariance phi = Covariance::Identity() + ad + 0.5 * ad * ad;
+  Covariance phi = Covariance::Identity() + ad + 0.5 * ad * ad;
+  // Position rows: the derivative of the mean step p⁺ = p + (dt/2)(v + v⁺).
+  phi.middleRows<3>(ekf::kPos) =
+      Covariance::Identity().middleRows<3>(ekf::kPos) +
+      0.005 * (Covariance::Identity().middleRows<3>(ekf::kVel) + phi.middleRows<3>(ekf::kVel));
   p_dense = (phi * p_dense * phi.transpose()).eval();
   const ekf::ProcessNoise& n = cfg.process;
   for (int i = 0; i < 3; ++i) {

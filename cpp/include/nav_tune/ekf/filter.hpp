@@ -81,32 +81,23 @@ inline void symmetrize(Covariance& p) {
   p = 0.5 * (p + t);
 }
 
-/// Copy the upper triangle of P onto the lower one.
-inline void mirror_upper(Covariance& p) {
-  for (int c = 1; c < kNumStates; ++c) {
-    for (int r = 0; r < c; ++r) {
-      p(c, r) = p(r, c);
-    }
-  }
-}
-
-/// P_rc ← P_rc − Σ_m A(r, m) B(c, m) on the upper triangle (r ≤ c), i.e. P − A Bᵀ there;
-/// the lower triangle is left for mirror_upper(). Plain loops over contiguous columns
-/// (the compiler vectorises the inner one); no temporaries.
+/// P ← P − W Wᵀ on the whole matrix, column by column (contiguous, vectorised). Entry
+/// (r, c) and its twin (c, r) are the same products w_rm·w_cm = w_cm·w_rm summed in
+/// the same order, so an exactly symmetric P stays exactly symmetric without a mirror
+/// pass (whose strided stores cost more than the lower half's arithmetic).
 template <int K>
-inline void subtract_upper(Covariance& p, const Eigen::Matrix<double, kNumStates, K>& a,
-                           const Eigen::Matrix<double, kNumStates, K>& b) {
+inline void subtract_gram(Covariance& p, const Eigen::Matrix<double, kNumStates, K>& w) {
   for (int c = 0; c < kNumStates; ++c) {
-    double bc[K];
+    double wc[K];
     for (int m = 0; m < K; ++m) {
-      bc[m] = b(c, m);
+      wc[m] = w(c, m);
     }
     double* pc = p.data() + static_cast<std::ptrdiff_t>(c) * kNumStates;
-    for (int r = 0; r <= c; ++r) {
-      double acc = a(r, 0) * bc[0];
+    for (int r = 0; r < kNumStates; ++r) {
+      double acc = w(r, 0) * wc[0];
 #pragma GCC unroll 4
       for (int m = 1; m < K; ++m) {
-        acc += a(r, m) * bc[m];
+        acc += w(r, m) * wc[m];
       }
       pc[r] -= acc;
     }
@@ -364,7 +355,7 @@ class Filter {
     ImuInput u{accel, gyro, Vector3d::Zero()};
     if (have_gyro_ && !gap) {
       // Differencing bias-corrected rates: the (common) bias estimate cancels.
-      u.omega_dot = (gyro - last_gyro_) / dt;
+      u.omega_dot = (gyro - last_gyro_) * (1.0 / dt);
       if (cfg_.imu_samples_instantaneous) {
         u.accel = 0.5 * (accel + last_accel_);  // trapezoid (see Config)
         u.gyro = 0.5 * (gyro + last_gyro_);
@@ -488,32 +479,39 @@ class Filter {
     x_.segment<3>(kVel) += acc * dt;
     // Exact attitude integration for a rate constant over the step: q ⊗ exp(ω̄ dt).
     const Vector3d w = u.gyro - gyro_bias(x_);
-    x_.segment<4>(kQuat) = quat_multiply(attitude(x_), quat_from_rotation_vector(w * dt));
-    x_.segment<4>(kQuat).normalize();
+    const Quat q = quat_multiply(attitude(x_), quat_from_rotation_vector(w * dt));
+    // Renormalise. Both factors are unit to rounding (the filter renormalises exactly
+    // after every update), so |q|² = 1 + ε with ε ~ 1e-16, and one Newton step for
+    // 1/|q|, (3 − |q|²)/2, is exact to O(ε²): as good as q/|q|, without the square root
+    // and division that sit on the sample-to-sample dependency chain.
+    x_.segment<4>(kQuat) = q * (1.5 - 0.5 * q.squaredNorm());
   }
 
   void propagate_covariance(const ImuInput& u, double dt) {
-    // Φ = exp(A dt) to second order; P ← Φ P Φᵀ + Q dt (eq. 4 over the interval).
-    // A's only non-zero blocks (eq. 5) are A_pv = I, A_vq, A_vba, A_vbg, A_qq, A_qbg: the
-    // rows of the biases and the terrain are zero. So Φ = I + A dt + ½A²dt² differs from
-    // I only in its top 10 rows (position, velocity, quaternion), by these blocks
-    //   Φ_pv = dt I, Φ_pq = ½dt² A_vq, Φ_pba = ½dt² A_vba, Φ_pbg = ½dt² A_vbg,
-    //   Φ_vq = dt A_vq + ½dt² A_vq A_qq, Φ_vba = dt A_vba, Φ_vbg = dt A_vbg + ½dt² A_vq A_qbg,
-    //   Φ_qq = I + dt A_qq + ½dt² A_qq², Φ_qbg = dt A_qbg + ½dt² A_qq A_qbg,
-    // and with Φ_top those 10 rows:
-    //   Mᵀ = P Φ_topᵀ (17×10): column j is a combination of P's columns (contiguous, the
-    //        SIMD direction) with the non-zero coefficients of Φ's row j; its rows 10..16
-    //        are the new P_{10..16, 0..9} (Φ is the identity there);
-    //   N = Φ_top Mᵀ (10×10, the new top-left corner): row i combines rows 0..15 of Mᵀ
-    //        with the same coefficients of Φ's row i; only its upper triangle is formed,
-    //        and written to both halves of P.
-    // The bottom-right 7×7 block (biases, terrain) only gets Q dt. ≈ 97·17 + 97·5.5
+    // P ← Φ P Φᵀ + Q dt (eq. 4 over the interval). A's only non-zero blocks (eq. 5) are
+    // A_pv = I, A_vq, A_vba, A_vbg, A_qq, A_qbg: the rows of the biases and the terrain
+    // are zero, so Φ differs from I only in its top 10 rows (position, velocity,
+    // quaternion). The velocity and quaternion rows are exp(A dt) to second order,
+    //   Φ_v = e_v + dt A_v + ½dt² (A²)_v:  Φ_vq = dt A_vq + ½dt² A_vq A_qq,
+    //        Φ_vba = dt A_vba, Φ_vbg = dt A_vbg + ½dt² A_vq A_qbg;
+    //   Φ_qq = I + dt A_qq + ½dt² A_qq², Φ_qbg = dt A_qbg + ½dt² A_qq A_qbg;
+    // and the position rows follow the mean propagation, p⁺ = p + (dt/2)(v + v⁺)
+    // (= p + v dt + ½a dt²), differentiated with ∂v⁺/∂X = Φ_v:
+    //   Φ_p = e_p + (dt/2)(e_v + Φ_v)
+    // (the series' e_p + dt e_v + ½dt² A_v plus a third-order ¼dt³ (A²)_v). With Φ_top
+    // those 10 rows:
+    //   M = P Φ_topᵀ (17×10): column j combines P's columns (contiguous, the SIMD
+    //       direction) with the non-zero coefficients of Φ's row j, and a position column
+    //       is M_p = P_p + (dt/2)(P_v + M_v): three columns, not twelve; M's rows 10..16
+    //       are the new P_{10..16, 0..9} (Φ is the identity there);
+    //   N = Φ_top M (10×10, the new top-left corner): row i combines rows of M with the
+    //       same coefficients, a position row again as N_p = M_p + (dt/2)(M_v + N_v)
+    //       (so the velocity rows of N are formed whole); of the rest only the upper
+    //       triangle is formed, and each entry is written to both halves of P.
+    // The bottom-right 7×7 block (biases, terrain) only gets Q dt. ≈ 1.2k + 0.5k
     // multiply-adds in all, instead of 2·17³ for two dense products.
     const ProcessJacobianBlocks a = process_jacobian_blocks(x_, u, cfg_.imu_position_m);
     const double h = 0.5 * dt * dt;
-    const Eigen::Matrix<double, 3, 4> f_pq = h * a.vq;
-    const Matrix3d f_pba = h * a.vba;
-    const Matrix3d f_pbg = h * a.vbg;
     const Eigen::Matrix<double, 3, 4> f_vq = dt * a.vq + h * a.vq.lazyProduct(a.qq);
     const Matrix3d f_vba = dt * a.vba;
     const Matrix3d f_vbg = dt * a.vbg + h * a.vq.lazyProduct(a.qbg);
@@ -521,14 +519,11 @@ class Filter {
         Eigen::Matrix4d::Identity() + dt * a.qq + h * a.qq.lazyProduct(a.qq);
     const Eigen::Matrix<double, 4, 3> f_qbg = dt * a.qbg + h * a.qq.lazyProduct(a.qbg);
 
-    // Row j of Φ_top: an identity term (position rows: also dt on the velocity), and
+    // Row j of Φ's velocity and quaternion blocks: an identity term (velocity rows) and
     // coefficients on the quaternion and bias states; the same rows serve both products.
-    std::array<std::array<double, 10>, 3> c_p;  // on states 6..15
     std::array<std::array<double, 10>, 3> c_v;  // on states 6..15
     std::array<std::array<double, 7>, 4> c_q;   // on states 6..9, 13..15
     for (int j = 0; j < 3; ++j) {
-      c_p[j] = {f_pq(j, 0),  f_pq(j, 1),  f_pq(j, 2),  f_pq(j, 3),  f_pba(j, 0),
-                f_pba(j, 1), f_pba(j, 2), f_pbg(j, 0), f_pbg(j, 1), f_pbg(j, 2)};
       c_v[j] = {f_vq(j, 0),  f_vq(j, 1),  f_vq(j, 2),  f_vq(j, 3),  f_vba(j, 0),
                 f_vba(j, 1), f_vba(j, 2), f_vbg(j, 0), f_vbg(j, 1), f_vbg(j, 2)};
     }
@@ -536,15 +531,12 @@ class Filter {
       c_q[j] = {f_qq(j, 0),  f_qq(j, 1),  f_qq(j, 2), f_qq(j, 3),
                 f_qbg(j, 0), f_qbg(j, 1), f_qbg(j, 2)};
     }
-    // Φ_top's row j applied to the LD-strided rows/columns of src (row i's own entry at
-    // own + i·LD), for len entries, into acc.
+    // Velocity (j = 3..5) or quaternion (j = 6..9) row of Φ applied to the LD-strided
+    // rows/columns of src (row i's own entry at own + i·LD), for len entries, into acc.
     auto apply_row = [&](auto ld_tag, int j, const double* src, const double* own, int len,
                          double* acc) {
       constexpr int kLd = decltype(ld_tag)::value;
-      if (j < kVel) {
-        combine_columns<kLd, 2, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15>(
-            src, c_p[j].data(), own + j * kLd, dt, own + (j + 3) * kLd, len, acc);
-      } else if (j < kQuat) {
+      if (j < kQuat) {
         combine_columns<kLd, 1, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15>(
             src, c_v[j - kVel].data(), own + j * kLd, 0.0, nullptr, len, acc);
       } else {
@@ -552,35 +544,65 @@ class Filter {
                                                         nullptr, len, acc);
       }
     };
+    const double half_dt = 0.5 * dt;
+    // Position row/column i from its own, the velocity one of P (or M) and the new one.
+    auto position_from_velocity = [half_dt](const double* own_p, const double* own_v,
+                                            const double* new_v, int len, double* acc) {
+      for (int r = 0; r < len; ++r) {
+        acc[r] = own_p[r] + half_dt * (own_v[r] + new_v[r]);
+      }
+    };
     constexpr int kTop = 10;
     using Ld17 = std::integral_constant<int, kNumStates>;
     using Ld10 = std::integral_constant<int, kTop>;
 
-    // Mᵀ = P Φ_topᵀ, stored row-major (mt[k·10 + j] = Mᵀ(k, j)) so that the second
-    // product combines contiguous rows.
+    // M = P Φ_topᵀ, column j in mc[j] (contiguous), then stored row-major
+    // (mt[k·10 + j] = M(k, j)) so that the second product combines contiguous rows.
+    std::array<std::array<double, kNumStates>, kTop> mc;
+    for (int j = kVel; j < kTop; ++j) {
+      apply_row(Ld17{}, j, p_.data(), p_.data(), kNumStates, mc[j].data());
+    }
+    for (int j = 0; j < 3; ++j) {
+      position_from_velocity(&p_(0, kPos + j), &p_(0, kVel + j), mc[kVel + j].data(), kNumStates,
+                             mc[j].data());
+    }
     std::array<double, kNumStates * kTop> mt;
-    std::array<double, kNumStates> acc;
     for (int j = 0; j < kTop; ++j) {
-      apply_row(Ld17{}, j, p_.data(), p_.data(), kNumStates, acc.data());
       for (int k = 0; k < kNumStates; ++k) {
-        mt[k * kTop + j] = acc[k];
+        mt[k * kTop + j] = mc[j][k];
       }
     }
-    // The off-diagonal blocks: P_{10..16, 0..9} = rows 10..16 of Mᵀ, and its transpose.
+    // The off-diagonal blocks: P_{10..16, 0..9} = rows 10..16 of M, and its transpose.
     for (int k = kTop; k < kNumStates; ++k) {
       for (int j = 0; j < kTop; ++j) {
         p_(j, k) = mt[k * kTop + j];
         p_(k, j) = mt[k * kTop + j];
       }
     }
-    // N = Φ_top Mᵀ: row i of N combines rows of Mᵀ with the coefficients of Φ's row i;
-    // only j ≥ i is formed, and written to P(i, j) and P(j, i).
-    for (int i = 0; i < kTop; ++i) {
-      apply_row(Ld10{}, i, &mt[i], &mt[i], kTop - i, acc.data());
+    // N = Φ_top M: the velocity rows whole (the position rows need them), the others
+    // for j ≥ i only; each N(i, j ≥ i) is written to P(i, j) and P(j, i).
+    std::array<double, kTop> acc;
+    std::array<std::array<double, kTop>, 3> n_v;
+    for (int i = kVel; i < kQuat; ++i) {
+      apply_row(Ld10{}, i, mt.data(), mt.data(), kTop, n_v[i - kVel].data());
+    }
+    auto store_upper = [this](int i, const double* row_from_i) {
       for (int j = i; j < kTop; ++j) {
-        p_(i, j) = acc[j - i];
-        p_(j, i) = acc[j - i];
+        p_(i, j) = row_from_i[j - i];
+        p_(j, i) = row_from_i[j - i];
       }
+    };
+    for (int i = 0; i < 3; ++i) {
+      position_from_velocity(&mt[i * kTop + i], &mt[(kVel + i) * kTop + i], &n_v[i][i], kTop - i,
+                             acc.data());
+      store_upper(i, acc.data());
+    }
+    for (int i = kVel; i < kQuat; ++i) {
+      store_upper(i, &n_v[i - kVel][i]);
+    }
+    for (int i = kQuat; i < kTop; ++i) {
+      apply_row(Ld10{}, i, &mt[i], &mt[i], kTop - i, acc.data());
+      store_upper(i, acc.data());
     }
     const ProcessNoise& n = cfg_.process;
     for (int i = 0; i < 3; ++i) {
@@ -680,7 +702,14 @@ class Filter {
         }
       }
     }
-    MatM s = h.lazyProduct(g) + r;
+    MatM s = r;  // S = H G + R, from H's non-zero entries (as G)
+    for (int j = 0; j < kNumStates; ++j) {
+      for (int i = 0; i < M; ++i) {
+        if (h(i, j) != 0.0) {
+          s.row(i) += h(i, j) * g.row(j);
+        }
+      }
+    }
     s = (0.5 * (s + s.transpose())).eval();  // exactly symmetric, as it is recorded
     rec.innovation.template head<M>() = y;
     rec.S.template topLeftCorner<M, M>() = s;
@@ -722,9 +751,8 @@ class Filter {
       }
       dx = w.lazyProduct(z);
       x_ += dx;
-      subtract_upper<M>(p_, w, w);
+      subtract_gram<M>(p_, w);
     }
-    mirror_upper(p_);
     project_attitude(x_, p_);
     history_.apply_correction(dx);
     rec.accepted = true;
@@ -732,22 +760,26 @@ class Filter {
   }
 
   /// The heading-only correction (§3.2.2) for G = P Hᵀ, S and y: K = G/S with the
-  /// quaternion rows projected on the rotation about Down; X ← X + K y; the upper
-  /// triangle of P ← P − K Gᵀ − G Kᵀ + K S Kᵀ = P − K Gᵀ − E Kᵀ, E = G − S K.
+  /// quaternion rows projected on the rotation about Down; X ← X + K y. That gain is
+  /// K* + D, K* = G/S the optimal gain and D non-zero in the four quaternion rows only,
+  /// and the Joseph form of any gain K* + D is P − K* S K*ᵀ + D S Dᵀ (the cross terms
+  /// cancel because K* S = G): so P⁺ = P − w wᵀ + S D Dᵀ with w = G/√S, a Gram update of
+  /// the whole matrix and a 4×4 correction, both exactly symmetric by construction.
   void update_heading_only(const StateVector& g, double s, double y, StateVector& dx) {
-    StateVector k = g / s;
+    StateVector k = g * (1.0 / s);
     // Direction of a rotation about Down: d/dδ [(cos δ/2, 0, 0, sin δ/2) ⊗ q] at δ = 0.
     const Quat v = 0.5 * quat_multiply(Quat(0.0, 0.0, 0.0, 1.0), attitude(x_));
-    k.segment<4>(kQuat) = (v.dot(k.segment<4>(kQuat)) / v.squaredNorm()) * v;
+    const Quat k_opt = k.segment<4>(kQuat);
+    k.segment<4>(kQuat) = (v.dot(k_opt) / v.squaredNorm()) * v;
+    const Quat d = k.segment<4>(kQuat) - k_opt;
     dx = k * y;
     x_ += dx;
-    Eigen::Matrix<double, kNumStates, 2> a;
-    Eigen::Matrix<double, kNumStates, 2> b;
-    a.col(0) = k;
-    a.col(1) = g - s * k;
-    b.col(0) = g;
-    b.col(1) = k;
-    subtract_upper<2>(p_, a, b);
+    subtract_gram<1>(p_, g * (1.0 / std::sqrt(s)));
+    for (int j = 0; j < 4; ++j) {
+      for (int i = 0; i < 4; ++i) {
+        p_(kQuat + i, kQuat + j) += (d[i] * d[j]) * s;
+      }
+    }
   }
 
   Config cfg_;

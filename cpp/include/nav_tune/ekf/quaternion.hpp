@@ -76,14 +76,28 @@ inline Quat quat_multiply(const Quat& a, const Quat& b) {
               a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0]);
 }
 
-/// exp of a rotation vector θ (rad): the unit quaternion of a rotation by |θ| about θ.
+/// exp of a rotation vector θ (rad): the unit quaternion of a rotation by |θ| about θ,
+/// (cos(|θ|/2), sin(|θ|/2)/|θ| · θ).
+///
+/// An IMU step turns by far less than 0.1 rad (10°/sample is 1000°/s at 100 Hz), and
+/// there the Taylor series of both functions of |θ|² to the 10th power of |θ| is exact
+/// to double precision (the first omitted terms are below 1e-24); it avoids a square
+/// root and sincos, a tenth of a propagation step. Larger angles use std::sin/cos.
 inline Quat quat_from_rotation_vector(const Vector3d& theta) {
-  const double angle = theta.norm();
-  if (angle < 1e-8) {
-    // Second-order series: exact to double precision at this size, no division by 0.
-    const Vector3d half = 0.5 * theta;
-    return Quat(1.0 - 0.125 * angle * angle, half.x(), half.y(), half.z());
+  const double a2 = theta.squaredNorm();
+  if (a2 < 0.01) {
+    // cos(a/2) = Σ (−1)ⁿ a²ⁿ / (4ⁿ (2n)!),  sin(a/2)/a = Σ (−1)ⁿ a²ⁿ / (2·4ⁿ (2n+1)!).
+    const double c =
+        1.0 + a2 * (-1.0 / 8 +
+                    a2 * (1.0 / 384 + a2 * (-1.0 / 46080 +
+                                            a2 * (1.0 / 10321920 + a2 * (-1.0 / 3715891200.0)))));
+    const double s =
+        0.5 + a2 * (-1.0 / 48 +
+                    a2 * (1.0 / 3840 + a2 * (-1.0 / 645120 + a2 * (1.0 / 185794560 +
+                                                                   a2 * (-1.0 / 81749606400.0)))));
+    return Quat(c, s * theta.x(), s * theta.y(), s * theta.z());
   }
+  const double angle = std::sqrt(a2);
   const double s = std::sin(0.5 * angle) / angle;
   return Quat(std::cos(0.5 * angle), s * theta.x(), s * theta.y(), s * theta.z());
 }

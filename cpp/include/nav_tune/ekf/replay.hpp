@@ -20,7 +20,8 @@
 //       is applied and gives one innovation record. While aligning, magnetometer, GPS
 //       position and in-range valid sonar samples also join the alignment.
 //
-// The driver allocates (its output vectors); the filter it drives does not.
+// The driver allocates (its output columns, once, in its constructor); the filter it
+// drives does not.
 #pragma once
 
 #include <Eigen/Core>
@@ -31,8 +32,8 @@
 #include <cstdint>
 #include <limits>
 #include <memory>
-#include <vector>
 
+#include "nav_tune/ekf/column.hpp"
 #include "nav_tune/ekf/config.hpp"
 #include "nav_tune/ekf/filter.hpp"
 #include "nav_tune/ekf/innovation.hpp"
@@ -91,51 +92,79 @@ struct InitSpec {
   Covariance p = Covariance::Zero();
 };
 
-/// Estimate rows, row-major: x and p_diag n×17, att_var n×3.
+/// Estimate rows, row-major: x and p_diag n×17, att_var n×3; room for `rows` rows.
 struct EstimateRows {
-  std::vector<double> t;
-  std::vector<double> x;
-  std::vector<double> p_diag;
-  std::vector<double> att_var;
-};
+  EstimateRows() = default;
+  explicit EstimateRows(std::size_t rows)
+      : t(rows), x(rows * kNumStates), p_diag(rows * kNumStates), att_var(rows * 3) {}
 
-/// Innovation records of one sensor, row-major: innovation n×dim, s and r n×dim×dim.
-struct InnovationRows {
-  int dim = 0;
-  std::vector<double> t, valid_t, nis, gate_ratio, innovation, s, r;
-  std::vector<std::uint8_t> status;
-
-  /// Room for n records (the driver knows the count: one record per measurement).
-  void reserve(std::size_t n) {
-    const std::size_t d = static_cast<std::size_t>(dim);
-    for (std::vector<double>* v : {&t, &valid_t, &nis, &gate_ratio}) {
-      v->reserve(n);
+  /// Append one row; false (nothing written) when the capacity is used up.
+  bool append(double time, const StateVector& state, const StateVector& var_diag,
+              const Vector3d& attitude_var) {
+    double* xs = x.extend<kNumStates>();
+    double* ps = p_diag.extend<kNumStates>();
+    double* as = att_var.extend<3>();
+    if (xs == nullptr || ps == nullptr || as == nullptr) {
+      return false;
     }
-    innovation.reserve(n * d);
-    s.reserve(n * d * d);
-    r.reserve(n * d * d);
-    status.reserve(n);
+    t.push_back(time);
+    Eigen::Map<StateVector>{xs} = state;
+    Eigen::Map<StateVector>{ps} = var_diag;
+    Eigen::Map<Vector3d>{as} = attitude_var;
+    return true;
   }
 
+  Column<double> t, x, p_diag, att_var;
+};
+
+/// Innovation records of one sensor, row-major: innovation n×dim, s and r n×dim×dim;
+/// room for `capacity` records (the driver knows the count: one per measurement).
+struct InnovationRows {
+  InnovationRows() = default;
+  InnovationRows(int dimension, std::size_t capacity)
+      : dim(dimension),
+        t(capacity),
+        valid_t(capacity),
+        nis(capacity),
+        gate_ratio(capacity),
+        innovation(capacity * static_cast<std::size_t>(dimension)),
+        s(capacity * static_cast<std::size_t>(dimension * dimension)),
+        r(capacity * static_cast<std::size_t>(dimension * dimension)),
+        status(capacity) {}
+
   void append(const InnovationRecord& rec) {
+    if (dim == 3) {
+      append_dim<3>(rec);
+    } else {
+      append_dim<1>(rec);
+    }
+  }
+
+  int dim = 0;
+  Column<double> t, valid_t, nis, gate_ratio, innovation, s, r;
+  Column<std::uint8_t> status;
+
+ private:
+  template <int D>
+  void append_dim(const InnovationRecord& rec) {
+    double* in = innovation.extend<D>();
+    double* sm = s.extend<D * D>();
+    double* rm = r.extend<D * D>();
+    if (in == nullptr || sm == nullptr || rm == nullptr) {
+      return;
+    }
     t.push_back(rec.time);
     valid_t.push_back(rec.valid_time);
     status.push_back(static_cast<std::uint8_t>(rec.status));
     nis.push_back(rec.nis);
     gate_ratio.push_back(rec.gate_ratio);
-    const double* in = rec.innovation.data();
-    innovation.insert(innovation.end(), in, in + dim);
-    // Row-major dim×dim corners of the 3×3 (column-major) S and R.
-    std::array<double, 9> sm{};
-    std::array<double, 9> rm{};
-    for (int i = 0; i < dim; ++i) {
-      for (int j = 0; j < dim; ++j) {
-        sm[i * dim + j] = rec.S(i, j);
-        rm[i * dim + j] = rec.R(i, j);
+    for (int i = 0; i < D; ++i) {
+      in[i] = rec.innovation[i];
+      for (int j = 0; j < D; ++j) {
+        sm[i * D + j] = rec.S(i, j);  // row-major D×D corner of the column-major 3×3
+        rm[i * D + j] = rec.R(i, j);
       }
     }
-    s.insert(s.end(), sm.begin(), sm.begin() + dim * dim);
-    r.insert(r.end(), rm.begin(), rm.begin() + dim * dim);
   }
 };
 
@@ -160,18 +189,13 @@ class Replayer {
       : in_(inputs),
         init_(init),
         output_interval_s_(output_interval_s),
-        filter_(std::make_unique<ReplayFilter>(config)) {
+        filter_(std::make_unique<ReplayFilter>(config)),
+        estimate_(inputs.imu.n) {  // at most one row per IMU sample
     const std::array<int, kNumSensors> dims{3, 3, 1, 1, 1};
     for (int k = 0; k < kNumSensors; ++k) {
-      records_[k].dim = dims[k];
-      records_[k].reserve(count(k));
+      records_[k] = InnovationRows(dims[k], count(k));
       next_t_[k] = next_time(k);
     }
-    const std::size_t rows = output_interval_s > 0.0 ? 1024 : inputs.imu.n;
-    estimate_.t.reserve(rows);
-    estimate_.x.reserve(rows * kNumStates);
-    estimate_.p_diag.reserve(rows * kNumStates);
-    estimate_.att_var.reserve(rows * 3);
   }
 
   /// Process up to `max_imu_samples` more IMU samples; true when the log is finished.
@@ -241,12 +265,7 @@ class Replayer {
     const StateVector& x = filter_->state();
     const Covariance& p = filter_->covariance();
     last_row_t_ = filter_->time();
-    estimate_.t.push_back(last_row_t_);
-    estimate_.x.insert(estimate_.x.end(), x.data(), x.data() + kNumStates);
-    const StateVector d = p.diagonal();
-    estimate_.p_diag.insert(estimate_.p_diag.end(), d.data(), d.data() + kNumStates);
-    const Vector3d av = attitude_variance(x, p);
-    estimate_.att_var.insert(estimate_.att_var.end(), av.data(), av.data() + 3);
+    estimate_.append(last_row_t_, x, p.diagonal(), attitude_variance(x, p));
   }
 
   /// Arrival times and count of sensor k (the SensorId order).
@@ -302,28 +321,29 @@ class Replayer {
     // Measurements before the first IMU sample are outside the alignment window.
     const bool aligning = init_.static_mode && !filter_->initialised() && in_.imu.n > 0 &&
                           times(k)[j] >= in_.imu.t[0];
-    InnovationRecord rec;
+    InnovationRows& out = records_[k];
     switch (k) {
       case 0: {
         const Vector3d pos = vec3(in_.gps_position.value, j);
         if (aligning) {
           alignment_.add_gps_position(pos);
         }
-        rec = filter_->update_gps_position(in_.gps_position.t[j], pos,
-                                           vec3(in_.gps_position.sigma, j));
-        break;
+        out.append(filter_->update_gps_position(in_.gps_position.t[j], pos,
+                                                vec3(in_.gps_position.sigma, j)));
+        return;
       }
       case 1:
-        rec = filter_->update_gps_velocity(in_.gps_velocity.t[j], vec3(in_.gps_velocity.value, j),
-                                           vec3(in_.gps_velocity.sigma, j));
-        break;
+        out.append(filter_->update_gps_velocity(in_.gps_velocity.t[j],
+                                                vec3(in_.gps_velocity.value, j),
+                                                vec3(in_.gps_velocity.sigma, j)));
+        return;
       case 2: {
         const Vector3d field = vec3(in_.mag.value, j);
         if (aligning) {
           alignment_.add_mag(field);
         }
-        rec = filter_->update_mag(in_.mag.t[j], field);
-        break;
+        out.append(filter_->update_mag(in_.mag.t[j], field));
+        return;
       }
       case 3: {
         const double range = in_.sonar.range[j];
@@ -332,14 +352,13 @@ class Replayer {
         if (aligning && valid && range >= c.min_range_m && range <= c.max_range_m) {
           alignment_.add_sonar(range);
         }
-        rec = filter_->update_sonar(in_.sonar.t[j], range, valid);
-        break;
+        out.append(filter_->update_sonar(in_.sonar.t[j], range, valid));
+        return;
       }
       default:
-        rec = filter_->update_radar(in_.radar.t[j], in_.radar.range[j], in_.radar.valid[j]);
-        break;
+        out.append(filter_->update_radar(in_.radar.t[j], in_.radar.range[j], in_.radar.valid[j]));
+        return;
     }
-    records_[k].append(rec);
   }
 
   ReplayInputs in_;

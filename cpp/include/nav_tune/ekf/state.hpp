@@ -44,10 +44,11 @@ inline double terrain(const StateVector& x) { return x[kTerrain]; }
 /// A state of the past, as latency compensation needs it: the state vector and the
 /// raw gyro sample (rad/s, body) of that instant — eq. 12 needs ω̄ = ω_IMU − b̂_ω at
 /// the measurement's validity time.
+/// Filled whole by StateHistory (so not zero-initialised: it sits in every update's path).
 struct PastState {
   double t = 0.0;  ///< filter time, s
-  StateVector x = StateVector::Zero();
-  Vector3d gyro = Vector3d::Zero();
+  StateVector x;
+  Vector3d gyro;
 };
 
 /// Ring buffer of the last `Capacity` propagated states (one per IMU sample).
@@ -56,9 +57,9 @@ struct PastState {
 /// states move with it (so a later, more delayed measurement is compared with the
 /// corrected trajectory and does not count the same information twice). Adding δx to
 /// every entry would cost O(Capacity) per update; instead the buffer keeps C, the sum
-/// of every correction so far, and each entry remembers C at the time it was pushed:
-/// the corrected entry is x_pushed + (C − C_pushed). That is exactly (up to rounding)
-/// what adding δx to every entry would give, in O(1) per update. It is NOT exactly the
+/// of every correction so far, and each entry is stored as x − C at its push: the
+/// corrected entry is (x − C_pushed) + C. That is exactly (up to rounding) what adding
+/// δx to every entry would give, in O(1) per update. It is NOT exactly the
 /// trajectory the current state went through: the filter renormalises its quaternion
 /// (q ← q/|q|) after each correction, a stored entry gets the plain sum of the
 /// corrections and is renormalised once, at lookup. Both are q + Σδq to first order;
@@ -75,10 +76,12 @@ class StateHistory {
 
   struct Entry {
     double t = 0.0;
-    StateVector x = StateVector::Zero();
+    StateVector x_less_c = StateVector::Zero();  ///< x − C at the push
     Vector3d gyro = Vector3d::Zero();
-    StateVector correction_at_push = StateVector::Zero();
   };
+  /// Entries a lookup scans back from the newest before it bisects: latencies are a
+  /// few samples, so the scan usually ends in a few predictable steps.
+  static constexpr std::size_t kLinearScan = 16;
 
  public:
   void clear() {
@@ -93,10 +96,9 @@ class StateHistory {
   void push(double t, const StateVector& x, const Vector3d& gyro) {
     Entry& e = entries_[head_];
     e.t = t;
-    e.x = x;
+    e.x_less_c = x - correction_;
     e.gyro = gyro;
-    e.correction_at_push = correction_;
-    head_ = (head_ + 1) % Capacity;
+    head_ = head_ + 1 == Capacity ? 0 : head_ + 1;
     if (size_ < Capacity) {
       ++size_;
     }
@@ -125,26 +127,32 @@ class StateHistory {
       out.x.template segment<4>(kQuat).normalize();
       return true;
     }
-    // Binary search for the last entry with time <= t (times are non-decreasing).
-    std::size_t lo = 0;
+    // The last entry with time <= t (times are non-decreasing; raw(0).t <= t <
+    // raw(size_ − 1).t): scan back from the newest, then bisect what is left.
     std::size_t hi = size_ - 1;
-    while (hi - lo > 1) {
-      const std::size_t mid = lo + (hi - lo) / 2;
-      if (raw(mid).t <= t) {
-        lo = mid;
-      } else {
-        hi = mid;
+    const std::size_t scan_end = size_ > kLinearScan ? size_ - kLinearScan : 0;
+    while (hi > scan_end && raw(hi - 1).t > t) {
+      --hi;
+    }
+    std::size_t lo = hi - 1;
+    if (raw(lo).t > t) {
+      lo = 0;
+      while (hi - lo > 1) {
+        const std::size_t mid = lo + (hi - lo) / 2;
+        if (raw(mid).t <= t) {
+          lo = mid;
+        } else {
+          hi = mid;
+        }
       }
     }
     const Entry& a = raw(lo);
     const Entry& b = raw(hi);
     const double span = b.t - a.t;
     const double f = span > 0.0 ? (t - a.t) / span : 0.0;
-    // (x_a + C − C_a) + f ((x_b + C − C_b) − (x_a + C − C_a)), C cancels in the difference.
-    const StateVector xa = a.x + (correction_ - a.correction_at_push);
-    const StateVector xb = b.x + (correction_ - b.correction_at_push);
+    // (a + C) + f ((b + C) − (a + C)): C cancels in the difference.
     out.t = t;
-    out.x = xa + f * (xb - xa);
+    out.x = (a.x_less_c + correction_) + f * (b.x_less_c - a.x_less_c);
     out.gyro = a.gyro + f * (b.gyro - a.gyro);
     out.x.template segment<4>(kQuat).normalize();
     return true;
@@ -152,12 +160,13 @@ class StateHistory {
 
  private:
   const Entry& raw(std::size_t i) const {
-    return entries_[(head_ + Capacity - size_ + i) % Capacity];
+    std::size_t k = head_ + Capacity - size_ + i;
+    return entries_[k >= Capacity ? k - Capacity : k];
   }
   void corrected(std::size_t i, PastState& out) const {
     const Entry& e = raw(i);
     out.t = e.t;
-    out.x = e.x + (correction_ - e.correction_at_push);
+    out.x = e.x_less_c + correction_;
     out.gyro = e.gyro;
   }
 
