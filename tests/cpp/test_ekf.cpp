@@ -5,6 +5,7 @@
 // switched off; the real-time paths (propagate, every update) run with it off.
 #define EIGEN_RUNTIME_NO_MALLOC
 #include <Eigen/Cholesky>
+#include <Eigen/Geometry>  // cross products, inverse
 #include <cmath>
 #include <cstdio>
 #include <cstring>

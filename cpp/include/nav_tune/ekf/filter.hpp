@@ -180,12 +180,16 @@ inline void project_attitude(StateVector& x, Covariance& p) {
       p(kQuat + k, r) = p(r, kQuat + k);
     }
   }
+  // The q block by whole columns (4-vectors: two packets each), then its upper triangle
+  // mirrored, so the block is exactly symmetric whatever the column arithmetic rounds.
   const double inv_n2 = inv_n * inv_n;
   for (int j = 0; j < 4; ++j) {
-    for (int i = 0; i <= j; ++i) {
-      const double b = (pqq(i, j) - qh[i] * uq[j] - uq[i] * qh[j] + c * qh[i] * qh[j]) * inv_n2;
-      p(kQuat + i, kQuat + j) = b;
-      p(kQuat + j, kQuat + i) = b;
+    p.block<4, 1>(kQuat, kQuat + j) =
+        (pqq.col(j) - qh * uq[j] - uq * qh[j] + qh * (c * qh[j])) * inv_n2;
+  }
+  for (int j = 1; j < 4; ++j) {
+    for (int i = 0; i < j; ++i) {
+      p(kQuat + j, kQuat + i) = p(kQuat + i, kQuat + j);
     }
   }
   x.segment<4>(kQuat) = qh;
@@ -422,15 +426,17 @@ class Filter {
       return rec;
     }
     const Vector3d m = rotation_matrix(attitude(past.x)) * (c.rotation * field_sensor);
-    const double horizontal = std::hypot(m.x(), m.y());
-    if (!(horizontal > c.min_horizontal_fraction * m.norm())) {
+    // |m_NE| > f |m|, squared (f ≥ 0): no hypot, no square root.
+    const double f = c.min_horizontal_fraction;
+    if (!(m.x() * m.x() + m.y() * m.y() > f * f * m.squaredNorm())) {
       rec.status = UpdateStatus::kDegenerate;
       return rec;
     }
-    const Prediction<1> pr = predict_heading(past.x);
-    // Measured heading = ψ̂ + (declination − direction of the projected field).
-    const double psi_meas = pr.h[0] + wrap_pi(c.declination_rad - std::atan2(m.y(), m.x()));
-    Eigen::Matrix<double, 1, 1> y(wrap_pi(psi_meas - pr.h[0]));
+    // Measured heading = ψ̂ + (declination − direction of the projected field), so the
+    // innovation is that bracket itself (ψ̂ itself is not needed, only its Jacobian).
+    Prediction<1> pr;
+    pr.H.block<1, 4>(0, kQuat) = quat_yaw_jacobian(attitude(past.x));
+    Eigen::Matrix<double, 1, 1> y(wrap_pi(c.declination_rad - std::atan2(m.y(), m.x())));
     Eigen::Matrix<double, 1, 1> r(c.heading_var_rad2);
     apply<1>(rec, y, pr.H, r, c.gate_chi2, true);
     return rec;

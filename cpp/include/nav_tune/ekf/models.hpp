@@ -23,7 +23,7 @@ struct ImuInput {
 inline Vector3d cg_specific_force(const StateVector& x, const ImuInput& u, const Vector3d& r_imu) {
   const Vector3d a = u.accel - accel_bias(x);
   const Vector3d w = u.gyro - gyro_bias(x);
-  return a - u.omega_dot.cross(r_imu) - w.cross(w.cross(r_imu));
+  return a - cross(u.omega_dot, r_imu) - cross(w, cross(w, r_imu));
 }
 
 /// Ẋ = F(X, a, ω) of eq. 3. The quaternion rate carries the factor ½ of the Hamilton
@@ -113,10 +113,11 @@ inline Prediction<3> predict_gps_velocity(const StateVector& x, const Vector3d& 
   const Quat q = attitude(x);
   const Matrix3d rot = rotation_matrix(q);
   const Vector3d w = gyro - gyro_bias(x);
-  p.h = velocity(x) + rot * w.cross(r_gps);
+  const Vector3d w_r = cross(w, r_gps);
+  p.h = velocity(x) + rot * w_r;
   p.H.block<3, 3>(0, kVel).setIdentity();
   if (full) {
-    p.H.block<3, 4>(0, kQuat) = rotate_jacobian(q, w.cross(r_gps));
+    p.H.block<3, 4>(0, kQuat) = rotate_jacobian(q, w_r);
     // ω̄ × r = −[r]× ω̄ and ∂ω̄/∂b_ω = −I.
     p.H.block<3, 3>(0, kGyroBias) = rot * skew(r_gps);
   }

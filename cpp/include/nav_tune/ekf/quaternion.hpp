@@ -9,7 +9,6 @@
 #pragma once
 
 #include <Eigen/Core>
-#include <Eigen/Geometry>  // cross products
 #include <cmath>
 
 namespace nav_tune::ekf {
@@ -20,6 +19,14 @@ using Eigen::Vector3d;
 
 /// Identity attitude (body axes aligned with NED).
 inline Quat quat_identity() { return Quat(1.0, 0.0, 0.0, 0.0); }
+
+/// a × b, written out in scalars. Eigen's vectorised cross product reloads 3-vectors as
+/// 2-wide packets at odd offsets, which stalls on the stores that just wrote them (a
+/// store-forwarding failure on every IMU step: half the time of the state propagation).
+inline Vector3d cross(const Vector3d& a, const Vector3d& b) {
+  return Vector3d(a.y() * b.z() - a.z() * b.y(), a.z() * b.x() - a.x() * b.z(),
+                  a.x() * b.y() - a.y() * b.x());
+}
 
 /// Skew-symmetric matrix [v]× so that [v]× u = v × u.
 inline Matrix3d skew(const Vector3d& v) {
@@ -134,9 +141,15 @@ inline Eigen::Matrix4d normalize_jacobian(const Quat& q) {
   return (Eigen::Matrix4d::Identity() - u * u.transpose()) / n;
 }
 
-/// Wrap an angle to (−π, π].
+/// Wrap an angle to (−π, π]; within ±3π (every angle the filter forms) without fmod.
 inline double wrap_pi(double a) {
   constexpr double kPi = 3.14159265358979323846;
+  if (a > -kPi && a <= kPi) {
+    return a;
+  }
+  if (a > -3.0 * kPi && a <= 3.0 * kPi) {
+    return a > 0.0 ? a - 2.0 * kPi : a + 2.0 * kPi;
+  }
   a = std::fmod(a + kPi, 2.0 * kPi);
   if (a <= 0.0) {
     a += 2.0 * kPi;

@@ -169,16 +169,26 @@ struct InnovationRows {
 };
 
 /// Attitude error variance about N, E, D (rad²): the quaternion block mapped through
-/// δθ = 2·vec(δq ⊗ q̂*) = G δq, G = 2 [−q_v, q_w I + [q_v]×].
+/// δθ = 2·vec(δq ⊗ q̂*) = G δq, G = 2 [−q_v, q_w I + [q_v]×]; only the diagonal of
+/// G P_qq Gᵀ is formed, g_i P_qq g_iᵀ per row g_i of G, in plain scalars (one per
+/// estimate row: Eigen's expression of the same product took a tenth of the replay).
 inline Vector3d attitude_variance(const StateVector& x, const Covariance& p) {
-  const Quat q = attitude(x);
-  const Vector3d qv(q[1], q[2], q[3]);
-  Eigen::Matrix<double, 3, 4> g;
-  g.col(0) = -2.0 * qv;
-  g.rightCols<3>() = 2.0 * (q[0] * Matrix3d::Identity() + skew(qv));
-  // diag(G P_qq Gᵀ)_i = g_i P_qq g_iᵀ: only the diagonal is formed.
-  const Eigen::Matrix<double, 3, 4> gp = g.lazyProduct(p.block<4, 4>(kQuat, kQuat));
-  return gp.cwiseProduct(g).rowwise().sum();
+  const double w = x[kQuat], a = x[kQuat + 1], b = x[kQuat + 2], c = x[kQuat + 3];
+  // Rows of G/2: δθ_N, δθ_E, δθ_D as combinations of δq0..δq3.
+  const double g[3][4] = {{-a, w, -c, b}, {-b, c, w, -a}, {-c, -b, a, w}};
+  Vector3d out;
+  for (int i = 0; i < 3; ++i) {
+    double v = 0.0;
+    for (int k = 0; k < 4; ++k) {
+      double pk = 0.0;  // (P_qq g_iᵀ)_k
+      for (int m = 0; m < 4; ++m) {
+        pk += p(kQuat + k, kQuat + m) * g[i][m];
+      }
+      v += g[i][k] * pk;
+    }
+    out[i] = 4.0 * v;
+  }
+  return out;
 }
 
 /// Runs a whole log through a ReplayFilter, resumable in chunks (for progress display).
