@@ -18,10 +18,14 @@
 // renormalised at every IMU sample; P is untouched there, so nothing needs projecting.
 //
 // Deviations from the printed equations, on purpose: q̇ = ½ Ω(ω̄) q (eq. 3 omits the
-// ½ of the Hamilton kinematics); P⁺ always equals the Joseph form (valid for any gain):
-// for the optimal gain it is evaluated as eq. 10 in Gram form, P − W Wᵀ, for the
-// heading-restricted gain as P − K(HP) − (HP)ᵀKᵀ + K S Kᵀ (see apply()); the terrain
-// state h_t is up positive, so C_sonar has −1 on h_t where eq. 20 prints +1.
+// ½ of the Hamilton kinematics); Φ = exp(A dt) to second order, but its position rows are
+// the derivative of the mean step itself, p⁺ = p + (dt/2)(v + v⁺), i.e. e_p + (dt/2)(e_v
+// + Φ_v) (a third-order difference from the series; see propagate_covariance()); P⁺
+// always equals the Joseph form (valid for any gain): for the optimal gain it is
+// evaluated as eq. 10 in Gram form, P − W Wᵀ, for the heading-restricted gain K* + D
+// (K* optimal) as P − W Wᵀ + D S Dᵀ, the Joseph form of that gain multiplied out (see
+// update_heading_only()); the terrain state h_t is up positive, so C_sonar has −1 on h_t
+// where eq. 20 prints +1.
 //
 // Latency: each propagated state is kept in a StateHistory ring buffer. An update
 // forms its innovation against the state at (arrival time − sensor latency), and —
@@ -31,23 +35,24 @@
 // (StateHistory keeps the sum of corrections, so this is O(1) per update).
 //
 // Symmetry: P is kept EXACTLY symmetric by construction. Every covariance operation
-// (propagation, update, the renormalisation projection) computes the upper triangle, or a
-// block and its transpose from the same numbers, and mirrors it; no operation reads an
-// entry that was computed differently from its transposed twin. So no ½(P + Pᵀ) pass is
-// needed (only a P handed in from outside, initialise(), is symmetrised once), and the
-// result does not depend on summation order or FMA contraction of the two halves.
+// either computes the upper triangle (or a block and its transpose) from the same numbers
+// and mirrors it, or computes entry (r, c) and its twin (c, r) from the same products in
+// the same order (the Gram updates P − W Wᵀ: w_rm·w_cm = w_cm·w_rm). So no ½(P + Pᵀ)
+// pass is needed (only a P handed in from outside, initialise(), is symmetrised once),
+// and the result does not depend on summation order of the two halves.
 //
 // Cost (what the hot paths exploit; tests/cpp/test_ekf.cpp checks each against the dense
 // formula it replaces):
-// * covariance propagation: Φ = I + A dt + ½(A dt)² differs from I only in the position,
-//   velocity and quaternion rows, in a few blocks (propagate_covariance()); Φ P Φᵀ is
-//   formed as Mᵀ = P Φ_topᵀ, combinations of P's contiguous 17-long columns, then the
-//   upper triangle of Φ_top Mᵀ for the 10×10 corner (≈ 1.6k + 0.5k multiply-adds);
-// * updates: G = P Hᵀ from H's non-zero entries only (GPS without lever-arm Jacobian and
-//   the range sensors without mount Jacobian: columns of P, no multiply at all); for the
-//   optimal gain P⁺ = P − W Wᵀ, W = G L⁻ᵀ, L = chol(S) (the Gram form of eq. 10: exactly
-//   symmetric, half of a Joseph evaluation); the heading-restricted gain keeps the general
-//   Joseph-equivalent form, upper triangle only;
+// * covariance propagation: Φ differs from I only in the position, velocity and
+//   quaternion rows, in a few blocks (propagate_covariance()); Φ P Φᵀ is formed as
+//   M = P Φ_topᵀ, combinations of P's contiguous 17-long columns (a position column from
+//   three columns: P_p + (dt/2)(P_v + M_v)), then the upper triangle of Φ_top M for the
+//   10×10 corner (≈ 1.2k + 0.5k multiply-adds);
+// * updates: G = P Hᵀ and S = H G + R from H's non-zero entries only (GPS without
+//   lever-arm Jacobian and the range sensors without mount Jacobian: columns of P, no
+//   multiply at all); P⁺ = P − W Wᵀ, W = G L⁻ᵀ, L = chol(S) (the Gram form of eq. 10:
+//   exactly symmetric, half of a Joseph evaluation), whole columns at a time (no mirror
+//   pass); the heading update adds its 4×4 D S Dᵀ;
 // * the renormalisation Jacobian is a rank-one correction applied to the four quaternion
 //   rows and columns only (project_attitude()).
 // Every product is a fixed-size coefficient-based one (lazyProduct or plain loops): the
@@ -686,10 +691,11 @@ class Filter {
   /// equal to the Joseph form (I − KH) P (I − KH)ᵀ + K R Kᵀ:
   /// * optimal gain: the Joseph form equals eq. 10, P − K H P = P − G S⁻¹ Gᵀ with
   ///   G = P Hᵀ; with S = L Lᵀ and W = G L⁻ᵀ that is P − W Wᵀ (and K y = W L⁻¹ y, NIS =
-  ///   |L⁻¹ y|²). O(17²·M/2), exactly symmetric.
-  /// * heading-restricted gain (not optimal): P − K Gᵀ − G Kᵀ + K S Kᵀ, the Joseph form
-  ///   multiplied out, as P − K Gᵀ − E Kᵀ with E = G − K S, on the upper triangle.
-  /// G is formed from H's non-zero entries only (skipping exact zeros changes no sum).
+  ///   |L⁻¹ y|²). O(17²·M), exactly symmetric.
+  /// * heading-restricted gain (not optimal): P − K Gᵀ − G Kᵀ + K S Kᵀ, the Joseph form,
+  ///   evaluated as P − W Wᵀ + D S Dᵀ (update_heading_only()).
+  /// G and S are formed from H's non-zero entries only (skipping exact zeros changes no
+  /// sum).
   /// A non-finite S (NaN from a diverged P or the yaw Jacobian at pitch ±90°) or y, or an
   /// S that is not positive definite, is kDegenerate.
   template <int M>
