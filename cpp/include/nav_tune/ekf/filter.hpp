@@ -164,26 +164,35 @@ inline void combine_columns(const double* src, const double* c, const double* a0
 /// J = (I − q̂q̂ᵀ)/|q| is a rank-one correction of the identity on the quaternion, so
 /// J P Jᵀ changes only the four quaternion rows and columns, and is formed from
 /// u = P_{:,q} q̂ in O(17·4) instead of two 4×17 products:
-///   column q_k outside the q rows:  P_{:,q_k} ← (P_{:,q_k} − u q̂_k)/|q|  (rows mirrored),
+///   outside the q block:  P_{c,q_k} = P_{q_k,c} ← (P_{q_k,c} − q̂_k u_c)/|q|,
 ///   the q block:  P_qq ← (P_qq − q̂u_qᵀ − u_q q̂ᵀ + (q̂ᵀu_q) q̂q̂ᵀ)/|q|²  (upper, mirrored).
+/// Everything goes by columns: u_c from column c's own four q rows (P is symmetric), the
+/// q rows of every other column as one 4-vector, the q columns as whole segments. Each
+/// entry outside the q block and its twin are the same operation on the same numbers,
+/// so no mirror pass (whose strided scalar stores are slow, and stall the packet loads
+/// of the next operation that reads those columns) is needed.
 inline void project_attitude(StateVector& x, Covariance& p) {
   const Quat q = attitude(x);
   const double inv_n = 1.0 / q.norm();
   const Quat qh = q * inv_n;
-  const StateVector u = p.middleCols<4>(kQuat).lazyProduct(qh);
+  StateVector u;  // u_c = P_{q,c} · q̂, summed in a fixed order
+  for (int c = 0; c < kNumStates; ++c) {
+    const double* pq = p.data() + static_cast<std::ptrdiff_t>(c) * kNumStates + kQuat;
+    u[c] = ((pq[0] * qh[0] + pq[1] * qh[1]) + pq[2] * qh[2]) + pq[3] * qh[3];
+  }
   const Quat uq = u.segment<4>(kQuat);
   const double c = qh.dot(uq);
   const Eigen::Matrix4d pqq = p.block<4, 4>(kQuat, kQuat);
-  for (int k = 0; k < 4; ++k) {
-    p.col(kQuat + k) = (p.col(kQuat + k) - qh[k] * u) * inv_n;
+  for (int col = 0; col < kNumStates; ++col) {
+    if (col < kQuat || col >= kQuat + 4) {
+      p.block<4, 1>(kQuat, col) = (p.block<4, 1>(kQuat, col) - qh * u[col]) * inv_n;
+    }
   }
   for (int k = 0; k < 4; ++k) {
-    for (int r = 0; r < kQuat; ++r) {
-      p(kQuat + k, r) = p(r, kQuat + k);
-    }
-    for (int r = kQuat + 4; r < kNumStates; ++r) {
-      p(kQuat + k, r) = p(r, kQuat + k);
-    }
+    auto column = p.col(kQuat + k);
+    column.head<kQuat>() = (column.head<kQuat>() - qh[k] * u.head<kQuat>()) * inv_n;
+    column.tail<kNumStates - kQuat - 4>() =
+        (column.tail<kNumStates - kQuat - 4>() - qh[k] * u.tail<kNumStates - kQuat - 4>()) * inv_n;
   }
   // The q block by whole columns (4-vectors: two packets each), then its upper triangle
   // mirrored, so the block is exactly symmetric whatever the column arithmetic rounds.
@@ -515,10 +524,11 @@ class Filter {
     //       direction) with the non-zero coefficients of Φ's row j, and a position column
     //       is M_p = P_p + (dt/2)(P_v + M_v): three columns, not twelve; M's rows 10..16
     //       are the new P_{10..16, 0..9} (Φ is the identity there);
-    //   N = Φ_top M (10×10, the new top-left corner): row i combines rows of M with the
-    //       same coefficients, a position row again as N_p = M_p + (dt/2)(M_v + N_v)
-    //       (so the velocity rows of N are formed whole); of the rest only the upper
-    //       triangle is formed, and each entry is written to both halves of P.
+    //   N = Φ_top M (10×10, the new top-left corner): N(i, j) is Φ's row i (its few
+    //       coefficients) dotted with M's column j, a position row again as
+    //       N_p = M_p + (dt/2)(M_v + N_v) (so the velocity rows of N are formed whole);
+    //       of the rest only the upper triangle is formed, and each entry is written to
+    //       both halves of P.
     // The bottom-right 7×7 block (biases, terrain) only gets Q dt. ≈ 1.2k + 0.5k
     // multiply-adds in all, instead of 2·17³ for two dense products.
     const ProcessJacobianBlocks a = process_jacobian_blocks(x_, u, cfg_.imu_position_m);
@@ -565,10 +575,8 @@ class Filter {
     };
     constexpr int kTop = 10;
     using Ld17 = std::integral_constant<int, kNumStates>;
-    using Ld10 = std::integral_constant<int, kTop>;
 
-    // M = P Φ_topᵀ, column j in mc[j] (contiguous), then stored row-major
-    // (mt[k·10 + j] = M(k, j)) so that the second product combines contiguous rows.
+    // M = P Φ_topᵀ, column j in mc[j] (contiguous).
     std::array<std::array<double, kNumStates>, kTop> mc;
     for (int j = kVel; j < kTop; ++j) {
       apply_row(Ld17{}, j, p_.data(), p_.data(), kNumStates, mc[j].data());
@@ -577,43 +585,61 @@ class Filter {
       position_from_velocity(&p_(0, kPos + j), &p_(0, kVel + j), mc[kVel + j].data(), kNumStates,
                              mc[j].data());
     }
-    std::array<double, kNumStates * kTop> mt;
+    // The off-diagonal blocks: P_{10..16, j} = M_{10..16, j} (a contiguous copy into
+    // column j), and its transpose.
     for (int j = 0; j < kTop; ++j) {
-      for (int k = 0; k < kNumStates; ++k) {
-        mt[k * kTop + j] = mc[j][k];
+      p_.block<kNumStates - kTop, 1>(kTop, j) =
+          Eigen::Map<const Eigen::Matrix<double, kNumStates - kTop, 1>>(&mc[j][kTop]);
+      for (int k = kTop; k < kNumStates; ++k) {
+        p_(j, k) = mc[j][k];
       }
     }
-    // The off-diagonal blocks: P_{10..16, 0..9} = rows 10..16 of M, and its transpose.
-    for (int k = kTop; k < kNumStates; ++k) {
-      for (int j = 0; j < kTop; ++j) {
-        p_(j, k) = mt[k * kTop + j];
-        p_(k, j) = mt[k * kTop + j];
+    // N = Φ_top M, entry by entry as Φ's (sparse) row i dotted with M's column j, read
+    // in place: the velocity rows whole (the position rows need them), the others for
+    // j ≥ i only; each N(i, j ≥ i) is written to P(i, j) and P(j, i).
+    auto n_velocity = [&](int i, int j) {  // N(v_i, j)
+      const double* m = mc[j].data();
+      double v = m[kVel + i];
+      for (int t = 0; t < 10; ++t) {
+        v += c_v[i][t] * m[kQuat + t];
       }
-    }
-    // N = Φ_top M: the velocity rows whole (the position rows need them), the others
-    // for j ≥ i only; each N(i, j ≥ i) is written to P(i, j) and P(j, i).
-    std::array<double, kTop> acc;
-    std::array<std::array<double, kTop>, 3> n_v;
-    for (int i = kVel; i < kQuat; ++i) {
-      apply_row(Ld10{}, i, mt.data(), mt.data(), kTop, n_v[i - kVel].data());
-    }
-    auto store_upper = [this](int i, const double* row_from_i) {
-      for (int j = i; j < kTop; ++j) {
-        p_(i, j) = row_from_i[j - i];
-        p_(j, i) = row_from_i[j - i];
-      }
+      return v;
     };
+    auto n_quaternion = [&](int i, int j) {  // N(q_i, j)
+      const double* m = mc[j].data();
+      double v = c_q[i][0] * m[kQuat];
+      for (int t = 1; t < 4; ++t) {
+        v += c_q[i][t] * m[kQuat + t];
+      }
+      for (int t = 0; t < 3; ++t) {
+        v += c_q[i][4 + t] * m[kGyroBias + t];
+      }
+      return v;
+    };
+    auto store = [this](int i, int j, double v) {
+      p_(i, j) = v;
+      p_(j, i) = v;
+    };
+    std::array<std::array<double, kTop>, 3> n_v;
     for (int i = 0; i < 3; ++i) {
-      position_from_velocity(&mt[i * kTop + i], &mt[(kVel + i) * kTop + i], &n_v[i][i], kTop - i,
-                             acc.data());
-      store_upper(i, acc.data());
+      for (int j = 0; j < kTop; ++j) {
+        n_v[i][j] = n_velocity(i, j);
+      }
     }
-    for (int i = kVel; i < kQuat; ++i) {
-      store_upper(i, &n_v[i - kVel][i]);
+    for (int i = 0; i < 3; ++i) {
+      for (int j = i; j < kTop; ++j) {  // N_p = M_p + (dt/2)(M_v + N_v)
+        store(kPos + i, j, mc[j][kPos + i] + half_dt * (mc[j][kVel + i] + n_v[i][j]));
+      }
     }
-    for (int i = kQuat; i < kTop; ++i) {
-      apply_row(Ld10{}, i, &mt[i], &mt[i], kTop - i, acc.data());
-      store_upper(i, acc.data());
+    for (int i = 0; i < 3; ++i) {
+      for (int j = kVel + i; j < kTop; ++j) {
+        store(kVel + i, j, n_v[i][j]);
+      }
+    }
+    for (int i = 0; i < 4; ++i) {
+      for (int j = kQuat + i; j < kTop; ++j) {
+        store(kQuat + i, j, n_quaternion(i, j));
+      }
     }
     const ProcessNoise& n = cfg_.process;
     for (int i = 0; i < 3; ++i) {
