@@ -355,7 +355,13 @@ class Filter {
   /// Propagate the state to the IMU sample time t with its specific force (m/s²) and
   /// rate (rad/s), body FRD (eq. 2–3); propagate P (eq. 4–6) whenever
   /// covariance_interval_s has accumulated.
-  PropagateStatus propagate(double t, const Vector3d& accel, const Vector3d& gyro) {
+  //
+  // Always inlined (with propagate_state()) into the caller's loop: the sample and ω̇
+  // then stay in registers. Handed through memory, ω̇ is read back in 2-wide packets
+  // that span the separate stores which just wrote it, a load the store buffer cannot
+  // forward: that stall was half the time of a state propagation.
+  [[gnu::always_inline]] PropagateStatus propagate(double t, const Vector3d& accel,
+                                                   const Vector3d& gyro) {
     if (!initialised_) {
       return PropagateStatus::kNotInitialised;
     }
@@ -490,7 +496,7 @@ class Filter {
     return true;
   }
 
-  void propagate_state(const ImuInput& u, double dt) {
+  [[gnu::always_inline]] void propagate_state(const ImuInput& u, double dt) {
     const Vector3d acc =
         rotation_matrix(attitude(x_)) * cg_specific_force(x_, u, cfg_.imu_position_m) +
         Vector3d(0.0, 0.0, cfg_.gravity_mps2);

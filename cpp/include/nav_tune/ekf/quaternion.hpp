@@ -20,9 +20,7 @@ using Eigen::Vector3d;
 /// Identity attitude (body axes aligned with NED).
 inline Quat quat_identity() { return Quat(1.0, 0.0, 0.0, 0.0); }
 
-/// a × b, written out in scalars. Eigen's vectorised cross product reloads 3-vectors as
-/// 2-wide packets at odd offsets, which stalls on the stores that just wrote them (a
-/// store-forwarding failure on every IMU step: half the time of the state propagation).
+/// a × b (written out, so the filter needs only Eigen/Core).
 inline Vector3d cross(const Vector3d& a, const Vector3d& b) {
   return Vector3d(a.y() * b.z() - a.z() * b.y(), a.z() * b.x() - a.x() * b.z(),
                   a.x() * b.y() - a.y() * b.x());

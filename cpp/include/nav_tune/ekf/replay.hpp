@@ -92,15 +92,39 @@ struct InitSpec {
   Covariance p = Covariance::Zero();
 };
 
+/// Attitude error variance about N, E, D (rad²): the quaternion block mapped through
+/// δθ = 2·vec(δq ⊗ q̂*) = G δq, G = 2 [−q_v, q_w I + [q_v]×]; only the diagonal of
+/// G P_qq Gᵀ is formed, g_i P_qq g_iᵀ per row g_i of G, in plain scalars (one per
+/// estimate row: Eigen's expression of the same product took a tenth of the replay),
+/// into out[0..2].
+inline void attitude_variance(const StateVector& x, const Covariance& p, double* out) {
+  const double w = x[kQuat], a = x[kQuat + 1], b = x[kQuat + 2], c = x[kQuat + 3];
+  // Rows of G/2: δθ_N, δθ_E, δθ_D as combinations of δq0..δq3.
+  const double g[3][4] = {{-a, w, -c, b}, {-b, c, w, -a}, {-c, -b, a, w}};
+  for (int i = 0; i < 3; ++i) {
+    double v = 0.0;
+    for (int k = 0; k < 4; ++k) {
+      double pk = 0.0;  // (P_qq g_iᵀ)_k
+      for (int m = 0; m < 4; ++m) {
+        pk += p(kQuat + k, kQuat + m) * g[i][m];
+      }
+      v += g[i][k] * pk;
+    }
+    out[i] = 4.0 * v;
+  }
+}
+
 /// Estimate rows, row-major: x and p_diag n×17, att_var n×3; room for `rows` rows.
 struct EstimateRows {
   EstimateRows() = default;
   explicit EstimateRows(std::size_t rows)
       : t(rows), x(rows * kNumStates), p_diag(rows * kNumStates), att_var(rows * 3) {}
 
-  /// Append one row; false (nothing written) when the capacity is used up.
-  bool append(double time, const StateVector& state, const StateVector& var_diag,
-              const Vector3d& attitude_var) {
+  /// Append the row of state x and covariance p at `time`; false (nothing written) when
+  /// the capacity is used up. Written straight into the columns, x block by block
+  /// (copy_by_blocks(): the blocks the filter has just written it in), so that no load
+  /// spans two separate stores (such a load stalls).
+  bool append(double time, const StateVector& state, const Covariance& p) {
     double* xs = x.extend<kNumStates>();
     double* ps = p_diag.extend<kNumStates>();
     double* as = att_var.extend<3>();
@@ -108,9 +132,11 @@ struct EstimateRows {
       return false;
     }
     t.push_back(time);
-    Eigen::Map<StateVector>{xs} = state;
-    Eigen::Map<StateVector>{ps} = var_diag;
-    Eigen::Map<Vector3d>{as} = attitude_var;
+    copy_by_blocks(state, xs);
+    for (int i = 0; i < kNumStates; ++i) {
+      ps[i] = p(i, i);
+    }
+    attitude_variance(state, p, as);
     return true;
   }
 
@@ -167,29 +193,6 @@ struct InnovationRows {
     }
   }
 };
-
-/// Attitude error variance about N, E, D (rad²): the quaternion block mapped through
-/// δθ = 2·vec(δq ⊗ q̂*) = G δq, G = 2 [−q_v, q_w I + [q_v]×]; only the diagonal of
-/// G P_qq Gᵀ is formed, g_i P_qq g_iᵀ per row g_i of G, in plain scalars (one per
-/// estimate row: Eigen's expression of the same product took a tenth of the replay).
-inline Vector3d attitude_variance(const StateVector& x, const Covariance& p) {
-  const double w = x[kQuat], a = x[kQuat + 1], b = x[kQuat + 2], c = x[kQuat + 3];
-  // Rows of G/2: δθ_N, δθ_E, δθ_D as combinations of δq0..δq3.
-  const double g[3][4] = {{-a, w, -c, b}, {-b, c, w, -a}, {-c, -b, a, w}};
-  Vector3d out;
-  for (int i = 0; i < 3; ++i) {
-    double v = 0.0;
-    for (int k = 0; k < 4; ++k) {
-      double pk = 0.0;  // (P_qq g_iᵀ)_k
-      for (int m = 0; m < 4; ++m) {
-        pk += p(kQuat + k, kQuat + m) * g[i][m];
-      }
-      v += g[i][k] * pk;
-    }
-    out[i] = 4.0 * v;
-  }
-  return out;
-}
 
 /// Runs a whole log through a ReplayFilter, resumable in chunks (for progress display).
 class Replayer {
@@ -272,10 +275,8 @@ class Replayer {
   }
 
   void emit_row() {
-    const StateVector& x = filter_->state();
-    const Covariance& p = filter_->covariance();
     last_row_t_ = filter_->time();
-    estimate_.append(last_row_t_, x, p.diagonal(), attitude_variance(x, p));
+    estimate_.append(last_row_t_, filter_->state(), filter_->covariance());
   }
 
   /// Arrival times and count of sensor k (the SensorId order).

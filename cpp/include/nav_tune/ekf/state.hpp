@@ -41,6 +41,26 @@ inline Vector3d accel_bias(const StateVector& x) { return x.segment<3>(kAccBias)
 inline Vector3d gyro_bias(const StateVector& x) { return x.segment<3>(kGyroBias); }
 inline double terrain(const StateVector& x) { return x[kTerrain]; }
 
+/// out = a − b, read block by block (position, velocity, quaternion, the rest): the
+/// blocks in which the state propagation has just written the state. Whole 2-wide
+/// packets across those blocks (x₂ with x₃, x₄ with x₅) would each span two separate
+/// stores, and such a load cannot be forwarded from the store buffer: it stalls.
+inline void subtract_by_blocks(const StateVector& a, const StateVector& b, StateVector& out) {
+  out.segment<3>(kPos) = a.segment<3>(kPos) - b.segment<3>(kPos);
+  out.segment<3>(kVel) = a.segment<3>(kVel) - b.segment<3>(kVel);
+  out.segment<4>(kQuat) = a.segment<4>(kQuat) - b.segment<4>(kQuat);
+  out.segment<7>(kAccBias) = a.segment<7>(kAccBias) - b.segment<7>(kAccBias);
+}
+
+/// out[0..16] = a, block by block (see subtract_by_blocks()).
+inline void copy_by_blocks(const StateVector& a, double* out) {
+  Eigen::Map<StateVector> o(out);
+  o.segment<3>(kPos) = a.segment<3>(kPos);
+  o.segment<3>(kVel) = a.segment<3>(kVel);
+  o.segment<4>(kQuat) = a.segment<4>(kQuat);
+  o.segment<7>(kAccBias) = a.segment<7>(kAccBias);
+}
+
 /// A state of the past, as latency compensation needs it: the state vector and the
 /// raw gyro sample (rad/s, body) of that instant — eq. 12 needs ω̄ = ω_IMU − b̂_ω at
 /// the measurement's validity time.
@@ -96,7 +116,7 @@ class StateHistory {
   void push(double t, const StateVector& x, const Vector3d& gyro) {
     Entry& e = entries_[head_];
     e.t = t;
-    e.x_less_c = x - correction_;
+    subtract_by_blocks(x, correction_, e.x_less_c);
     e.gyro = gyro;
     head_ = head_ + 1 == Capacity ? 0 : head_ + 1;
     if (size_ < Capacity) {
