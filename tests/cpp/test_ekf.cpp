@@ -6,12 +6,15 @@
 #define EIGEN_RUNTIME_NO_MALLOC
 #include <Eigen/Cholesky>
 #include <Eigen/Geometry>  // cross products, inverse
+#include <algorithm>
 #include <cmath>
+#include <cstdint>
 #include <cstdio>
 #include <cstring>
 #include <memory>
 #include <string>
 
+#include "nav_tune/ekf/column.hpp"
 #include "nav_tune/ekf/config.hpp"
 #include "nav_tune/ekf/filter.hpp"
 #include "nav_tune/ekf/innovation.hpp"
@@ -402,6 +405,8 @@ void test_heading_update() {
   const double roll = 0.15, pitch = -0.1, yaw = 0.5;
   x.segment<4>(ekf::kQuat) = ekf::quat_from_euler(roll, pitch, yaw);
   f.initialise(0.0, x, initial_covariance());
+  const Covariance p0 = f.covariance();
+  const StateVector x0 = f.state();
   // Field of a vehicle whose true heading is yaw + 0.05, dip 60°, declination from cfg.
   const double d = cfg.mag.declination_rad;
   const Vector3d b_ned(std::cos(1.047) * std::cos(d), std::cos(1.047) * std::sin(d),
@@ -411,6 +416,23 @@ void test_heading_update() {
   const ekf::InnovationRecord r = f.update_mag(0.0, m_body);
   check(r.accepted && r.dim == 1, "heading update accepted");
   check_near(r.innovation[0], 0.05, 1e-9, "heading innovation = true − estimated yaw");
+  // The covariance is the Joseph form of the heading-restricted gain, formed densely:
+  // K = P Hᵀ/S with its quaternion rows projected on the rotation about Down.
+  {
+    const ekf::Prediction<1> pr = ekf::predict_heading(x0);
+    const double s = (pr.H * p0 * pr.H.transpose())(0, 0) + cfg.mag.heading_var_rad2;
+    StateVector k = p0 * pr.H.transpose() / s;
+    const ekf::Quat v = 0.5 * ekf::quat_multiply(ekf::Quat(0.0, 0.0, 0.0, 1.0), ekf::attitude(x0));
+    k.segment<4>(ekf::kQuat) = (v.dot(k.segment<4>(ekf::kQuat)) / v.squaredNorm()) * v;
+    const Covariance ikh = Covariance::Identity() - k * pr.H;
+    Covariance joseph = ikh * p0 * ikh.transpose() + k * cfg.mag.heading_var_rad2 * k.transpose();
+    StateVector x1 = x0 + k * r.innovation[0];
+    ekf::normalize_attitude(x1, joseph);
+    const double err = (f.covariance() - joseph).cwiseAbs().maxCoeff();
+    check(err < 1e-14, "heading update covariance equals the Joseph form of its gain (max |diff| " +
+                           std::to_string(err) + ")");
+    check((f.state() - x1).cwiseAbs().maxCoeff() < 1e-14, "heading update state X + K y");
+  }
   const ekf::Quat q = ekf::attitude(f.state());
   const double new_yaw = ekf::quat_yaw(q);
   check(new_yaw > yaw && new_yaw < yaw + 0.05, "heading pulled toward the magnetometer");
@@ -665,8 +687,50 @@ void test_trapezoid_integration() {
   }
 }
 
+/// The rotation-vector exponential: its small-angle series against sin/cos on both sides
+/// of the switch (0.1 rad), and wrap_pi against the fmod definition.
+void test_rotation_exp_and_wrap() {
+  double worst = 0.0;
+  for (const double angle : {1e-12, 1e-6, 1e-3, 0.02, 0.05, 0.0999, 0.1001, 0.5, 3.0}) {
+    const Vector3d axis = Vector3d(0.3, -0.5, 0.8).normalized();
+    const ekf::Quat q = ekf::quat_from_rotation_vector(angle * axis);
+    const ekf::Quat want(std::cos(0.5 * angle), std::sin(0.5 * angle) * axis.x(),
+                         std::sin(0.5 * angle) * axis.y(), std::sin(0.5 * angle) * axis.z());
+    worst = std::max(worst, (q - want).cwiseAbs().maxCoeff());
+  }
+  check(worst < 4e-16, "rotation exp matches sin/cos (max |diff| " + std::to_string(worst) + ")");
+  constexpr double kPi = 3.14159265358979323846;
+  for (const double a : {0.0, 1.0, -1.0, kPi, -kPi, 3.5, -3.5, 7.0, -7.0, 12.0, -12.0, 100.0}) {
+    double want = std::fmod(a + kPi, 2.0 * kPi);
+    want = (want <= 0.0 ? want + 2.0 * kPi : want) - kPi;
+    const double got = ekf::wrap_pi(a);
+    check(got > -kPi && got <= kPi && std::abs(got - want) < 1e-14,
+          "wrap_pi(" + std::to_string(a) + ") = " + std::to_string(got));
+  }
+  check(std::isnan(ekf::wrap_pi(NAN)), "wrap_pi(NaN) is NaN");
+}
+
+/// Output columns hold exactly their capacity: appends beyond it are refused.
+void test_columns() {
+  ekf::Column<double> c(3);
+  c.push_back(1.0);
+  double* two = c.extend<2>();
+  check(two != nullptr && c.size() == 3, "column extends within its capacity");
+  two[0] = 2.0;
+  two[1] = 3.0;
+  check(c.extend<1>() == nullptr && c.size() == 3, "column refuses to extend past capacity");
+  c.push_back(4.0);
+  check(c.size() == 3 && c[2] == 3.0, "column drops a push past capacity");
+  ekf::Column<double> moved(std::move(c));
+  check(moved.size() == 3 && moved[0] == 1.0 && c.size() == 0, "column moves its storage");
+  ekf::Column<std::uint8_t> empty(0);
+  check(empty.data() != nullptr && empty.empty(), "an empty column has storage");
+}
+
 int main() {
   test_jacobians();
+  test_rotation_exp_and_wrap();
+  test_columns();
   test_invariants_and_no_malloc();
   test_static_rest();
   test_covariance_interval();
