@@ -69,9 +69,23 @@ def _converged(smoother: SmootherConfig, before: float, after: float) -> bool:
     return bool(gtsam.checkConvergence(smoother.relative_error_tol, 0.0, 0.0, before, after))
 
 
-# Tangent dimension of each variable, by symbol (X pose, V velocity, B bias, T terrain, L lever
-# arm, O / W time offsets).
-_DIMS: Final = {"X": 6, "V": 3, "B": 6, "T": 1, "L": 3, "I": 3, "O": 1, "W": 1}
+# Every variable kind, by symbol (X pose, V velocity, B bias, T terrain, L GPS lever arm, I IMU
+# lever arm, O / W time offsets): its tangent dimension and the gtsam.Values accessor of its type
+# (Values has no untyped accessor in Python).
+_KINDS: Final = {
+    "X": (6, "atPose3"),
+    "V": (3, "atVector"),
+    "B": (6, "atConstantBias"),
+    "T": (1, "atDouble"),
+    "L": (3, "atVector"),
+    "I": (3, "atVector"),
+    "O": (1, "atDouble"),
+    "W": (1, "atDouble"),
+}
+
+
+def _kind(key: int) -> tuple[int, str]:
+    return _KINDS[chr(gtsam.Symbol(key).chr()).upper()]
 
 
 class _Damping:
@@ -80,7 +94,7 @@ class _Damping:
 
     def __init__(self, values: Any) -> None:
         keys = values.keys()  # a gtsam.KeyVector
-        self.keys = [(key, _DIMS[chr(gtsam.Symbol(key).chr()).upper()]) for key in keys]
+        self.keys = [(key, _kind(key)[0]) for key in keys]
         self._cache: dict[float, Any] = {}
 
     def damped(self, linear: Any, lam: float) -> Any:
@@ -239,17 +253,8 @@ def solve_isam2(
 
 
 def _copy(target: Any, source: Any, key: int) -> None:
-    """Insert ``source``'s value of ``key`` into ``target``: gtsam.Values has no untyped
-    accessor in Python, and a keyframe variable's type follows from its symbol."""
-    kind = chr(gtsam.Symbol(key).chr()).upper()
-    if kind == "X":
-        target.insert(key, source.atPose3(key))
-    elif kind in ("V", "L"):
-        target.insert(key, source.atVector(key))
-    elif kind == "B":
-        target.insert(key, source.atConstantBias(key))
-    else:  # T, O, W: doubles
-        target.insert(key, source.atDouble(key))
+    """Insert ``source``'s value of ``key`` into ``target`` (the accessor from its symbol)."""
+    target.insert(key, getattr(source, _kind(key)[1])(key))
 
 
 def solve(

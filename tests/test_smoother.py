@@ -329,6 +329,24 @@ def test_isam2_agrees_with_batch(simulated_log: SimLog, tmp_path: Path) -> None:
     assert results["isam2"].summary["final_error"] < 1.05 * results["batch"].summary["final_error"]
 
 
+def test_isam2_carries_every_calibration_variable(simulated_log: SimLog, tmp_path: Path) -> None:
+    """iSAM2 inserts the variables chunk by chunk: every kind (the vector-valued lever arms
+    and the scalar time offsets) must reach it, and come back in the calibration."""
+    log = simulated_log("fig16", 45.0, seed=3)
+    text = TRUE_LATENCIES + (
+        '[smoother]\nsolver = "isam2"\nisam2_chunk_keyframes = 50\n'
+        "calibrate_gps_lever_arm = true\ncalibrate_imu_lever_arm = true\n"
+        "calibrate_gps_time_offsets = true\n"
+    )
+    outcome = run_smoother(log, _write(tmp_path, "isam2_calibration.toml", text))
+    assert outcome.summary["solver"] == "isam2"
+    cal = outcome.summary["calibration"]
+    for name in ("gps_lever_arm_m", "imu_lever_arm_m"):
+        assert np.all(np.isfinite(cal[name])) and len(cal[name]) == 3, cal
+    # The simulated IMU is at the CG: the (weakly observed) estimate must cover it.
+    assert np.all(np.abs(cal["imu_lever_arm_m"]) < 3.0 * np.array(cal["imu_lever_arm_sigma_m"]))
+
+
 def test_keyframe_rate_fills_a_gps_outage(simulated_log: SimLog, tmp_path: Path) -> None:
     """fig17 loses GPS from 15 to 30 s: with ``keyframes = 5`` the outage has keyframes
     every 0.2 s; with GPS keyframes (the default) every MAX_KEYFRAME_GAP_S (0.5 s), so its
