@@ -572,7 +572,7 @@ void test_structured_covariance_propagation() {
         "structured Φ P Φᵀ equals the dense product (max |diff| " + std::to_string(err) + ")");
 }
 
-/// The update's P − K(HP) − (HP)ᵀKᵀ + K S Kᵀ equals the Joseph form (I−KH)P(I−KH)ᵀ + KRKᵀ.
+/// The update's Gram form P − W Wᵀ equals the Joseph form (I−KH)P(I−KH)ᵀ + KRKᵀ.
 void test_update_covariance_form() {
   ekf::Config cfg = test_config();
   cfg.gps.position_latency_s = 0.0;
@@ -727,8 +727,28 @@ void test_columns() {
   check(empty.data() != nullptr && empty.empty(), "an empty column has storage");
 }
 
+/// The column-wise renormalisation projection equals J P Jᵀ with the dense Jacobian
+/// J = blockdiag(I, (I − q̂q̂ᵀ)/|q|, I) (normalize_jacobian()), for a non-unit q.
+void test_projection_equals_dense_jacobian() {
+  StateVector x = sample_state();
+  x.segment<4>(ekf::kQuat) *= 1.3;  // |q| ≠ 1
+  Covariance p = initial_covariance();
+  p.block<4, 13>(ekf::kQuat, 0).setConstant(1e-3);  // correlations with the quaternion
+  p.block<13, 4>(0, ekf::kQuat) = p.block<4, 13>(ekf::kQuat, 0).transpose();
+  p.block<4, 4>(ekf::kQuat, ekf::kQuat) = initial_covariance().block<4, 4>(ekf::kQuat, ekf::kQuat);
+  Covariance j = Covariance::Identity();
+  j.block<4, 4>(ekf::kQuat, ekf::kQuat) = ekf::normalize_jacobian(ekf::attitude(x));
+  const Covariance want = j * p * j.transpose();
+  ekf::project_attitude(x, p);
+  const double err = (p - want).cwiseAbs().maxCoeff();
+  check(err < 1e-15, "projection equals J P Jᵀ (max |diff| " + std::to_string(err) + ")");
+  check(p == p.transpose(), "projection keeps P exactly symmetric");
+  check(std::abs(ekf::attitude(x).norm() - 1.0) < 1e-15, "projection renormalises q");
+}
+
 int main() {
   test_jacobians();
+  test_projection_equals_dense_jacobian();
   test_rotation_exp_and_wrap();
   test_columns();
   test_invariants_and_no_malloc();

@@ -88,12 +88,9 @@ class Column {
   ~Column() = default;
 
   std::size_t size() const { return size_; }
-  std::size_t capacity() const { return capacity_; }
   bool empty() const { return size_ == 0; }
   T* data() { return static_cast<T*>(buffer_.data()); }
   const T* data() const { return static_cast<const T*>(buffer_.data()); }
-  const T* begin() const { return data(); }
-  const T* end() const { return data() + size_; }
   const T& operator[](std::size_t i) const { return data()[i]; }
 
   /// Append one value. The caller guarantees the capacity (the driver sizes every

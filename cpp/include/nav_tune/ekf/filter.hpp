@@ -24,7 +24,7 @@
 // always equals the Joseph form (valid for any gain): for the optimal gain it is
 // evaluated as eq. 10 in Gram form, P − W Wᵀ, for the heading-restricted gain K* + D
 // (K* optimal) as P − W Wᵀ + D S Dᵀ, the Joseph form of that gain multiplied out (see
-// update_heading_only()); the terrain state h_t is up positive, so C_sonar has −1 on h_t
+// heading_only_gain()); the terrain state h_t is up positive, so C_sonar has −1 on h_t
 // where eq. 20 prints +1.
 //
 // Latency: each propagated state is kept in a StateHistory ring buffer. An update
@@ -63,7 +63,6 @@
 #include <array>
 #include <cmath>
 #include <cstddef>
-#include <type_traits>
 
 #include "nav_tune/ekf/config.hpp"
 #include "nav_tune/ekf/innovation.hpp"
@@ -109,49 +108,43 @@ inline void subtract_gram(Covariance& p, const Eigen::Matrix<double, kNumStates,
   }
 }
 
-/// acc[r] = Σ_t c[t] · src[Cols_t·LD + r] (+ a0[r] if Own ≥ 1) (+ d · a1[r] if Own = 2),
-/// r = 0..len−1 (len ≤ 17): a combination of columns stored LD apart, the building block
-/// of the covariance propagation. Written with Eigen's packet primitives: the column
-/// offsets are compile-time constants and the T broadcast coefficients stay in registers
-/// (Eigen's lazy products of these shapes, and plain loops, reload and re-broadcast them
-/// for every packet). The scalar tail does the same operations in the same order.
-template <int LD, int Own, int... Cols>
-inline void combine_columns(const double* src, const double* c, const double* a0, double d,
-                            const double* a1, int len, double* acc) {
+/// acc = Σ_t c[t] · P_{:,Cols_t} (+ P_{:,own} if Own): a combination of P's columns, the
+/// building block of the covariance propagation. Written with Eigen's packet primitives:
+/// the column offsets are compile-time constants and the T broadcast coefficients stay in
+/// registers (Eigen's lazy products of these shapes, and plain loops, reload and
+/// re-broadcast them for every packet). The scalar tail does the same operations in the
+/// same order.
+template <bool Own, int... Cols>
+inline void combine_columns(const Covariance& p, const double* c, int own, double* acc) {
   namespace ei = Eigen::internal;
   using Packet = ei::packet_traits<double>::type;
   constexpr int kSize = ei::packet_traits<double>::size;
   constexpr int kT = sizeof...(Cols);
   constexpr std::array<int, kT> cols{Cols...};
+  const double* src = p.data();
+  const double* a0 = src + static_cast<std::ptrdiff_t>(own) * kNumStates;
   Packet cb[kT];
   for (int t = 0; t < kT; ++t) {
     cb[t] = ei::pset1<Packet>(c[t]);
   }
-  const Packet db = ei::pset1<Packet>(d);
   int r = 0;
-  for (; r + kSize <= len; r += kSize) {
-    Packet v = ei::pmul(cb[0], ei::ploadu<Packet>(src + cols[0] * LD + r));
+  for (; r + kSize <= kNumStates; r += kSize) {
+    Packet v = ei::pmul(cb[0], ei::ploadu<Packet>(src + cols[0] * kNumStates + r));
     for (int t = 1; t < kT; ++t) {
-      v = ei::pmadd(cb[t], ei::ploadu<Packet>(src + cols[t] * LD + r), v);
+      v = ei::pmadd(cb[t], ei::ploadu<Packet>(src + cols[t] * kNumStates + r), v);
     }
-    if constexpr (Own >= 1) {
+    if constexpr (Own) {
       v = ei::padd(v, ei::ploadu<Packet>(a0 + r));
-    }
-    if constexpr (Own == 2) {
-      v = ei::pmadd(db, ei::ploadu<Packet>(a1 + r), v);
     }
     ei::pstoreu(acc + r, v);
   }
-  for (; r < len; ++r) {
-    double v = c[0] * src[cols[0] * LD + r];
+  for (; r < kNumStates; ++r) {
+    double v = c[0] * src[cols[0] * kNumStates + r];
     for (int t = 1; t < kT; ++t) {
-      v = ei::pmadd(c[t], src[cols[t] * LD + r], v);
+      v = ei::pmadd(c[t], src[cols[t] * kNumStates + r], v);
     }
-    if constexpr (Own >= 1) {
+    if constexpr (Own) {
       v += a0[r];
-    }
-    if constexpr (Own == 2) {
-      v = ei::pmadd(d, a1[r], v);
     }
     acc[r] = v;
   }
@@ -558,38 +551,23 @@ class Filter {
       c_q[j] = {f_qq(j, 0),  f_qq(j, 1),  f_qq(j, 2), f_qq(j, 3),
                 f_qbg(j, 0), f_qbg(j, 1), f_qbg(j, 2)};
     }
-    // Velocity (j = 3..5) or quaternion (j = 6..9) row of Φ applied to the LD-strided
-    // rows/columns of src (row i's own entry at own + i·LD), for len entries, into acc.
-    auto apply_row = [&](auto ld_tag, int j, const double* src, const double* own, int len,
-                         double* acc) {
-      constexpr int kLd = decltype(ld_tag)::value;
-      if (j < kQuat) {
-        combine_columns<kLd, 1, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15>(
-            src, c_v[j - kVel].data(), own + j * kLd, 0.0, nullptr, len, acc);
-      } else {
-        combine_columns<kLd, 0, 6, 7, 8, 9, 13, 14, 15>(src, c_q[j - kQuat].data(), nullptr, 0.0,
-                                                        nullptr, len, acc);
-      }
-    };
     const double half_dt = 0.5 * dt;
-    // Position row/column i from its own, the velocity one of P (or M) and the new one.
-    auto position_from_velocity = [half_dt](const double* own_p, const double* own_v,
-                                            const double* new_v, int len, double* acc) {
-      for (int r = 0; r < len; ++r) {
-        acc[r] = own_p[r] + half_dt * (own_v[r] + new_v[r]);
-      }
-    };
     constexpr int kTop = 10;
-    using Ld17 = std::integral_constant<int, kNumStates>;
-
-    // M = P Φ_topᵀ, column j in mc[j] (contiguous).
+    // M = P Φ_topᵀ, column j in mc[j] (contiguous): a velocity column is its own column of
+    // P plus Φ's coefficients on the quaternion and bias columns, a quaternion column those
+    // coefficients alone, a position column P_p + (dt/2)(P_v + M_v).
     std::array<std::array<double, kNumStates>, kTop> mc;
-    for (int j = kVel; j < kTop; ++j) {
-      apply_row(Ld17{}, j, p_.data(), p_.data(), kNumStates, mc[j].data());
+    for (int j = 0; j < 3; ++j) {
+      combine_columns<true, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15>(p_, c_v[j].data(), kVel + j,
+                                                                mc[kVel + j].data());
+    }
+    for (int j = 0; j < 4; ++j) {
+      combine_columns<false, 6, 7, 8, 9, 13, 14, 15>(p_, c_q[j].data(), 0, mc[kQuat + j].data());
     }
     for (int j = 0; j < 3; ++j) {
-      position_from_velocity(&p_(0, kPos + j), &p_(0, kVel + j), mc[kVel + j].data(), kNumStates,
-                             mc[j].data());
+      for (int r = 0; r < kNumStates; ++r) {
+        mc[j][r] = p_(r, kPos + j) + half_dt * (p_(r, kVel + j) + mc[kVel + j][r]);
+      }
     }
     // The off-diagonal blocks: P_{10..16, j} = M_{10..16, j} (a contiguous copy into
     // column j), and its transpose.
@@ -725,11 +703,11 @@ class Filter {
   ///   G = P Hᵀ; with S = L Lᵀ and W = G L⁻ᵀ that is P − W Wᵀ (and K y = W L⁻¹ y, NIS =
   ///   |L⁻¹ y|²). O(17²·M), exactly symmetric.
   /// * heading-restricted gain (not optimal): P − K Gᵀ − G Kᵀ + K S Kᵀ, the Joseph form,
-  ///   evaluated as P − W Wᵀ + D S Dᵀ (update_heading_only()).
-  /// G and S are formed from H's non-zero entries only (skipping exact zeros changes no
-  /// sum).
-  /// A non-finite S (NaN from a diverged P or the yaw Jacobian at pitch ±90°) or y, or an
-  /// S that is not positive definite, is kDegenerate.
+  ///   evaluated as P − W Wᵀ + D S Dᵀ (heading_only_gain()).
+  /// G and S are formed from H's non-zero entries only (for a finite P, skipping exact
+  /// zeros changes no sum; a non-finite entry of P that H does not read is not read).
+  /// A non-finite S (NaN from a diverged P in the entries H reads, or the yaw Jacobian at
+  /// pitch ±90°) or y, or an S that is not positive definite, is kDegenerate.
   template <int M>
   void apply(InnovationRecord& rec, const Eigen::Matrix<double, M, 1>& y,
              const Eigen::Matrix<double, M, kNumStates>& h, const Eigen::Matrix<double, M, M>& r,
@@ -778,24 +756,31 @@ class Filter {
       rec.status = UpdateStatus::kRejectedGate;
       return;
     }
-    StateVector dx;
-    const bool heading = M == 1 && heading_only;  // heading-only updates are 1-D
-    if constexpr (M == 1) {
-      if (heading) {
-        update_heading_only(g.col(0), s(0, 0), y[0], dx);
+    Gain w = g;  // W = G L⁻ᵀ, column by column
+    for (int j = 0; j < M; ++j) {
+      for (int k = 0; k < j; ++k) {
+        w.col(j) -= l(j, k) * w.col(k);
       }
+      w.col(j) *= 1.0 / l(j, j);
     }
-    if (!heading) {
-      Gain w = g;  // W = G L⁻ᵀ, column by column
-      for (int j = 0; j < M; ++j) {
-        for (int k = 0; k < j; ++k) {
-          w.col(j) -= l(j, k) * w.col(k);
+    const bool heading = M == 1 && heading_only;  // heading-only updates are 1-D
+    StateVector dx;
+    Quat d = Quat::Zero();  // heading only: D, the gain's change in the quaternion rows
+    if (heading) {
+      const StateVector k = heading_only_gain(g.col(0), s(0, 0));
+      d = k.template segment<4>(kQuat) - g.template block<4, 1>(kQuat, 0) * (1.0 / s(0, 0));
+      dx = k * y[0];
+    } else {
+      dx = w.lazyProduct(z);  // the optimal gain's K y = W L⁻¹ y
+    }
+    x_ += dx;
+    subtract_gram<M>(p_, w);
+    if (heading) {  // Joseph form of K* + D: P − W Wᵀ + S D Dᵀ (heading_only_gain())
+      for (int j = 0; j < 4; ++j) {
+        for (int i = 0; i < 4; ++i) {
+          p_(kQuat + i, kQuat + j) += (d[i] * d[j]) * s(0, 0);
         }
-        w.col(j) *= 1.0 / l(j, j);
       }
-      dx = w.lazyProduct(z);
-      x_ += dx;
-      subtract_gram<M>(p_, w);
     }
     project_attitude(x_, p_);
     history_.apply_correction(dx);
@@ -803,27 +788,17 @@ class Filter {
     rec.status = UpdateStatus::kAccepted;
   }
 
-  /// The heading-only correction (§3.2.2) for G = P Hᵀ, S and y: K = G/S with the
-  /// quaternion rows projected on the rotation about Down; X ← X + K y. That gain is
-  /// K* + D, K* = G/S the optimal gain and D non-zero in the four quaternion rows only,
-  /// and the Joseph form of any gain K* + D is P − K* S K*ᵀ + D S Dᵀ (the cross terms
-  /// cancel because K* S = G): so P⁺ = P − w wᵀ + S D Dᵀ with w = G/√S, a Gram update of
-  /// the whole matrix and a 4×4 correction, both exactly symmetric by construction.
-  void update_heading_only(const StateVector& g, double s, double y, StateVector& dx) {
+  /// The heading-only gain (§3.2.2) for G = P Hᵀ and S: K = G/S with the quaternion rows
+  /// projected on the rotation about Down. That gain is K* + D, K* = G/S the optimal gain
+  /// and D non-zero in the four quaternion rows only, and the Joseph form of any gain
+  /// K* + D is P − K* S K*ᵀ + D S Dᵀ (the cross terms cancel because K* S = G): the Gram
+  /// update every update makes plus a 4×4 term, both exactly symmetric by construction.
+  StateVector heading_only_gain(const StateVector& g, double s) const {
     StateVector k = g * (1.0 / s);
     // Direction of a rotation about Down: d/dδ [(cos δ/2, 0, 0, sin δ/2) ⊗ q] at δ = 0.
     const Quat v = 0.5 * quat_multiply(Quat(0.0, 0.0, 0.0, 1.0), attitude(x_));
-    const Quat k_opt = k.segment<4>(kQuat);
-    k.segment<4>(kQuat) = (v.dot(k_opt) / v.squaredNorm()) * v;
-    const Quat d = k.segment<4>(kQuat) - k_opt;
-    dx = k * y;
-    x_ += dx;
-    subtract_gram<1>(p_, g * (1.0 / std::sqrt(s)));
-    for (int j = 0; j < 4; ++j) {
-      for (int i = 0; i < 4; ++i) {
-        p_(kQuat + i, kQuat + j) += (d[i] * d[j]) * s;
-      }
-    }
+    k.segment<4>(kQuat) = (v.dot(k.segment<4>(kQuat)) / v.squaredNorm()) * v;
+    return k;
   }
 
   Config cfg_;

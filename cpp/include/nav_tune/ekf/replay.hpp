@@ -120,16 +120,16 @@ struct EstimateRows {
   explicit EstimateRows(std::size_t rows)
       : t(rows), x(rows * kNumStates), p_diag(rows * kNumStates), att_var(rows * 3) {}
 
-  /// Append the row of state x and covariance p at `time`; false (nothing written) when
-  /// the capacity is used up. Written straight into the columns, x block by block
+  /// Append the row of state x and covariance p at `time` (nothing when the capacity is
+  /// used up). Written straight into the columns, x block by block
   /// (copy_by_blocks(): the blocks the filter has just written it in), so that no load
   /// spans two separate stores (such a load stalls).
-  bool append(double time, const StateVector& state, const Covariance& p) {
+  void append(double time, const StateVector& state, const Covariance& p) {
     double* xs = x.extend<kNumStates>();
     double* ps = p_diag.extend<kNumStates>();
     double* as = att_var.extend<3>();
     if (xs == nullptr || ps == nullptr || as == nullptr) {
-      return false;
+      return;
     }
     t.push_back(time);
     copy_by_blocks(state, xs);
@@ -137,7 +137,6 @@ struct EstimateRows {
       ps[i] = p(i, i);
     }
     attitude_variance(state, p, as);
-    return true;
   }
 
   Column<double> t, x, p_diag, att_var;
@@ -200,6 +199,10 @@ class Replayer {
   Replayer(const Config& config, const ReplayInputs& inputs, const InitSpec& init,
            double output_interval_s)
       : in_(inputs),
+        times_{inputs.gps_position.t, inputs.gps_velocity.t, inputs.mag.t, inputs.sonar.t,
+               inputs.radar.t},
+        counts_{inputs.gps_position.n, inputs.gps_velocity.n, inputs.mag.n, inputs.sonar.n,
+                inputs.radar.n},
         init_(init),
         output_interval_s_(output_interval_s),
         filter_(std::make_unique<ReplayFilter>(config)),
@@ -213,7 +216,7 @@ class Replayer {
 
   /// Process up to `max_imu_samples` more IMU samples; true when the log is finished.
   bool run(std::size_t max_imu_samples) {
-    if (next_imu_ == 0 && !started_) {
+    if (!started_) {
       started_ = true;
       apply_measurements_before(in_.imu.n > 0 ? in_.imu.t[0] : kInf);
     }
@@ -254,7 +257,7 @@ class Replayer {
       return;
     }
     ++propagated_;
-    if (estimate_.t.empty() || t - last_row_t_ >= output_interval_s_ - 1e-9) {
+    if (t - last_row_t_ >= output_interval_s_ - 1e-9) {  // initialising gave the first row
       emit_row();
     }
   }
@@ -280,25 +283,8 @@ class Replayer {
   }
 
   /// Arrival times and count of sensor k (the SensorId order).
-  const double* times(int k) const {
-    switch (k) {
-      case 0:
-        return in_.gps_position.t;
-      case 1:
-        return in_.gps_velocity.t;
-      case 2:
-        return in_.mag.t;
-      case 3:
-        return in_.sonar.t;
-      default:
-        return in_.radar.t;
-    }
-  }
-  std::size_t count(int k) const {
-    const std::array<std::size_t, kNumSensors> n{in_.gps_position.n, in_.gps_velocity.n, in_.mag.n,
-                                                 in_.sonar.n, in_.radar.n};
-    return n[k];
-  }
+  const double* times(int k) const { return times_[k]; }
+  std::size_t count(int k) const { return counts_[k]; }
   double next_time(int k) const { return cursor_[k] < count(k) ? times(k)[cursor_[k]] : kInf; }
 
   /// Apply, in time order, every measurement arriving strictly before `t_limit`.
@@ -373,6 +359,8 @@ class Replayer {
   }
 
   ReplayInputs in_;
+  std::array<const double*, kNumSensors> times_;  ///< in_'s arrival-time columns, by sensor id
+  std::array<std::size_t, kNumSensors> counts_;
   InitSpec init_;
   double output_interval_s_;
   std::unique_ptr<ReplayFilter> filter_;

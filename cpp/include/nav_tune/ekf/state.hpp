@@ -143,8 +143,7 @@ class StateHistory {
       return false;
     }
     if (t >= raw(size_ - 1).t) {
-      corrected(size_ - 1, out);
-      out.x.template segment<4>(kQuat).normalize();
+      out = newest();
       return true;
     }
     // The last entry with time <= t (times are non-decreasing; raw(0).t <= t <
