@@ -4,7 +4,8 @@ For simulated missions of 2, 10 and 30 minutes (``nav-tune simulate --scenario m
 --duration …``; 100 Hz IMU, GPS 5 Hz, magnetometer 20 Hz, sonar and radar 10 Hz) this
 times, in one run:
 
-* the EKF replay (C++ batch driver) of the log;
+* the EKF replay (C++ batch driver) of the log, with the smoother's own configuration,
+  inputs and initialisation (the EKF whose states are its initial guess);
 * the full smoother (``nav_tune.smoother.run.run_smoother``: EKF initial guess, graph with
   IMU preintegration, GPS position and velocity with lever arm, heading, altimeters,
   terrain, robust kernels; batch Levenberg–Marquardt; marginals; IMU-rate output);
@@ -29,7 +30,6 @@ from _missions import mission_log
 from gtsam.symbol_shorthand import B, V, X
 
 from nav_tune.replay import driver
-from nav_tune.replay.config import resolve_config
 from nav_tune.smoother.graph import SmootherGraph, imu_factors, imu_timeline, with_cg_force
 from nav_tune.smoother.run import run_smoother
 
@@ -80,13 +80,12 @@ def bare_seconds(
 
 def run_one(minutes: int) -> dict[str, Any]:
     log = mission_log(minutes)
-    cfg = resolve_config(None, log.vehicle, origin=log.origin).config
-    inputs = driver.replay_inputs(log, cfg)
-    init = driver.initial_state(log, inputs, cfg)
-    t0 = time.perf_counter()
-    driver.replay(inputs, cfg, init)
-    ekf_s = time.perf_counter() - t0
     outcome = run_smoother(log)
+    # The EKF the smoother ran for its initial guess: its configuration, inputs and
+    # initialisation, replayed alone (stage_s["ekf"] also counts the input preparation).
+    t0 = time.perf_counter()
+    driver.replay(outcome.inputs, outcome.resolved.config, outcome.init)
+    ekf_s = time.perf_counter() - t0
     s = outcome.summary
     stages = s["stage_s"]
     bare_s, bare_iterations = bare_seconds(

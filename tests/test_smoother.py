@@ -17,7 +17,7 @@ from typing import Any
 import gtsam
 import numpy as np
 import pytest
-from gtsam.symbol_shorthand import L, O, V, X
+from gtsam.symbol_shorthand import O, V, X
 from scipy.spatial.transform import Rotation
 
 from nav_tune.cli import main
@@ -241,58 +241,6 @@ def test_imu_lever_arm_calibration_recovers_the_imu_position(
     assert np.all(np.abs(error[:2]) < 0.03), cal
     assert abs(error[2]) < 3.0 * sigma[2] and sigma[2] < 0.1, cal
     assert np.all(sigma[:2] < 0.04), cal
-
-
-def _random_values(rng: np.random.Generator, with_arm: bool) -> Any:
-    values = gtsam.Values()
-    rot = gtsam.Rot3.Expmap(rng.normal(0.0, 1.5, 3))
-    values.insert(X(0), gtsam.Pose3(rot, rng.normal(0.0, 20.0, 3)))
-    values.insert(V(0), rng.normal(0.0, 5.0, 3))
-    values.insert(O(0), float(rng.normal(0.0, 0.05)))
-    if with_arm:
-        values.insert(L(0), rng.normal(0.0, 1.0, 3))
-    return values
-
-
-@pytest.mark.parametrize("with_arm", [False, True], ids=["fixed arm", "arm variable"])
-def test_position_offset_factor_jacobians_match_finite_differences(with_arm: bool) -> None:
-    """The interim GPS position factor with a time offset (graph.py): analytic Jacobians
-    against central differences through the manifold, large rotations and lever arms."""
-    rng = np.random.default_rng(7)
-    noise = gtsam.noiseModel.Unit.Create(3)
-    for _ in range(10):
-        values = _random_values(rng, with_arm)
-        factor = gps_position_offset_factor(
-            X(0), V(0), O(0), z_ned=rng.normal(0.0, 20.0, 3),
-            body_rate_radps=rng.normal(0.0, 2.0, 3), lever_arm_m=rng.normal(0.0, 1.5, 3),
-            noise=noise, arm_key=L(0) if with_arm else None,
-        )  # fmt: skip
-        linear = factor.linearize(values)
-        a = np.array(linear.getA())
-        dims = _dims(factor)
-        for j, key in enumerate(factor.keys()):
-            start = sum(dims[:j])
-            numeric = _numeric(factor, values, key, dims[j])
-            np.testing.assert_allclose(a[:, start : start + dims[j]], numeric, atol=1e-6)
-
-
-def _dims(factor: Any) -> list[int]:
-    keys = factor.keys()  # a gtsam.KeyVector
-    return [{"x": 6, "v": 3, "o": 1, "l": 3}[chr(gtsam.Symbol(k).chr())] for k in keys]
-
-
-def _numeric(factor: Any, values: Any, key: int, dim: int, h: float = 1e-6) -> Any:
-    out = np.zeros((3, dim))
-    for i in range(dim):
-        step = np.zeros(dim)
-        step[i] = h
-        plus, minus = gtsam.VectorValues(), gtsam.VectorValues()
-        plus.insert(key, step)
-        minus.insert(key, -step)
-        e_plus = factor.unwhitenedError(values.retract(plus))
-        e_minus = factor.unwhitenedError(values.retract(minus))
-        out[:, i] = (e_plus - e_minus) / (2 * h)
-    return out
 
 
 def test_position_offset_factor_moves_the_antenna_with_its_rotation() -> None:

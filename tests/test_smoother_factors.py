@@ -13,7 +13,8 @@ import numpy.typing as npt
 import pytest
 from gtsam.symbol_shorthand import B, L, O, T, V, W, X
 
-from nav_tune.smoother import factors
+from nav_tune.replay.config import FilterConfig
+from nav_tune.smoother import factors, graph
 
 F64 = npt.NDArray[np.float64]
 UNIT1: Any = gtsam.noiseModel.Unit.Create(1)
@@ -166,6 +167,33 @@ def test_gps_position_offset_jacobians(seed: int, calibrate_arm: bool) -> None:
     )
     assert len(f.keys()) == (4 if calibrate_arm else 3)
     _assert_jacobians(f, values)
+
+
+@pytest.mark.parametrize("with_arm", [False, True], ids=["fixed arm", "arm variable"])
+def test_position_offset_factor_jacobians_match_finite_differences(with_arm: bool) -> None:
+    """The GPS position factor with a time offset that moves the antenna back along its
+    whole velocity, lever-arm rotation included (gps_position_offset_factor): analytic
+    Jacobians against central differences through the manifold, large rotations and arms."""
+    rng = np.random.default_rng(7)
+    for _ in range(10):
+        rot = gtsam.Rot3.Expmap(rng.normal(0.0, 1.5, 3))
+        values = _values({
+            X(0): gtsam.Pose3(rot, rng.normal(0.0, 20.0, 3)),
+            V(0): rng.normal(0.0, 5.0, 3),
+            O(0): float(rng.normal(0.0, 0.05)),
+        })  # fmt: skip
+        if with_arm:
+            values.insert(L(0), rng.normal(0.0, 1.0, 3))
+        factor = factors.gps_position_offset_factor(
+            X(0), V(0), O(0), z_ned=rng.normal(0.0, 20.0, 3),
+            body_rate_radps=rng.normal(0.0, 2.0, 3), lever_arm_m=rng.normal(0.0, 1.5, 3),
+            noise=UNIT3, arm_key=L(0) if with_arm else None,
+        )  # fmt: skip
+        assert len(factor.keys()) == (4 if with_arm else 3)
+        for key, got, want in zip(
+            factor.keys(), _analytic(factor, values), _numerical(factor, values), strict=True
+        ):
+            np.testing.assert_allclose(got, want, atol=1e-6, err_msg=str(key))
 
 
 def test_gps_position_argument_errors() -> None:
@@ -512,29 +540,45 @@ def _pim(accel: F64, gyro: F64, dt: float) -> Any:
     return pim
 
 
-def _lever_arm_sensitivity(m: F64, gyro: F64, dt: float) -> tuple[F64, F64]:
-    """The smoother's recursion (graph.imu_lever_arm_sensitivity) for per-sample M."""
-    rot, d_p, d_v = np.eye(3), np.zeros((3, 3)), np.zeros((3, 3))
-    for k in range(len(m)):
-        d_p = d_p + d_v * dt - 0.5 * rot @ m[k] * dt * dt
-        d_v = d_v - rot @ m[k] * dt
-        rot = rot @ gtsam.Rot3.Expmap(gyro[k] * dt).matrix()
-    return d_p, d_v
-
-
 def test_imu_lever_arm_sensitivity_matches_gtsam_preintegration() -> None:
-    """Preintegrating f − M δr instead of f moves GTSAM's Δp, Δv by exactly D δr."""
+    """Moving the IMU lever arm by δr (with_cg_force at r₀ + δr instead of r₀) moves GTSAM's
+    preintegrated Δp, Δv of every keyframe interval (imu_factors) by exactly D δr, D the
+    package's graph.imu_lever_arm_sensitivity: per-point gyro bias in M, the keyframe's
+    bias guess in the rotation, the rotation reset at every keyframe, uneven sample steps."""
     rng = np.random.default_rng(7)
-    n, dt = 25, 0.01
+    n = 61
+    t = np.concatenate([[0.0], np.cumsum(rng.uniform(0.005, 0.015, n - 1))])
+    points = np.array([0, 17, 40, n - 1])
+    kf = t[points]
     accel = rng.normal(size=(n, 3)) + np.array([0.0, 0.0, -9.81])
     gyro = rng.normal(size=(n, 3)) * 0.8
-    m = rng.normal(size=(n, 3, 3))
+    timeline = graph.Timeline(
+        t_s=t, accel=accel, gyro=gyro, is_imu=np.ones(n, dtype=bool), keyframe_point=points,
+        segment=np.clip(np.searchsorted(kf, t, side="right") - 1, 0, len(kf) - 2),
+        accel_cg=accel.copy(),
+    )  # fmt: skip
+    gyro_bias = rng.normal(0.0, 0.05, (n, 3))  # the EKF's, per point
+    bias = np.concatenate(
+        [rng.normal(0.0, 0.2, (len(kf), 3)), rng.normal(0.0, 0.1, (len(kf), 3))], axis=1
+    )
+    r0 = rng.normal(size=3) * 0.2
     dr = np.array([2e-4, -1e-4, 3e-4])
-    base = _pim(accel, gyro, dt)
-    moved = _pim(accel - np.einsum("kij,j->ki", m, dr), gyro, dt)
-    d_p, d_v = _lever_arm_sensitivity(m, gyro, dt)
-    np.testing.assert_allclose(moved.deltaPij() - base.deltaPij(), d_p @ dr, rtol=1e-4, atol=1e-12)
-    np.testing.assert_allclose(moved.deltaVij() - base.deltaVij(), d_v @ dr, rtol=1e-4, atol=1e-12)
+    config = FilterConfig()
+
+    def preintegrated(r: F64) -> list[Any]:
+        tl = graph.with_cg_force(timeline, gyro_bias, r)
+        return [f.preintegratedMeasurements() for f in graph.imu_factors(tl, config, kf, bias)]
+
+    base, moved = preintegrated(r0), preintegrated(r0 + dr)
+    d_p, d_v = graph.imu_lever_arm_sensitivity(timeline, kf, bias, gyro_bias)
+    assert d_p.shape == d_v.shape == (len(kf) - 1, 3, 3)
+    for k in range(len(kf) - 1):
+        np.testing.assert_allclose(
+            moved[k].deltaPij() - base[k].deltaPij(), d_p[k] @ dr, rtol=1e-4, atol=1e-12
+        )
+        np.testing.assert_allclose(
+            moved[k].deltaVij() - base[k].deltaVij(), d_v[k] @ dr, rtol=1e-4, atol=1e-12
+        )
 
 
 @pytest.mark.parametrize("seed", range(5))
