@@ -884,20 +884,23 @@ def resolve_config(
     *,
     origin: Origin | Mapping[str, Any] | None = None,
     date: dt.date | dt.datetime | float | None = None,
-    imu_rate_hz: float | None = None,
+    imu_rates_hz: Mapping[str, float] | None = None,
 ) -> ResolvedConfig:
     """The filter configuration of a replay: each value from the file at ``path`` (if given),
     else the vehicle facts, else the default; the declination, when neither gives it, from the
     World Magnetic Model at ``origin`` (geodetic, height above the ellipsoid) on ``date`` (a
     date, datetime or decimal year; None: today), or 0 without an origin.
 
-    ``imu_rate_hz``, the rate of the IMU stream to replay, decides whether the onboard
-    filter's IMU noise facts apply (not when the log's IMU is far slower than the
-    onboard filter's prediction rate).
+    ``imu_rates_hz``, the rates of the log's streams by name: the rate of the IMU stream
+    the configuration replays (``[replay] imu_stream``) decides whether the onboard filter's
+    IMU noise facts apply (not when the log's IMU is far slower than the onboard filter's
+    prediction rate).
 
     Raises :class:`~nav_tune.errors.ConfigError` naming the offending key or vehicle fact.
     """
     file_values = _file_values(read_toml(path), f"{path}: ") if path is not None else {}
+    imu_stream = file_values.get("replay.imu_stream", SPECS["replay.imu_stream"].default)
+    imu_rate_hz = (imu_rates_hz or {}).get(imu_stream)
     vehicle_values = _vehicle_values(vehicle, imu_rate_hz)
     values: dict[str, Any] = {}
     sources: dict[str, Source] = {}

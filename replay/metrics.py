@@ -195,11 +195,8 @@ def sensor_summary(innov: InnovationColumns) -> dict[str, Any]:
     }
 
 
-def _fraction(values: npt.NDArray[np.bool_]) -> float | None:
-    return float(np.mean(values)) if len(values) else None
-
-
-def _mean(values: F64) -> float | None:
+def _mean(values: F64 | npt.NDArray[np.bool_]) -> float | None:
+    """The mean (of booleans: the fraction true), None when empty."""
     return float(np.mean(values)) if len(values) else None
 
 
@@ -223,7 +220,7 @@ def consistency(err: ErrorSeries, p_diag: F64, att_var: F64) -> dict[str, Any]:
     for name, (e, var) in groups.items():
         known = np.all(np.isfinite(var), axis=1)  # rows without σ (no marginals) don't count
         within = np.all(np.abs(e[known]) <= 3.0 * np.sqrt(var[known]), axis=1)
-        out[f"{name}_within_3sigma"] = _fraction(np.asarray(within, dtype=bool))
+        out[f"{name}_within_3sigma"] = _mean(np.asarray(within, dtype=bool))
         with np.errstate(divide="ignore", invalid="ignore"):
             out[f"nees_{name}_mean"] = _mean(np.sum(e[known] ** 2 / var[known], axis=1))
     return out

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
 
-from nav_tune.log import Log
+from nav_tune.log import Log, Stream
 from nav_tune.replay import driver
 from nav_tune.replay.config import ResolvedConfig, config_to_toml, resolve_config
 from nav_tune.replay.estimate import estimate_log, estimate_stream
@@ -65,12 +65,6 @@ def log_date(log: Log) -> dt.datetime | None:
     return GPS_EPOCH + dt.timedelta(microseconds=t_ns // 1000)
 
 
-def _imu_rate_hz(log: Log, config_path: Path | None) -> float | None:
-    """Rate of the IMU stream the configuration will replay (None: not in the log)."""
-    name = resolve_config(config_path, {}).config.replay.imu_stream
-    return log[name].rate_hz if name in log else None
-
-
 def resolve_for_log(log: Log, config_path: Path | None) -> ResolvedConfig:
     """The filter configuration a replay or a smoothing of ``log`` runs with: the file,
     else the log's vehicle facts, else Table 2; the declination from the World Magnetic
@@ -81,7 +75,7 @@ def resolve_for_log(log: Log, config_path: Path | None) -> ResolvedConfig:
         log.vehicle,
         origin=log.origin,
         date=log_date(log),
-        imu_rate_hz=_imu_rate_hz(log, config_path),
+        imu_rates_hz={name: stream.rate_hz for name, stream in log.streams.items()},
     )
 
 
@@ -117,10 +111,10 @@ def run_replay(
     return ReplayOutcome(result, resolved, inputs, init, summary)
 
 
-def _against(log: Log, result: ReplayResult, name: str) -> dict[str, Any] | None:
+def _against(log: Log, result: ReplayResult, estimate: Stream, name: str) -> dict[str, Any] | None:
     if name not in log or len(log[name]) == 0 or len(result.t_s) == 0:
         return None
-    err = errors_against(estimate_stream(result), log[name])
+    err = errors_against(estimate, log[name])
     if len(err) == 0:
         return None
     return {**rms_summary(err), **consistency(err, result.p_diag, result.att_var)}
@@ -168,11 +162,12 @@ def summarize(
             if len(innov) > 0
         },
     }
-    truth = _against(log, result, "truth")
+    estimate = estimate_stream(result)
+    truth = _against(log, result, estimate, "truth")
     if truth is not None:
         summary.update({k: truth[k] for k in _HEADLINE})
         summary["truth"] = truth
-    onboard = _against(log, result, "onboard_estimate")
+    onboard = _against(log, result, estimate, "onboard_estimate")
     if onboard is not None:
         summary["vs_onboard"] = onboard
     return summary

@@ -270,7 +270,7 @@ def test_imu_noise_applies_only_to_an_imu_near_the_onboard_rate(
 ) -> None:
     """ArduPilot EKF3 predicts at 83 Hz: a 25 Hz logged IMU is not what its noise describes."""
     vehicle = {vf.AUTOPILOT: {"type": "ArduPilot"}, vf.FILTER_NOISE: NOISE}
-    r = resolve_config(None, vehicle, imu_rate_hz=imu_rate_hz)
+    r = resolve_config(None, vehicle, imu_rates_hz={"imu": imu_rate_hz})
     assert (r.sources["process.accel_var_m2ps3"] == "vehicle") is used
     assert r.sources["gps.position_var_m2"] == "vehicle"  # measurement noise maps anyway
 
