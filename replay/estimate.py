@@ -89,10 +89,10 @@ def innovation_stream_name(sensor: str, estimate_name: str = "estimate") -> str:
     return f"innovation.{sensor}{_innovation_suffix(estimate_name)}"
 
 
-def estimate_stream(result: ReplayResult, name: str = "estimate") -> Stream:
+def estimate_stream(result: ReplayResult, name: str = "estimate", producer: str = SOURCE) -> Stream:
     """The ``estimate`` stream of ``result``: states, ``var_`` columns from p_diag, attitude variance.
 
-    Meta: ``source`` = ``nav_tune.replay``, ``t0_ns``, ``init_t_s`` (repr of the float,
+    Meta: ``source`` = ``producer`` (``nav_tune.replay`` unless the smoother made it), ``t0_ns``, ``init_t_s`` (repr of the float,
     ``nan`` when the filter never initialised) and ``imu_samples``.
     """
     _innovation_suffix(name)
@@ -110,7 +110,7 @@ def estimate_stream(result: ReplayResult, name: str = "estimate") -> Stream:
     for i, col in enumerate(_ATT_VAR_COLUMNS):
         columns[col] = att[:, i]
     meta = {
-        "source": SOURCE,
+        "source": producer,
         "t0_ns": str(int(result.t0_ns)),
         "init_t_s": repr(float(result.init_t_s)),
         "imu_samples": str(int(result.imu_samples)),
@@ -166,9 +166,11 @@ def _sensor_order(sensor: str) -> tuple[int, str]:
     return (SENSORS.index(sensor) if sensor in SENSORS else len(SENSORS), sensor)
 
 
-def result_streams(result: ReplayResult, name: str = "estimate") -> list[Stream]:
+def result_streams(
+    result: ReplayResult, name: str = "estimate", producer: str = SOURCE
+) -> list[Stream]:
     """The estimate stream, then one innovation stream per sensor with ≥ 1 update (SENSORS order)."""
-    streams = [estimate_stream(result, name)]
+    streams = [estimate_stream(result, name, producer)]
     for sensor in sorted(result.innovations, key=_sensor_order):
         innov = result.innovations[sensor]
         if len(innov):
@@ -222,7 +224,11 @@ def _copy_stream(stream: Stream) -> Stream:
 
 
 def estimate_log(
-    result: ReplayResult, source: Log, config_toml: str, summary: Mapping[str, Any]
+    result: ReplayResult,
+    source: Log,
+    config_toml: str,
+    summary: Mapping[str, Any],
+    producer: str = SOURCE,
 ) -> Log:
     """The estimate file's log: result streams, source origin/vehicle/truth, replay records.
 
@@ -239,7 +245,7 @@ def estimate_log(
             CONFIG_RECORD: {"toml": config_toml},
         },
     )
-    for stream in result_streams(result):
+    for stream in result_streams(result, producer=producer):
         log.add(stream)
     for stream in source:
         if stream.kind in _COPIED_KINDS:

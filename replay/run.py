@@ -13,7 +13,7 @@ import datetime as dt
 import logging
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
@@ -21,6 +21,7 @@ from typing import Any, Final
 from nav_tune.log import Log, Stream
 from nav_tune.replay import driver
 from nav_tune.replay.config import ResolvedConfig, config_to_toml, resolve_config
+from nav_tune.replay.estimate import SOURCE as ESTIMATE_SOURCE
 from nav_tune.replay.estimate import estimate_log, estimate_stream
 from nav_tune.replay.metrics import consistency, errors_against, rms_summary, sensor_summary
 from nav_tune.replay.reference import reference_replay
@@ -29,7 +30,7 @@ from nav_tune.replay.types import InitialState, ReplayInputs, ReplayResult
 ENGINES: Final = ("native", "reference")
 logger = logging.getLogger(__name__)
 GPS_EPOCH: Final = dt.datetime(1980, 1, 6, tzinfo=dt.timezone.utc)
-_TIMINGS: Final = ("wall_s", "realtime_factor")
+TIMINGS: Final = ("wall_s", "realtime_factor", "stage_s")  # summary keys kept out of files
 _HEADLINE: Final = ("position_rms_m", "velocity_rms_mps", "attitude_rms_deg")
 
 
@@ -49,8 +50,21 @@ class ReplayOutcome:
         The summary goes in without its timings (wall_s, realtime_factor): the file is a
         function of the log and the configuration only, so a replay is byte-reproducible.
         """
-        summary = {k: v for k, v in self.summary.items() if k not in _TIMINGS}
-        return estimate_log(self.result, source, config_to_toml(self.resolved), summary)
+        return outcome_log(self.result, source, self.resolved, self.summary)
+
+
+def outcome_log(
+    result: ReplayResult,
+    source: Log,
+    resolved: ResolvedConfig,
+    summary: Mapping[str, Any],
+    producer: str = ESTIMATE_SOURCE,
+) -> Log:
+    """The estimate file of a replay or a smoothing of ``source``: the summary goes in
+    without its :data:`TIMINGS`, so the file is a function of the log and the configuration
+    only (byte-reproducible)."""
+    kept = {k: v for k, v in summary.items() if k not in TIMINGS}
+    return estimate_log(result, source, config_to_toml(resolved), kept, producer)
 
 
 def log_date(log: Log) -> dt.datetime | None:

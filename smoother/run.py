@@ -19,9 +19,8 @@ from typing import Any, Final
 
 from nav_tune.log import Log
 from nav_tune.replay import driver
-from nav_tune.replay.config import ResolvedConfig, config_to_toml
-from nav_tune.replay.estimate import estimate_log
-from nav_tune.replay.run import config_summary, resolve_for_log, summarize
+from nav_tune.replay.config import ResolvedConfig
+from nav_tune.replay.run import config_summary, outcome_log, resolve_for_log, summarize
 from nav_tune.replay.types import InitialState, ReplayInputs, ReplayResult
 from nav_tune.smoother.config import SmootherConfig, read_smoother_config
 from nav_tune.smoother.graph import SmootherGraph, build_graph
@@ -30,7 +29,6 @@ from nav_tune.smoother.solve import Progress, Solution, solve
 
 logger = logging.getLogger(__name__)
 SOURCE: Final = "nav_tune smoother"
-_TIMINGS: Final = ("wall_s", "realtime_factor", "stage_s")
 
 
 @dataclass
@@ -50,10 +48,7 @@ class SmootherOutcome:
     def estimate_log(self, source: Log) -> Log:
         """The reference file's contents: the estimate format of the replay (same streams,
         records), its ``source`` "nav_tune smoother"; the summary without timings."""
-        summary = {k: v for k, v in self.summary.items() if k not in _TIMINGS}
-        out = estimate_log(self.result, source, config_to_toml(self.resolved), summary)
-        out["estimate"].meta["source"] = SOURCE
-        return out
+        return outcome_log(self.result, source, self.resolved, self.summary, SOURCE)
 
 
 def run_smoother(
