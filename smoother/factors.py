@@ -35,14 +35,13 @@ import gtsam
 import numpy as np
 import numpy.typing as npt
 
+from nav_tune.smoother.config import KERNELS
+
 F64 = npt.NDArray[np.float64]
 Vec3 = tuple[float, float, float]
 # gtsam is untyped: values, factors, noise models and the Jacobian list are Any to mypy.
 ErrorFunction = Callable[[Any, Any, Any], F64]
 
-KERNELS: Final = ("none", "huber", "cauchy")
-# The 95 %-efficiency tuning constants for Gaussian errors, in σ (whitened) units.
-DEFAULT_THRESHOLD: Final[dict[str, float]] = {"huber": 1.345, "cauchy": 2.3849}
 # Below this cos²(pitch) the yaw of a rotation is undefined (gimbal lock): no heading gradient.
 MIN_COS2_PITCH: Final = 1e-9
 _TWO_PI: Final = 2.0 * math.pi
@@ -115,49 +114,18 @@ def gps_position_factor(
         return gtsam.GPSFactorArmCalib(pose_key, arm_key, z, noise)
     if vel_key is None:
         raise ValueError("offset_key needs vel_key (the keyframe velocity)")
-    keys = [pose_key, vel_key, offset_key] + ([] if arm_key is None else [arm_key])
-    fn = _gps_position_offset(keys, arm_key=arm_key, z=z, lever_arm_m=lever_arm_m)
-    return gtsam.CustomFactor(noise, keys, fn)
-
-
-def _gps_position_offset(
-    keys: list[int], *, arm_key: int | None, z: F64, lever_arm_m: F64
-) -> ErrorFunction:
-    # GPS position with a time offset δ (3 rows):
-    #   e = t + R r − v δ − z
-    #   ∂e/∂δθ = −R[r]× (row i: r × R_i)   ∂e/∂δt = R   ∂e/∂v = −δ I   ∂e/∂δ = −v
-    #   ∂e/∂r = R (lever-arm variable)
-    pose_key, vel_key, offset_key = keys[:3]
-    fixed_arm = _vec3(lever_arm_m, "lever_arm_m")
-    zx, zy, zz = z.tolist()
-
-    def error(_: Any, values: Any, jac: Any) -> F64:
-        m = values.atPose3(pose_key).matrix()
-        (r00, r01, r02, tx), (r10, r11, r12, ty), (r20, r21, r22, tz), _ = m.tolist()
-        vx, vy, vz = values.atVector(vel_key).tolist()
-        d = values.atDouble(offset_key)
-        rx, ry, rz = fixed_arm if arm_key is None else values.atPoint3(arm_key).tolist()
-        if jac is not None:
-            jac[0] = np.array(
-                (
-                    (ry * r02 - rz * r01, rz * r00 - rx * r02, rx * r01 - ry * r00, r00, r01, r02),
-                    (ry * r12 - rz * r11, rz * r10 - rx * r12, rx * r11 - ry * r10, r10, r11, r12),
-                    (ry * r22 - rz * r21, rz * r20 - rx * r22, rx * r21 - ry * r20, r20, r21, r22),
-                )
-            )
-            jac[1] = _EYE3 * -d
-            jac[2] = np.array(((-vx,), (-vy,), (-vz,)))
-            if arm_key is not None:
-                jac[3] = m[:3, :3]
-        return np.array(
-            (
-                tx + r00 * rx + r01 * ry + r02 * rz - d * vx - zx,
-                ty + r10 * rx + r11 * ry + r12 * rz - d * vy - zy,
-                tz + r20 * rx + r21 * ry + r22 * rz - d * vz - zz,
-            )
-        )
-
-    return error
+    # gps_position_offset_factor with a zero body rate: e = t + R r − v δ − z, the same
+    # Jacobians (∂e/∂δθ = −R[r]×, ∂e/∂r = R).
+    return gps_position_offset_factor(
+        pose_key,
+        vel_key,
+        offset_key,
+        z_ned=z,
+        body_rate_radps=np.zeros(3),
+        lever_arm_m=np.array(_vec3(lever_arm_m, "lever_arm_m")),
+        noise=noise,
+        arm_key=arm_key,
+    )
 
 
 # --- GPS velocity ------------------------------------------------------------------------------
@@ -439,7 +407,8 @@ def robust(noise: Any, kernel: str, threshold: float) -> Any:
     """``noise`` wrapped in a robust M-estimator, or ``noise`` itself for kernel ``"none"``.
 
     ``kernel``: ``"none"``, ``"huber"`` or ``"cauchy"``; ``threshold``: the kernel's constant k
-    in σ units (GTSAM applies it to the whitened residual; :data:`DEFAULT_THRESHOLD`). The
+    in σ units (GTSAM applies it to the whitened residual; the defaults
+    :data:`~nav_tune.smoother.config.DEFAULT_THRESHOLDS`). The
     weight of a whitened residual of norm x: Huber ``min(1, k/x)``, Cauchy ``1/(1 + (x/k)²)``;
     a multi-row factor (GPS) is reweighted as a block, by the norm of its whitened residual.
     """
@@ -509,10 +478,10 @@ def gps_position_offset_factor(
         antenna_v = v + rot @ wr
         if jac is not None:
             jac[0] = np.hstack((rot @ (d * _skew(wr) - _skew(r)), rot))
-            jac[1] = np.eye(3) * -d
+            jac[1] = _EYE3 * -d
             jac[2] = -antenna_v.reshape(3, 1)
             if arm_key is not None:
-                jac[3] = rot @ (np.eye(3) - d * skew_w)
+                jac[3] = rot @ (_EYE3 - d * skew_w)
         out: F64 = m[:3, 3] + rot @ r - d * antenna_v - z
         return out
 

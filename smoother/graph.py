@@ -340,6 +340,14 @@ def with_cg_force(tl: Timeline, gyro_bias: F64, r_imu: F64) -> Timeline:
     return dataclasses.replace(tl, accel_cg=np.asarray(cg, dtype=np.float64))
 
 
+def cumulative_trapezoid(values: F64, dt: F64) -> F64:
+    """Trapezoidal integral of ``values`` (points × columns, steps ``dt``) from the first
+    point to each."""
+    steps = 0.5 * (values[:-1] + values[1:]) * dt[:, None]
+    out: F64 = np.concatenate([np.zeros((1, values.shape[1])), np.cumsum(steps, axis=0)])
+    return out
+
+
 @dataclass
 class _Kinematics:
     """The EKF-guess CG acceleration (NED) integrated over the timeline: the shape of the
@@ -355,10 +363,7 @@ class _Kinematics:
         f = tl.accel_cg - guess.linear(tl.t_s, slice(10, 13))
         a = np.asarray(guess.rotations(tl.t_s).apply(f), dtype=np.float64)
         a[:, 2] += gravity
-        dt = np.diff(tl.t_s)
-        steps = 0.5 * (a[:-1] + a[1:]) * dt[:, None]
-        vel = np.concatenate([np.zeros((1, 3)), np.cumsum(steps, axis=0)])
-        return cls(tl.t_s, a, vel)
+        return cls(tl.t_s, a, cumulative_trapezoid(a, np.diff(tl.t_s)))
 
     def _at(self, values: F64, t: F64) -> F64:
         return np.stack([np.interp(t, self.t_s, values[:, j]) for j in range(3)], axis=1)
@@ -444,6 +449,8 @@ def imu_lever_arm_sensitivity(
     seg, dt, _acc, gyr = timeline.intervals()
     d_p = np.zeros((len(kf) - 1, 3, 3))
     d_v = np.zeros((len(kf) - 1, 3, 3))
+    # Exp((ω̄ − b_g) dt) of every interval at once (bit-identical to one at a time).
+    steps = Rotation.from_rotvec((gyr - bias[seg, 3:]) * dt[:, None]).as_matrix()
     rot = np.eye(3)
     current = -1
     for i in range(len(dt)):
@@ -454,7 +461,7 @@ def imu_lever_arm_sensitivity(
         rm = rot @ m_int[i]
         d_p[k] += d_v[k] * h - 0.5 * rm * h * h
         d_v[k] -= rm * h
-        rot = rot @ Rotation.from_rotvec((gyr[i] - bias[k, 3:]) * h).as_matrix()
+        rot = rot @ steps[i]
     return d_p, d_v
 
 

@@ -24,6 +24,7 @@ gate for that sensor.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any, Final
 
@@ -34,7 +35,7 @@ from scipy.spatial.transform import Rotation
 from nav_tune.replay.config import FilterConfig
 from nav_tune.replay.types import F64, NUM_STATES, InnovationColumns, ReplayResult
 from nav_tune.smoother import factors
-from nav_tune.smoother.graph import SmootherGraph, Timeline
+from nav_tune.smoother.graph import SmootherGraph, Timeline, cumulative_trapezoid, with_cg_force
 from nav_tune.smoother.solve import Solution
 
 SMALL_ANGLE: Final = 1e-12
@@ -103,8 +104,8 @@ def _lerp(kf_t: F64, values: F64, t: F64) -> F64:
     return np.stack([np.interp(t, kf_t, values[:, j]) for j in range(values.shape[1])], axis=1)
 
 
-def _attitude(tl: Timeline, ks: KeyframeStates) -> tuple[Any, F64, F64]:
-    """(rotations at the points, bias-corrected rate at the points, bias per point)."""
+def _attitude(tl: Timeline, ks: KeyframeStates) -> tuple[Any, F64]:
+    """(rotations at the points, bias per point)."""
     bias = _lerp(ks.t_s, ks.bias, tl.t_s)
     omega = tl.gyro - bias[:, 3:]
     dt = np.diff(tl.t_s)
@@ -120,19 +121,13 @@ def _attitude(tl: Timeline, ks: KeyframeStates) -> tuple[Any, F64, F64]:
     closing = (end.inv() * r_a[np.arange(1, n_seg + 1)]).as_rotvec()
     frac = _fraction(tl, ks)
     rot = forward * Rotation.from_rotvec(closing[seg] * frac[:, None])
-    return rot, omega, bias
+    return rot, bias
 
 
 def _fraction(tl: Timeline, ks: KeyframeStates) -> F64:
     t_a = ks.t_s[tl.segment]
     t_b = ks.t_s[tl.segment + 1]
     return np.asarray(np.clip((tl.t_s - t_a) / (t_b - t_a), 0.0, 1.0), dtype=np.float64)
-
-
-def _cumulative(values: F64, dt: F64) -> F64:
-    """Trapezoidal integral of ``values`` (points × 3) from the first point to each."""
-    steps = 0.5 * (values[:-1] + values[1:]) * dt[:, None]
-    return np.concatenate([np.zeros((1, values.shape[1])), np.cumsum(steps, axis=0)])
 
 
 def _close(tl: Timeline, integral: F64, at_kf: F64, frac: F64) -> F64:
@@ -148,21 +143,18 @@ def interpolate(
     tl: Timeline, ks: KeyframeStates, config: FilterConfig
 ) -> tuple[F64, F64, Any, F64]:
     """(position, velocity, rotations, biases) at every timeline point (module doc)."""
-    rot, omega, bias = _attitude(tl, ks)
+    rot, bias = _attitude(tl, ks)
     dt = np.diff(tl.t_s)
     r_imu = np.asarray(config.imu_position_m, dtype=np.float64)
-    omega_dot = np.gradient(omega, tl.t_s, axis=0) if len(tl.t_s) > 1 else np.zeros_like(omega)
-    f_cg = (
-        tl.accel
-        - bias[:, :3]
-        - np.cross(omega_dot, r_imu)
-        - np.cross(omega, np.cross(omega, r_imu))
-    )
+    # f − b_a − ω̇ × r − ω × (ω × r), ω = gyro − b_g: the graph's CG force of the
+    # bias-corrected accelerometer.
+    corrected = dataclasses.replace(tl, accel=tl.accel - bias[:, :3])
+    f_cg = with_cg_force(corrected, bias[:, 3:], r_imu).accel_cg
     accel = rot.apply(f_cg)
     accel[:, 2] += config.gravity_mps2
     frac = _fraction(tl, ks)
-    vel = _close(tl, _cumulative(accel, dt), ks.v, frac)
-    pos = _close(tl, _cumulative(vel, dt), ks.p, frac)
+    vel = _close(tl, cumulative_trapezoid(accel, dt), ks.v, frac)
+    pos = _close(tl, cumulative_trapezoid(vel, dt), ks.p, frac)
     return pos, vel, rot, bias
 
 
