@@ -116,6 +116,42 @@ void test_jacobians() {
                   [&](const StateVector& s) { return ekf::predict_range(s, r_son, true).h; }) < tol,
       "range Jacobian matches finite differences");
 
+  // Prediction::columns names every column where H may be non-zero (the update reads P
+  // only there): outside it H is zero, and for the exact Jacobians perturbing the state
+  // there leaves h unchanged too (the thesis' reduced Jacobians leave out the attitude
+  // dependence of the lever-arm terms on purpose).
+  auto columns_cover = [&](const auto& pr, auto h_of, bool exact, const std::string& what) {
+    bool ok = true;
+    for (int j = 0; j < ekf::kNumStates; ++j) {
+      if ((pr.columns >> j) & 1u) {
+        continue;
+      }
+      StateVector s = x;
+      s[j] += 0.37;
+      ok = ok && pr.H.col(j).isZero(0.0) && (!exact || h_of(s) == pr.h);
+    }
+    check(ok, what + ": H outside the named columns is zero");
+  };
+  for (bool full : {false, true}) {
+    const std::string tag = full ? " (exact Jacobian)" : " (thesis Jacobian)";
+    columns_cover(
+        ekf::predict_gps_position(x, r_gps, full),
+        [&](const StateVector& s) { return ekf::predict_gps_position(s, r_gps, full).h; }, full,
+        "GPS position" + tag);
+    columns_cover(
+        ekf::predict_gps_velocity(x, gyro, r_gps, full),
+        [&](const StateVector& s) { return ekf::predict_gps_velocity(s, gyro, r_gps, full).h; },
+        full, "GPS velocity" + tag);
+    columns_cover(
+        ekf::predict_range(x, r_son, full),
+        [&](const StateVector& s) { return ekf::predict_range(s, r_son, full).h; }, full,
+        "range" + tag);
+  }
+  columns_cover(
+      hd, [&](const StateVector& s) { return ekf::predict_heading(s).h; }, true, "heading");
+  check(ekf::predict_gps_position(x, r_gps, false).columns == ekf::state_columns(ekf::kPos, 3),
+        "thesis GPS position Jacobian: three columns");
+
   // The thesis' reduced Jacobians (eq. 13, 14, 20) are the exact ones without the
   // attitude (and gyro-bias) columns.
   auto reduced = [](auto h) {

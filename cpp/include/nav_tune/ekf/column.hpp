@@ -97,7 +97,9 @@ class Column {
   /// column from its counts); beyond it the append is dropped rather than overrun.
   void push_back(T v) {
     if (size_ < capacity_) {
-      data()[size_++] = v;
+      T* out = data() + size_++;
+      prefetch_ahead(out);
+      *out = v;
     }
   }
 
@@ -110,10 +112,29 @@ class Column {
     }
     T* out = data() + size_;
     size_ += K;
+    prefetch_ahead(out);
     return out;
   }
 
  private:
+  /// Bytes ahead of an append to prefetch for writing: a few cache lines, so that the
+  /// line is owned by the time the appends reach it (measured best at 256–512 B).
+  static constexpr std::ptrdiff_t kPrefetchBytes = 512;
+
+  /// Ask for the line kPrefetchBytes past `at` in the exclusive state. Appends run
+  /// through memory that is not in any cache (53 MB of rows), and each line's
+  /// read-for-ownership otherwise holds the stores behind it in the store buffer until
+  /// it arrives: with the filter's own ~500 stores per IMU sample the buffer fills and
+  /// the core stalls (a tenth of the replay). A prefetch past the end of the block is
+  /// harmless (a hint, never a fault).
+  static void prefetch_ahead(const T* at) {
+#if defined(__GNUC__) || defined(__clang__)
+    __builtin_prefetch(reinterpret_cast<const char*>(at) + kPrefetchBytes, 1, 3);
+#else
+    static_cast<void>(at);
+#endif
+  }
+
   PageBuffer buffer_;
   std::size_t capacity_ = 0;
   std::size_t size_ = 0;

@@ -63,6 +63,7 @@
 #include <array>
 #include <cmath>
 #include <cstddef>
+#include <cstdint>
 
 #include "nav_tune/ekf/config.hpp"
 #include "nav_tune/ekf/innovation.hpp"
@@ -79,29 +80,59 @@ enum class PropagateStatus : unsigned char {
   kGap = 3,                ///< propagated, but dt > max_imu_dt_s so ω̇ was set to 0
 };
 
+/// Index of the lowest set bit of a non-zero mask.
+inline int lowest_set_bit(std::uint32_t bits) {
+#if defined(__GNUC__) || defined(__clang__)
+  return __builtin_ctz(bits);
+#else
+  int i = 0;
+  while ((bits & 1u) == 0u) {
+    bits >>= 1;
+    ++i;
+  }
+  return i;
+#endif
+}
+
 /// P ← ½(P + Pᵀ) in place (for a P from outside; the filter keeps its own P symmetric).
 inline void symmetrize(Covariance& p) {
   const Covariance t = p.transpose();
   p = 0.5 * (p + t);
 }
 
-/// P ← P − W Wᵀ on the whole matrix, column by column (contiguous, vectorised). Entry
-/// (r, c) and its twin (c, r) are the same products w_rm·w_cm = w_cm·w_rm summed in
-/// the same order, so an exactly symmetric P stays exactly symmetric without a mirror
-/// pass (whose strided stores cost more than the lower half's arithmetic).
+/// P ← P − W Wᵀ on the whole matrix, column by column (contiguous packets of Eigen's
+/// SIMD primitives: a plain loop was only partly vectorised, the compiler cannot rule out
+/// that W aliases P). Entry (r, c) and its twin (c, r) are the same operations on the
+/// same numbers, w_r0·w_c0 then fused w_rm·w_cm + acc for m = 1…K−1, in the packet
+/// body as in the scalar tail (products commute), so an exactly symmetric P stays
+/// exactly symmetric without a mirror pass (whose strided stores cost more than the
+/// lower half's arithmetic).
 template <int K>
 inline void subtract_gram(Covariance& p, const Eigen::Matrix<double, kNumStates, K>& w) {
+  namespace ei = Eigen::internal;
+  using Packet = ei::packet_traits<double>::type;
+  constexpr int kSize = ei::packet_traits<double>::size;
+  const double* wd = w.data();
   for (int c = 0; c < kNumStates; ++c) {
     double wc[K];
+    Packet wb[K];
     for (int m = 0; m < K; ++m) {
       wc[m] = w(c, m);
+      wb[m] = ei::pset1<Packet>(wc[m]);
     }
     double* pc = p.data() + static_cast<std::ptrdiff_t>(c) * kNumStates;
-    for (int r = 0; r < kNumStates; ++r) {
-      double acc = w(r, 0) * wc[0];
-#pragma GCC unroll 4
+    int r = 0;
+    for (; r + kSize <= kNumStates; r += kSize) {
+      Packet acc = ei::pmul(ei::ploadu<Packet>(wd + r), wb[0]);
       for (int m = 1; m < K; ++m) {
-        acc += w(r, m) * wc[m];
+        acc = ei::pmadd(ei::ploadu<Packet>(wd + m * kNumStates + r), wb[m], acc);
+      }
+      ei::pstoreu(pc + r, ei::psub(ei::ploadu<Packet>(pc + r), acc));
+    }
+    for (; r < kNumStates; ++r) {
+      double acc = wd[r] * wc[0];
+      for (int m = 1; m < K; ++m) {
+        acc = ei::pmadd(wd[m * kNumStates + r], wc[m], acc);
       }
       pc[r] -= acc;
     }
@@ -405,7 +436,7 @@ class Filter {
     const Prediction<3> pr =
         predict_gps_position(past.x, c.antenna_position_m, c.lever_arm_jacobian);
     const Eigen::Matrix3d r = gps_r(c.position_var_m2, sigma);
-    apply<3>(rec, pos_ned - pr.h, pr.H, r, c.position_gate_chi2, false);
+    apply<3>(rec, pos_ned - pr.h, pr, r, c.position_gate_chi2, false);
     return rec;
   }
 
@@ -421,7 +452,7 @@ class Filter {
     const Prediction<3> pr =
         predict_gps_velocity(past.x, past.gyro, c.antenna_position_m, c.lever_arm_jacobian);
     const Eigen::Matrix3d r = gps_r(c.velocity_var_m2ps2, sigma);
-    apply<3>(rec, vel_ned - pr.h, pr.H, r, c.velocity_gate_chi2, false);
+    apply<3>(rec, vel_ned - pr.h, pr, r, c.velocity_gate_chi2, false);
     return rec;
   }
 
@@ -449,9 +480,10 @@ class Filter {
     // innovation is that bracket itself (ψ̂ itself is not needed, only its Jacobian).
     Prediction<1> pr;
     pr.H.block<1, 4>(0, kQuat) = quat_yaw_jacobian(attitude(past.x));
+    pr.columns = state_columns(kQuat, 4);
     Eigen::Matrix<double, 1, 1> y(wrap_pi(c.declination_rad - std::atan2(m.y(), m.x())));
     Eigen::Matrix<double, 1, 1> r(c.heading_var_rad2);
-    apply<1>(rec, y, pr.H, r, c.gate_chi2, true);
+    apply<1>(rec, y, pr, r, c.gate_chi2, true);
     return rec;
   }
 
@@ -578,51 +610,48 @@ class Filter {
         p_(j, k) = mc[j][k];
       }
     }
-    // N = Φ_top M, entry by entry as Φ's (sparse) row i dotted with M's column j, read
-    // in place: the velocity rows whole (the position rows need them), the others for
-    // j ≥ i only; each N(i, j ≥ i) is written to P(i, j) and P(j, i).
-    auto n_velocity = [&](int i, int j) {  // N(v_i, j)
+    // N = Φ_top M by columns: column j of N is Φ_top applied to M's column j, each block of
+    // rows (velocity 3, quaternion 4, position 3) as one 4-vector (packets; a padded
+    // lane for the 3-row blocks) built from broadcasts of M's entries and the columns of
+    // Φ's coefficient blocks: per entry, the same operations in the same order as Φ's
+    // row dotted with M's column. Only N(i ≤ j, j) is kept, written to P(i, j) and
+    // P(j, i), so the corner is exactly symmetric.
+    using Vec4 = Eigen::Vector4d;
+    std::array<Vec4, 10> cv_col;  // column t of the velocity rows' coefficients (lane 3: 0)
+    std::array<Vec4, 7> cq_col;   // column t of the quaternion rows' coefficients
+    for (int t = 0; t < 10; ++t) {
+      cv_col[t] = Vec4(c_v[0][t], c_v[1][t], c_v[2][t], 0.0);
+    }
+    for (int t = 0; t < 7; ++t) {
+      cq_col[t] = Vec4(c_q[0][t], c_q[1][t], c_q[2][t], c_q[3][t]);
+    }
+    std::array<std::array<double, 12>, kTop> nc;  // N's columns: rows p 0..2, v 4..6, q 8..11
+    for (int j = 0; j < kTop; ++j) {
       const double* m = mc[j].data();
-      double v = m[kVel + i];
+      Vec4 nv = Eigen::Map<const Vec4>(m + kVel);  // lane 3 (M(6, j)) is not used
       for (int t = 0; t < 10; ++t) {
-        v += c_v[i][t] * m[kQuat + t];
+        nv += cv_col[t] * m[kQuat + t];
       }
-      return v;
-    };
-    auto n_quaternion = [&](int i, int j) {  // N(q_i, j)
-      const double* m = mc[j].data();
-      double v = c_q[i][0] * m[kQuat];
+      Vec4 nq = cq_col[0] * m[kQuat];
       for (int t = 1; t < 4; ++t) {
-        v += c_q[i][t] * m[kQuat + t];
+        nq += cq_col[t] * m[kQuat + t];
       }
       for (int t = 0; t < 3; ++t) {
-        v += c_q[i][4 + t] * m[kGyroBias + t];
+        nq += cq_col[4 + t] * m[kGyroBias + t];
       }
-      return v;
-    };
-    auto store = [this](int i, int j, double v) {
-      p_(i, j) = v;
-      p_(j, i) = v;
-    };
-    std::array<std::array<double, kTop>, 3> n_v;
-    for (int i = 0; i < 3; ++i) {
-      for (int j = 0; j < kTop; ++j) {
-        n_v[i][j] = n_velocity(i, j);
-      }
+      // N_p = M_p + (dt/2)(M_v + N_v)
+      const Vec4 np =
+          Eigen::Map<const Vec4>(m + kPos) + half_dt * (Eigen::Map<const Vec4>(m + kVel) + nv);
+      Eigen::Map<Vec4>(nc[j].data()) = np;
+      Eigen::Map<Vec4>(nc[j].data() + 4) = nv;
+      Eigen::Map<Vec4>(nc[j].data() + 8) = nq;
     }
-    for (int i = 0; i < 3; ++i) {
-      for (int j = i; j < kTop; ++j) {  // N_p = M_p + (dt/2)(M_v + N_v)
-        store(kPos + i, j, mc[j][kPos + i] + half_dt * (mc[j][kVel + i] + n_v[i][j]));
-      }
-    }
-    for (int i = 0; i < 3; ++i) {
-      for (int j = kVel + i; j < kTop; ++j) {
-        store(kVel + i, j, n_v[i][j]);
-      }
-    }
-    for (int i = 0; i < 4; ++i) {
-      for (int j = kQuat + i; j < kTop; ++j) {
-        store(kQuat + i, j, n_quaternion(i, j));
+    constexpr std::array<int, kTop> kSlot{0, 1, 2, 4, 5, 6, 8, 9, 10, 11};  // state → nc row
+    for (int j = 0; j < kTop; ++j) {
+      for (int i = 0; i <= j; ++i) {
+        const double v = nc[j][kSlot[i]];
+        p_(i, j) = v;
+        p_(j, i) = v;
       }
     }
     const ProcessNoise& n = cfg_.process;
@@ -693,7 +722,7 @@ class Filter {
     const double sigma = c.sigma0_m + c.sigma_fraction * range;  // eq. 21, R = f(h)
     Eigen::Matrix<double, 1, 1> y(range - pr.h[0]);
     Eigen::Matrix<double, 1, 1> r(sigma * sigma);
-    apply<1>(rec, y, pr.H, r, c.gate_chi2, false);
+    apply<1>(rec, y, pr, r, c.gate_chi2, false);
     return rec;
   }
 
@@ -704,33 +733,39 @@ class Filter {
   ///   |L⁻¹ y|²). O(17²·M), exactly symmetric.
   /// * heading-restricted gain (not optimal): P − K Gᵀ − G Kᵀ + K S Kᵀ, the Joseph form,
   ///   evaluated as P − W Wᵀ + D S Dᵀ (heading_only_gain()).
-  /// G and S are formed from H's non-zero entries only (for a finite P, skipping exact
-  /// zeros changes no sum; a non-finite entry of P that H does not read is not read).
+  /// G and S are formed from H's non-zero entries only, found in the columns the
+  /// prediction names (Prediction::columns; for a finite P, skipping exact zeros changes
+  /// no sum; a non-finite entry of P that H does not read is not read).
   /// A non-finite S (NaN from a diverged P in the entries H reads, or the yaw Jacobian at
   /// pitch ±90°) or y, or an S that is not positive definite, is kDegenerate.
   template <int M>
-  void apply(InnovationRecord& rec, const Eigen::Matrix<double, M, 1>& y,
-             const Eigen::Matrix<double, M, kNumStates>& h, const Eigen::Matrix<double, M, M>& r,
-             double gate_chi2, bool heading_only) {
+  void apply(InnovationRecord& rec, const Eigen::Matrix<double, M, 1>& y, const Prediction<M>& pr,
+             const Eigen::Matrix<double, M, M>& r, double gate_chi2, bool heading_only) {
     using MatM = Eigen::Matrix<double, M, M>;
     using VecM = Eigen::Matrix<double, M, 1>;
     using Gain = Eigen::Matrix<double, kNumStates, M>;
-    Gain g;  // G = P Hᵀ = (H P)ᵀ, P symmetric
-    for (int i = 0; i < M; ++i) {
-      g.col(i).setZero();
-      for (int j = 0; j < kNumStates; ++j) {
+    const Eigen::Matrix<double, M, kNumStates>& h = pr.H;
+    // H's non-zero entries (row i, column j), column-major, from the columns the
+    // prediction names: scanning all 17·M entries, twice, cost more than the products.
+    std::array<int, M * kNumStates> nz_row, nz_col;
+    int nnz = 0;
+    for (std::uint32_t bits = pr.columns & kAllStateColumns; bits != 0; bits &= bits - 1) {
+      const int j = lowest_set_bit(bits);
+      for (int i = 0; i < M; ++i) {
         if (h(i, j) != 0.0) {
-          g.col(i) += h(i, j) * p_.col(j);
+          nz_row[nnz] = i;
+          nz_col[nnz] = j;
+          ++nnz;
         }
       }
     }
+    Gain g = Gain::Zero();  // G = P Hᵀ = (H P)ᵀ, P symmetric
+    for (int n = 0; n < nnz; ++n) {
+      g.col(nz_row[n]) += h(nz_row[n], nz_col[n]) * p_.col(nz_col[n]);
+    }
     MatM s = r;  // S = H G + R, from H's non-zero entries (as G)
-    for (int j = 0; j < kNumStates; ++j) {
-      for (int i = 0; i < M; ++i) {
-        if (h(i, j) != 0.0) {
-          s.row(i) += h(i, j) * g.row(j);
-        }
-      }
+    for (int n = 0; n < nnz; ++n) {
+      s.row(nz_row[n]) += h(nz_row[n], nz_col[n]) * g.row(nz_col[n]);
     }
     s = (0.5 * (s + s.transpose())).eval();  // exactly symmetric, as it is recorded
     rec.innovation.template head<M>() = y;

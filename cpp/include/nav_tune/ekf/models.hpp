@@ -5,6 +5,7 @@
 #pragma once
 
 #include <Eigen/Core>
+#include <cstdint>
 
 #include "nav_tune/ekf/quaternion.hpp"
 #include "nav_tune/ekf/state.hpp"
@@ -85,12 +86,22 @@ inline Covariance process_jacobian(const StateVector& x, const ImuInput& u, cons
   return a;
 }
 
+inline constexpr std::uint32_t kAllStateColumns = (std::uint32_t{1} << kNumStates) - 1;
+
 /// A measurement prediction h(X) and its Jacobian H = ∂h/∂X (eq. 8).
 template <int M>
 struct Prediction {
   Eigen::Matrix<double, M, 1> h = Eigen::Matrix<double, M, 1>::Zero();
   Eigen::Matrix<double, M, kNumStates> H = Eigen::Matrix<double, M, kNumStates>::Zero();
+  /// The columns of H that may be non-zero, bit j for state j (H is zero elsewhere):
+  /// the update reads only those. Every column unless the function narrows it.
+  std::uint32_t columns = kAllStateColumns;
 };
+
+/// Bit mask of `count` state columns from `first` (for Prediction::columns).
+constexpr std::uint32_t state_columns(int first, int count) {
+  return ((std::uint32_t{1} << count) - 1) << first;
+}
 
 /// GPS antenna position (eq. 11, 13): h = x + T r_GPS. With `full` false, H is the
 /// thesis' [I 0] (the lever-arm term is a known correction); with `full` true it is
@@ -100,8 +111,10 @@ inline Prediction<3> predict_gps_position(const StateVector& x, const Vector3d& 
   const Quat q = attitude(x);
   p.h = position(x) + rotation_matrix(q) * r_gps;
   p.H.block<3, 3>(0, kPos).setIdentity();
+  p.columns = state_columns(kPos, 3);
   if (full) {
     p.H.block<3, 4>(0, kQuat) = rotate_jacobian(q, r_gps);
+    p.columns |= state_columns(kQuat, 4);
   }
   return p;
 }
@@ -116,10 +129,12 @@ inline Prediction<3> predict_gps_velocity(const StateVector& x, const Vector3d& 
   const Vector3d w_r = cross(w, r_gps);
   p.h = velocity(x) + rot * w_r;
   p.H.block<3, 3>(0, kVel).setIdentity();
+  p.columns = state_columns(kVel, 3);
   if (full) {
     p.H.block<3, 4>(0, kQuat) = rotate_jacobian(q, w_r);
     // ω̄ × r = −[r]× ω̄ and ∂ω̄/∂b_ω = −I.
     p.H.block<3, 3>(0, kGyroBias) = rot * skew(r_gps);
+    p.columns |= state_columns(kQuat, 4) | state_columns(kGyroBias, 3);
   }
   return p;
 }
@@ -130,6 +145,7 @@ inline Prediction<1> predict_heading(const StateVector& x) {
   const Quat q = attitude(x);
   p.h[0] = quat_yaw(q);
   p.H.block<1, 4>(0, kQuat) = quat_yaw_jacobian(q);
+  p.columns = state_columns(kQuat, 4);
   return p;
 }
 
@@ -142,8 +158,10 @@ inline Prediction<1> predict_range(const StateVector& x, const Vector3d& r_mount
   p.h[0] = -(x[kPos + 2] + (rotation_matrix(q) * r_mount)[2]) - terrain(x);
   p.H(0, kPos + 2) = -1.0;
   p.H(0, kTerrain) = -1.0;
+  p.columns = state_columns(kPos + 2, 1) | state_columns(kTerrain, 1);
   if (full) {
     p.H.block<1, 4>(0, kQuat) = -rotate_jacobian(q, r_mount).row(2);
+    p.columns |= state_columns(kQuat, 4);
   }
   return p;
 }

@@ -16,6 +16,7 @@
 
 #include <Eigen/Core>
 #include <array>
+#include <cmath>
 #include <cstddef>
 
 #include "nav_tune/ekf/quaternion.hpp"
@@ -131,8 +132,10 @@ class StateHistory {
   /// quaternion renormalised.
   PastState at(std::size_t i) const {
     PastState out;
-    corrected(i, out);
-    out.x.template segment<4>(kQuat).normalize();
+    const Entry& e = raw(i);
+    out.t = e.t;
+    interpolate(e, e, 0.0, out.x);
+    out.gyro = e.gyro;
     return out;
   }
   PastState newest() const { return at(size_ - 1); }
@@ -143,7 +146,10 @@ class StateHistory {
       return false;
     }
     if (t >= raw(size_ - 1).t) {
-      out = newest();
+      const Entry& e = raw(size_ - 1);
+      out.t = e.t;
+      interpolate(e, e, 0.0, out.x);
+      out.gyro = e.gyro;
       return true;
     }
     // The last entry with time <= t (times are non-decreasing; raw(0).t <= t <
@@ -169,11 +175,9 @@ class StateHistory {
     const Entry& b = raw(hi);
     const double span = b.t - a.t;
     const double f = span > 0.0 ? (t - a.t) / span : 0.0;
-    // (a + C) + f ((b + C) − (a + C)): C cancels in the difference.
     out.t = t;
-    out.x = (a.x_less_c + correction_) + f * (b.x_less_c - a.x_less_c);
+    interpolate(a, b, f, out.x);
     out.gyro = a.gyro + f * (b.gyro - a.gyro);
-    out.x.template segment<4>(kQuat).normalize();
     return true;
   }
 
@@ -182,11 +186,27 @@ class StateHistory {
     std::size_t k = head_ + Capacity - size_ + i;
     return entries_[k >= Capacity ? k - Capacity : k];
   }
-  void corrected(std::size_t i, PastState& out) const {
-    const Entry& e = raw(i);
-    out.t = e.t;
-    out.x = e.x_less_c + correction_;
-    out.gyro = e.gyro;
+  /// out = (a + C) + f ((b + C) − (a + C)) (C cancels in the difference; f = 0 with
+  /// a = b gives the corrected entry), its quaternion renormalised. Block by block, the
+  /// quaternion normalised in registers: a whole-vector expression spills the sum to the
+  /// stack in 2-wide packets and reads the quaternion back as one 4-wide packet spanning
+  /// two of those stores, a load that cannot be forwarded (with AVX it stalled the lookup).
+  void interpolate(const Entry& a, const Entry& b, double f, StateVector& out) const {
+    out.template segment<3>(kPos) = interpolate_block<kPos, 3>(a, b, f);
+    out.template segment<3>(kVel) = interpolate_block<kVel, 3>(a, b, f);
+    Quat q = interpolate_block<kQuat, 4>(a, b, f);
+    const double n2 = q.squaredNorm();
+    if (n2 > 0.0) {
+      q /= std::sqrt(n2);  // as Eigen's normalize()
+    }
+    out.template segment<4>(kQuat) = q;
+    out.template segment<7>(kAccBias) = interpolate_block<kAccBias, 7>(a, b, f);
+  }
+  template <int Start, int Len>
+  Eigen::Matrix<double, Len, 1> interpolate_block(const Entry& a, const Entry& b, double f) const {
+    const auto xa = a.x_less_c.template segment<Len>(Start);
+    const auto xb = b.x_less_c.template segment<Len>(Start);
+    return (xa + correction_.template segment<Len>(Start)) + f * (xb - xa);
   }
 
   std::array<Entry, Capacity> entries_{};
