@@ -38,6 +38,25 @@ if(NAV_TUNE_NATIVE_ARCH)
   target_compile_options(_native PRIVATE -march=native)
 endif()
 
+# The same module built a second time for x86-64-v3 CPUs (AVX2 + FMA: Intel Haswell and
+# AMD Zen on): the EKF replay runs ~20 % faster there (bench/bench_replay.py).
+# nav_tune.replay.kernel loads it when the CPU has those instructions (_native tells) and
+# falls back to _native otherwise, so the wheel still runs on any x86-64. Its C++
+# namespace is renamed (nav_tune → nav_tune_x86_64_v3) so that its types are distinct C++
+# types: nanobind registers bound classes by C++ type, shared across modules.
+include(CheckCXXCompilerFlag)
+check_cxx_compiler_flag(-march=x86-64-v3 NAV_TUNE_HAS_X86_64_V3)
+if(NAV_TUNE_HAS_X86_64_V3 AND CMAKE_SYSTEM_PROCESSOR MATCHES "^(x86_64|AMD64|amd64)$"
+   AND NOT NAV_TUNE_NATIVE_ARCH)
+  nanobind_add_module(_native_x86_64_v3 STABLE_ABI NB_STATIC NOMINSIZE cpp/src/native.cpp)
+  target_include_directories(_native_x86_64_v3 PRIVATE cpp/include)
+  target_link_libraries(_native_x86_64_v3 PRIVATE Eigen3::Eigen)
+  target_compile_options(_native_x86_64_v3 PRIVATE -Wall -Wextra -Wpedantic -march=x86-64-v3)
+  target_compile_definitions(_native_x86_64_v3 PRIVATE nav_tune=nav_tune_x86_64_v3
+                                                       NAV_TUNE_MODULE=_native_x86_64_v3)
+  install(TARGETS _native_x86_64_v3 LIBRARY DESTINATION nav_tune)
+endif()
+
 install(TARGETS _native LIBRARY DESTINATION nav_tune)
 # The C++ headers ship inside the wheel so flight code can compile the exact
 # code that was tested (nav_tune.get_include()).

@@ -45,7 +45,7 @@ import sys
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Final
+from typing import Any, Final, cast
 
 import numpy as np
 
@@ -53,6 +53,7 @@ from nav_tune import _native
 from nav_tune import vehicle as vf
 from nav_tune.errors import ConfigError, FormatError
 from nav_tune.log import Origin
+from nav_tune.replay import kernel
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -380,8 +381,9 @@ class FilterConfig:
         return _get_path(self, SPECS[dotted].path)
 
     def to_native(self) -> _native.EkfConfig:
-        """This configuration as a ``nav_tune._native.EkfConfig`` (replay-only fields dropped)."""
-        target = _native.EkfConfig()
+        """This configuration as an ``EkfConfig`` of the kernel the EKF runs in
+        (:func:`nav_tune.replay.kernel.native`; replay-only fields dropped)."""
+        target = cast("_native.EkfConfig", kernel.native().EkfConfig())
         write_native(self, target)
         return target
 

@@ -1,6 +1,7 @@
 """Replay a normalized log through the C++ EKF: the log's streams in, a ReplayResult out.
 
-The whole log runs inside C++ (:class:`nav_tune._native.Replayer`): the columns are
+The whole log runs inside C++ (the ``Replayer`` of :func:`nav_tune.replay.kernel.native`,
+the extension build for this CPU): the columns are
 handed over once and read in place, the loop runs with the GIL released, in chunks
 so that a progress bar can move. :func:`replay_inputs` chooses and converts the
 streams (the one place that knows which stream feeds which update);
@@ -17,10 +18,10 @@ from typing import Final
 import numpy as np
 import numpy.typing as npt
 
-from nav_tune import _native
 from nav_tune.clock import fit_clock
 from nav_tune.errors import NavTuneError
 from nav_tune.log import Log, Stream
+from nav_tune.replay import kernel
 from nav_tune.replay.config import FilterConfig
 from nav_tune.replay.types import (
     F64,
@@ -325,7 +326,7 @@ def replay(
     progress: Callable[[int], None] | None = None,
 ) -> ReplayResult:
     """Run the C++ replay; ``progress(n)`` is told of every n IMU samples consumed."""
-    replayer = _native.Replayer(
+    replayer = kernel.native().Replayer(
         config.to_native(),
         _native_columns(inputs),
         init.mode == "static",

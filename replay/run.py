@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any, Final
 
 from nav_tune.log import Log, Stream
-from nav_tune.replay import driver
+from nav_tune.replay import driver, kernel
 from nav_tune.replay.config import ResolvedConfig, config_to_toml, resolve_config
 from nav_tune.replay.estimate import SOURCE as ESTIMATE_SOURCE
 from nav_tune.replay.estimate import estimate_log, estimate_stream
@@ -121,6 +121,8 @@ def run_replay(
     wall_s = time.perf_counter() - start
     summary = summarize(log, result, inputs, init, wall_s)
     summary["engine"] = engine
+    if engine == "native":
+        summary["kernel"] = kernel.name()
     summary["config"] = config_summary(resolved)
     return ReplayOutcome(result, resolved, inputs, init, summary)
 

@@ -11,11 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from nav_tune import _native
 from nav_tune.cli import main
 from nav_tune.log import Log, Stream
 from nav_tune.logfile import load_log, save_log
-from nav_tune.replay import driver
+from nav_tune.replay import driver, kernel
 from nav_tune.replay.config import FilterConfig, resolve_config
 from nav_tune.replay.estimate import result_from_log
 from nav_tune.replay.reference import reference_replay
@@ -109,7 +108,7 @@ def test_step_api_matches_batch(simulated_log: SimLog) -> None:
     inputs = driver.replay_inputs(log, cfg)
     batch = driver.replay(inputs, cfg, driver.initial_state(log, inputs, cfg))
     k0 = int(np.searchsorted(inputs.imu.t_s, batch.init_t_s))
-    f = _native.Ekf(cfg.to_native())
+    f = kernel.native().Ekf(cfg.to_native())
     p0 = np.diag(np.full(17, 0.01))
     x0 = batch.x[0]
     f.initialise(batch.init_t_s, x0, p0)

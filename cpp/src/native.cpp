@@ -70,8 +70,30 @@ nb::tuple scan_released(const nb::bytes& buffer, Fn&& fn) {
 
 void bind_ekf(nb::module_& m);
 
-NB_MODULE(_native, m) {
-  m.doc() = "nav_tune C++ core: frame scanners and checksums";
+/// True when this CPU (and OS) runs x86-64-v3 code: AVX, AVX2, FMA, BMI1/2, F16C, LZCNT,
+/// MOVBE, with the AVX register state enabled. False where that cannot be asked.
+bool cpu_has_x86_64_v3() {
+#if defined(__x86_64__) && ((defined(__clang__) && __clang_major__ >= 16) || \
+                            (!defined(__clang__) && defined(__GNUC__) && __GNUC__ >= 12))
+  __builtin_cpu_init();
+  return __builtin_cpu_supports("x86-64-v3") != 0;
+#else
+  return false;
+#endif
+}
+
+// The module's name: _native, or that of the x86-64-v3 build of the same source (see
+// CMakeLists.txt).
+#ifndef NAV_TUNE_MODULE
+#define NAV_TUNE_MODULE _native
+#endif
+
+NB_MODULE(NAV_TUNE_MODULE, m) {
+  m.doc() = "nav_tune C++ core: frame scanners and checksums, the EKF and its replay driver";
+
+  m.def("cpu_has_x86_64_v3", &cpu_has_x86_64_v3,
+        "True when this CPU runs x86-64-v3 code (AVX2, FMA, ...): the replay then loads the "
+        "extension's x86-64-v3 build.");
 
   m.def(
       "novatel_crc32",
@@ -137,6 +159,9 @@ NB_MODULE(_native, m) {
 // EKF
 // ---------------------------------------------------------------------------
 
+// Inside nav_tune (renamed in the x86-64-v3 build, see CMakeLists.txt): nanobind knows a
+// bound class by its C++ type, so the two builds' wrapper types must be distinct types.
+namespace nav_tune::python {
 namespace {
 
 namespace ekf = nav_tune::ekf;
@@ -285,8 +310,10 @@ nb::dict records_to_dict(ekf::InnovationRows&& rows) {
 }
 
 }  // namespace
+}  // namespace nav_tune::python
 
 void bind_ekf(nb::module_& m) {
+  using namespace nav_tune::python;  // NOLINT(google-build-using-namespace)
   using ekf::Config;
   nb::class_<ekf::ProcessNoise>(m, "EkfProcessNoise", "Continuous-time process noise (eq. 6).")
       .def(nb::init<>())

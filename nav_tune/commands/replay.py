@@ -75,7 +75,7 @@ def render(result: dict[str, Any], console: Console) -> None:
     console.print(
         f"{result['log']}: {result['duration_s']:.1f} s, {result['imu_samples']:,} IMU samples "
         f"in {result['wall_s']:.3f} s ({result['realtime_factor']:,.0f}× real time, "
-        f"{result['engine']}); initialised {result['init']['mode']} at "
+        f"{result['engine']}{' ' + result['kernel'] if 'kernel' in result else ''}); initialised {result['init']['mode']} at "
         f"{result['init']['t_s']:.2f} s"
     )
     table = Table(title="updates", title_justify="left")

@@ -94,23 +94,22 @@ struct InitSpec {
 
 /// Attitude error variance about N, E, D (rad²): the quaternion block mapped through
 /// δθ = 2·vec(δq ⊗ q̂*) = G δq, G = 2 [−q_v, q_w I + [q_v]×]; only the diagonal of
-/// G P_qq Gᵀ is formed, g_i P_qq g_iᵀ per row g_i of G, in plain scalars (one per
-/// estimate row: Eigen's expression of the same product took a tenth of the replay),
-/// into out[0..2].
+/// G P_qq Gᵀ is formed, g_i P_qq g_iᵀ per row g_i of G, into out[0..2]. P_qq g_iᵀ is
+/// formed from P_qq's columns as one 4-vector (packets: a column is contiguous), the
+/// dot product with g_i in scalars, in a fixed order. Once per estimate row: Eigen's
+/// expression of the whole product took a tenth of the replay, a scalar triple loop a
+/// twentieth.
 inline void attitude_variance(const StateVector& x, const Covariance& p, double* out) {
   const double w = x[kQuat], a = x[kQuat + 1], b = x[kQuat + 2], c = x[kQuat + 3];
   // Rows of G/2: δθ_N, δθ_E, δθ_D as combinations of δq0..δq3.
   const double g[3][4] = {{-a, w, -c, b}, {-b, c, w, -a}, {-c, -b, a, w}};
+  const auto pqq = p.block<4, 4>(kQuat, kQuat);
   for (int i = 0; i < 3; ++i) {
-    double v = 0.0;
-    for (int k = 0; k < 4; ++k) {
-      double pk = 0.0;  // (P_qq g_iᵀ)_k
-      for (int m = 0; m < 4; ++m) {
-        pk += p(kQuat + k, kQuat + m) * g[i][m];
-      }
-      v += g[i][k] * pk;
+    Eigen::Vector4d pk = pqq.col(0) * g[i][0];  // P_qq g_iᵀ
+    for (int m = 1; m < 4; ++m) {
+      pk += pqq.col(m) * g[i][m];
     }
-    out[i] = 4.0 * v;
+    out[i] = 4.0 * (((g[i][0] * pk[0] + g[i][1] * pk[1]) + g[i][2] * pk[2]) + g[i][3] * pk[3]);
   }
 }
 

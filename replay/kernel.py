@@ -1,0 +1,74 @@
+"""Which build of the C++ extension runs the EKF on this machine.
+
+On x86-64 the extension is built twice from the same source (CMakeLists.txt):
+``nav_tune._native`` for any x86-64 CPU, and ``nav_tune._native_x86_64_v3`` for CPUs with
+the x86-64-v3 instructions (AVX2, FMA, BMI2: Intel Haswell, AMD Zen and later), where the
+replay runs about a fifth faster (bench/bench_replay.py). The faster build is chosen when
+the CPU has those instructions; ``NAV_TUNE_KERNEL`` overrides the choice:
+
+* ``auto`` (default): x86-64-v3 where the CPU and the installation have it, else baseline;
+* ``baseline``: always ``nav_tune._native``;
+* ``x86-64-v3``: that build, or an error saying why it cannot run here.
+
+The two builds compute the same equations in the same order, but the x86-64-v3 build fuses
+multiply-adds (one rounding instead of two), so their results differ in the last bits
+(relative 1e-15 per operation, ~1e-12 after a 30-minute replay). Each is deterministic:
+the same log gives the same bytes on the same kernel. The summary of a replay names the
+kernel it ran on.
+
+Everything that makes EKF objects (:class:`FilterConfig.to_native`, the replay driver, the
+step-by-step ``Ekf``) takes them from :func:`native` so that they come from one build:
+the two builds' classes are distinct types.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib
+import os
+from types import ModuleType
+from typing import Final
+
+from nav_tune import _native
+from nav_tune.errors import NavTuneError
+
+ENV_VAR: Final = "NAV_TUNE_KERNEL"
+BASELINE: Final = "baseline"
+X86_64_V3: Final = "x86-64-v3"
+CHOICES: Final = ("auto", BASELINE, X86_64_V3)
+_V3_MODULE: Final = "nav_tune._native_x86_64_v3"
+
+
+def _load_v3() -> ModuleType | str:
+    """The x86-64-v3 build, or why it cannot run here."""
+    if not _native.cpu_has_x86_64_v3():
+        return "this CPU lacks the x86-64-v3 instructions (AVX2, FMA, BMI2)"
+    try:
+        return importlib.import_module(_V3_MODULE)
+    except ImportError as exc:
+        return f"this installation has no x86-64-v3 build ({exc})"
+
+
+@functools.cache
+def _selected() -> tuple[str, ModuleType]:
+    wanted = os.environ.get(ENV_VAR, "auto").strip().lower() or "auto"
+    if wanted not in CHOICES:
+        raise NavTuneError(f"{ENV_VAR}={wanted!r}: expected one of {', '.join(CHOICES)}")
+    if wanted == BASELINE:
+        return BASELINE, _native
+    v3 = _load_v3()
+    if isinstance(v3, ModuleType):
+        return X86_64_V3, v3
+    if wanted == X86_64_V3:
+        raise NavTuneError(f"{ENV_VAR}={X86_64_V3}: {v3}")
+    return BASELINE, _native
+
+
+def native() -> ModuleType:
+    """The extension module the EKF runs in (same interface as ``nav_tune._native``)."""
+    return _selected()[1]
+
+
+def name() -> str:
+    """The kernel :func:`native` is: ``"x86-64-v3"`` or ``"baseline"``."""
+    return _selected()[0]
