@@ -5,10 +5,12 @@ mission``: 30 minutes, 100 Hz IMU, GPS 5 Hz, magnetometer 20 Hz, sonar and radar
 10 Hz) with the same configuration, in the two covariance modes of the issue: P
 propagated at every IMU sample, and at the thesis' 20 Hz. The figure is IMU samples
 per second of wall time (one core; the C++ runs with the GIL released), best of
-``--repeat`` runs for the C++, one run for the numpy reference (it takes tens of
-seconds). The two outputs are also compared: the reference is an independent check.
+``--repeat`` runs for the C++ on each kernel this machine runs (the baseline build, and
+the x86-64-v3 build that the replay picks where the CPU has AVX2/FMA:
+nav_tune.replay.kernel), one run for the numpy reference (it takes tens of seconds). The
+outputs are also compared: the reference is an independent check.
 
-Usage: ``python bench/bench_replay.py [--log mission_log.mcap] [--repeat 5] [--json]``.
+Usage: ``python bench/bench_replay.py [--log mission_log.mcap] [--repeat 20] [--json]``.
 Without ``--log`` the mission is simulated and decoded first (about a minute), and
 kept in build/bench/ for the next run (bench/_missions.py).
 """
@@ -29,7 +31,7 @@ from _missions import mission_log
 
 from nav_tune.log import Log
 from nav_tune.logfile import load_log
-from nav_tune.replay import driver
+from nav_tune.replay import driver, kernel
 from nav_tune.replay.config import FilterConfig, resolve_config
 from nav_tune.replay.reference import reference_replay
 from nav_tune.replay.types import ReplayResult
@@ -78,18 +80,21 @@ def run(log: Log, repeat: int) -> dict[str, Any]:
     rows = []
     for label, interval in MODES.items():
         cfg = dataclasses.replace(base, covariance_interval_s=interval)
-        native_rate, native = _native_rate(inputs, cfg, init, repeat)
         numpy_rate, reference = _reference_rate(inputs, cfg, init)
-        rows.append(
-            {
-                "covariance": label,
-                "imu_samples": native.imu_samples,
-                "cpp_samples_per_s": native_rate,
-                "numpy_samples_per_s": numpy_rate,
-                "ratio": native_rate / numpy_rate,
-                "max_state_difference": float(np.abs(native.x - reference.x).max()),
-            }
-        )
+        for name in kernel.available():
+            with kernel.forced(name):
+                native_rate, native = _native_rate(inputs, cfg, init, repeat)
+            rows.append(
+                {
+                    "covariance": label,
+                    "kernel": name,
+                    "imu_samples": native.imu_samples,
+                    "cpp_samples_per_s": native_rate,
+                    "numpy_samples_per_s": numpy_rate,
+                    "ratio": native_rate / numpy_rate,
+                    "max_state_difference": float(np.abs(native.x - reference.x).max()),
+                }
+            )
     return {
         "flight_s": float(inputs.imu.t_s[-1] - inputs.imu.t_s[0]),
         "machine": _machine(),
@@ -101,19 +106,23 @@ def run(log: Log, repeat: int) -> dict[str, Any]:
 def _print(result: dict[str, Any]) -> None:
     print(f"EKF replay of a {result['flight_s'] / 60:.0f}-minute mission on {result['machine']}")
     print(
-        f"{'covariance':<16} {'C++ samples/s':>14} {'numpy samples/s':>16} {'ratio':>8} {'max |Δx|':>10}"
+        f"{'covariance':<16} {'kernel':<10} {'C++ samples/s':>14} {'numpy samples/s':>16}"
+        f" {'ratio':>8} {'max |Δx|':>10}"
     )
     for r in result["modes"]:
         print(
-            f"{r['covariance']:<16} {r['cpp_samples_per_s']:>14,.0f} {r['numpy_samples_per_s']:>16,.0f}"
-            f" {r['ratio']:>7,.0f}× {r['max_state_difference']:>10.1e}"
+            f"{r['covariance']:<16} {r['kernel']:<10} {r['cpp_samples_per_s']:>14,.0f}"
+            f" {r['numpy_samples_per_s']:>16,.0f} {r['ratio']:>7,.0f}×"
+            f" {r['max_state_difference']:>10.1e}"
         )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--log", type=Path, help="normalized log to replay (default: the mission)")
-    parser.add_argument("--repeat", type=int, default=5, help="C++ runs per mode (best is kept)")
+    parser.add_argument(
+        "--repeat", type=int, default=20, help="C++ runs per mode and kernel (best is kept)"
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args()
     result = run(_mission_log(args.log), args.repeat)

@@ -23,9 +23,11 @@ the two builds' classes are distinct types.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import importlib
 import os
+from collections.abc import Iterator
 from types import ModuleType
 from typing import Final
 
@@ -72,3 +74,25 @@ def native() -> ModuleType:
 def name() -> str:
     """The kernel :func:`native` is: ``"x86-64-v3"`` or ``"baseline"``."""
     return _selected()[0]
+
+
+def available() -> tuple[str, ...]:
+    """The kernels that can run here: ``baseline``, and ``x86-64-v3`` where it loads."""
+    return (BASELINE, X86_64_V3) if isinstance(_load_v3(), ModuleType) else (BASELINE,)
+
+
+@contextlib.contextmanager
+def forced(choice: str) -> Iterator[None]:
+    """Within the block, the EKF runs on ``choice`` (a ``NAV_TUNE_KERNEL`` value), as if the
+    variable were set (benchmarks and tests compare the kernels in one process)."""
+    before = os.environ.get(ENV_VAR)
+    os.environ[ENV_VAR] = choice
+    _selected.cache_clear()
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop(ENV_VAR, None)
+        else:
+            os.environ[ENV_VAR] = before
+        _selected.cache_clear()

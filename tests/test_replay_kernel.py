@@ -41,12 +41,12 @@ def fresh_choice(monkeypatch: pytest.MonkeyPatch) -> Iterator[pytest.MonkeyPatch
     kernel._selected.cache_clear()
 
 
-def _replay_on(choice: str, log: Log, mp: pytest.MonkeyPatch) -> ReplayResult:
-    mp.setenv(kernel.ENV_VAR, choice)
-    kernel._selected.cache_clear()
+def _replay_on(choice: str, log: Log) -> ReplayResult:
     cfg = resolve_config(None, log.vehicle, origin=log.origin).config
     inputs = driver.replay_inputs(log, cfg)
-    return driver.replay(inputs, cfg, driver.initial_state(log, inputs, cfg))
+    with kernel.forced(choice):
+        assert kernel.name() == choice
+        return driver.replay(inputs, cfg, driver.initial_state(log, inputs, cfg))
 
 
 def test_auto_picks_the_x86_64_v3_build_where_it_runs(fresh_choice: pytest.MonkeyPatch) -> None:
@@ -81,15 +81,14 @@ def test_an_unknown_kernel_name_is_a_user_error(fresh_choice: pytest.MonkeyPatch
         kernel.native()
 
 
-def test_the_builds_agree_to_rounding_and_each_is_deterministic(
-    simulated_log: SimLog, fresh_choice: pytest.MonkeyPatch
-) -> None:
+def test_the_builds_agree_to_rounding_and_each_is_deterministic(simulated_log: SimLog) -> None:
     """Same equations, same order: fused multiply-adds move only the last bits."""
     _v3_module()
+    assert kernel.available() == (kernel.BASELINE, kernel.X86_64_V3)
     log = simulated_log("fig17", 40.0)
-    base = _replay_on("baseline", log, fresh_choice)
-    v3 = _replay_on("x86-64-v3", log, fresh_choice)
-    again = _replay_on("x86-64-v3", log, fresh_choice)
+    base = _replay_on("baseline", log)
+    v3 = _replay_on("x86-64-v3", log)
+    again = _replay_on("x86-64-v3", log)
     assert np.array_equal(v3.x, again.x) and np.array_equal(v3.p_diag, again.p_diag)
     assert np.array_equal(base.t_s, v3.t_s)
     np.testing.assert_allclose(v3.x, base.x, rtol=1e-9, atol=1e-9)
@@ -97,6 +96,13 @@ def test_the_builds_agree_to_rounding_and_each_is_deterministic(
     for name, inn in base.innovations.items():
         assert np.array_equal(inn.status, v3.innovations[name].status), name
     assert not np.array_equal(v3.x, base.x), "the x86-64-v3 build ran the baseline code"
+
+
+def test_forced_restores_the_choice(fresh_choice: pytest.MonkeyPatch) -> None:
+    fresh_choice.setenv(kernel.ENV_VAR, "baseline")
+    with kernel.forced("auto"):
+        assert kernel.name() in kernel.available()
+    assert kernel.name() == kernel.BASELINE
 
 
 def test_replay_summary_names_the_kernel(

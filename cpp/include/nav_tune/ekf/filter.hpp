@@ -199,12 +199,11 @@ inline void project_attitude(StateVector& x, Covariance& p) {
   const Quat q = attitude(x);
   const double inv_n = 1.0 / q.norm();
   const Quat qh = q * inv_n;
-  StateVector u;  // u_c = P_{q,c} · q̂, summed in a fixed order
-  for (int c = 0; c < kNumStates; ++c) {
-    const double* pq = p.data() + static_cast<std::ptrdiff_t>(c) * kNumStates + kQuat;
-    u[c] = ((pq[0] * qh[0] + pq[1] * qh[1]) + pq[2] * qh[2]) + pq[3] * qh[3];
-  }
-  const Quat uq = u.segment<4>(kQuat);
+  // u_c = P_{q,c} · q̂ = (P_{:,q} q̂)_c (P symmetric): a combination of the four q columns,
+  // summed in a fixed order, in the packets the columns were written in (no stall).
+  StateVector u;
+  combine_columns<false, kQuat, kQuat + 1, kQuat + 2, kQuat + 3>(p, qh.data(), 0, u.data());
+  const Quat uq(u[kQuat], u[kQuat + 1], u[kQuat + 2], u[kQuat + 3]);
   const double c = qh.dot(uq);
   const Eigen::Matrix4d pqq = p.block<4, 4>(kQuat, kQuat);
   for (int col = 0; col < kNumStates; ++col) {
@@ -221,15 +220,17 @@ inline void project_attitude(StateVector& x, Covariance& p) {
   // The q block by whole columns (4-vectors: two packets each), then its upper triangle
   // mirrored, so the block is exactly symmetric whatever the column arithmetic rounds.
   const double inv_n2 = inv_n * inv_n;
+  Eigen::Matrix4d nq;
   for (int j = 0; j < 4; ++j) {
-    p.block<4, 1>(kQuat, kQuat + j) =
-        (pqq.col(j) - qh * uq[j] - uq * qh[j] + qh * (c * qh[j])) * inv_n2;
+    nq.col(j) = (pqq.col(j) - qh * uq[j] - uq * qh[j] + qh * (c * qh[j])) * inv_n2;
   }
-  for (int j = 1; j < 4; ++j) {
-    for (int i = 0; i < j; ++i) {
-      p(kQuat + j, kQuat + i) = p(kQuat + i, kQuat + j);
-    }
-  }
+  // Each column stored whole, its lower part taken from the upper triangle (the mirror),
+  // so that a later 4-wide load of the column is forwarded from one store.
+  auto& b = nq;
+  p.block<4, 1>(kQuat, kQuat) = Quat(b(0, 0), b(0, 1), b(0, 2), b(0, 3));
+  p.block<4, 1>(kQuat, kQuat + 1) = Quat(b(0, 1), b(1, 1), b(1, 2), b(1, 3));
+  p.block<4, 1>(kQuat, kQuat + 2) = Quat(b(0, 2), b(1, 2), b(2, 2), b(2, 3));
+  p.block<4, 1>(kQuat, kQuat + 3) = Quat(b(0, 3), b(1, 3), b(2, 3), b(3, 3));
   x.segment<4>(kQuat) = qh;
 }
 
@@ -811,10 +812,8 @@ class Filter {
     x_ += dx;
     subtract_gram<M>(p_, w);
     if (heading) {  // Joseph form of K* + D: P − W Wᵀ + S D Dᵀ (heading_only_gain())
-      for (int j = 0; j < 4; ++j) {
-        for (int i = 0; i < 4; ++i) {
-          p_(kQuat + i, kQuat + j) += (d[i] * d[j]) * s(0, 0);
-        }
+      for (int j = 0; j < 4; ++j) {  // by columns, so the projection's loads of them forward
+        p_.template block<4, 1>(kQuat, kQuat + j) += (d * d[j]) * s(0, 0);
       }
     }
     project_attitude(x_, p_);
