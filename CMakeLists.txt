@@ -54,6 +54,14 @@ if(NAV_TUNE_HAS_X86_64_V3 AND CMAKE_SYSTEM_PROCESSOR MATCHES "^(x86_64|AMD64|amd
   target_compile_options(_native_x86_64_v3 PRIVATE -Wall -Wextra -Wpedantic -march=x86-64-v3)
   target_compile_definitions(_native_x86_64_v3 PRIVATE nav_tune=nav_tune_x86_64_v3
                                                        NAV_TUNE_MODULE=_native_x86_64_v3)
+  # GCC's generic tuning copies objects (Eigen vectors, records) in 128-bit moves; read
+  # back as 256-bit packets, such a copy cannot be forwarded from the store buffer and the
+  # load stalls. 256-bit moves match the packets (~5 % of the replay; GCC 12+).
+  check_cxx_compiler_flag("-march=x86-64-v3 -mmove-max=256 -mstore-max=256"
+                          NAV_TUNE_HAS_MOVE_MAX)
+  if(NAV_TUNE_HAS_MOVE_MAX)
+    target_compile_options(_native_x86_64_v3 PRIVATE -mmove-max=256 -mstore-max=256)
+  endif()
   install(TARGETS _native_x86_64_v3 LIBRARY DESTINATION nav_tune)
 endif()
 
