@@ -107,11 +107,18 @@ def run_replay(
     *,
     engine: str = "native",
     progress: Callable[[int], None] | None = None,
+    progress_total: Callable[[int], None] | None = None,
 ) -> ReplayOutcome:
-    """Replay ``log`` through the filter and summarise the result (see the module doc)."""
+    """Replay ``log`` through the filter and summarise the result (see the module doc).
+
+    ``progress(n)`` is told of every n IMU samples consumed; ``progress_total(n)``, once
+    the configuration has chosen the IMU stream, how many samples that stream has.
+    """
     resolved = resolve_for_log(log, config_path)
     cfg = resolved.config
     inputs = driver.replay_inputs(log, cfg)
+    if progress_total is not None:
+        progress_total(len(inputs.imu.t_s))
     init = driver.initial_state(log, inputs, cfg)
     start = time.perf_counter()
     if engine == "native":

@@ -3,21 +3,25 @@ determinism, the estimate file, the step API, JSON keys and user errors."""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from nav_tune.cli import main
+from nav_tune.commands import replay as replay_command
 from nav_tune.log import Log, Stream
 from nav_tune.logfile import load_log, save_log
+from nav_tune.progress import Bar
 from nav_tune.replay import driver, kernel
 from nav_tune.replay.config import FilterConfig, resolve_config
 from nav_tune.replay.estimate import result_from_log
 from nav_tune.replay.reference import reference_replay
+from nav_tune.replay.run import run_replay
 from nav_tune.replay.types import ReplayResult
 
 SimLog = Callable[..., Log]
@@ -169,3 +173,36 @@ def test_sensor_time_source_removes_read_jitter(simulated_log: SimLog) -> None:
     assert abs(np.median(mapped_step) - 0.01) < 1e-6  # the IMU's own 100 Hz
     assert np.all(mapped <= imu.t_ns + 1_000_000)  # lower envelope: not later than receipt
     assert driver.sensor_time_on_host(log["mag"]) is None  # HMR2300: no time tags
+
+
+def test_progress_is_sized_from_the_imu_stream_replayed(
+    simulated_log: SimLog, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With ``[replay] imu_stream`` naming another IMU, the progress total is its length."""
+    base = simulated_log("fig16", 20.0)
+    log = Log(streams=dict(base.streams), origin=base.origin, vehicle=base.vehicle)
+    imu = base["imu"]
+    log.add(Stream("imu.1", {k: v[::2] for k, v in imu.columns.items()}, meta=dict(imu.meta)))
+    config = tmp_path / "second_imu.toml"
+    config.write_text('[replay]\nimu_stream = "imu.1"\n', encoding="utf-8")
+    totals: list[int] = []
+    consumed: list[int] = []
+    outcome = run_replay(log, config, progress=consumed.append, progress_total=totals.append)
+    assert totals == [len(log["imu.1"])] and totals[0] < len(imu)
+    assert sum(consumed) == totals[0]
+    assert outcome.result.imu_samples < totals[0]  # samples after the static alignment
+
+    # The command's bar is sized the same way (it used to take the "imu" stream's length).
+    log_path = tmp_path / "two_imus.mcap"
+    save_log(log, log_path)
+    sized: list[int] = []
+
+    @contextlib.contextmanager
+    def recording_bar(description: str, total: int | None, enabled: bool = True) -> Iterator[Bar]:
+        bar = Bar(None, None)
+        bar.set_total = sized.append  # type: ignore[method-assign]
+        yield bar
+
+    monkeypatch.setattr(replay_command, "progress_bar", recording_bar)
+    assert main(["replay", str(log_path), "--config", str(config), "--json"]) == 0
+    assert sized == totals

@@ -49,9 +49,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     log = load_inputs(args)
-    imu = log.streams.get("imu")
-    with progress_bar("replay", len(imu) if imu is not None else None, args.progress) as advance:
-        outcome = run_replay(log, args.config, engine=args.engine, progress=advance)
+    # Sized once the configuration has chosen the IMU stream ([replay] imu_stream).
+    with progress_bar("replay", None, args.progress) as bar:
+        outcome = run_replay(
+            log, args.config, engine=args.engine, progress=bar, progress_total=bar.set_total
+        )
     result: dict[str, Any] = {"log": str(args.log), **outcome.summary}
     if args.output is not None:
         save_log(outcome.estimate_log(log), args.output)
