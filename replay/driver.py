@@ -326,8 +326,9 @@ def replay(
     progress: Callable[[int], None] | None = None,
 ) -> ReplayResult:
     """Run the C++ replay; ``progress(n)`` is told of every n IMU samples consumed."""
-    replayer = kernel.native().Replayer(
-        config.to_native(),
+    native = kernel.native()  # once: the config and the replayer must be of one build
+    replayer = native.Replayer(
+        config.to_native(native),
         _native_columns(inputs),
         init.mode == "static",
         init.static_duration_s,

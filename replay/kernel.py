@@ -10,6 +10,9 @@ the CPU has those instructions; ``NAV_TUNE_KERNEL`` overrides the choice:
 * ``baseline``: always ``nav_tune._native``;
 * ``x86-64-v3``: that build, or an error saying why it cannot run here.
 
+The variable is read once, at the first replay of the process (:func:`forced` switches
+kernels within a process, for benchmarks and tests; it is not thread-safe).
+
 The two builds compute the same equations in the same order, but the x86-64-v3 build fuses
 multiply-adds (one rounding instead of two), so their results differ in the last bits
 (relative 1e-15 per operation, ~1e-12 after a 30-minute replay). Each is deterministic:

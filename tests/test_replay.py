@@ -112,7 +112,8 @@ def test_step_api_matches_batch(simulated_log: SimLog) -> None:
     inputs = driver.replay_inputs(log, cfg)
     batch = driver.replay(inputs, cfg, driver.initial_state(log, inputs, cfg))
     k0 = int(np.searchsorted(inputs.imu.t_s, batch.init_t_s))
-    f = kernel.native().Ekf(cfg.to_native())
+    native = kernel.native()
+    f = native.Ekf(cfg.to_native(native))
     p0 = np.diag(np.full(17, 0.01))
     x0 = batch.x[0]
     f.initialise(batch.init_t_s, x0, p0)

@@ -17,7 +17,7 @@ from nav_tune.errors import NavTuneError
 from nav_tune.log import Log
 from nav_tune.logfile import save_log
 from nav_tune.replay import driver, kernel
-from nav_tune.replay.config import resolve_config
+from nav_tune.replay.config import FilterConfig, resolve_config
 from nav_tune.replay.types import ReplayResult
 
 SimLog = Callable[..., Log]
@@ -114,3 +114,13 @@ def test_replay_summary_names_the_kernel(
     save_log(simulated_log("fig16", 10.0), path)
     assert main(["replay", str(path), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["kernel"] == "baseline"
+
+
+def test_to_native_builds_the_config_of_the_module_asked_for() -> None:
+    """The builds' classes are distinct types: a config goes to the module it was made for."""
+    cfg = FilterConfig()
+    baseline = cfg.to_native(_native)
+    assert type(baseline) is _native.EkfConfig
+    _native.Ekf(baseline)  # accepted by the baseline build's filter
+    assert type(cfg.to_native()) is kernel.native().EkfConfig
+    assert FilterConfig.from_native(baseline) == FilterConfig.from_native(cfg.to_native())

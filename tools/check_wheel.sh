@@ -19,7 +19,12 @@ for name in names:
 inc = pathlib.Path(nav_tune.get_include())
 assert (inc / "nav_tune" / "framing.hpp").is_file(), inc
 assert "site-packages" in nav_tune.__file__, nav_tune.__file__
+from nav_tune import _native
+from nav_tune.replay import kernel
+# On a CPU with AVX2/FMA the wheel must carry (and the replay pick) the x86-64-v3 build.
+assert not _native.cpu_has_x86_64_v3() or kernel.name() == "x86-64-v3", kernel.available()
 print(f"wheel OK: imported {len(names)} modules from {pathlib.Path(nav_tune.__file__).parent}")
+print(f"replay kernel: {kernel.name()}")
 PY
 "$work/venv/bin/nav-tune" --version
 "$work/venv/bin/python" -m mypy --config-file "$repo/pyproject.toml" -p nav_tune

@@ -68,15 +68,21 @@ nb::tuple scan_released(const nb::bytes& buffer, Fn&& fn) {
 
 }  // namespace
 
-void bind_ekf(nb::module_& m);
+static void bind_ekf(nb::module_& m);
 
 /// True when this CPU (and OS) runs x86-64-v3 code: AVX, AVX2, FMA, BMI1/2, F16C, LZCNT,
-/// MOVBE, with the AVX register state enabled. False where that cannot be asked.
-bool cpu_has_x86_64_v3() {
+/// MOVBE, with the AVX register state enabled. Compilers that cannot ask for the level
+/// (GCC < 12, clang < 16) ask for AVX2, FMA, BMI1 and BMI2, which every CPU with those
+/// has together with the rest of the level. False off x86-64.
+static bool cpu_has_x86_64_v3() {
 #if defined(__x86_64__) && ((defined(__clang__) && __clang_major__ >= 16) || \
                             (!defined(__clang__) && defined(__GNUC__) && __GNUC__ >= 12))
   __builtin_cpu_init();
   return __builtin_cpu_supports("x86-64-v3") != 0;
+#elif defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+  __builtin_cpu_init();
+  return __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") &&
+         __builtin_cpu_supports("bmi") && __builtin_cpu_supports("bmi2");
 #else
   return false;
 #endif
@@ -312,7 +318,7 @@ nb::dict records_to_dict(ekf::InnovationRows&& rows) {
 }  // namespace
 }  // namespace nav_tune::python
 
-void bind_ekf(nb::module_& m) {
+static void bind_ekf(nb::module_& m) {
   using namespace nav_tune::python;  // NOLINT(google-build-using-namespace)
   using ekf::Config;
   nb::class_<ekf::ProcessNoise>(m, "EkfProcessNoise", "Continuous-time process noise (eq. 6).")

@@ -16,6 +16,7 @@
 #pragma once
 
 #include <cstddef>
+#include <cstdint>
 #include <cstdlib>
 #include <new>
 #include <type_traits>
@@ -126,10 +127,12 @@ class Column {
   /// read-for-ownership otherwise holds the stores behind it in the store buffer until
   /// it arrives: with the filter's own ~500 stores per IMU sample the buffer fills and
   /// the core stalls (a tenth of the replay). A prefetch past the end of the block is
-  /// harmless (a hint, never a fault).
+  /// harmless (a hint, never a fault); the address is formed as an integer, since a
+  /// pointer past the end of the block would be undefined behaviour.
   static void prefetch_ahead(const T* at) {
 #if defined(__GNUC__) || defined(__clang__)
-    __builtin_prefetch(reinterpret_cast<const char*>(at) + kPrefetchBytes, 1, 3);
+    const std::uintptr_t ahead = reinterpret_cast<std::uintptr_t>(at) + kPrefetchBytes;
+    __builtin_prefetch(reinterpret_cast<const void*>(ahead), 1, 3);
 #else
     static_cast<void>(at);
 #endif

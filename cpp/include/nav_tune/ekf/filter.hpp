@@ -103,8 +103,9 @@ inline void symmetrize(Covariance& p) {
 /// P ← P − W Wᵀ on the whole matrix, column by column (contiguous packets of Eigen's
 /// SIMD primitives: a plain loop was only partly vectorised, the compiler cannot rule out
 /// that W aliases P). Entry (r, c) and its twin (c, r) are the same operations on the
-/// same numbers, w_r0·w_c0 then fused w_rm·w_cm + acc for m = 1…K−1, in the packet
-/// body as in the scalar tail (products commute), so an exactly symmetric P stays
+/// same numbers, w_r0·w_c0 then w_rm·w_cm + acc for m = 1…K−1 with the packet
+/// multiply-add, in the packet body as in the tail (products commute), so an exactly
+/// symmetric P stays
 /// exactly symmetric without a mirror pass (whose strided stores cost more than the
 /// lower half's arithmetic).
 template <int K>
@@ -130,11 +131,14 @@ inline void subtract_gram(Covariance& p, const Eigen::Matrix<double, kNumStates,
       ei::pstoreu(pc + r, ei::psub(ei::ploadu<Packet>(pc + r), acc));
     }
     for (; r < kNumStates; ++r) {
-      double acc = wd[r] * wc[0];
+      // The packet operations on broadcasts, not Eigen's scalar pmadd: on some targets
+      // (NEON) the packet multiply-add is fused and the scalar one is not, and row 16 of
+      // column c must round exactly as row c of column 16 did in the packet loop.
+      Packet acc = ei::pmul(ei::pset1<Packet>(wd[r]), wb[0]);
       for (int m = 1; m < K; ++m) {
-        acc = ei::pmadd(wd[m * kNumStates + r], wc[m], acc);
+        acc = ei::pmadd(ei::pset1<Packet>(wd[m * kNumStates + r]), wb[m], acc);
       }
-      pc[r] -= acc;
+      pc[r] = ei::pfirst(ei::psub(ei::pset1<Packet>(pc[r]), acc));
     }
   }
 }
