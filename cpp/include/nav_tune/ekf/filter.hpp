@@ -577,7 +577,8 @@ class Filter {
     const Eigen::Matrix<double, 4, 3> f_qbg = dt * a.qbg + h * a.qq.lazyProduct(a.qbg);
 
     // Row j of Φ's velocity and quaternion blocks: an identity term (velocity rows) and
-    // coefficients on the quaternion and bias states; the same rows serve both products.
+    // coefficients on the quaternion and bias states; M's columns combine P's with them, N takes
+    // their transposes (below).
     std::array<std::array<double, 10>, 3> c_v;  // on states 6..15
     std::array<std::array<double, 7>, 4> c_q;   // on states 6..9, 13..15
     for (int j = 0; j < 3; ++j) {

@@ -132,10 +132,7 @@ class StateHistory {
   /// quaternion renormalised.
   PastState at(std::size_t i) const {
     PastState out;
-    const Entry& e = raw(i);
-    out.t = e.t;
-    interpolate(e, e, 0.0, out.x);
-    out.gyro = e.gyro;
+    corrected(raw(i), out);
     return out;
   }
   PastState newest() const { return at(size_ - 1); }
@@ -146,10 +143,7 @@ class StateHistory {
       return false;
     }
     if (t >= raw(size_ - 1).t) {
-      const Entry& e = raw(size_ - 1);
-      out.t = e.t;
-      interpolate(e, e, 0.0, out.x);
-      out.gyro = e.gyro;
+      corrected(raw(size_ - 1), out);  // written in place: no PastState temporary
       return true;
     }
     // The last entry with time <= t (times are non-decreasing; raw(0).t <= t <
@@ -185,6 +179,12 @@ class StateHistory {
   const Entry& raw(std::size_t i) const {
     std::size_t k = head_ + Capacity - size_ + i;
     return entries_[k >= Capacity ? k - Capacity : k];
+  }
+  /// The entry with every correction since its push applied, quaternion renormalised.
+  void corrected(const Entry& e, PastState& out) const {
+    out.t = e.t;
+    interpolate(e, e, 0.0, out.x);
+    out.gyro = e.gyro;
   }
   /// out = (a + C) + f ((b + C) − (a + C)) (C cancels in the difference; f = 0 with
   /// a = b gives the corrected entry), its quaternion renormalised. Block by block, the
