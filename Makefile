@@ -7,13 +7,11 @@ STAMP  := $(VENV)/.nav_tune-installed
 SOURCES_CPP := $(wildcard cpp/include/nav_tune/*.hpp cpp/include/nav_tune/*/*.hpp cpp/src/*.cpp)
 CPP_TESTS   := $(wildcard tests/cpp/*.cpp)
 
-.PHONY: demo test lint format check-wheel fuzz bench golden sample-capture clean
+.PHONY: demo test test-latest lock lint format check-wheel fuzz bench golden sample-capture clean
 
-$(STAMP): pyproject.toml CMakeLists.txt $(SOURCES_CPP)
-	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q "scikit-build-core>=0.10" "nanobind>=2.4" "cmeel-eigen>=3.4"
-	$(BIN)/python -m pip install -q --no-build-isolation -e ".[dev,fuzz]"
+# Every package at the version pinned in constraints.txt (`make lock` refreshes the pins).
+$(STAMP): pyproject.toml constraints.txt CMakeLists.txt $(SOURCES_CPP)
+	$(PYTHON) tools/lock.py install --venv $(VENV)
 	touch $(STAMP)
 
 ## The main job on the built-in default: simulate the thesis' figure 16 flight,
@@ -33,10 +31,20 @@ demo: $(STAMP)
 test: $(STAMP) lint
 	$(BIN)/python -m pytest -q
 
+## pytest once against the newest versions pyproject.toml's ranges allow (build/latest/.venv);
+## says which pins moved. Informational: the pinned `make test` is the gate.
+test-latest:
+	$(PYTHON) tools/lock.py latest
+
+## Refresh constraints.txt to the newest allowed versions (then `make test` and commit).
+lock:
+	$(PYTHON) tools/lock.py refresh
+
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	bash tools/typecheck.sh
+	$(BIN)/mypy --strict tools/lock.py
 	$(BIN)/clang-format --dry-run --Werror $(SOURCES_CPP) $(CPP_TESTS)
 
 format: $(STAMP)

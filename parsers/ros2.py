@@ -188,7 +188,8 @@ def quat_rotate(q: AnyArray, v: AnyArray) -> AnyArray:
     w = q[..., :1]
     u = q[..., 1:]
     t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
+    rotated: AnyArray = v + w * t + np.cross(u, t)
+    return rotated
 
 
 # ------------------------------------------------------------ message types

@@ -127,7 +127,7 @@ def _integer(raw: Any, label: str) -> int:
         raise ConfigError(f"{label}: expected an integer, got {type(raw).__name__} {raw!r}")
     if raw < 1:
         raise ConfigError(f"{label}: must be >= 1, got {raw!r}")
-    return raw
+    return int(raw)
 
 
 def _flag(raw: Any, label: str) -> bool:

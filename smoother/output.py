@@ -164,7 +164,7 @@ def interpolate(
 def _quat_jacobian(q: F64) -> F64:
     """∂q/∂δθ (4×3) for q ⊗ (1, δθ/2), q = (w, x, y, z)."""
     w, x, y, z = q
-    return 0.5 * np.array([[-x, -y, -z], [w, -z, y], [z, w, -x], [-y, x, w]])
+    return np.array([[-x, -y, -z], [w, -z, y], [z, w, -x], [-y, x, w]], dtype=np.float64) * 0.5
 
 
 SLOW_MARGINAL_STRIDE: Final = 5
@@ -272,7 +272,7 @@ def smoothed_result(
         att_var=_lerp(ks.t_s, att_kf, t),
         innovations=residual_columns(sg, sol.values, config),
         init_t_s=float(ks.t_s[0]),
-        imu_samples=len(rows),
+        imu_samples=max(len(rows) - 1, 0),  # steps between rows, as the EKF's propagation count
         final_p=final_p,
     )
 

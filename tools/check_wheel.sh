@@ -5,6 +5,8 @@ set -euo pipefail
 repo="$(cd "$(dirname "$0")/.." && pwd)"
 work="$(mktemp -d)"
 trap 'rm -rf "$work"' EXIT
+# The isolated build environment and the test venv take the pinned versions too.
+export PIP_CONSTRAINT="$repo/constraints.txt"
 "$repo/.venv/bin/python" -m build --wheel --outdir "$work/dist" "$repo" >"$work/build.log" 2>&1 || {
   cat "$work/build.log"; exit 1; }
 python3 -m venv "$work/venv"

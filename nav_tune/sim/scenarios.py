@@ -52,7 +52,8 @@ class Scenario:
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
-    return v / float(np.linalg.norm(v))
+    unit: np.ndarray = v / float(np.linalg.norm(v))
+    return unit
 
 
 def _unwrap_to(angle: float, reference: float) -> float:

@@ -518,9 +518,8 @@ def earth_field_ned(
 ) -> FloatArray:
     """The earth field (T) in NED from declination (east +), inclination (down +), intensity."""
     d, i = math.radians(declination_deg), math.radians(inclination_deg)
-    return intensity_t * np.array(
-        [math.cos(i) * math.cos(d), math.cos(i) * math.sin(d), math.sin(i)]
-    )
+    unit = [math.cos(i) * math.cos(d), math.cos(i) * math.sin(d), math.sin(i)]
+    return np.array(unit, dtype=np.float64) * intensity_t
 
 
 def mag_measurements(
