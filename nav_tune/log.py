@@ -369,6 +369,20 @@ class PortStats:
     def count(self, message: str, n: int = 1) -> None:
         self.messages[message] = self.messages.get(message, 0) + n
 
+    def damage(self) -> str | None:
+        """What decoding lost, in the numbers the ports table shows; None when nothing.
+
+        One rule for every input: any checksum failure, implausible record, truncated
+        frame or skipped byte counts (a capture that starts mid-frame skips a few bytes:
+        they are reported too, so the warning and the table never disagree).
+        """
+        if not (self.crc_errors or self.implausible or self.truncated or self.skipped_bytes):
+            return None
+        return (
+            f"{self.crc_errors:,} checksum failures, {self.implausible:,} implausible records, "
+            f"{self.truncated} truncated frame(s), {self.skipped_bytes:,} bytes skipped"
+        )
+
     def as_dict(self) -> dict[str, Any]:
         return {
             "protocol": self.protocol,

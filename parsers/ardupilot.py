@@ -114,6 +114,7 @@ from nav_tune import vehicle as vf
 from nav_tune.errors import FormatError
 from nav_tune.log import FIX_2D, FIX_3D, AnyArray, Log, Origin, PortStats, Stream, sorted_stream
 from nav_tune.parsers import logformats
+from nav_tune.parsers.base import warn_damage
 from nav_tune.parsers.mavlink import euler_to_quaternion
 from nav_tune.progress import Advance
 
@@ -511,7 +512,6 @@ class _DataFlash:
         self._complete()
         self.implausible = 0  # rows dropped for non-finite fields
         self.implausible_time = 0
-        self.gap_bytes = 0
         self._bad = self._time_outliers()
         self._cache: dict[str, _Table | None] = {}
         self._unit_notes: set[tuple[str, str]] = set()
@@ -630,7 +630,6 @@ class _DataFlash:
         tail = stats.bytes - end
         stats.skipped_bytes = head + int(gaps[gaps > 0].sum()) + tail
         stats.truncated = int(tail > 0 and bytes(self.data[end : end + 2]) == HEAD)
-        self.gap_bytes = head + int(gaps[gaps > 0].sum())
         return stats
 
 
@@ -1475,22 +1474,8 @@ def _log_of(dfl: _DataFlash) -> Log:
     )
     for s in streams:
         result.add(s)
-    _warn_damage(path, dfl, stats)
+    warn_damage(str(path), stats, "damaged DataFlash log: ")
     return result
-
-
-def _warn_damage(path: Path, dfl: _DataFlash, stats: PortStats) -> None:
-    unread = stats.bytes - dfl.index.length
-    if dfl.gap_bytes or stats.truncated or stats.implausible or unread:
-        log.warning(
-            "%s: damaged DataFlash log: %d bytes between messages skipped, %d implausible "
-            "messages dropped, %s%d bytes after the readable part",
-            path,
-            dfl.gap_bytes,
-            stats.implausible,
-            "last message cut off, " if stats.truncated else "",
-            unread,
-        )
 
 
 def sniff_dataflash(head: bytes, path: Path) -> bool:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import abc
 import bisect
+import logging
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import ClassVar
@@ -26,6 +27,20 @@ from typing import ClassVar
 from nav_tune.errors import FormatError
 from nav_tune.log import PortStats
 from nav_tune.parsers.records import Record
+
+_log = logging.getLogger(__name__)
+
+
+def warn_damage(name: str, stats: PortStats, what: str = "") -> None:
+    """The one warning about a damaged input (``name``: file or port), from ``stats``.
+
+    Every reader calls this once per port it decoded, so the rule for when skipped bytes
+    are warned about (:meth:`PortStats.damage`) and the numbers are those of the ports
+    table. ``what`` names the input kind, e.g. ``"damaged DataFlash log: "``.
+    """
+    damage = stats.damage()
+    if damage is not None:
+        _log.warning("%s: %s%s", name, what, damage)
 
 
 class Decoder(abc.ABC):

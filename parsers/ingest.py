@@ -28,7 +28,7 @@ from nav_tune.log import Log, Origin, PortStats, Stream, instance_name
 from nav_tune.logfile import load_log, read_stream_channels
 from nav_tune.parsers import capture, pcap, registry
 from nav_tune.parsers.assemble import StreamAssembler
-from nav_tune.parsers.base import Decoder
+from nav_tune.parsers.base import Decoder, warn_damage
 from nav_tune.parsers.detect import InputFormat, detect_input, read_head, sniff_protocol
 from nav_tune.parsers.records import RadarRange, Record, SonarRange
 from nav_tune.progress import Advance, progress_bar
@@ -87,17 +87,8 @@ class _Ingest:
         records.extend(decoder.finish())
         meta = {**meta, **decoder.stream_meta}
         self.assembler.add(key, _range_role(records, decoder.options.get("sensor", "")), meta)
-        s = self.ports[key] = decoder.stats
-        if s.crc_errors or s.truncated or s.implausible:
-            log_.warning(
-                "%s: %d checksum failures, %d implausible records, %d truncated frame(s), "
-                "%d bytes skipped",
-                key,
-                s.crc_errors,
-                s.implausible,
-                s.truncated,
-                s.skipped_bytes,
-            )
+        self.ports[key] = decoder.stats
+        warn_damage(key, decoder.stats)
 
     # -------------------------------------------------------------- per format
 

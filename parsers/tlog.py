@@ -48,6 +48,7 @@ from nav_tune.log import Log, Origin, PortStats
 from nav_tune.parsers import logformats, mavlink
 from nav_tune.parsers.ardupilot import FIRMWARE_PATTERN, param_value, vehicle_facts
 from nav_tune.parsers.assemble import StreamAssembler
+from nav_tune.parsers.base import warn_damage
 from nav_tune.parsers.records import Record
 from nav_tune.progress import Advance
 
@@ -254,15 +255,7 @@ def read_tlog(path: Path, advance: Advance) -> Log:
         metadata=metadata,
     )
     assembler.build(result)
-    if stats.crc_errors or stats.truncated or stats.implausible or stats.skipped_bytes:
-        log.warning(
-            "%s: damaged tlog: %d records failed verification, %d implausible, %s%d bytes skipped",
-            path,
-            stats.crc_errors,
-            stats.implausible,
-            "last record cut off, " if stats.truncated else "",
-            stats.skipped_bytes,
-        )
+    warn_damage(str(path), stats, "damaged tlog: ")
     return result
 
 

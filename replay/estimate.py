@@ -60,7 +60,7 @@ SENSOR_UNITS: Final = {
 
 _ATT_VAR_COLUMNS: Final = ("var_att_n_rad2", "var_att_e_rad2", "var_att_d_rad2")
 # Keys this module writes into the nav_tune.replay record beside the caller's summary.
-_RECORD_KEYS: Final = ("estimate_stream", "t0_ns", "init_t_s", "imu_samples", "final_p")
+_RECORD_KEYS: Final = ("estimate_stream", "t0_ns", "init_t_s", "imu_propagated", "final_p")
 _COPIED_KINDS: Final = ("truth", "onboard_estimate")
 
 
@@ -93,7 +93,8 @@ def estimate_stream(result: ReplayResult, name: str = "estimate", producer: str 
     """The ``estimate`` stream of ``result``: states, ``var_`` columns from p_diag, attitude variance.
 
     Meta: ``source`` = ``producer`` (``nav_tune.replay`` unless the smoother made it), ``t0_ns``, ``init_t_s`` (repr of the float,
-    ``nan`` when the filter never initialised) and ``imu_samples``.
+    ``nan`` when the filter never initialised) and ``imu_propagated`` (the result's
+    ``imu_samples``: propagation steps, one fewer than the rows).
     """
     _innovation_suffix(name)
     n = len(result.t_s)
@@ -113,7 +114,7 @@ def estimate_stream(result: ReplayResult, name: str = "estimate", producer: str 
         "source": producer,
         "t0_ns": str(int(result.t0_ns)),
         "init_t_s": repr(float(result.init_t_s)),
-        "imu_samples": str(int(result.imu_samples)),
+        "imu_propagated": str(int(result.imu_samples)),
     }
     return Stream(name, columns, meta)
 
@@ -199,10 +200,10 @@ def replay_record(result: ReplayResult, summary: Mapping[str, Any], name: str) -
     """The ``nav_tune.replay`` record: the caller's summary plus what restores the result.
 
     Added keys: ``estimate_stream``, ``t0_ns``, ``init_t_s`` (None: never initialised),
-    ``imu_samples`` and ``final_p`` (17×17 nested lists). The summary may hold them only
-    with the result's own values (``imu_samples`` is also a headline of the summary).
+    ``imu_propagated`` and ``final_p`` (17×17 nested lists). The summary may hold them
+    only with the result's own values (``imu_propagated`` is also in the summary).
     """
-    record_values = {"imu_samples": int(result.imu_samples)}
+    record_values = {"imu_propagated": int(result.imu_samples)}
     clash = sorted(
         k for k in set(summary) & set(_RECORD_KEYS) if summary[k] != record_values.get(k, object())
     )
@@ -213,7 +214,7 @@ def replay_record(result: ReplayResult, summary: Mapping[str, Any], name: str) -
         estimate_stream=name,
         t0_ns=int(result.t0_ns),
         init_t_s=_jsonable(float(result.init_t_s)),
-        imu_samples=int(result.imu_samples),
+        imu_propagated=int(result.imu_samples),
         final_p=_jsonable(np.asarray(result.final_p, dtype=np.float64)),
     )
     return record
@@ -254,7 +255,10 @@ def estimate_log(
 
 
 def _replay_facts(log: Log, stream: Stream) -> tuple[int, float, int]:
-    """(t0_ns, init_t_s, imu_samples) from the stream meta, else the nav_tune.replay record."""
+    """(t0_ns, init_t_s, imu_propagated) from the stream meta, else the nav_tune.replay record.
+
+    Older estimate files name the count ``imu_samples``; it is read from there too.
+    """
     record = log.metadata.get(REPLAY_RECORD, {})
     if record.get("estimate_stream", stream.name) != stream.name:
         record = {}
@@ -264,7 +268,17 @@ def _replay_facts(log: Log, stream: Stream) -> tuple[int, float, int]:
             init = float(stream.meta["init_t_s"])
         else:
             init = math.nan if record.get("init_t_s") is None else float(record["init_t_s"])
-        samples = int(stream.meta.get("imu_samples", record.get("imu_samples", 0)))
+        samples = int(
+            next(
+                (
+                    src[k]
+                    for k in ("imu_propagated", "imu_samples")
+                    for src in (stream.meta, record)
+                    if k in src
+                ),
+                0,
+            )
+        )
     except (KeyError, TypeError, ValueError) as exc:
         raise FormatError(f"estimate stream {stream.name!r} lacks its t0_ns: {exc}") from exc
     return t0, init, samples

@@ -174,11 +174,14 @@ def summarize(
     summary: dict[str, Any] = {
         "warnings": _warnings(inputs),
         "duration_s": duration_s,
-        "imu_samples": result.imu_samples,
+        # One estimate row per IMU sample from the initialisation on, for the EKF and the
+        # smoother alike: the count a user compares between the two. The EKF propagated
+        # one step fewer (the first sample is the initial state).
+        "imu_samples": len(result.t_s),
+        "imu_propagated": result.imu_samples,
         "wall_s": wall_s,
         "realtime_factor": duration_s / wall_s if wall_s > 0 else None,
         "init": {"mode": init.mode, "t_s": result.init_t_s},
-        "estimate_rows": len(result.t_s),
         "sensors": {
             name: sensor_summary(innov)
             for name, innov in result.innovations.items()

@@ -604,7 +604,7 @@ def test_truncated_copies_keep_every_message_before_the_cut(
         caplog.clear()
         with caplog.at_level(logging.WARNING):
             part = read(path)
-        assert "last message cut off" in caplog.text
+        assert "1 truncated frame(s)" in caplog.text
         assert part.ports[path.name].truncated == 1
         assert len(part["imu"]) + len(part["imu.1"]) == _dfreader_count(path, "IMU")
         for s in part:

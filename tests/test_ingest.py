@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib.util
+import logging
 import random
 from pathlib import Path
 
@@ -165,3 +166,53 @@ def test_bundled_sample_capture_is_up_to_date(tmp_path: Path) -> None:
     out = tmp_path / "sample.mcap"
     make_sample_capture.write_sample(out)
     assert out.read_bytes() == (REPO / "examples" / "sample_capture.mcap").read_bytes()
+
+
+@pytest.mark.parametrize("protocol", ["novatel-oem", "mavlink", "ubx"])
+def test_skipped_bytes_alone_are_warned_about_with_the_tables_numbers(
+    protocol: str, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """One rule for every input: bytes outside any frame are damage, even with no CRC error."""
+    frames = _frames(protocol, 12)
+    garbage = b"\x00\x01not a frame\x02" * 3
+    path = tmp_path / "port.bin"
+    path.write_bytes(garbage + b"".join(frames[:6]) + garbage + b"".join(frames[6:]))
+    with caplog.at_level(logging.WARNING):
+        stats = ingest([path], protocol=protocol).ports[path.name]
+    assert (stats.crc_errors, stats.truncated, stats.frames) == (0, 0, 12)
+    assert stats.skipped_bytes == 2 * len(garbage)
+    warnings = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert warnings == [
+        f"{path.name}: 0 checksum failures, 0 implausible records, 0 truncated frame(s), "
+        f"{2 * len(garbage)} bytes skipped"
+    ]
+    clean = tmp_path / "clean.bin"
+    clean.write_bytes(b"".join(frames))
+    caplog.clear()
+    with caplog.at_level(logging.WARNING):
+        assert ingest([clean], protocol=protocol).ports[clean.name].skipped_bytes == 0
+    assert not [r for r in caplog.records if r.levelno == logging.WARNING]
+
+
+@pytest.mark.shared_data
+@pytest.mark.parametrize(
+    "capture",
+    ["novatel-pcap/corrimudata.pcap", "ardupilot-copter43/2023-07-06_10-12-18.bin"],
+)
+def test_real_inputs_warn_with_the_same_skipped_bytes_as_their_ports(
+    capture: str, caplog: pytest.LogCaptureFixture
+) -> None:
+    path = REPO.parent / "shared" / "data" / capture
+    if not path.exists():
+        pytest.skip(f"{path} absent (../shared/data is not part of this checkout)")
+    with caplog.at_level(logging.WARNING):
+        log = ingest([path])
+    damaged = {k: s for k, s in log.ports.items() if s.damage() is not None}
+    assert damaged, "these recordings have skipped bytes"
+    for stats in damaged.values():
+        told = [
+            r.getMessage()
+            for r in caplog.records
+            if f"{stats.skipped_bytes:,} bytes skipped" in r.getMessage()
+        ]
+        assert len(told) == 1, (stats, caplog.text)

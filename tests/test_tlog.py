@@ -244,7 +244,7 @@ def test_truncated_tlog_keeps_every_record_before_the_cut(
     port = log_.ports["flight.tlog"]
     assert port.frames == whole
     partial = cut != (ends[whole - 1] if whole else 0)
-    assert port.truncated == int(partial) and ("last record cut off" in caplog.text) == partial
+    assert port.truncated == int(partial) and ("1 truncated frame(s)" in caplog.text) == partial
     ref = _decoder_log(frames[:whole], stamps[:whole], "flight.tlog")
     assert list(log_.streams) == list(ref.streams)
     for s in ref:
