@@ -14,7 +14,9 @@ Layout (an interface; other tools may read it):
   (vehicle facts), ``nav_tune.ports`` (decode statistics per input port) and any
   record of :attr:`Log.metadata` under its own name; every value is JSON text.
 
-Saving is atomic: the file appears complete or not at all.
+Saving is atomic: the file appears complete or not at all. Reading goes through
+:mod:`nav_tune.mcapio`: a cut-off or damaged file gives every intact chunk, a
+warning, and a :data:`~nav_tune.mcapio.RECOVERY_RECORD` entry in the log's metadata.
 """
 
 from __future__ import annotations
@@ -25,7 +27,6 @@ from pathlib import Path
 from typing import IO, Any
 
 from mcap.exceptions import McapError
-from mcap.reader import make_reader
 from mcap.writer import Writer
 
 from nav_tune import __version__
@@ -33,9 +34,12 @@ from nav_tune.atomic import atomic_output
 from nav_tune.cdr import decode_rows, encode_rows, schema_text
 from nav_tune.errors import FormatError
 from nav_tune.log import KINDS, Log, Origin, PortStats, Stream
+from nav_tune.mcapio import RECOVERY_RECORD, McapFile
 
 FORMAT_NAME = "nav_tune normalized log"
 FORMAT_VERSION = 1
+KIND = "normalized log"  # what messages call the file
+CHUNK_SIZE = 1 << 20  # bytes of records per MCAP chunk (mcap's default)
 _RESERVED_RECORDS = ("nav_tune", "vehicle", "nav_tune.ports")
 
 
@@ -89,9 +93,13 @@ class StreamChannelWriter:
             self._writer.add_message(channel, log_time=stamp, publish_time=stamp, data=payload)
 
 
-def write_log(log: Log, out: IO[bytes]) -> None:
-    """Write ``log`` as a normalized-log MCAP to the binary file ``out``."""
-    writer = Writer(out)
+def write_log(log: Log, out: IO[bytes], *, chunk_size: int = CHUNK_SIZE) -> None:
+    """Write ``log`` as a normalized-log MCAP to the binary file ``out``.
+
+    ``chunk_size``: bytes of uncompressed records per chunk, the unit a damaged
+    or cut-off file loses (chunks carry CRCs).
+    """
+    writer = Writer(out, chunk_size=chunk_size, enable_crcs=True)
     writer.start(profile="", library=f"nav_tune {__version__}")
     header: dict[str, Any] = {"format": FORMAT_NAME, "version": FORMAT_VERSION}
     if log.origin is not None:
@@ -111,36 +119,31 @@ def write_log(log: Log, out: IO[bytes]) -> None:
     writer.finish()
 
 
-def save_log(log: Log, path: str | Path) -> None:
-    """Save ``log`` to ``path`` atomically."""
+def save_log(log: Log, path: str | Path, *, chunk_size: int = CHUNK_SIZE) -> None:
+    """Save ``log`` to ``path`` atomically (``chunk_size`` in bytes, see :func:`write_log`)."""
     with atomic_output(Path(path)) as out:
-        write_log(log, out)
+        write_log(log, out, chunk_size=chunk_size)
 
 
-def iter_metadata(path: Path) -> Iterator[tuple[str, dict[str, str]]]:
-    """(name, values) of every metadata record of an MCAP file."""
-    with path.open("rb") as f:
-        reader = make_reader(f)
-        for record in reader.iter_metadata():
-            yield record.name, dict(record.metadata)
+def iter_metadata(source: McapFile) -> Iterator[tuple[str, dict[str, str]]]:
+    """(name, values) of every readable metadata record of an MCAP file."""
+    for record in source.metadata:
+        yield record.name, dict(record.metadata)
 
 
-def read_stream_channels(path: Path) -> dict[str, Stream]:
-    """Every channel of ``path`` that carries nav_tune stream rows, as streams by name."""
-    payloads: dict[int, list[bytes]] = {}
-    channels: dict[int, Any] = {}
-    with path.open("rb") as f:
-        reader = make_reader(f)
-        for _schema, channel, message in reader.iter_messages(log_time_order=False):
-            if "nav_tune.stream" not in channel.metadata:
-                continue
-            channels[channel.id] = channel
-            payloads.setdefault(channel.id, []).append(message.data)
-        summary = reader.get_summary()
-    if summary is not None:  # channels without messages still make (empty) streams
-        for cid, channel in summary.channels.items():
-            if "nav_tune.stream" in channel.metadata:
-                channels.setdefault(cid, channel)
+def read_stream_channels(source: Path | McapFile) -> dict[str, Stream]:
+    """Every channel of ``source`` that carries nav_tune stream rows, as streams by name.
+
+    Channels without messages still make (empty) streams.
+    """
+    if isinstance(source, Path):
+        source = McapFile(source, KIND)
+    channels = {cid: ch for cid, ch in source.channels.items() if "nav_tune.stream" in ch.metadata}
+    payloads: dict[int, list[bytes]] = {cid: [] for cid in channels}
+    topics = {ch.topic for ch in channels.values()}
+    for channel, message in source.messages(topics, log_time_order=False):
+        if channel.id in payloads:
+            payloads[channel.id].append(message.data)
     streams: dict[str, Stream] = {}
     for cid in sorted(channels):
         stream = _stream_of(channels[cid], payloads.get(cid, []))
@@ -162,22 +165,18 @@ def _stream_of(channel: Any, messages: list[bytes]) -> Stream:
 
 
 def load_log(path: str | Path) -> Log:
-    """Load a normalized-log MCAP written by :func:`save_log`."""
+    """Load a normalized-log MCAP written by :func:`save_log`.
+
+    A cut-off or damaged file gives what is intact (see :mod:`nav_tune.mcapio`);
+    what was lost is in ``metadata[RECOVERY_RECORD][<file name>]``.
+    """
     path = Path(path)
     try:
-        records = dict(iter_metadata(path))
-        if "nav_tune" not in records:
-            raise FormatError(
-                f"{path}: an MCAP file with neither nav_tune streams, /raw/ ports nor ROS 2 "
-                "messages of a supported type"
-            )
-        header = _parse_record("nav_tune", records["nav_tune"])
-        if header.get("version") != FORMAT_VERSION:
-            raise FormatError(
-                f"{path}: unsupported normalized-log version {header.get('version')!r}"
-            )
+        source = McapFile(path, KIND)
+        records = dict(iter_metadata(source))
+        header = _header(path, records, source)
         log = Log(
-            streams=read_stream_channels(path),
+            streams=read_stream_channels(source),
             origin=Origin.from_dict(header["origin"]) if "origin" in header else None,
             vehicle=_parse_record("vehicle", records.get("vehicle", {})),
             ports={
@@ -192,4 +191,27 @@ def load_log(path: str | Path) -> Log:
         if isinstance(exc, FormatError):
             raise
         raise FormatError(f"{path}: cannot read normalized log: {exc}") from exc
+    if source.recovery is not None:
+        note_recovery(log.metadata, path, source.recovery.as_dict())
     return log
+
+
+def note_recovery(metadata: dict[str, Any], path: Path, recovery: dict[str, Any]) -> None:
+    """Add what recovering ``path`` lost to the :data:`RECOVERY_RECORD` of ``metadata``."""
+    metadata[RECOVERY_RECORD] = {**metadata.get(RECOVERY_RECORD, {}), path.name: recovery}
+
+
+def _header(path: Path, records: dict[str, dict[str, str]], source: McapFile) -> dict[str, Any]:
+    """The ``nav_tune`` record; in a recovered file whose record was lost, version 1 is assumed."""
+    if "nav_tune" not in records:
+        streams = any("nav_tune.stream" in c.metadata for c in source.channels.values())
+        if source.recovery is not None and streams:
+            return {"format": FORMAT_NAME, "version": FORMAT_VERSION}
+        raise FormatError(
+            f"{path}: an MCAP file with neither nav_tune streams, /raw/ ports nor ROS 2 "
+            "messages of a supported type"
+        )
+    header = _parse_record("nav_tune", records["nav_tune"])
+    if header.get("version") != FORMAT_VERSION:
+        raise FormatError(f"{path}: unsupported normalized-log version {header.get('version')!r}")
+    return header
