@@ -182,14 +182,18 @@ def _inflate(chunk: Chunk) -> bytes:
     size = chunk.uncompressed_size
     if size > MAX_RECORD:
         raise _DamageError(f"implausible uncompressed chunk size {size}")
-    if chunk.compression == "":
-        data = chunk.data
-    elif chunk.compression == "zstd":
-        data = _zstd_bounded(chunk.data, size + 1)
-    elif chunk.compression == "lz4":
-        data = bytes(lz4.frame.LZ4FrameDecompressor().decompress(chunk.data, max_length=size + 1))
-    else:
-        raise _DamageError(f"unknown chunk compression {chunk.compression!r}")
+    try:
+        if chunk.compression == "":
+            data = chunk.data
+        elif chunk.compression == "zstd":
+            data = _zstd_bounded(chunk.data, size + 1)
+        elif chunk.compression == "lz4":
+            decompressor = lz4.frame.LZ4FrameDecompressor()
+            data = bytes(decompressor.decompress(chunk.data, max_length=size + 1))
+        else:
+            raise _DamageError(f"unknown chunk compression {chunk.compression!r}")
+    except (zstandard.ZstdError, RuntimeError) as exc:  # what zstd and lz4 raise on bad input
+        raise _DamageError(f"undecodable {chunk.compression} chunk payload: {exc}") from exc
     if len(data) != size:
         raise _DamageError(f"chunk decompresses to {len(data)} bytes, not {size}")
     if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
@@ -539,11 +543,11 @@ class McapFile:
         self.channels = {**(summary.channels if summary else {}), **scan.channels}
         self.metadata = scan.metadata
         self._good = scan.good
-        if not (self.channels or self.metadata or scan.per_channel):
+        kept = sum(n for cid, n in scan.per_channel.items() if cid in self.channels)
+        if not self.channels and kept == 0:  # no data, and nothing to tell the file's kind by
             raise FormatError(self._unreadable(scan, size, footer))
         if summary is None and scan.data_end is not None and scan.data_end < size:
             scan.lost.append((scan.data_end, size))  # the summary section, cut or damaged
-        kept = sum(n for cid, n in scan.per_channel.items() if cid in self.channels)
         self.recovery = Recovery(
             kind=self.kind,
             file_bytes=size,
@@ -559,8 +563,10 @@ class McapFile:
         log_.warning("%s", self.recovery.describe(self.path))
 
     def _unreadable(self, scan: _Scan, size: int, footer: bool) -> str:
-        what = "no complete record" if scan.records == 0 else "no channel, metadata or message"
         cut = scan.cut or not footer
+        what = "no complete record" if scan.records == 0 else "no complete chunk"
+        if not cut and scan.records:
+            what = "no intact chunk"
         how = f"cut off after {size:,} bytes" if cut else f"damaged, {size:,} bytes"
         return f"{self.path}: not a readable MCAP file ({how}: {what})"
 

@@ -7,6 +7,9 @@ message is the bytes one read of the port returned, with ``log_time`` =
 ``publish_time`` = host time (ns) of that read. Vehicle facts go in the
 metadata record ``vehicle``; a simulated capture adds the ``/truth`` channel
 (nav_tune stream rows, as in a normalized log) and the ``simulation`` record.
+
+Reading goes through :mod:`nav_tune.mcapio`: a cut-off or damaged capture gives
+the reads of every intact chunk and one warning (:attr:`RawCapture.recovery`).
 """
 
 from __future__ import annotations
@@ -18,17 +21,17 @@ from pathlib import Path
 from types import TracebackType
 from typing import IO, Any
 
-from mcap.reader import make_reader
 from mcap.writer import Writer
 
 from nav_tune import __version__
 from nav_tune.atomic import atomic_output
-from nav_tune.errors import FormatError
 from nav_tune.log import Stream
-from nav_tune.logfile import StreamChannelWriter
+from nav_tune.logfile import CHUNK_SIZE, StreamChannelWriter, read_stream_channels
+from nav_tune.mcapio import McapFile, Recovery, probe_channels
 
 RAW_PREFIX = "/raw/"
 TRUTH_TOPIC = "/truth"
+KIND = "raw capture"  # what messages call the file
 
 
 @dataclass(frozen=True)
@@ -56,23 +59,17 @@ def _vehicle_value(text: str) -> Any:
 
 
 class RawCapture:
-    """Read access to a raw-capture MCAP file."""
+    """Read access to a raw-capture MCAP file (intact, or what of it is intact)."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        with path.open("rb") as f:
-            reader = make_reader(f)
-            summary = reader.get_summary()
-            if summary is None:
-                raise FormatError(
-                    f"{path}: MCAP file without a summary section (truncated recording?)"
-                )
-            self.ports = [
-                Port(ch.topic[len(RAW_PREFIX) :], dict(ch.metadata))
-                for ch in sorted(summary.channels.values(), key=lambda c: c.id)
-                if ch.topic.startswith(RAW_PREFIX)
-            ]
-            records = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        self._file = McapFile(path, KIND)
+        self.ports = [
+            Port(ch.topic[len(RAW_PREFIX) :], dict(ch.metadata))
+            for ch in sorted(self._file.channels.values(), key=lambda c: c.id)
+            if ch.topic.startswith(RAW_PREFIX)
+        ]
+        records = {m.name: dict(m.metadata) for m in self._file.metadata}
         self.vehicle: dict[str, Any] = {
             k: _vehicle_value(v) for k, v in records.get("vehicle", {}).items()
         }
@@ -82,21 +79,28 @@ class RawCapture:
             if name != "vehicle"
         }
 
+    @property
+    def recovery(self) -> Recovery | None:
+        """What reading a cut-off or damaged capture lost; None for an intact one."""
+        return self._file.recovery
+
     def chunks(self) -> Iterator[tuple[Port, int, bytes]]:
-        """(port, host time ns, bytes) of every read, in log-time order."""
+        """(port, host time ns, bytes) of every read: log-time order, file order if recovered."""
         by_topic = {p.topic: p for p in self.ports}
-        with self.path.open("rb") as f:
-            reader = make_reader(f)
-            for _schema, channel, message in reader.iter_messages(topics=list(by_topic)):
-                yield by_topic[channel.topic], message.log_time, message.data
+        for channel, message in self._file.messages(topics=list(by_topic)):
+            yield by_topic[channel.topic], message.log_time, message.data
+
+    def streams(self) -> dict[str, Stream]:
+        """The nav_tune stream channels (``/truth`` of a simulated capture) by stream name."""
+        return read_stream_channels(self._file)
 
 
 def is_raw_capture(path: Path) -> bool:
-    """True when ``path`` is an MCAP file with at least one ``/raw/`` channel."""
-    try:
-        return bool(RawCapture(path).ports)
-    except Exception:  # any unreadable MCAP is simply "not a raw capture"
-        return False
+    """True when ``path`` is an MCAP file with at least one ``/raw/`` channel.
+
+    Decided from the channels that can be read, so a cut-off capture is one too.
+    """
+    return any(c.topic.startswith(RAW_PREFIX) for c in probe_channels(path).values())
 
 
 class CaptureWriter:
@@ -107,8 +111,12 @@ class CaptureWriter:
         cap.write("gps", t_ns, chunk)
     """
 
-    def __init__(self, path: Path, vehicle: Mapping[str, Any] | None = None) -> None:
+    def __init__(
+        self, path: Path, vehicle: Mapping[str, Any] | None = None, *, chunk_size: int = CHUNK_SIZE
+    ) -> None:
+        """``chunk_size``: bytes of records per MCAP chunk, what a damaged file loses at most."""
         self.path = path
+        self.chunk_size = chunk_size
         self.vehicle = dict(vehicle or {})
         self._channels: dict[str, int] = {}
         self._records: dict[str, dict[str, Any]] = {}
@@ -120,7 +128,7 @@ class CaptureWriter:
     def __enter__(self) -> CaptureWriter:
         self._cm = atomic_output(self.path)
         self._file = self._cm.__enter__()
-        self._writer = Writer(self._file)
+        self._writer = Writer(self._file, chunk_size=self.chunk_size, enable_crcs=True)
         self._writer.start(profile="", library=f"nav_tune {__version__}")
         return self
 

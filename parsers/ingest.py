@@ -25,7 +25,8 @@ import numpy as np
 
 from nav_tune.errors import FormatError, NavTuneError
 from nav_tune.log import Log, Origin, PortStats, Stream, instance_name
-from nav_tune.logfile import load_log, read_stream_channels
+from nav_tune.logfile import load_log, note_recovery
+from nav_tune.mcapio import RECOVERY_RECORD
 from nav_tune.parsers import capture, pcap, registry
 from nav_tune.parsers.assemble import StreamAssembler
 from nav_tune.parsers.base import Decoder
@@ -119,7 +120,9 @@ class _Ingest:
             self.collect(key, decoders[port.name], per_port[port.name], {"protocol": port.protocol})
         self.vehicle.update(cap.vehicle)
         self.metadata.update(cap.metadata)
-        self.extra_streams.extend(read_stream_channels(path).values())
+        self.extra_streams.extend(cap.streams().values())
+        if cap.recovery is not None:
+            note_recovery(self.metadata, path, cap.recovery.as_dict())
 
     def normalized(self, path: Path, other: Log | None = None) -> None:
         """Merge a whole log: a normalized-log file, or ``other`` read from an autopilot log."""
@@ -127,7 +130,13 @@ class _Ingest:
         self.extra_streams.extend(other)
         self.ports.update({self.port_key(path, k): v for k, v in other.ports.items()})
         self.vehicle.update(other.vehicle)
+        recovered = {
+            **self.metadata.get(RECOVERY_RECORD, {}),
+            **other.metadata.get(RECOVERY_RECORD, {}),
+        }
         self.metadata.update(other.metadata)
+        if recovered:  # several cut inputs: keep every file's entry
+            self.metadata[RECOVERY_RECORD] = recovered
         if other.origin is not None:
             self.origins.append(other.origin)
 

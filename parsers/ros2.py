@@ -102,12 +102,12 @@ import numpy as np
 import zstandard  # mcap's own dependency, for zstd chunks
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
-from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, DataEnd, Header, Message, Metadata, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 from mcap.summary import Summary
 from mcap_ros2.decoder import DecoderFactory
 
+from nav_tune import mcapio
 from nav_tune import vehicle as vf
 from nav_tune.errors import FormatError
 from nav_tune.log import (
@@ -421,21 +421,8 @@ class _Directory:
 
 
 def _read_summary(f: IO[bytes]) -> Summary | None:
-    """The summary section, or None when the file has none or it cannot be read."""
-    f.seek(0, io.SEEK_END)
-    size = f.tell()
-    if size < 2 * len(MCAP_MAGIC):
-        return None
-    f.seek(size - len(MCAP_MAGIC))
-    if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:  # cut off: no footer to trust
-        return None
-    f.seek(0)
-    try:
-        # The library raises assorted exception types on damaged bytes.
-        return make_reader(f).get_summary()
-    except Exception as exc:
-        log_.debug("MCAP summary unreadable: %s", exc)
-        return None
+    """The summary section, or None when the file has none or it is cut off or damaged."""
+    return mcapio.read_summary(f)
 
 
 def _prefix_directory(f: IO[bytes]) -> _Directory:

@@ -13,6 +13,7 @@ from nav_tune import vehicle
 from nav_tune.clock import fit_clock
 from nav_tune.commands._inputs import add_log_arguments, load_inputs
 from nav_tune.log import Log, Stream
+from nav_tune.mcapio import RECOVERY_RECORD
 
 NAME = "info"
 HELP = "list the streams, rates, ports and vehicle facts of a log or capture"
@@ -74,6 +75,8 @@ def summarize(log: Log) -> dict[str, Any]:
         "clock": clocks,
         "vehicle": log.vehicle,
         "records": sorted(log.metadata),
+        # MCAP inputs (or the sources of a log) that were cut short or damaged: what was lost
+        "recovery": log.metadata.get(RECOVERY_RECORD, {}),
     }
 
 
@@ -127,6 +130,12 @@ def render(result: dict[str, Any], console: Console) -> None:
             f"origin: {o['lat_deg']:.7f}° {o['lon_deg']:.7f}° {o['height_m']:.2f} m (WGS-84)"
         )
     _render_vehicle(result["vehicle"], console)
+    for name, r in result["recovery"].items():
+        console.print(
+            f"recovered from a cut-off or damaged file: {name} ({r['kind']}), "
+            f"{r['messages']} messages, {r['unreadable_bytes']} bytes unreadable, "
+            f"{r['damaged_chunks']} damaged chunks"
+        )
 
 
 def _messages_summary(messages: dict[str, int], most: int = 8) -> str:
