@@ -346,7 +346,10 @@ def test_smooth_command_json_and_reference_file(
     saved = load_log(reference)
     assert saved["estimate"].meta["source"] == "nav_tune smoother"
     back = result_from_log(saved)
-    assert len(back.t_s) == result["estimate_rows"]
+    assert len(back.t_s) == result["imu_samples"] == result["imu_propagated"] + 1
+    # The replay of the same log counts the same IMU samples (it once said one fewer).
+    code, out = _cli(["replay", str(source), "--config", str(true_latencies), "--json"])
+    assert code == 0 and json.loads(out)["imu_samples"] == result["imu_samples"]
     assert set(back.innovations) == {"gps_position", "gps_velocity", "mag", "sonar", "radar"}
     assert np.all(np.isfinite(back.p_diag[:, :16]))
     assert "wall_s" not in saved.metadata["nav_tune.replay"]
