@@ -1511,5 +1511,6 @@ logformats.register(
         description="ArduPilot DataFlash .bin (pymavlink DFReader): IMU, batch IMU, GPS, mag, baro, rangefinder, EKF",
         sniff=sniff_dataflash,
         read=read_dataflash,
+        label="ArduPilot DataFlash .bin",
     )
 )

@@ -37,12 +37,17 @@ BUILTIN_MODULES: tuple[str, ...] = (
 
 @dataclass(frozen=True)
 class LogFormatSpec:
-    """One autopilot log format: ``sniff(head, path)`` says whether a file is in it."""
+    """One autopilot log format: ``sniff(head, path)`` says whether a file is in it.
+
+    ``label`` is the short name the command line's help lists it by (e.g. ``PX4 ULog
+    .ulg``); empty: the ``description``.
+    """
 
     name: str
     description: str
     sniff: Callable[[bytes, Path], bool]
     read: Callable[[Path, Advance], Log]
+    label: str = ""
 
 
 _FORMATS: Registry[LogFormatSpec] = Registry("log format", BUILTIN_MODULES)

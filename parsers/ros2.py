@@ -884,4 +884,4 @@ def read(path: Path, advance: Advance) -> Log:
     return _build(reader)
 
 
-register(LogFormatSpec(NAME, "ROS 2 bag (MCAP, CDR/ros2msg)", sniff, read))
+register(LogFormatSpec(NAME, "ROS 2 bag (MCAP, CDR/ros2msg)", sniff, read, label="ROS 2 bag .mcap"))

@@ -315,5 +315,6 @@ logformats.register(
         description="MAVLink telemetry log .tlog (ground-station timestamps), mapped as the mavlink decoder",
         sniff=sniff_tlog,
         read=read_tlog,
+        label="MAVLink telemetry .tlog",
     )
 )

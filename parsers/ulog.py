@@ -1551,5 +1551,6 @@ register(
         description="PX4 ULog (.ulg), read with pyulog",
         sniff=sniff,
         read=read,
+        label="PX4 ULog .ulg",
     )
 )
