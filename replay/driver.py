@@ -265,7 +265,7 @@ def _given_state(log_: Log, inputs: ReplayInputs, config: FilterConfig, mode: st
         + [c.gyro_bias_sigma_radps] * 3
         + [c.terrain_sigma_m]
     )
-    return InitialState(mode="given", t_s=float(t_ref[k]), x=x, p=np.diag(sigma**2))
+    return InitialState(mode="given", t_s=float(t_ref[k]), x=x, p=np.diag(sigma**2), source=mode)
 
 
 def _terrain_guess(inputs: ReplayInputs, t_s: float, pd_m: float) -> float:
@@ -283,7 +283,8 @@ def initial_state(log_: Log, inputs: ReplayInputs, config: FilterConfig) -> Init
     ``static_duration_s``; "onboard" or "truth" state at the first sample; "auto":
     static when the data start at rest, else the onboard estimate, else the truth."""
     mode = config.init.mode
-    if mode == "auto":
+    auto = mode == "auto"
+    if auto:
         if _looks_static(inputs, config.init.static_duration_s):
             mode = "static"
         elif "onboard_estimate" in log_:
@@ -297,8 +298,13 @@ def initial_state(log_: Log, inputs: ReplayInputs, config: FilterConfig) -> Init
             )
         log.info("initialisation: %s", mode)
     if mode == "static":
-        return InitialState(mode="static", static_duration_s=config.init.static_duration_s)
-    return _given_state(log_, inputs, config, mode)
+        state = InitialState(
+            mode="static", static_duration_s=config.init.static_duration_s, source="static"
+        )
+    else:
+        state = _given_state(log_, inputs, config, mode)
+    state.chosen_by_auto = auto
+    return state
 
 
 def _native_columns(inputs: ReplayInputs) -> dict[str, np.ndarray]:

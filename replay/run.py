@@ -177,7 +177,12 @@ def summarize(
         "imu_samples": result.imu_samples,
         "wall_s": wall_s,
         "realtime_factor": duration_s / wall_s if wall_s > 0 else None,
-        "init": {"mode": init.mode, "t_s": result.init_t_s},
+        "init": {
+            "mode": init.mode,
+            "source": init.source,
+            "chosen_by_auto": init.chosen_by_auto,
+            "t_s": result.init_t_s,
+        },
         "estimate_rows": len(result.t_s),
         "sensors": {
             name: sensor_summary(innov)

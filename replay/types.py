@@ -106,6 +106,10 @@ class InitialState:
     sensor alignment needs has given one sample), then align (thesis §3.2.4) at that
     IMU sample. ``mode == "given"``: start at ``t_s`` from ``x`` (17) and ``p``
     (17×17); IMU samples before ``t_s`` are skipped.
+
+    ``source`` names the start as ``[init] mode`` does (``static``, ``onboard`` or
+    ``truth``; empty for a state built by hand) and ``chosen_by_auto`` says whether
+    ``mode = "auto"`` picked it: what the summaries tell the user.
     """
 
     mode: str = "static"
@@ -113,6 +117,8 @@ class InitialState:
     t_s: float = 0.0
     x: F64 = field(default_factory=lambda: np.zeros(NUM_STATES))
     p: F64 = field(default_factory=lambda: np.zeros((NUM_STATES, NUM_STATES)))
+    source: str = ""
+    chosen_by_auto: bool = False
 
 
 @dataclass
