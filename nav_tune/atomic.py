@@ -1,15 +1,50 @@
-"""Atomic file output: a temporary file in the target's folder, renamed into place."""
+"""Atomic file output: a temporary file in the target's folder, renamed into place.
+
+:func:`check_output_path` is the one check of an output path; :func:`atomic_output`
+runs it when it opens the file, and the command line runs it for every output
+option before any work starts, so that a typo in ``-o`` costs no time.
+"""
 
 from __future__ import annotations
 
 import contextlib
 import os
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import IO
 
 from nav_tune.errors import NavTuneError
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    """Whether ``a`` and ``b`` name one existing file (symbolic or hard links included)."""
+    try:
+        return os.path.samefile(a, b)
+    except OSError:  # either is missing or unreadable: it cannot be the other
+        return False
+
+
+def check_output_path(path: Path, inputs: Iterable[Path] = ()) -> None:
+    """Raise :class:`NavTuneError` unless ``path`` can be written as a new or replaced file.
+
+    Refused: a folder that does not exist or is not a folder, a folder this
+    process may not write into (``os.access``: for root that means only a
+    read-only file system), a ``path`` that is itself a folder, and a ``path``
+    that is the same file as one of ``inputs`` (replacing it would destroy the input).
+    """
+    folder = path.resolve().parent
+    if not folder.exists():
+        raise NavTuneError(f"cannot write {path}: folder {folder} does not exist")
+    if not folder.is_dir():
+        raise NavTuneError(f"cannot write {path}: {folder} is a file, not a folder")
+    if path.is_dir():
+        raise NavTuneError(f"cannot write {path}: it is a folder")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise NavTuneError(f"cannot write {path}: folder {folder} is not writable")
+    for source in inputs:
+        if _same_file(path, source):
+            raise NavTuneError(f"cannot write {path}: it is the input {source}")
 
 
 @contextlib.contextmanager
@@ -19,9 +54,8 @@ def atomic_output(path: Path) -> Iterator[IO[bytes]]:
     On any exception the temporary file is removed and ``path`` is untouched,
     so a reader never sees a half-written output.
     """
+    check_output_path(path)
     folder = path.resolve().parent
-    if not folder.is_dir():
-        raise NavTuneError(f"cannot write {path}: folder {folder} does not exist")
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
     try:
         # mkstemp creates the file private (0600); give it the mode a plain open() would.

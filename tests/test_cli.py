@@ -2,15 +2,20 @@
 
 from __future__ import annotations
 
+import io
 import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
+from rich.console import Console
 
 from nav_tune import cli
-from nav_tune.commands import info
+from nav_tune.commands import info, replay
+from nav_tune.log import Log
+from nav_tune.parsers import logformats, registry
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / "examples" / "sample_capture.mcap"
@@ -106,3 +111,95 @@ def test_internal_error_exits_1(
     assert cli.main(["info", str(SAMPLE)]) == 1
     err = capsys.readouterr().err
     assert "internal error" in err and "kaboom" in err and "Traceback" not in err
+
+
+def _help(capsys: pytest.CaptureFixture[str], *argv: str) -> str:
+    """The help text of ``argv``, its whitespace collapsed (argparse wraps at any space)."""
+    with pytest.raises(SystemExit) as exit_:
+        cli.main([*argv, "--help"])
+    assert exit_.value.code == 0
+    return " ".join(capsys.readouterr().out.split())
+
+
+@pytest.mark.parametrize("command", ["ingest", "info", "replay", "smooth"])
+def test_log_help_lists_every_registered_format_and_protocol(
+    command: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    text = _help(capsys, command)
+    for word in ("raw-capture MCAP", "normalized-log MCAP", "packet capture", "ArduPilot",
+                 "PX4 ULog .ulg", "ROS 2 bag .mcap", ".tlog"):  # fmt: skip
+        assert word in text
+    for spec in logformats.formats().values():
+        assert spec.label and spec.label in text
+    protocol_help = text[text.index("--protocol NAME") :]
+    for name in registry.protocols():
+        assert name in protocol_help
+
+
+@pytest.mark.parametrize("command", ["replay", "smooth"])
+def test_config_help_explains_where_unset_keys_come_from(
+    command: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    text = _help(capsys, command)
+    assert "unset keys" not in text
+    assert "a key it does not set comes from the log's vehicle facts" in text
+    assert "built-in defaults" in text
+
+
+def test_bare_command_shows_the_usage_and_every_command() -> None:
+    run = nav_tune()
+    assert run.returncode == 2 and run.stdout == ""
+    text = " ".join(run.stderr.split())
+    assert text.startswith("usage: nav-tune")
+    for name, help_text in cli.COMMANDS.items():
+        assert f"{name} {help_text}" in text
+    assert "give a COMMAND" in text
+
+
+def _replay_result(**init: Any) -> dict[str, Any]:
+    """A replay summary as ``run`` returns it, with the ``init`` record given."""
+    return {
+        "log": "/a/rather/long/folder/name/for/the/flight/logs/fig18.mcap",
+        "duration_s": 45.0, "imu_samples": 4000, "wall_s": 0.002, "realtime_factor": 18851.0,
+        "engine": "native", "kernel": "x86-64-v3", "sensors": {}, "warnings": [],
+        "init": {"mode": "given", "t_s": 0.13, **init},
+    }  # fmt: skip
+
+
+def _rendered(render: Any, result: dict[str, Any]) -> str:
+    """What ``render`` prints on an 80-column console that is not a terminal."""
+    out = io.StringIO()
+    render(result, Console(file=out, width=80, force_terminal=False, highlight=False))
+    return out.getvalue()
+
+
+def test_summary_line_is_not_wrapped_off_a_terminal() -> None:
+    result = _replay_result(source="onboard", chosen_by_auto=True)
+    line = replay.summary_line(result)
+    assert len(line) > 80
+    assert line in _rendered(replay.render, result).splitlines()
+
+
+def test_info_lines_are_not_wrapped_off_a_terminal() -> None:
+    autopilot = {"type": "ArduPilot", "filter": "EKF3", "firmware": "ArduCopter V4.5.7 (a1b2c3d4)",
+                 "board": "CubeOrange", "frame": "QUAD/X", "imu_rate_hz": 400.0}  # fmt: skip
+    result = info.summarize(Log())
+    result["vehicle"] = {"autopilot": autopilot}
+    line = "autopilot: " + ", ".join(f"{k} {v}" for k, v in autopilot.items())
+    assert len(line) > 80
+    assert line in _rendered(info.render, result).splitlines()
+
+
+@pytest.mark.parametrize(
+    ("init", "wording"),
+    [
+        ({"mode": "static", "source": "static"},
+         "initialised by static alignment at 0.13 s (init mode static)"),
+        ({"source": "onboard", "chosen_by_auto": True},
+         "initialised from the onboard estimate at 0.13 s (init mode onboard, chosen by auto)"),
+        ({"source": "truth"}, "initialised from the simulated truth at 0.13 s (init mode truth)"),
+    ],
+)  # fmt: skip
+def test_initialisation_names_the_init_mode(init: dict[str, Any], wording: str) -> None:
+    assert replay.initialisation(_replay_result(**init)["init"]) == wording
+    assert "given" not in replay.summary_line(_replay_result(**init))

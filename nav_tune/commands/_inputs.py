@@ -1,4 +1,8 @@
-"""Arguments shared by every command that takes a log."""
+"""Arguments shared by every command that takes a log.
+
+The help texts list the input formats and protocol names the parsers
+register (never a copy kept by hand).
+"""
 
 from __future__ import annotations
 
@@ -6,7 +10,28 @@ import argparse
 
 from nav_tune.errors import NavTuneError
 from nav_tune.log import Log
+from nav_tune.parsers import logformats, registry
+from nav_tune.parsers.detect import InputFormat
 from nav_tune.parsers.ingest import DEFAULT_BAUD, ingest
+
+
+def input_formats_help() -> str:
+    """The kinds of file a log argument may be, with every registered autopilot log format."""
+    labels = ", ".join(spec.label or spec.description for spec in logformats.formats().values())
+    kinds = [
+        f"{fmt.value} ({labels})" if fmt is InputFormat.AUTOPILOT_LOG else fmt.value
+        for fmt in InputFormat
+    ]
+    return ", ".join(kinds[:-1]) + f" or {kinds[-1]}; recognised by content, not by name"
+
+
+def protocols_help() -> str:
+    """The ``--protocol`` help: every registered protocol name."""
+    names = ", ".join(sorted(registry.protocols()))
+    return (
+        f"protocol of plain capture files and packet captures, one of: {names} "
+        "(default: detected from the first bytes)"
+    )
 
 
 def add_log_arguments(parser: argparse.ArgumentParser, many: bool) -> None:
@@ -15,10 +40,9 @@ def add_log_arguments(parser: argparse.ArgumentParser, many: bool) -> None:
         "inputs" if many else "log",
         nargs="+" if many else None,
         metavar="INPUT" if many else "LOG",
-        help="raw-capture or normalized-log MCAP, packet capture, or plain serial capture"
-        + (" (several are merged)" if many else ""),
+        help=input_formats_help() + (" (several are merged)" if many else ""),
     )
-    parser.add_argument("--protocol", help="protocol of plain capture files (default: detected)")
+    parser.add_argument("--protocol", metavar="NAME", help=protocols_help())
     parser.add_argument(
         "--sensor", help="sensor a plain capture carries (imu, gps, mag, sonar, radar)"
     )

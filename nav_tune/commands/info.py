@@ -12,10 +12,11 @@ from rich.table import Table
 from nav_tune import vehicle
 from nav_tune.clock import fit_clock
 from nav_tune.commands._inputs import add_log_arguments, load_inputs
+from nav_tune.commands._text import say
 from nav_tune.log import Log, Stream
 
-NAME = "info"
-HELP = "list the streams, rates, ports and vehicle facts of a log or capture"
+INPUTS = ("log",)
+OUTPUTS: tuple[str, ...] = ()
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -123,8 +124,9 @@ def render(result: dict[str, Any], console: Console) -> None:
         console.print(ports)
     if result["origin"]:
         o = result["origin"]
-        console.print(
-            f"origin: {o['lat_deg']:.7f}° {o['lon_deg']:.7f}° {o['height_m']:.2f} m (WGS-84)"
+        say(
+            console,
+            f"origin: {o['lat_deg']:.7f}° {o['lon_deg']:.7f}° {o['height_m']:.2f} m (WGS-84)",
         )
     _render_vehicle(result["vehicle"], console)
 
@@ -143,10 +145,10 @@ def _render_onboard(onboard: dict[str, Any], innovation_streams: int, console: C
     what = ", ".join(onboard["estimates"])
     source = f" from {onboard['source']}" if onboard["source"] else ""
     filt = f" ({onboard['filter']})" if onboard["filter"] else ""
-    console.print(f"onboard estimate{filt}: {what}{source}")
+    say(console, f"onboard estimate{filt}: {what}{source}")
     if onboard["innovations"]:
         sensors = "; ".join(f"{k} {'/'.join(v)}" for k, v in onboard["innovations"].items())
-        console.print(f"onboard innovations ({innovation_streams} streams): {sensors}")
+        say(console, f"onboard innovations ({innovation_streams} streams): {sensors}")
 
 
 def _render_vehicle(facts: dict[str, Any], console: Console) -> None:
@@ -170,10 +172,10 @@ def _render_vehicle(facts: dict[str, Any], console: Console) -> None:
     console.print(table)
     models = facts.get(vehicle.SENSOR_MODELS)
     if isinstance(models, dict):
-        console.print("sensor models: " + "; ".join(f"{k}: {v}" for k, v in models.items()))
+        say(console, "sensor models: " + "; ".join(f"{k}: {v}" for k, v in models.items()))
     autopilot = facts.get(vehicle.AUTOPILOT)
     if isinstance(autopilot, dict):
-        console.print("autopilot: " + ", ".join(f"{k} {v}" for k, v in autopilot.items()))
+        say(console, "autopilot: " + ", ".join(f"{k} {v}" for k, v in autopilot.items()))
 
 
 def _fmt(value: Any) -> str:

@@ -9,12 +9,13 @@ from typing import Any
 from rich.console import Console
 
 from nav_tune.commands._inputs import add_log_arguments, load_inputs
+from nav_tune.commands._text import say
 from nav_tune.commands.info import render as render_info
 from nav_tune.commands.info import summarize
 from nav_tune.logfile import save_log
 
-NAME = "ingest"
-HELP = "decode raw captures and logs into a normalized-log MCAP"
+INPUTS = ("inputs",)
+OUTPUTS = ("output",)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -32,4 +33,4 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
 def render(result: dict[str, Any], console: Console) -> None:
     render_info(result, console)
-    console.print(f"wrote {result['output']}")
+    say(console, f"wrote {result['output']}")

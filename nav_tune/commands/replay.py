@@ -8,25 +8,35 @@ from typing import Any
 
 from rich.console import Console
 from rich.table import Table
+from rich.text import Text
 
 from nav_tune.atomic import atomic_output
 from nav_tune.commands._inputs import add_log_arguments, load_inputs
+from nav_tune.commands._text import say
 from nav_tune.logfile import save_log
 from nav_tune.progress import progress_bar
 from nav_tune.replay.config import config_to_toml
 from nav_tune.replay.run import ENGINES, run_replay
 
-NAME = "replay"
-HELP = "replay a log through the EKF: estimate, innovations, errors against truth/onboard"
+INPUTS = ("log", "config")
+OUTPUTS = ("output", "write_config")
+CONFIG_HELP = (
+    "filter configuration (TOML, the format --write-config writes); a key it does not set "
+    "comes from the log's vehicle facts (lever arms, delays, noise), else from the "
+    "built-in defaults (the R-Max thesis' Table 2)"
+)
+
+# How the summary says the filter started, by the [init] mode it started in.
+INIT_WORDING = {
+    "static": "by static alignment",
+    "onboard": "from the onboard estimate",
+    "truth": "from the simulated truth",
+}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_log_arguments(parser, many=False)
-    parser.add_argument(
-        "--config",
-        type=Path,
-        help="filter configuration (TOML); unset keys: vehicle facts, Table 2",
-    )
+    parser.add_argument("--config", type=Path, help=CONFIG_HELP)
     parser.add_argument(
         "-o",
         "--output",
@@ -73,13 +83,27 @@ def _fmt(value: Any, digits: int = 3) -> str:
     return str(value)
 
 
-def render(result: dict[str, Any], console: Console) -> None:
-    console.print(
+def initialisation(init: dict[str, Any]) -> str:
+    """How the filter started, in the words of ``[init] mode``: e.g. "initialised from the
+    onboard estimate at 0.13 s (init mode onboard, chosen by auto)"."""
+    source = init.get("source") or init["mode"]
+    how = INIT_WORDING.get(source, source)
+    auto = ", chosen by auto" if init.get("chosen_by_auto") else ""
+    return f"initialised {how} at {init['t_s']:.2f} s (init mode {source}{auto})"
+
+
+def summary_line(result: dict[str, Any]) -> str:
+    """The first line of the text output: the log, the replay's speed, the filter's start."""
+    engine = result["engine"] + (f" {result['kernel']}" if "kernel" in result else "")
+    return (
         f"{result['log']}: {result['duration_s']:.1f} s, {result['imu_samples']:,} IMU samples "
-        f"in {result['wall_s']:.3f} s ({result['realtime_factor']:,.0f}× real time, "
-        f"{result['engine']}{' ' + result['kernel'] if 'kernel' in result else ''}); initialised {result['init']['mode']} at "
-        f"{result['init']['t_s']:.2f} s"
+        f"in {result['wall_s']:.3f} s ({result['realtime_factor']:,.0f}× real time, {engine}); "
+        + initialisation(result["init"])
     )
+
+
+def render(result: dict[str, Any], console: Console) -> None:
+    say(console, summary_line(result))
     table = Table(title="updates", title_justify="left")
     for col in ("sensor", "updates", "accepted", "rejected", "other", "mean NIS", "dof"):
         table.add_column(col, justify="left" if col in ("sensor", "other") else "right")
@@ -109,7 +133,7 @@ def render(result: dict[str, Any], console: Console) -> None:
     if errors.row_count:
         console.print(errors)
     for warning in result.get("warnings", []):
-        console.print(f"[yellow]warning:[/yellow] {warning}")
+        say(console, Text.assemble(("warning:", "yellow"), f" {warning}"))
     for key in ("output", "config_written"):
         if key in result:
-            console.print(f"wrote {result[key]}")
+            say(console, f"wrote {result[key]}")

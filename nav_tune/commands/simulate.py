@@ -21,14 +21,15 @@ from typing import Any
 from rich.console import Console
 from rich.table import Table
 
+from nav_tune.commands._text import say
 from nav_tune.errors import NavTuneError
 from nav_tune.progress import progress_bar
 from nav_tune.sim import config
 from nav_tune.sim.recorder import simulate_reads, write_capture
 from nav_tune.sim.scenarios import SCENARIOS, Scenario
 
-NAME = "simulate"
-HELP = "simulate a flight and its sensors into a raw-capture MCAP"
+INPUTS: tuple[str, ...] = ()
+OUTPUTS = ("output",)
 MAX_DURATION_S = 86_400.0
 
 
@@ -144,8 +145,8 @@ def render(result: dict[str, Any], console: Console) -> None:
         table.add_row(name, p["protocol"], str(p["frames"]), str(p["reads"]), str(p["bytes"]))
     console.print(table)
     for key, value in result["settings"].items():
-        console.print(f"set {key} = {value}")
-    console.print(f"wrote {result['output']} (truth: {result['truth_samples']} samples)")
+        say(console, f"set {key} = {value}")
+    say(console, f"wrote {result['output']} (truth: {result['truth_samples']} samples)")
 
 
 def _render_listing(result: dict[str, Any], console: Console) -> None:

@@ -13,13 +13,15 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from nav_tune.commands._inputs import add_log_arguments, load_inputs
+from nav_tune.commands._text import say
+from nav_tune.commands.replay import CONFIG_HELP
 from nav_tune.commands.replay import render as render_replay
 from nav_tune.logfile import save_log
 from nav_tune.smoother.run import run_smoother
 from nav_tune.smoother.solve import Progress as ProgressCallback
 
-NAME = "smooth"
-HELP = "smooth a log with the GTSAM factor graph: reference trajectory, σ, residuals, errors"
+INPUTS = ("log", "config")
+OUTPUTS = ("output",)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -27,8 +29,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--config",
         type=Path,
-        help="filter configuration (TOML) with an optional [smoother] section; unset keys: "
-        "vehicle facts, Table 2, the smoother's defaults",
+        help=CONFIG_HELP + "; its optional [smoother] section sets the smoother "
+        "(a key it does not set: the smoother's default)",
     )
     parser.add_argument(
         "-o",
@@ -87,10 +89,11 @@ def _calibration_rows(calibration: dict[str, Any]) -> list[tuple[str, str, str]]
 
 
 def render(result: dict[str, Any], console: Console) -> None:
-    console.print(
+    say(
+        console,
         f"smoother: {result['keyframes']:,} keyframes, {result['factors']:,} factors, "
         f"{result['solver']} solver, {result['iterations']} iterations, error "
-        f"{result['initial_error']:.6g} → {result['final_error']:.6g}"
+        f"{result['initial_error']:.6g} → {result['final_error']:.6g}",
     )
     render_replay({**result, "engine": "smoother"}, console)
     rows = _calibration_rows(result.get("calibration") or {})
