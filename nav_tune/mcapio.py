@@ -168,9 +168,26 @@ def _parse(head: bytes, body: bytes) -> McapRecord | None:
         record = next(iter(reader.records))
     except Exception as exc:  # mcap raises assorted types (struct, unicode, EOF) on bad bytes
         raise _DamageError(f"unreadable {Opcode(head[0]).name} record: {exc}") from exc
-    if isinstance(record, Chunk) and 40 + len(record.compression) + len(record.data) != len(body):
+    if isinstance(record, Chunk) and not _chunk_adds_up(body):
         raise _DamageError("chunk fields do not add up to its record length")
     return record
+
+
+def _chunk_adds_up(body: bytes) -> bool:
+    """Whether a chunk's own records-length field matches the bytes its record holds.
+
+    Checked on the raw field: a parser handed only these bytes reads a too-large length
+    as "the rest", but mcap's indexed reader reading the file would try to allocate it.
+    Layout: start, end, size (u64 each), CRC (u32), compression (u32 length + text),
+    records length (u64), records.
+    """
+    if len(body) < 32:
+        return False
+    name_len = int.from_bytes(body[28:32], "little")
+    at = 32 + name_len
+    if at + 8 > len(body):
+        return False
+    return int.from_bytes(body[at : at + 8], "little") == len(body) - at - 8
 
 
 def _inflate(chunk: Chunk) -> bytes:
@@ -186,8 +203,12 @@ def _inflate(chunk: Chunk) -> bytes:
         if chunk.compression == "":
             data = chunk.data
         elif chunk.compression == "zstd":
-            data = _zstd_bounded(chunk.data, size + 1)
+            _declared_size(zstandard.frame_content_size(chunk.data), size)
+            # As mcap's own reader decompresses (an intact file is read by it): the frame
+            # declares ``size`` or nothing, so this allocates at most ``size`` bytes.
+            data = zstandard.decompress(chunk.data, max_output_size=size)
         elif chunk.compression == "lz4":
+            _declared_size(lz4.frame.get_frame_info(chunk.data)["content_size"] or -1, size)
             decompressor = lz4.frame.LZ4FrameDecompressor()
             data = bytes(decompressor.decompress(chunk.data, max_length=size + 1))
         else:
@@ -201,12 +222,12 @@ def _inflate(chunk: Chunk) -> bytes:
     return data
 
 
-def _zstd_bounded(data: bytes, limit: int) -> bytes:
-    out = bytearray()
-    with zstandard.ZstdDecompressor().stream_reader(data) as reader:
-        while len(out) < limit and (part := reader.read(limit - len(out))):
-            out += part
-    return bytes(out)
+def _declared_size(declared: int, size: int) -> None:
+    """A compressed frame that states its content size must state the chunk's (-1: unstated).
+
+    mcap's reader allocates what the frame states: a damaged size field there is damage."""
+    if declared not in (-1, size):
+        raise _DamageError(f"compressed frame declares {declared} bytes, the chunk {size}")
 
 
 def chunk_records(chunk: Chunk) -> list[McapRecord]:
@@ -367,13 +388,20 @@ class _Scanner:
             record = _parse(head, self.f.read(frame[1]))
         except _DamageError as exc:
             log_.debug("damaged record at byte %d: %s", pos, exc)
-            if not _starts_record(self.f, end, self.size):
+            # Its own length may be the damaged field: the summary's offsets, where there
+            # are any, are the better place to go on from.
+            if self.resume or not _starts_record(self.f, end, self.size):
                 return self._lose(pos, head)
             self._damaged(pos, end, head)
             return end
-        if isinstance(record, DataEnd | Footer):
+        if isinstance(record, DataEnd | Footer) and self._ends_data(record, end):
             self.scan.data_end = end
             return None  # the summary section follows: the scan has what it needs
+        if isinstance(record, DataEnd | Footer):
+            # A flipped opcode can dress a chunk as a Footer: one that is not where the
+            # file ends is damage, not the end of the data.
+            self._damaged(pos, end, head)
+            return end
         self.scan.records += 1
         if isinstance(record, Chunk):
             self._chunk(record, pos, end)
@@ -383,6 +411,12 @@ class _Scanner:
                 self.scan.times(record.log_time, record.log_time)
             self._directory(record)
         return end
+
+    def _ends_data(self, record: DataEnd | Footer, end: int) -> bool:
+        """A Footer is followed only by the closing magic; a DataEnd by another record."""
+        if isinstance(record, Footer):
+            return end + len(MAGIC) == self.size
+        return _starts_record(self.f, end, self.size)
 
     def _chunk(self, chunk: Chunk, pos: int, end: int) -> None:
         try:

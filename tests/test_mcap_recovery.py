@@ -323,6 +323,22 @@ def test_any_bit_flip_in_a_chunk(
     assert len(warnings) == (0 if got == w.total else 1)
 
 
+def test_every_chunk_header_field_flip_is_survived(
+    written: dict[str, Written], tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Each byte of a chunk's opcode, lengths, times, CRC, compression name and its zstd
+    frame header (≤ 18 bytes), flipped low and high: that chunk is lost or nothing is,
+    never a crash (hypothesis found a records-length flip that made mcap's indexed reader
+    allocate a terabyte, and a frame-header flip its decompressor refused)."""
+    w = written["small log"]
+    c = w.chunks[0]
+    for at in range(c.start, c.payload_start + 18):
+        for bit in (0, 6):
+            got, warnings = _read_damaged(w, _flipped(w.data, at, bit), tmp_path / "f.mcap", caplog)
+            assert got in (w.total, w.total - len(c.message_channels)), (at - c.start, bit)
+            assert len(warnings) == (0 if got == w.total else 1), (at - c.start, bit)
+
+
 @pytest.mark.parametrize("size", [8, 20])
 def test_nothing_readable_is_one_error(size: int, tmp_path: Path) -> None:
     path = tmp_path / "x.mcap"
