@@ -3,9 +3,8 @@
 Model: ``host = offset + (1 + drift) · (sensor − sensor₀)`` plus a transport
 delay that varies from sample to sample (serial buffering, USB polling,
 scheduling), occasionally by a lot. The fit is robust (soft-L1 loss, scale
-from the median absolute deviation, scipy.optimize.least_squares) so that
-those outliers do not pull it; the residual spread it reports is the jitter a
-filter sees when it uses host time.
+from the median absolute deviation) so that those outliers do not pull it; the
+residual spread it reports is the jitter a filter sees when it uses host time.
 """
 
 from __future__ import annotations
@@ -14,11 +13,12 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from scipy.optimize import least_squares
 
 from nav_tune.errors import NavTuneError
 
 _MAD_TO_SIGMA = 1.4826
+_IRLS_MAX_ITERATIONS = 200
+_IRLS_TOLERANCE = 1e-12  # of the residual scale: sub-picosecond for any real clock
 
 
 @dataclass(frozen=True)
@@ -70,17 +70,7 @@ def fit_clock(sensor_ns: npt.NDArray[np.int64], host_ns: npt.NDArray[np.int64]) 
     resid = y - (intercept + slope * x)
     scale = max(_MAD_TO_SIGMA * float(np.median(np.abs(resid - np.median(resid)))), 1e-9)
 
-    def residual(p: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-        return np.asarray(p[0] + (1.0 + p[1]) * x - y, dtype=np.float64)
-
-    fit = least_squares(
-        residual,
-        x0=[intercept, slope - 1.0],
-        loss="soft_l1",
-        f_scale=scale,
-        x_scale=[scale, scale / max(float(np.ptp(x)), 1e-9)],
-    )
-    offset_s, drift = float(fit.x[0]), float(fit.x[1])
+    offset_s, drift = _soft_l1_line(x, y, scale, intercept, slope - 1.0)
     resid = y - (offset_s + (1.0 + drift) * x)
     jitter = _MAD_TO_SIGMA * float(np.median(np.abs(resid - np.median(resid))))
     outliers = int(np.count_nonzero(np.abs(resid) > 5 * max(jitter, 1e-9)))
@@ -92,3 +82,30 @@ def fit_clock(sensor_ns: npt.NDArray[np.int64], host_ns: npt.NDArray[np.int64]) 
         outliers=outliers,
         samples=len(x),
     )
+
+
+def _soft_l1_line(
+    x: npt.NDArray[np.float64], y: npt.NDArray[np.float64], scale: float, a0: float, b0: float
+) -> tuple[float, float]:
+    """(a, b) minimising Σ ρ((a + (1 + b)·x − y) / scale), ρ(r) = 2(√(1 + r²) − 1).
+
+    Written by hand rather than with scipy.optimize.least_squares (which this replaced,
+    to the same optimum: mapped host times agree to the nanosecond on every recorded log
+    in ../shared/data) because importing scipy.optimize cost 1.7 s of every command's
+    start-up on a 2-core machine, for one two-parameter fit. The loss is convex, so
+    iteratively reweighted least squares (weights ρ'(r)/r = 1/√(1 + r²)) converges to
+    its one minimum from the plain least-squares start.
+    """
+    design = np.stack([np.ones_like(x), x], axis=1)
+    target = y - x
+    a, b = a0, b0
+    tol_a, tol_b = _IRLS_TOLERANCE * scale, _IRLS_TOLERANCE * scale / max(float(np.ptp(x)), 1e-9)
+    for _ in range(_IRLS_MAX_ITERATIONS):
+        r = (a + (1.0 + b) * x - y) / scale
+        root_w = (1.0 + r * r) ** -0.25
+        (a_new, b_new), *_ = np.linalg.lstsq(design * root_w[:, None], target * root_w, rcond=None)
+        done = abs(a_new - a) <= tol_a and abs(b_new - b) <= tol_b
+        a, b = float(a_new), float(b_new)
+        if done:
+            break
+    return a, b

@@ -85,9 +85,14 @@ class RawCapture:
         return self._file.recovery
 
     def chunks(self) -> Iterator[tuple[Port, int, bytes]]:
-        """(port, host time ns, bytes) of every read: log-time order, file order if recovered."""
+        """(port, host time ns, bytes) of every read, in file order.
+
+        File order is each port's byte order as the recorder wrote its reads; a port's
+        frames are reassembled from it. (A merge of all ports into log-time order is
+        not needed for that and cost a fifth of the sample capture's decode time.)
+        """
         by_topic = {p.topic: p for p in self.ports}
-        for channel, message in self._file.messages(topics=list(by_topic)):
+        for channel, message in self._file.messages(topics=list(by_topic), log_time_order=False):
             yield by_topic[channel.topic], message.log_time, message.data
 
     def streams(self) -> dict[str, Stream]:

@@ -81,6 +81,12 @@ ROUGHNESS_RATIO = 4.0  # a tie between two chains goes to one this many times sm
 # decision 7 bytes on.
 _LOOKAHEAD = 6 + BINARY_RECORD * (RUN_CAP - 1) + 2 * BINARY_RECORD
 _HISTORY = 6 + BINARY_RECORD * RUN_CAP
+# Undecided bytes to gather before a scan: each scan costs ~100 numpy operations whatever
+# its length, and a serial port delivers a record in one to three reads, so scanning at
+# every read cost ~2 ms per record (the sample capture's 400 records: 1.1 s). The
+# decisions are a pure function of the bytes, so batching changes no output; a record is
+# emitted up to this many bytes later (0.5 s at the device's top rate of 154 Hz).
+_SCAN_BATCH = 512
 _SNIFF_MIN_RUN = 3
 _SMOOTH_MIN_RUN = 2  # chains compared by smoothness need one change at least
 
@@ -210,6 +216,8 @@ class Hmr2300BinaryDecoder(FramedDecoder):
     def _scan(self, buffer: bytes, final: bool) -> Scan:
         n = len(buffer)
         start = self._decided
+        if not final and n - start < _LOOKAHEAD + _SCAN_BATCH:
+            return Scan([], 0, 0, 0)
         stop = n if final else max(start, n - _LOOKAHEAD + 1)
         accepted, _, implausible = binary_accepted(buffer)
         self.stats.implausible += int(np.count_nonzero(implausible[start:stop]))
