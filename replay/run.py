@@ -18,6 +18,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
 
+import numpy as np
+
 from nav_tune.log import Log, Stream
 from nav_tune.replay import driver, kernel
 from nav_tune.replay.config import ResolvedConfig, config_to_toml, resolve_config
@@ -174,11 +176,12 @@ def summarize(
     summary: dict[str, Any] = {
         "warnings": _warnings(inputs),
         "duration_s": duration_s,
-        # One estimate row per IMU sample from the initialisation on, for the EKF and the
-        # smoother alike: the count a user compares between the two. The EKF propagated
-        # one step fewer (the first sample is the initial state).
-        "imu_samples": len(result.t_s),
+        # The IMU samples of the log from the initialisation on: the same count for the
+        # EKF and the smoother of one log (their outputs end differently: the smoother's
+        # at its last keyframe). The EKF propagated one step fewer than it used.
+        "imu_samples": int(np.count_nonzero(t >= result.init_t_s)),
         "imu_propagated": result.imu_samples,
+        "estimate_rows": len(result.t_s),
         "wall_s": wall_s,
         "realtime_factor": duration_s / wall_s if wall_s > 0 else None,
         "init": {

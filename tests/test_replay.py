@@ -101,7 +101,8 @@ def test_estimate_file_reads_back(
     back = load_log(out)
     assert {"estimate", "innovation.gps_position", "truth"} <= set(back.streams)
     result = result_from_log(back)
-    assert len(result.t_s) == summary["imu_samples"] == result.imu_samples + 1
+    assert len(result.t_s) == summary["estimate_rows"] == summary["imu_samples"]
+    assert summary["imu_propagated"] == result.imu_samples == len(result.t_s) - 1
     assert "toml" in back.metadata["nav_tune.config"]
 
 

@@ -346,7 +346,7 @@ def test_smooth_command_json_and_reference_file(
     saved = load_log(reference)
     assert saved["estimate"].meta["source"] == "nav_tune smoother"
     back = result_from_log(saved)
-    assert len(back.t_s) == result["imu_samples"] == result["imu_propagated"] + 1
+    assert len(back.t_s) == result["estimate_rows"] == result["imu_propagated"] + 1
     # The replay of the same log counts the same IMU samples (it once said one fewer).
     code, out = _cli(["replay", str(source), "--config", str(true_latencies), "--json"])
     assert code == 0 and json.loads(out)["imu_samples"] == result["imu_samples"]
