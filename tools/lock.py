@@ -197,7 +197,8 @@ def latest(pytest_args: Sequence[str]) -> int:
         if status != 0:
             failed.append(name)
     verdict = f"{', '.join(failed)} failed" if failed else "all passed"
-    print(f"test-latest (informational): {verdict} with " + (", ".join(changes) or "the pins"))
+    versions = ", ".join(changes) or "nothing moved: the newest versions are the pinned ones"
+    print(f"test-latest (informational): {verdict}; {versions}")
     return 1 if failed else 0
 
 
