@@ -32,6 +32,7 @@ from typing import Any, Final
 
 import numpy as np
 
+from nav_tune import aiding
 from nav_tune.errors import FormatError
 from nav_tune.log import AnyArray, Log, Stream, kind_of
 from nav_tune.replay.types import (
@@ -50,13 +51,7 @@ CONFIG_RECORD: Final = "nav_tune.config"
 SOURCE: Final = "nav_tune.replay"
 
 # Unit of each sensor's innovation components (S and R are in this unit squared).
-SENSOR_UNITS: Final = {
-    "gps_position": "m",
-    "gps_velocity": "m/s",
-    "mag": "rad",  # heading-only update: the innovation is a yaw angle
-    "sonar": "m",
-    "radar": "m",
-}
+SENSOR_UNITS: Final = {row.name: row.unit for row in aiding.AID_SOURCES}
 
 _ATT_VAR_COLUMNS: Final = ("var_att_n_rad2", "var_att_e_rad2", "var_att_d_rad2")
 # Keys this module writes into the nav_tune.replay record beside the caller's summary.

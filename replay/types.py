@@ -13,11 +13,14 @@ units as :mod:`nav_tune.log`: NED about the log origin, body FRD, SI.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Final
 
 import numpy as np
 import numpy.typing as npt
+
+from nav_tune import aiding
 
 F64 = npt.NDArray[np.float64]
 
@@ -32,10 +35,10 @@ STATE_NAMES: Final = (
     "terrain_m",
 )  # fmt: skip
 
-# Sensor ids of the innovation records (cpp/include/nav_tune/ekf/innovation.hpp SensorId),
-# in the order the driver processes measurements that arrive at the same time.
-SENSORS: Final = ("gps_position", "gps_velocity", "mag", "sonar", "radar")
-SENSOR_DIMS: Final = {"gps_position": 3, "gps_velocity": 3, "mag": 1, "sonar": 1, "radar": 1}
+# Sensor names by id of the innovation records, and their innovation dimensions: aliases
+# derived from the aid-source table (nav_tune.aiding), which fixes their order.
+SENSORS: Final = aiding.NAMES
+SENSOR_DIMS: Final = {row.name: row.dim for row in aiding.AID_SOURCES}
 
 # UpdateStatus of innovation.hpp, by code.
 STATUS_NAMES: Final = (
@@ -84,9 +87,22 @@ class RangeColumns:
     valid: npt.NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
 
+# The columns type of each aid-source layout (nav_tune.aiding.Layout).
+_LAYOUT_COLUMNS: Final[dict[str, type[Vector3Columns | RangeColumns]]] = {
+    "vector3": Vector3Columns,
+    "range": RangeColumns,
+}
+
+
 @dataclass
 class ReplayInputs:
-    """Every measurement a replay consumes, each stream sorted by time."""
+    """Every measurement a replay consumes, each stream sorted by time.
+
+    One attribute per aid source of :data:`nav_tune.aiding.AID_SOURCES`, named as its row,
+    of the row's layout (``vector3``: :class:`Vector3Columns`, ``range``:
+    :class:`RangeColumns`); typed attributes rather than a dict so that code about one
+    sensor (the magnetometer calibration, the terrain guess) reads it by name.
+    """
 
     t0_ns: int
     imu: ImuColumns
@@ -95,6 +111,27 @@ class ReplayInputs:
     mag: Vector3Columns = field(default_factory=Vector3Columns)
     sonar: RangeColumns = field(default_factory=RangeColumns)
     radar: RangeColumns = field(default_factory=RangeColumns)
+
+    @classmethod
+    def of(
+        cls, t0_ns: int, imu: ImuColumns, aids: Mapping[str, Vector3Columns | RangeColumns]
+    ) -> ReplayInputs:
+        """Inputs from the columns of every aid source by row name (TypeError: a source
+        missing, unknown, or not of its row's layout)."""
+        if set(aids) != set(aiding.NAMES):
+            raise TypeError(f"aid sources {sorted(aids)}, expected {sorted(aiding.NAMES)}")
+        inputs = cls(t0_ns, imu)
+        for row in aiding.AID_SOURCES:
+            columns = aids[row.name]
+            if not isinstance(columns, _LAYOUT_COLUMNS[row.layout]):
+                raise TypeError(f"{row.name}: {row.layout} columns expected")
+            setattr(inputs, row.name, columns)
+        return inputs
+
+    def aid(self, name: str) -> Vector3Columns | RangeColumns:
+        """The columns of aid source ``name`` (a row name of the aid-source table)."""
+        columns: Vector3Columns | RangeColumns = getattr(self, aiding.aid_source(name).name)
+        return columns
 
 
 @dataclass
