@@ -18,6 +18,7 @@ from typing import Final
 import numpy as np
 import numpy.typing as npt
 
+from nav_tune.aiding import AID_SOURCES, AidSource
 from nav_tune.clock import fit_clock
 from nav_tune.errors import NavTuneError
 from nav_tune.log import Log, Stream
@@ -26,7 +27,6 @@ from nav_tune.replay.config import FilterConfig
 from nav_tune.replay.types import (
     F64,
     NUM_STATES,
-    SENSORS,
     STATE_NAMES,
     ImuColumns,
     InitialState,
@@ -153,15 +153,26 @@ def _calibrated(mag: Vector3Columns, config: FilterConfig) -> Vector3Columns:
     )
 
 
-def _range(stream: Stream | None, clock: Clock) -> RangeColumns:
+def _range(stream: Stream | None, clock: Clock, row: AidSource) -> RangeColumns:
     if stream is None or len(stream) == 0:
         return RangeColumns()
-    rng = np.asarray(stream["range_m"], dtype=np.float64)
+    rng = np.asarray(stream[row.value_columns[0]], dtype=np.float64)
     return RangeColumns(
         t_s=np.ascontiguousarray(clock(stream)),
         range_m=np.ascontiguousarray(rng),
-        valid=np.ascontiguousarray(stream["valid"] & np.isfinite(rng)),
+        valid=np.ascontiguousarray(stream[row.valid_column] & np.isfinite(rng)),
     )
+
+
+def _aid_columns(
+    row: AidSource, stream: Stream | None, clock: Clock, keep: np.ndarray | None
+) -> Vector3Columns | RangeColumns:
+    """The replay columns of one aid source from its stream, by the row's layout."""
+    if row.layout == "range":
+        return _range(stream, clock, row)
+    names = (row.value_columns[0], row.value_columns[1], row.value_columns[2])
+    sigma = row.sigma_columns
+    return _vector(stream, clock, names, (sigma[0], sigma[1], sigma[2]) if sigma else None, keep)
 
 
 def replay_inputs(log_: Log, config: FilterConfig) -> ReplayInputs:
@@ -170,47 +181,40 @@ def replay_inputs(log_: Log, config: FilterConfig) -> ReplayInputs:
     ``config.gps.min_fix_type`` (3-D by default), GPS velocity, magnetometer
     (calibrated), sonar and radar. Rows with non-finite values are dropped. Time zero
     is the first sample of the log; samples are timed by ``config.replay.time_source``,
-    IMU samples less ``config.imu_latency_s``."""
+    IMU samples less ``config.imu_latency_s``. Which stream feeds which aid source and
+    which of its columns are read: the rows of :data:`nav_tune.aiding.AID_SOURCES`."""
     imu = _imu_stream(log_, config.replay.imu_stream)
     span = log_.time_span_ns
     t0_ns = span[0] if span else int(imu.t_ns[0])
-    chosen = config.replay
 
     def clock(stream: Stream) -> F64:
         return _times(stream, t0_ns, config)
 
-    gps = log_.streams.get(chosen.gps_position_stream)
-    fix_ok = None
-    if gps is not None:
-        fix_ok = np.asarray(gps["fix_type"] >= max(config.gps.min_fix_type, 0))
+    streams = {row.name: log_.streams.get(config.get(row.stream_key)) for row in AID_SOURCES}
+    # Only fixes of at least the configured type: a 2-D or no-fix position is not a measurement.
+    gps = streams["gps_position"]
+    keep = {"gps_position": _fix_ok(gps, config)} if gps is not None else {}
     accel = tuple(np.asarray(imu[f"accel_{a}_mps2"], dtype=np.float64) for a in "xyz")
     gyro = tuple(np.asarray(imu[f"gyro_{a}_radps"], dtype=np.float64) for a in "xyz")
     ok = _finite_rows(*accel, *gyro)
-    return ReplayInputs(
-        t0_ns=t0_ns,
-        imu=ImuColumns(
+    inputs = ReplayInputs.of(
+        t0_ns,
+        ImuColumns(
             t_s=np.ascontiguousarray(clock(imu)[ok] - config.imu_latency_s),
             accel=tuple(np.ascontiguousarray(a[ok]) for a in accel),  # type: ignore[arg-type]
             gyro=tuple(np.ascontiguousarray(g[ok]) for g in gyro),  # type: ignore[arg-type]
         ),
-        gps_position=_vector(
-            gps, clock, ("pn_m", "pe_m", "pd_m"), ("sigma_n_m", "sigma_e_m", "sigma_d_m"), fix_ok
-        ),
-        gps_velocity=_vector(
-            log_.streams.get(chosen.gps_velocity_stream),
-            clock,
-            ("vn_mps", "ve_mps", "vd_mps"),
-            ("sigma_vn_mps", "sigma_ve_mps", "sigma_vd_mps"),
-        ),
-        mag=_calibrated(
-            _vector(
-                log_.streams.get(chosen.mag_stream), clock, ("mag_x_t", "mag_y_t", "mag_z_t"), None
-            ),
-            config,
-        ),
-        sonar=_range(log_.streams.get(chosen.sonar_stream), clock),
-        radar=_range(log_.streams.get(chosen.radar_stream), clock),
+        {
+            row.name: _aid_columns(row, streams[row.name], clock, keep.get(row.name))
+            for row in AID_SOURCES
+        },
     )
+    inputs.mag = _calibrated(inputs.mag, config)
+    return inputs
+
+
+def _fix_ok(gps: Stream, config: FilterConfig) -> np.ndarray:
+    return np.asarray(gps["fix_type"] >= max(config.gps.min_fix_type, 0))
 
 
 def _looks_static(inputs: ReplayInputs, duration_s: float) -> bool:
@@ -307,21 +311,28 @@ def initial_state(log_: Log, inputs: ReplayInputs, config: FilterConfig) -> Init
     return state
 
 
-def _native_columns(inputs: ReplayInputs) -> dict[str, np.ndarray]:
+def _aid_binding_columns(name: str, aid: Vector3Columns | RangeColumns) -> dict[str, np.ndarray]:
+    """One aid source's columns as the binding reads them (native.cpp ``vector_series`` and
+    ``range_series``): ``<name>.t``, then ``.v0``-``.v2`` with the optional ``.sigma0``-
+    ``.sigma2`` of a 3-vector, or ``.range`` and ``.valid`` of a range sensor."""
+    if isinstance(aid, RangeColumns):
+        return {f"{name}.t": aid.t_s, f"{name}.range": aid.range_m, f"{name}.valid": aid.valid}
+    cols: dict[str, np.ndarray] = {f"{name}.t": aid.t_s}
+    for i in range(3):
+        cols[f"{name}.v{i}"] = aid.value[i]
+        if len(aid.sigma[i]) == len(aid.t_s):  # sigma is optional: the receiver may give none
+            cols[f"{name}.sigma{i}"] = aid.sigma[i]
+    return cols
+
+
+def native_columns(inputs: ReplayInputs) -> dict[str, np.ndarray]:
+    """The columns the C++ ``Replayer`` takes: the IMU's and every aid source's, by row name."""
     cols: dict[str, np.ndarray] = {"imu.t": inputs.imu.t_s}
     for i, axis in enumerate("xyz"):
         cols[f"imu.a{axis}"] = inputs.imu.accel[i]
         cols[f"imu.g{axis}"] = inputs.imu.gyro[i]
-    for name in ("gps_position", "gps_velocity", "mag"):
-        v: Vector3Columns = getattr(inputs, name)
-        cols[f"{name}.t"] = v.t_s
-        for i in range(3):
-            cols[f"{name}.v{i}"] = v.value[i]
-            if len(v.sigma[i]) == len(v.t_s):
-                cols[f"{name}.sigma{i}"] = v.sigma[i]
-    for name in ("sonar", "radar"):
-        r: RangeColumns = getattr(inputs, name)
-        cols[f"{name}.t"], cols[f"{name}.range"], cols[f"{name}.valid"] = r.t_s, r.range_m, r.valid
+    for row in AID_SOURCES:
+        cols.update(_aid_binding_columns(row.name, inputs.aid(row.name)))
     return {k: np.ascontiguousarray(v) for k, v in cols.items()}
 
 
@@ -335,7 +346,7 @@ def replay(
     native = kernel.native()  # once: the config and the replayer must be of one build
     replayer = native.Replayer(
         config.to_native(native),
-        _native_columns(inputs),
+        native_columns(inputs),
         init.mode == "static",
         init.static_duration_s,
         init.t_s,
@@ -352,10 +363,10 @@ def replay(
         consumed = replayer.imu_consumed
     est = replayer.take_estimate()
     innovations = {}
-    for sensor_id, sensor in enumerate(SENSORS):
-        r = replayer.take_records(sensor_id)
-        innovations[sensor] = InnovationColumns(
-            sensor=sensor,
+    for row in AID_SOURCES:
+        r = replayer.take_records(row.sensor_id)
+        innovations[row.name] = InnovationColumns(
+            sensor=row.name,
             t_s=r["t"],
             valid_t_s=r["valid_t"],
             status=r["status"],

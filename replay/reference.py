@@ -47,21 +47,21 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import Protocol
+from typing import Final, Protocol
 
 import numpy as np
 import numpy.typing as npt
 
+from nav_tune.aiding import AID_SOURCES, aid_source
 from nav_tune.replay.types import (
     F64,
     NUM_STATES,
-    SENSOR_DIMS,
-    SENSORS,
     InitialState,
     InnovationColumns,
     RangeColumns,
     ReplayInputs,
     ReplayResult,
+    Vector3Columns,
 )
 
 HISTORY_CAPACITY = 512  # entries, one per IMU sample (the driver's Filter<512>)
@@ -986,7 +986,10 @@ class ReferenceFilter:
 
 @dataclass
 class _Measurements:
-    """Every measurement of the inputs, merged by time (ties: SENSORS order)."""
+    """Every measurement of the inputs, merged by time (ties: the aid-source table's order).
+
+    ``sensor`` is the row index (= sensor id) of each, ``index`` its sample in that row's columns.
+    """
 
     t: F64
     sensor: npt.NDArray[np.int64]
@@ -994,7 +997,7 @@ class _Measurements:
 
     @classmethod
     def merge(cls, inputs: ReplayInputs) -> _Measurements:
-        times = [np.asarray(getattr(inputs, name).t_s, dtype=np.float64) for name in SENSORS]
+        times = [np.asarray(inputs.aid(row.name).t_s, dtype=np.float64) for row in AID_SOURCES]
         t = np.concatenate(times)
         sensor = np.concatenate([np.full(len(ts), k, dtype=np.int64) for k, ts in enumerate(times)])
         index = np.concatenate([np.arange(len(ts), dtype=np.int64) for ts in times])
@@ -1006,7 +1009,7 @@ class _Columns:
     """Preallocated innovation columns of one sensor, filled record by record."""
 
     def __init__(self, name: str, n: int) -> None:
-        d = SENSOR_DIMS[name]
+        d = aid_source(name).dim
         self.name = name
         self.t = np.zeros(n)
         self.valid_t = np.zeros(n)
@@ -1046,15 +1049,21 @@ class _Driver:
         self.align = StaticAlignment()
         self.meas = _Measurements.merge(inputs)
         self.cursor = 0
+        # Per aid source, the samples as the updates take them: a 3-vector layout as n×3
+        # value and receiver-σ arrays, a range layout as its RangeColumns.
         self.vec = {
-            "gps_position": (_xyz(inputs.gps_position.value), _xyz(inputs.gps_position.sigma)),
-            "gps_velocity": (_xyz(inputs.gps_velocity.value), _xyz(inputs.gps_velocity.sigma)),
-            "mag": (_xyz(inputs.mag.value), _xyz(inputs.mag.sigma)),
+            row.name: (_xyz(v.value), _xyz(v.sigma))
+            for row in AID_SOURCES
+            if isinstance(v := inputs.aid(row.name), Vector3Columns)
         }
-        self.ranges = {"sonar": inputs.sonar, "radar": inputs.radar}
+        self.ranges = {
+            row.name: r
+            for row in AID_SOURCES
+            if isinstance(r := inputs.aid(row.name), RangeColumns)
+        }
         self.out = {
-            name: _Columns(name, len(getattr(inputs, name).t_s)) for name in SENSORS
-        }  # fmt: skip
+            row.name: _Columns(row.name, len(inputs.aid(row.name).t_s)) for row in AID_SOURCES
+        }
         self.t0 = math.inf
         n = len(inputs.imu.t_s)
         self.rows_t = np.zeros(n)
@@ -1072,35 +1081,13 @@ class _Driver:
         last = t_next == math.inf
         while self.cursor < len(m.t) and (last or m.t[self.cursor] < t_next):
             k = self.cursor
-            self._measure(SENSORS[int(m.sensor[k])], int(m.index[k]), float(m.t[k]))
+            row = AID_SOURCES[int(m.sensor[k])]
+            self._measure(row.name, int(m.index[k]), float(m.t[k]))
             self.cursor += 1
 
     def _measure(self, name: str, i: int, t: float) -> None:
-        f = self.filter
-        aligning = self.init.mode == "static" and not f.initialised and t >= self.t0
-        if name in self.vec:
-            value, sigma = self.vec[name][0][i], self.vec[name][1][i]
-            if name == "gps_position":
-                if aligning:
-                    self.align.add_gps_position(value)
-                rec = f.update_gps_position(t, value, sigma)
-            elif name == "gps_velocity":
-                rec = f.update_gps_velocity(t, value, sigma)
-            else:
-                if aligning:
-                    self.align.add_mag(value)
-                rec = f.update_mag(t, value)
-        else:
-            cols: RangeColumns = self.ranges[name]
-            range_m, valid = float(cols.range_m[i]), bool(cols.valid[i])
-            if name == "sonar":
-                s = self.prm.sonar
-                if aligning and valid and s.min_range_m <= range_m <= s.max_range_m:
-                    self.align.add_sonar(range_m)
-                rec = f.update_sonar(t, range_m, valid)
-            else:
-                rec = f.update_radar(t, range_m, valid)
-        self.out[name].put(i, rec)
+        aligning = self.init.mode == "static" and not self.filter.initialised and t >= self.t0
+        self.out[name].put(i, _UPDATES[name](self, i, t, aligning))
 
     def try_initialise(self, t: float, accel: F64, gyro: F64) -> bool:
         """Step 2a: accumulate / initialise; True when the filter started at this sample."""
@@ -1151,6 +1138,56 @@ class _Driver:
             imu_samples=self.imu_samples,
             final_p=self.filter.p.copy(),
         )
+
+
+# --- one update per aid source: (driver, sample index, arrival time, aligning) → record.
+# ``aligning``: the static alignment is accumulating, so the sources it uses feed it too.
+
+
+def _update_gps_position(d: _Driver, i: int, t: float, aligning: bool) -> UpdateRecord:
+    value, sigma = d.vec["gps_position"][0][i], d.vec["gps_position"][1][i]
+    if aligning:
+        d.align.add_gps_position(value)
+    return d.filter.update_gps_position(t, value, sigma)
+
+
+def _update_gps_velocity(d: _Driver, i: int, t: float, aligning: bool) -> UpdateRecord:
+    del aligning  # the alignment does not use velocity (the vehicle is at rest)
+    value, sigma = d.vec["gps_velocity"][0][i], d.vec["gps_velocity"][1][i]
+    return d.filter.update_gps_velocity(t, value, sigma)
+
+
+def _update_mag(d: _Driver, i: int, t: float, aligning: bool) -> UpdateRecord:
+    value = d.vec["mag"][0][i]
+    if aligning:
+        d.align.add_mag(value)
+    return d.filter.update_mag(t, value)
+
+
+def _update_sonar(d: _Driver, i: int, t: float, aligning: bool) -> UpdateRecord:
+    cols = d.ranges["sonar"]
+    range_m, valid = float(cols.range_m[i]), bool(cols.valid[i])
+    s = d.prm.sonar
+    if aligning and valid and s.min_range_m <= range_m <= s.max_range_m:
+        d.align.add_sonar(range_m)  # the terrain height of the alignment
+    return d.filter.update_sonar(t, range_m, valid)
+
+
+def _update_radar(d: _Driver, i: int, t: float, aligning: bool) -> UpdateRecord:
+    del aligning  # the alignment takes its terrain height from the sonar
+    cols = d.ranges["radar"]
+    return d.filter.update_radar(t, float(cols.range_m[i]), bool(cols.valid[i]))
+
+
+_UPDATE_FUNCTIONS: dict[str, Callable[[_Driver, int, float, bool], UpdateRecord]] = {
+    "gps_position": _update_gps_position,
+    "gps_velocity": _update_gps_velocity,
+    "mag": _update_mag,
+    "sonar": _update_sonar,
+    "radar": _update_radar,
+}
+# Looked up through the table: a row without its update fails here, at import.
+_UPDATES: Final = {row.name: _UPDATE_FUNCTIONS[row.name] for row in AID_SOURCES}
 
 
 def reference_replay(
