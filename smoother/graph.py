@@ -56,6 +56,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Final
 
@@ -65,6 +66,8 @@ import numpy.typing as npt
 from gtsam.symbol_shorthand import B, L, O, T, V, W, X
 from scipy.spatial.transform import Rotation, Slerp
 
+from nav_tune import aiding
+from nav_tune.aiding import AID_SOURCES, AidSource
 from nav_tune.errors import NavTuneError
 from nav_tune.replay.config import FilterConfig, RangeConfig
 from nav_tune.replay.types import F64, RangeColumns, ReplayInputs, ReplayResult
@@ -79,7 +82,7 @@ MERGE_S: Final = 0.02  # keyframes closer than this to the previous one are not 
 # very short IMU factor is nearly rigid: it makes the marginals ill-conditioned)
 MAX_KEYFRAME_GAP_S: Final = 0.5  # keyframe spacing in GPS outages, s
 MIN_DT_S: Final = 1e-9  # shorter IMU sub-intervals (a keyframe on a sample) are skipped
-MEASUREMENT_SENSORS: Final = ("gps_position", "gps_velocity", "mag", "sonar", "radar")
+MEASUREMENT_SENSORS: Final = aiding.NAMES  # a residual record per aid source
 
 
 @dataclass
@@ -491,7 +494,8 @@ def _sigma(s: float) -> Any:
     return gtsam.noiseModel.Isotropic.Sigma(1, s)
 
 
-def _add_gps(b: _Builder, ctx: _Context) -> None:
+def _add_gps_position(b: _Builder, ctx: _Context, row: AidSource) -> None:
+    """GPS position factors at the keyframes on the validity instants of the fixes."""
     inputs, config, smoother, kf, guess, calib = (
         ctx.inputs, ctx.config, ctx.smoother, ctx.kf, ctx.guess, ctx.calib
     )  # fmt: skip
@@ -518,8 +522,7 @@ def _add_gps(b: _Builder, ctx: _Context) -> None:
                 X(k), V(k), offset_key, z_ned=z, body_rate_radps=rate[i], lever_arm_m=arm,
                 noise=noise, arm_key=calib.get("gps_lever_arm"),
             )  # fmt: skip
-        b.measure("gps_position", f, k, t_s=float(gp.t_s[i]), valid_t_s=float(valid[i]), r=cov[i])
-    _add_gps_velocity(b, ctx)
+        b.measure(row.name, f, k, t_s=float(gp.t_s[i]), valid_t_s=float(valid[i]), r=cov[i])
 
 
 def _body_rate(inputs: ReplayInputs, guess: _Guess, t: F64) -> F64:
@@ -555,12 +558,14 @@ def _antenna_accel_ned(inputs: ReplayInputs, guess: _Guess, t: F64, config: Filt
     return np.asarray((after - before) / (2.0 * h), dtype=np.float64)
 
 
-def _add_gps_velocity(b: _Builder, ctx: _Context) -> None:
+def _add_gps_velocity(b: _Builder, ctx: _Context, row: AidSource) -> None:
     """GPS velocity factors; the measurement less the known shape of the velocity between the
     keyframes (:class:`_Kinematics`), which the factor's interpolation lacks."""
     inputs, config, smoother, kf, guess, calib = (
         ctx.inputs, ctx.config, ctx.smoother, ctx.kf, ctx.guess, ctx.calib
     )  # fmt: skip
+    if not config.gps.enabled:
+        return
     gv = inputs.gps_velocity
     valid = gv.t_s - config.gps.velocity_latency_s
     use = np.flatnonzero((valid >= kf[0]) & (valid < kf[-1]))
@@ -597,10 +602,10 @@ def _add_gps_velocity(b: _Builder, ctx: _Context) -> None:
             offset_key=offset_key,
             accel_ned=accel[n] if accel is not None else None,
         )
-        b.measure("gps_velocity", f, a + 1, t_s=float(gv.t_s[i]), valid_t_s=float(t[n]), r=cov[i])
+        b.measure(row.name, f, a + 1, t_s=float(gv.t_s[i]), valid_t_s=float(t[n]), r=cov[i])
 
 
-def _add_heading(b: _Builder, ctx: _Context) -> None:
+def _add_heading(b: _Builder, ctx: _Context, row: AidSource) -> None:
     """Magnetometer heading factors, one per keyframe: the samples attached to a keyframe
     (:func:`_assign`) each rotated to the keyframe's body axes (ΔR = R_kᵀ R(t_m) from the EKF,
     gyro integration over ≤ half a keyframe spacing) and their field directions averaged, σ²/n.
@@ -637,7 +642,7 @@ def _add_heading(b: _Builder, ctx: _Context) -> None:
             X(kk), direction[j], identity, mc.declination_rad, _sigma(math.sqrt(var))
         )
         b.measure(
-            "mag", f, kk, t_s=float(arrival[j] / count[j]), valid_t_s=float(kf[kk]),
+            row.name, f, kk, t_s=float(arrival[j] / count[j]), valid_t_s=float(kf[kk]),
             r=np.array([[var]]),
         )  # fmt: skip
 
@@ -654,7 +659,7 @@ def _ekf_rejected(ekf: ReplayResult, sensor: str, t_s: F64) -> npt.NDArray[np.bo
     return np.isin(t_s, rejected)
 
 
-def _add_range(b: _Builder, ctx: _Context, sensor: str) -> None:
+def _add_range(b: _Builder, ctx: _Context, row: AidSource) -> None:
     """Range factors, for the valid readings inside the configured limits that the EKF's
     gate did not reject: a sonar's spurious echo at 30 m of height reads a few metres, a
     hundred σ off, and even a Huber kernel lets a hundred of them bend the height and, through
@@ -663,8 +668,11 @@ def _add_range(b: _Builder, ctx: _Context, sensor: str) -> None:
     the reading is corrected by what that leaves out, known from the EKF guess:
     ½ a_d Δt² and the mount's change (R(t) r)_d − (R_k r)_d (a 1 m mount pitching at 30°/s
     over 0.1 s moves 5 cm)."""
-    columns: RangeColumns = getattr(ctx.inputs, sensor)
-    rc: RangeConfig = getattr(ctx.config, sensor)
+    sensor = row.name
+    columns = ctx.inputs.aid(sensor)
+    rc: RangeConfig = getattr(ctx.config, row.section)
+    if not isinstance(columns, RangeColumns):
+        raise TypeError(f"range factors of {sensor!r}, a {row.layout} aid source")
     kf, guess = ctx.kf, ctx.guess
     if not rc.enabled or len(columns.t_s) == 0:
         return
@@ -701,6 +709,24 @@ def _add_range(b: _Builder, ctx: _Context, sensor: str) -> None:
             sensor, f, kk, t_s=float(columns.t_s[i]), valid_t_s=float(valid_t[i]),
             r=np.array([[sigma**2]]),
         )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class _FactorKind:
+    """A smoother factor builder an aid source names (``AidSource.smoother_factor``):
+    ``build(b, ctx, row)`` adds the row's factors; ``observes_terrain``: the factors
+    involve the terrain height, which then gets its states and random walk."""
+
+    build: Callable[[_Builder, _Context, AidSource], None]
+    observes_terrain: bool
+
+
+_FACTORS: Final = {
+    "gps_position": _FactorKind(_add_gps_position, observes_terrain=False),
+    "gps_velocity": _FactorKind(_add_gps_velocity, observes_terrain=False),
+    "heading": _FactorKind(_add_heading, observes_terrain=False),
+    "range": _FactorKind(_add_range, observes_terrain=True),
+}
 
 
 def _add_terrain_walk(b: _Builder, config: FilterConfig, kf: F64, guess: _Guess) -> None:
@@ -826,11 +852,13 @@ def build_graph(
         ]
     for k, factor in enumerate(imu):
         b.add(factor, k + 1)
-    _add_gps(b, ctx)
-    _add_heading(b, ctx)
-    _add_range(b, ctx, "sonar")
-    _add_range(b, ctx, "radar")
-    has_terrain = len(b.measurements["sonar"]) + len(b.measurements["radar"]) > 0
+    for row in AID_SOURCES:  # the table's order: the order of the factors in the graph
+        _FACTORS[row.smoother_factor].build(b, ctx, row)
+    has_terrain = any(
+        len(b.measurements[row.name]) > 0
+        for row in AID_SOURCES
+        if _FACTORS[row.smoother_factor].observes_terrain
+    )
     if has_terrain:
         _add_terrain_walk(b, config, kf, guess)
     _add_priors(b, ctx, np.asarray(ekf.x[0], dtype=np.float64), has_terrain)

@@ -32,6 +32,7 @@ import numpy as np
 from gtsam.symbol_shorthand import B, T, V, X
 from scipy.spatial.transform import Rotation
 
+from nav_tune.aiding import AID_SOURCES
 from nav_tune.replay.config import FilterConfig
 from nav_tune.replay.types import F64, NUM_STATES, InnovationColumns, ReplayResult
 from nav_tune.smoother import factors
@@ -204,13 +205,8 @@ def keyframe_variances(sg: SmootherGraph, sol: Solution, ks: KeyframeStates) -> 
 
 
 def _gates(config: FilterConfig) -> dict[str, float]:
-    return {
-        "gps_position": config.gps.position_gate_chi2,
-        "gps_velocity": config.gps.velocity_gate_chi2,
-        "mag": config.mag.gate_chi2,
-        "sonar": config.sonar.gate_chi2,
-        "radar": config.radar.gate_chi2,
-    }
+    """The EKF's NIS gate of every aid source, by name: the residuals' gate ratios use it."""
+    return {row.name: float(config.get(row.gate_key)) for row in AID_SOURCES}
 
 
 def residual_columns(
@@ -298,13 +294,10 @@ def calibration_summary(sg: SmootherGraph, sol: Solution, config: FilterConfig) 
             key = keys[name]
             out[f"{name}_m"] = np.asarray(sol.values.atVector(key)).tolist()
             out[f"{name}_sigma_m"] = sigma(key)
-    latency = {
-        "gps_position": config.gps.position_latency_s,
-        "gps_velocity": config.gps.velocity_latency_s,
-    }
-    for name, configured in latency.items():
-        full = f"{name}_time_offset"
+    for row in AID_SOURCES:  # the sources whose time offset the graph calibrates
+        name, full = row.name, f"{row.name}_time_offset"
         if full in keys:
+            configured = float(config.get(row.latency_key))
             delta = float(sol.values.atDouble(keys[full]))
             s = sigma(keys[full])
             out[f"{full}_s"] = delta

@@ -12,6 +12,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from nav_tune import aiding
 from nav_tune.commands._inputs import add_log_arguments, load_inputs
 from nav_tune.commands._text import say
 from nav_tune.commands.replay import CONFIG_HELP
@@ -75,7 +76,7 @@ def _calibration_rows(calibration: dict[str, Any]) -> list[tuple[str, str, str]]
         sigma = calibration.get("gps_lever_arm_sigma_m")
         shown = ", ".join(f"{s:.3f}" for s in sigma) if sigma else "–"
         rows.append(("GPS lever arm (m, body FRD)", value, shown))
-    for name in ("gps_position", "gps_velocity"):
+    for name in aiding.NAMES:  # those with a calibrated time offset have a row
         key = f"{name}_time_offset_s"
         if key in calibration:
             sigma = calibration.get(f"{name}_time_offset_sigma_s")
