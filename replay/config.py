@@ -50,7 +50,7 @@ from typing import Any, Final, cast
 
 import numpy as np
 
-from nav_tune import _native
+from nav_tune import _native, aiding
 from nav_tune import vehicle as vf
 from nav_tune.errors import ConfigError, FormatError
 from nav_tune.log import Origin
@@ -83,7 +83,9 @@ PREDICTION_DT_S: Final[dict[tuple[str, str | None], float]] = {
     ("PX4", None): 0.01,
 }
 ROTATION_TOLERANCE: Final = 1e-6  # max |RᵀR − I| element accepted as orthonormal
-SECTIONS: Final = ("filter", "process", "gps", "mag", "sonar", "radar", "init", "replay")
+# The file's sections: the filter-wide ones, one per aid source (nav_tune.aiding: [gps]
+# serves both GPS rows), then the start and the replay's own.
+SECTIONS: Final = ("filter", "process", *aiding.sections(), "init", "replay")
 # Sections of the same file that other stages read (nav_tune.smoother.config: [smoother]).
 OTHER_SECTIONS: Final = ("smoother",)
 Source = str  # "file" | "vehicle" | "default" | "wmm"
@@ -334,6 +336,9 @@ class ReplayConfig:
         native=False,
     )
     imu_stream: str = _stream("imu")
+    # One per aid source, the key its row names (AidSource.stream_key): written out, not
+    # generated from the table, so that the schema stays a typed dataclass;
+    # tests/test_aiding.py holds the two equal.
     gps_position_stream: str = _stream("gps_position")
     gps_velocity_stream: str = _stream("gps_velocity")
     mag_stream: str = _stream("mag")
@@ -942,7 +947,7 @@ def _build(values: Mapping[str, Any]) -> FilterConfig:
 
 
 def _cross_check(config: FilterConfig, sources: Mapping[str, Source], where: str) -> None:
-    for name in ("sonar", "radar"):
+    for name in (row.section for row in aiding.AID_SOURCES if row.layout == "range"):
         rng: RangeConfig = getattr(config, name)
         if rng.max_range_m <= rng.min_range_m:
             key = f"{name}.max_range_m"
