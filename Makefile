@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.nav_tune-installed
-SOURCES_CPP := $(wildcard cpp/include/nav_tune/*.hpp cpp/include/nav_tune/*/*.hpp cpp/src/*.cpp)
+SOURCES_CPP := $(wildcard cpp/include/nav_tune/*.hpp cpp/include/nav_tune/*/*.hpp cpp/include/nav_tune/*/*/*.hpp cpp/src/*.cpp)
 CPP_TESTS   := $(wildcard tests/cpp/*.cpp)
 
 .PHONY: demo test test-latest lock lint format check-wheel fuzz bench golden sample-capture clean

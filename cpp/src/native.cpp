@@ -237,12 +237,12 @@ size_t length_of(const nb::dict& cols, const std::string& prefix) {
   return nb::cast<DoubleColumn>(cols[key.c_str()]).shape(0);
 }
 
-ekf::Vector3Series vector_series(const nb::dict& cols, const std::string& name,
-                                 std::vector<nb::object>& keep) {
-  ekf::Vector3Series s;
+/// '<name>.t', '<name>.v0'..'.v2' and optional '<name>.sigma0'..'.sigma2' into s.
+void read_series(const nb::dict& cols, const std::string& name, std::vector<nb::object>& keep,
+                 ekf::Vector3Series& s) {
   s.n = length_of(cols, name);
   if (s.n == 0) {
-    return s;
+    return;
   }
   s.t = column(cols, (name + ".t").c_str(), s.n, keep);
   const char* axes[3] = {"0", "1", "2"};
@@ -253,15 +253,14 @@ ekf::Vector3Series vector_series(const nb::dict& cols, const std::string& name,
   if (s.sigma[0] == nullptr || s.sigma[1] == nullptr || s.sigma[2] == nullptr) {
     s.sigma = {nullptr, nullptr, nullptr};
   }
-  return s;
 }
 
-ekf::RangeSeries range_series(const nb::dict& cols, const std::string& name,
-                              std::vector<nb::object>& keep) {
-  ekf::RangeSeries s;
+/// '<name>.t', '<name>.range' and bool '<name>.valid' into s.
+void read_series(const nb::dict& cols, const std::string& name, std::vector<nb::object>& keep,
+                 ekf::RangeSeries& s) {
   s.n = length_of(cols, name);
   if (s.n == 0) {
-    return s;
+    return;
   }
   s.t = column(cols, (name + ".t").c_str(), s.n, keep);
   s.range = column(cols, (name + ".range").c_str(), s.n, keep);
@@ -273,7 +272,6 @@ ekf::RangeSeries range_series(const nb::dict& cols, const std::string& name,
   }
   keep.push_back(obj);
   s.valid = arr.data();
-  return s;
 }
 
 ekf::ImuSeries imu_series(const nb::dict& cols, std::vector<nb::object>& keep) {
@@ -416,31 +414,31 @@ static void bind_ekf(nb::module_& m) {
       .def(
           "update_gps_position",
           [](StepFilter& f, double t, const Vec3& z, const Vec3& sigma) {
-            return record_to_dict(f.filter->update_gps_position(t, z, sigma));
+            return record_to_dict(f.filter->update<ekf::GpsPosition>(t, {z, sigma}));
           },
           nb::arg("t"), nb::arg("position_ned"), nb::arg("sigma") = no_sigma)
       .def(
           "update_gps_velocity",
           [](StepFilter& f, double t, const Vec3& z, const Vec3& sigma) {
-            return record_to_dict(f.filter->update_gps_velocity(t, z, sigma));
+            return record_to_dict(f.filter->update<ekf::GpsVelocity>(t, {z, sigma}));
           },
           nb::arg("t"), nb::arg("velocity_ned"), nb::arg("sigma") = no_sigma)
       .def(
           "update_mag",
           [](StepFilter& f, double t, const Vec3& field) {
-            return record_to_dict(f.filter->update_mag(t, field));
+            return record_to_dict(f.filter->update<ekf::MagHeading>(t, {field}));
           },
           nb::arg("t"), nb::arg("field"))
       .def(
           "update_sonar",
           [](StepFilter& f, double t, double range, bool valid) {
-            return record_to_dict(f.filter->update_sonar(t, range, valid));
+            return record_to_dict(f.filter->update<ekf::Sonar>(t, {range, valid}));
           },
           nb::arg("t"), nb::arg("range_m"), nb::arg("valid") = true)
       .def(
           "update_radar",
           [](StepFilter& f, double t, double range, bool valid) {
-            return record_to_dict(f.filter->update_radar(t, range, valid));
+            return record_to_dict(f.filter->update<ekf::Radar>(t, {range, valid}));
           },
           nb::arg("t"), nb::arg("range_m"), nb::arg("valid") = true)
       .def_prop_ro("initialised", [](const StepFilter& f) { return f.filter->initialised(); })
@@ -458,11 +456,10 @@ static void bind_ekf(nb::module_& m) {
             new (self) BatchReplayer();
             ekf::ReplayInputs in;
             in.imu = imu_series(columns, self->keep_alive);
-            in.gps_position = vector_series(columns, "gps_position", self->keep_alive);
-            in.gps_velocity = vector_series(columns, "gps_velocity", self->keep_alive);
-            in.mag = vector_series(columns, "mag", self->keep_alive);
-            in.sonar = range_series(columns, "sonar", self->keep_alive);
-            in.radar = range_series(columns, "radar", self->keep_alive);
+            ekf::AidSources::for_each([&](auto source) {
+              using S = typename decltype(source)::type;
+              read_series(columns, S::kName, self->keep_alive, in.series<S>());
+            });
             ekf::InitSpec init;
             init.static_mode = static_mode;
             init.static_duration_s = static_duration_s;

@@ -14,10 +14,12 @@
 #include <memory>
 #include <string>
 
+#include "nav_tune/ekf/aid_sources.hpp"
 #include "nav_tune/ekf/column.hpp"
 #include "nav_tune/ekf/config.hpp"
 #include "nav_tune/ekf/filter.hpp"
 #include "nav_tune/ekf/innovation.hpp"
+#include "nav_tune/ekf/measurement.hpp"
 #include "nav_tune/ekf/models.hpp"
 #include "nav_tune/ekf/quaternion.hpp"
 #include "nav_tune/ekf/state.hpp"
@@ -194,6 +196,63 @@ Covariance initial_covariance() {
   return d.cwiseProduct(d).asDiagonal();
 }
 
+/// Every registered aid source through the interface the filter calls (aid_sources.hpp):
+/// its predict()'s Jacobian against finite differences (with the exact Jacobians), H zero
+/// outside Prediction::columns (with the thesis' and the exact ones), its SensorId,
+/// dimension and name. A new aid source gets these checks by being registered.
+void test_aid_sources() {
+  ekf::PastState past;
+  past.t = 0.0;
+  past.x = sample_state();
+  past.gyro = Vector3d(0.3, -0.2, 0.5);
+  for (const bool full : {true, false}) {
+    ekf::Config cfg = test_config();
+    cfg.gps.lever_arm_jacobian = full;
+    cfg.sonar.mount_jacobian = full;
+    cfg.radar.mount_jacobian = full;
+    cfg.radar.position_m = Vector3d(0.5, -0.2, 0.35);
+    ekf::AidSources::for_each([&](auto source) {
+      using S = typename decltype(source)::type;
+      const auto& c = S::config(cfg);
+      const auto pr = S::predict(c, past);
+      const auto h_of = [&](const StateVector& s) {
+        ekf::PastState at = past;
+        at.x = s;
+        return S::predict(c, at).h;
+      };
+      const std::string what = std::string(S::kName) + (full ? " (exact Jacobian)" : " (thesis)");
+      if (full) {
+        check(fd_error<S::kDim>(pr.H, past.x, h_of) < 1e-8,
+              what + ": predict() Jacobian matches finite differences");
+      }
+      bool zero_outside = true;
+      for (int j = 0; j < ekf::kNumStates; ++j) {
+        if (((pr.columns >> j) & 1u) == 0u) {
+          StateVector s = past.x;
+          s[j] += 0.37;
+          zero_outside = zero_outside && pr.H.col(j).isZero(0.0) && (!full || h_of(s) == pr.h);
+        }
+      }
+      check(zero_outside, what + ": H outside Prediction::columns is zero");
+    });
+  }
+  int k = 0;
+  ekf::AidSources::for_each([&](auto source) {
+    using S = typename decltype(source)::type;
+    check(static_cast<int>(ekf::sensor_id<S>) == k &&
+              ekf::AidSources::dims[static_cast<std::size_t>(k)] == S::kDim,
+          std::string(S::kName) + ": SensorId is its position in AidSources");
+    ++k;
+  });
+  check(ekf::kNumSensors == 5 && k == ekf::kNumSensors, "five aid sources registered");
+  check(ekf::sensor_id<ekf::GpsPosition> == ekf::SensorId::kGpsPosition &&
+            ekf::sensor_id<ekf::GpsVelocity> == ekf::SensorId::kGpsVelocity &&
+            ekf::sensor_id<ekf::MagHeading> == ekf::SensorId::kMagHeading &&
+            ekf::sensor_id<ekf::Sonar> == ekf::SensorId::kSonar &&
+            ekf::sensor_id<ekf::Radar> == ekf::SensorId::kRadar,
+        "SensorId enumerators in AidSources order");
+}
+
 /// A deterministic manoeuvre with every kind of update. The measurements come from a
 /// second filter driven by the same IMU without updates (the "truth"), plus small
 /// deterministic perturbations, so most updates pass their gates.
@@ -222,17 +281,17 @@ void run_manoeuvre(Fixed& f, Fixed& truth, int steps, bool check_invariants) {
       const Vector3d p = ekf::position(at_pos.x) + rp * c.gps.antenna_position_m;
       const Vector3d w = at_vel.gyro - ekf::gyro_bias(at_vel.x);
       const Vector3d v = ekf::velocity(at_vel.x) + rv * w.cross(c.gps.antenna_position_m);
-      f.update_gps_position(t, p + 0.03 * Vector3d(wiggle, -wiggle, 0.5 * wiggle),
-                            Vector3d(0.02, 0.02, 0.03));
-      f.update_gps_velocity(t, v + 0.02 * Vector3d(-wiggle, wiggle, wiggle));
+      f.update<ekf::GpsPosition>(
+          t, {p + 0.03 * Vector3d(wiggle, -wiggle, 0.5 * wiggle), Vector3d(0.02, 0.02, 0.03)});
+      f.update<ekf::GpsVelocity>(t, {v + 0.02 * Vector3d(-wiggle, wiggle, wiggle)});
     }
     if (k % 5 == 0) {
       const Vector3d m = rot.transpose() * b_ned;
-      f.update_mag(t, m + 1e-7 * Vector3d(wiggle, 0.0, -wiggle));
+      f.update<ekf::MagHeading>(t, {m + 1e-7 * Vector3d(wiggle, 0.0, -wiggle)});
     }
     if (k % 10 == 0) {
       const double range = -(x[ekf::kPos + 2] + (rot * c.sonar.position_m)[2]) - x[ekf::kTerrain];
-      f.update_sonar(t, range + 0.02 * wiggle);
+      f.update<ekf::Sonar>(t, {range + 0.02 * wiggle});
     }
     if (check_invariants && k % 50 == 0) {
       const double qn = ekf::attitude(f.state()).norm();
@@ -354,25 +413,25 @@ void test_gps_lever_arm() {
   // Yaw 90°: the antenna 1.2 m behind the CG is 1.2 m West, 0.6 m above.
   f.initialise(0.0, level_state(M_PI / 2), initial_covariance());
   const Vector3d antenna(0.0, -1.2, -0.6);
-  ekf::InnovationRecord r = f.update_gps_position(0.0, antenna);
+  ekf::InnovationRecord r = f.update<ekf::GpsPosition>(0.0, {antenna});
   check(r.accepted && r.status == ekf::UpdateStatus::kAccepted, "GPS at the antenna accepted");
   check(r.innovation.norm() < 1e-12, "lever arm explains the antenna position exactly");
   check(ekf::position(f.state()).norm() < 1e-12, "no correction for a consistent fix");
   f.initialise(0.0, level_state(M_PI / 2), initial_covariance());  // P back to 1 m²
-  r = f.update_gps_position(0.0, antenna + Vector3d(0.5, 0.0, 0.0));
+  r = f.update<ekf::GpsPosition>(0.0, {antenna + Vector3d(0.5, 0.0, 0.0)});
   check(r.accepted, "offset GPS accepted");
   check_near(r.innovation[0], 0.5, 1e-12, "innovation = measurement − (x + T r)");
   check(f.state()[ekf::kPos] > 0.4 && f.state()[ekf::kPos] < 0.5, "pulled toward the fix");
   check(r.dim == 3 && r.sensor == ekf::SensorId::kGpsPosition, "record dimension and sensor");
   check_near(r.S(0, 0), 1.0 + cfg.gps.position_var_m2[0], 1e-12, "S = HPHᵀ + R");
   check_near(r.R(2, 2), cfg.gps.position_var_m2[2], 0.0, "R from the configuration");
-  r = f.update_gps_position(0.0, antenna, Vector3d(0.1, 0.2, 0.3));
+  r = f.update<ekf::GpsPosition>(0.0, {antenna, Vector3d(0.1, 0.2, 0.3)});
   check_near(r.R(1, 1), cfg.gps.position_var_m2[1], 0.0, "receiver σ ignored unless enabled");
   ekf::Config with_sigma = cfg;
   with_sigma.gps.use_receiver_sigma = true;
   Fixed g(with_sigma);
   g.initialise(0.0, level_state(M_PI / 2), initial_covariance());
-  r = g.update_gps_position(0.0, antenna, Vector3d(0.1, NAN, 0.3));
+  r = g.update<ekf::GpsPosition>(0.0, {antenna, Vector3d(0.1, NAN, 0.3)});
   check_near(r.R(0, 0), 0.01, 1e-15, "receiver σ sets R");
   check_near(r.R(1, 1), cfg.gps.position_var_m2[1], 0.0, "NaN σ falls back to the configuration");
 }
@@ -384,13 +443,14 @@ void test_gate() {
   f.initialise(0.0, level_state(), initial_covariance());
   const StateVector before = f.state();
   const double sigma = std::sqrt(0.01 + cfg.gps.velocity_var_m2ps2[0]);
-  const ekf::InnovationRecord r = f.update_gps_velocity(0.0, Vector3d(100.0 * sigma, 0.0, 0.0));
+  const ekf::InnovationRecord r =
+      f.update<ekf::GpsVelocity>(0.0, {Vector3d(100.0 * sigma, 0.0, 0.0)});
   check(!r.accepted && r.status == ekf::UpdateStatus::kRejectedGate, "100σ outlier rejected");
   check_near(r.nis, 1e4, 1e-6, "NIS of a 100σ outlier is 10⁴");
   check(r.gate_ratio > 1.0, "gate ratio > 1 recorded");
   check_near(r.innovation[0], 100.0 * sigma, 1e-12, "rejected innovation recorded");
   check(f.state() == before, "rejected update leaves the state");
-  const ekf::InnovationRecord ok = f.update_gps_velocity(0.0, Vector3d(sigma, 0.0, 0.0));
+  const ekf::InnovationRecord ok = f.update<ekf::GpsVelocity>(0.0, {Vector3d(sigma, 0.0, 0.0)});
   check(ok.accepted && ok.gate_ratio < 1.0, "1σ measurement accepted");
 }
 
@@ -413,13 +473,13 @@ void test_latency_history() {
   check_near(past.x[ekf::kPos], 1.71, 1e-12, "history: interpolated position");
   check(!f.history().lookup(-1.0, past), "history refuses times older than it holds");
   // A fix of the position at 0.9 s arriving at 1.0 s is consistent: zero innovation.
-  const ekf::InnovationRecord r = f.update_gps_position(1.0, Vector3d(1.8, 0.0, 0.0));
+  const ekf::InnovationRecord r = f.update<ekf::GpsPosition>(1.0, {Vector3d(1.8, 0.0, 0.0)});
   check_near(r.valid_time, 0.9, 1e-15, "validity time = arrival − latency");
   check(r.accepted && r.innovation.norm() < 1e-12, "innovation formed at t − latency");
   // The velocity latency is separate (0.12 s) and would fail with a too-old history.
   Fixed small(cfg);
   small.initialise(0.0, x, initial_covariance());
-  const ekf::InnovationRecord old = small.update_gps_position(0.0, Vector3d::Zero());
+  const ekf::InnovationRecord old = small.update<ekf::GpsPosition>(0.0, {Vector3d::Zero()});
   check(old.status == ekf::UpdateStatus::kNoHistory && !old.accepted, "no history recorded");
 
   // Ring buffer wrap-around keeps the newest Capacity entries.
@@ -449,7 +509,7 @@ void test_heading_update() {
                        std::sin(1.047));
   const ekf::Quat q_true = ekf::quat_from_euler(roll, pitch, yaw + 0.05);
   const Vector3d m_body = ekf::rotation_matrix(q_true).transpose() * b_ned;
-  const ekf::InnovationRecord r = f.update_mag(0.0, m_body);
+  const ekf::InnovationRecord r = f.update<ekf::MagHeading>(0.0, {m_body});
   check(r.accepted && r.dim == 1, "heading update accepted");
   check_near(r.innovation[0], 0.05, 1e-9, "heading innovation = true − estimated yaw");
   // The covariance is the Joseph form of the heading-restricted gain, formed densely:
@@ -478,8 +538,8 @@ void test_heading_update() {
   const Eigen::RowVector3d row_before =
       ekf::rotation_matrix(ekf::quat_from_euler(roll, pitch, yaw)).row(2);
   check((row_after - row_before).norm() < 1e-12, "heading update leaves roll and pitch");
-  const ekf::InnovationRecord vertical =
-      f.update_mag(0.0, ekf::rotation_matrix(q).transpose() * Vector3d(0.0, 0.0, 0.5e-4));
+  const ekf::InnovationRecord vertical = f.update<ekf::MagHeading>(
+      0.0, {ekf::rotation_matrix(q).transpose() * Vector3d(0.0, 0.0, 0.5e-4)});
   check(!vertical.accepted && vertical.status == ekf::UpdateStatus::kDegenerate,
         "no heading from a field without horizontal component");
 }
@@ -495,19 +555,19 @@ void test_range_update() {
     f.propagate(0.01 * k, Vector3d(0.0, 0.0, -kG), Vector3d::Zero());
   }
   // Sonar 0.3 m below the CG: it sees 4.7 m.
-  ekf::InnovationRecord r = f.update_sonar(0.1, 4.7);
+  ekf::InnovationRecord r = f.update<ekf::Sonar>(0.1, {4.7});
   check(r.accepted && std::fabs(r.innovation[0]) < 1e-9, "consistent sonar range");
   const double sig = cfg.sonar.sigma0_m + cfg.sonar.sigma_fraction * 4.5;
-  r = f.update_sonar(0.1, 4.5);
+  r = f.update<ekf::Sonar>(0.1, {4.5});
   check(r.accepted && r.innovation[0] < -0.19, "sonar innovation sign");
   check_near(r.R(0, 0), sig * sig, 1e-15, "R = (σ0 + k·h)²");
   check(f.state()[ekf::kTerrain] > 0.0 && f.state()[ekf::kPos + 2] > -5.0,
         "short range raises terrain and lowers the vehicle");
-  r = f.update_sonar(0.1, 50.0);
+  r = f.update<ekf::Sonar>(0.1, {50.0});
   check(!r.accepted && r.status == ekf::UpdateStatus::kOutOfRange, "beyond max range skipped");
-  r = f.update_sonar(0.1, 3.0, false);
+  r = f.update<ekf::Sonar>(0.1, {3.0, false});
   check(!r.accepted && r.status == ekf::UpdateStatus::kOutOfRange, "invalid echo skipped");
-  r = f.update_radar(0.1, 4.7);
+  r = f.update<ekf::Radar>(0.1, {4.7});
   check(r.sensor == ekf::SensorId::kRadar && r.accepted, "radar update");
 }
 
@@ -626,7 +686,7 @@ void test_update_covariance_form() {
   const Vector3d y(0.02, -0.01, 0.03);  // z − h
   StateVector x1 = x0 + k * y;
   ekf::normalize_attitude(x1, joseph);
-  const ekf::InnovationRecord rec = f.update_gps_position(0.0, pr.h + y);
+  const ekf::InnovationRecord rec = f.update<ekf::GpsPosition>(0.0, {pr.h + y});
   check(rec.accepted, "update accepted");
   const double err = (f.covariance() - joseph).cwiseAbs().maxCoeff();
   check(err < 1e-14,
@@ -674,7 +734,7 @@ void test_nonfinite_s_and_initial_rate() {
   p(0, 0) = NAN;
   f.initialise(0.0, sample_state(), p);
   const StateVector before = f.state();
-  const ekf::InnovationRecord r = f.update_gps_position(0.0, Vector3d(10.0, -4.0, -20.0));
+  const ekf::InnovationRecord r = f.update<ekf::GpsPosition>(0.0, {Vector3d(10.0, -4.0, -20.0)});
   check(r.status == ekf::UpdateStatus::kDegenerate && !r.accepted, "NaN S is degenerate");
   check(std::isnan(r.nis), "degenerate NIS is NaN");
   check(std::memcmp(f.state().data(), before.data(), sizeof(double) * 17) == 0,
@@ -784,6 +844,7 @@ void test_projection_equals_dense_jacobian() {
 
 int main() {
   test_jacobians();
+  test_aid_sources();
   test_projection_equals_dense_jacobian();
   test_rotation_exp_and_wrap();
   test_columns();

@@ -25,17 +25,16 @@
 //   Q17 = q0 + k·|v̂_NE|² (m²/s), larger while the vehicle moves over the ground.
 // * Latencies and lever arms: the thesis tunes them experimentally (§4.2.1) and lists
 //   no values; defaults are 0.
+//
+// The sensor rows' structs (GpsConfig, MagConfig, RangeConfig) live with their aid
+// sources under aid/; Config holds one per registered source (aid_sources.hpp).
 #pragma once
 
 #include <Eigen/Core>
 
-namespace nav_tune::ekf {
+#include "nav_tune/ekf/aid_sources.hpp"
 
-/// Chi-square thresholds at p = 0.9973 (the 3σ probability) for 1, 2, 3 degrees of
-/// freedom: 9.0, −2 ln(0.0027) = 11.829, and the 3-dof quantile 14.156.
-inline constexpr double kChi2Dof1 = 9.0;
-inline constexpr double kChi2Dof2 = 11.829;
-inline constexpr double kChi2Dof3 = 14.156;
+namespace nav_tune::ekf {
 
 /// Continuous-time process noise (eq. 6), variance per second.
 struct ProcessNoise {
@@ -46,68 +45,6 @@ struct ProcessNoise {
   double terrain_var_m2ps = 1e-4;                     ///< Q17 at rest, m²/s
   double terrain_var_per_speed2_s = 1e-3;             ///< Q17 growth with |v_NE|², s
 };
-
-/// GPS position and velocity (eq. 11–16).
-struct GpsConfig {
-  bool enabled = true;
-  Eigen::Vector3d antenna_position_m = Eigen::Vector3d::Zero();  ///< r_GPS, body FRD about CG
-  double position_latency_s = 0.0;  ///< validity time = arrival − latency
-  double velocity_latency_s = 0.0;
-  Eigen::Vector3d position_var_m2{0.0025, 0.0025, 0.0049};     ///< R_GPSpos diagonal (Table 2)
-  Eigen::Vector3d velocity_var_m2ps2{0.0025, 0.0025, 0.0049};  ///< R_GPSvel diagonal
-  /// When true and the receiver reports σ (finite, > 0), R = diag(σ²) of the receiver
-  /// (times receiver_sigma_scale²) instead of the configured variances.
-  bool use_receiver_sigma = false;
-  double receiver_sigma_scale = 1.0;
-  /// false (thesis eq. 13–14): the lever-arm term is a correction of the measurement
-  /// with the estimated attitude, C = [I 0]. true: the exact Jacobian, so the update
-  /// also observes attitude (and gyro bias, for velocity) through the lever arm.
-  bool lever_arm_jacobian = false;
-  double position_gate_chi2 = kChi2Dof3;  ///< NIS threshold (3 dof)
-  double velocity_gate_chi2 = kChi2Dof3;
-};
-
-/// Magnetometer heading update (§3.2.2).
-struct MagConfig {
-  bool enabled = true;
-  double declination_rad = 0.0;  ///< magnetic declination, east positive
-  /// Sensor → body rotation of the magnetometer (field_body = rotation · field_sensor).
-  Eigen::Matrix3d rotation = Eigen::Matrix3d::Identity();
-  double latency_s = 0.0;
-  double heading_var_rad2 = 3.0461741978670859934e-4;  ///< σ²_ψ = 1 deg² (Table 2)
-  /// Below this horizontal field fraction of |B| (vertical flight over the pole, a
-  /// broken sensor) the heading is undefined and the update is not applied.
-  double min_horizontal_fraction = 0.05;
-  double gate_chi2 = kChi2Dof1;
-};
-
-/// One range altimeter, sonar or radar (eq. 19–21).
-struct RangeConfig {
-  bool enabled = true;
-  Eigen::Vector3d position_m = Eigen::Vector3d::Zero();  ///< r_SONAR, body FRD about CG
-  double latency_s = 0.0;
-  double min_range_m = 0.2;  ///< readings outside [min, max] are not applied
-  /// The thesis' sonar still read at a 30 ft (9.1 m) hover and lost the ground at 50 ft
-  /// (15.2 m) (§4.1): 10 m is an assumption inside that bracket.
-  double max_range_m = 10.0;
-  double sigma0_m = 0.05;        ///< R = (sigma0 + sigma_fraction · range)²  (eq. 21)
-  double sigma_fraction = 0.01;  ///< per metre of range
-  /// false (thesis eq. 20): C has only x_D and h_t; the mount offset is a correction with
-  /// the estimated attitude. true: exact Jacobian including the attitude through (T r)_D.
-  bool mount_jacobian = false;
-  double gate_chi2 = kChi2Dof1;
-};
-
-/// Radar altimeter defaults: longer range and coarser than the sonar (assumptions; the
-/// thesis' radar was never operated).
-inline RangeConfig radar_defaults() {
-  RangeConfig r;
-  r.min_range_m = 0.5;
-  r.max_range_m = 100.0;
-  r.sigma0_m = 0.2;
-  r.sigma_fraction = 0.01;
-  return r;
-}
 
 /// Initial covariance (1σ) when the filter initialises from a static period.
 struct InitConfig {
@@ -137,6 +74,7 @@ struct Config {
   /// IMUs, e.g. NovAtel CORRIMUDATA), used as it is.
   bool imu_samples_instantaneous = true;
   ProcessNoise process;
+  // One SourceConfig per aid source (aid_sources.hpp; picked by each source's config()).
   GpsConfig gps;
   MagConfig mag;
   RangeConfig sonar;

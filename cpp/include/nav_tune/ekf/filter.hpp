@@ -1,8 +1,26 @@
-// The real-time 17-state EKF of the thesis' §3.2: IMU propagation (eq. 2–6), GPS
-// position and velocity with lever arm and separate latencies (eq. 11–16), heading-only
-// magnetometer (§3.2.2), sonar and radar altimeters with a terrain state (eq. 19–21).
+// The real-time 17-state EKF of the thesis' §3.2: IMU propagation (eq. 2–6), the state
+// history for latency compensation, and the generic update, Filter::update<Source>(),
+// through which every aid source is fused.
 //
-// Real-time contract: propagate() and every update_*() use fixed-size Eigen types and
+// Where things are (everything under cpp/include/nav_tune/ekf/):
+//   filter.hpp        this file: Filter (propagation, history, update<Source>()), static
+//                     alignment into a state (align_static(), §3.2.4);
+//   aid/*.hpp         one header per aid source: its configuration, its measurement,
+//                     predict() with Jacobian and Prediction::columns, a thin observe()
+//                     (GPS position eq. 11/13, GPS velocity eq. 12/14, magnetometer
+//                     heading §3.2.2, range eq. 19–21 as the Sonar and Radar instances);
+//   aid_sources.hpp   the registry: the list of aid sources, SensorId, their dimensions;
+//   fusion.hpp        the fusion step they share (gate, gain, state and P update, eq. 7–10);
+//   covariance.hpp    P primitives (Gram downdate, quaternion projection);
+//   measurement.hpp   Prediction and Observation, the aid sources' contract with fusion;
+//   models.hpp        the process model and its Jacobian (eq. 3, 5);
+//   config.hpp        the whole configuration (Table 2 defaults and our reading of them);
+//   replay.hpp        the batch driver, dispatching each measurement to its aid source.
+// A new aid source is a header under aid/ plus its registration (aid_sources.hpp) and its
+// configuration member (config.hpp); the filter, the fusion step and the replay driver
+// do not change.
+//
+// Real-time contract: propagate() and update<Source>() use fixed-size Eigen types and
 // std::array only — no heap allocation, no exceptions, no I/O — and are deterministic
 // (the same calls in the same order give bit-identical states on the same build).
 // Time is float64 seconds (the caller's clock, e.g. seconds from the log start).
@@ -24,8 +42,8 @@
 // always equals the Joseph form (valid for any gain): for the optimal gain it is
 // evaluated as eq. 10 in Gram form, P − W Wᵀ, for the heading-restricted gain K* + D
 // (K* optimal) as P − W Wᵀ + D S Dᵀ, the Joseph form of that gain multiplied out (see
-// heading_only_gain()); the terrain state h_t is up positive, so C_sonar has −1 on h_t
-// where eq. 20 prints +1.
+// heading_only_gain() in fusion.hpp); the terrain state h_t is up positive, so C_sonar
+// has −1 on h_t where eq. 20 prints +1 (aid/range.hpp).
 //
 // Latency: each propagated state is kept in a StateHistory ring buffer. An update
 // forms its innovation against the state at (arrival time − sensor latency), and —
@@ -52,9 +70,9 @@
 //   lever-arm Jacobian and the range sensors without mount Jacobian: columns of P, no
 //   multiply at all); P⁺ = P − W Wᵀ, W = G L⁻ᵀ, L = chol(S) (the Gram form of eq. 10:
 //   exactly symmetric, half of a Joseph evaluation), whole columns at a time (no mirror
-//   pass); the heading update adds its 4×4 D S Dᵀ;
+//   pass); the heading update adds its 4×4 D S Dᵀ (fuse(), fusion.hpp);
 // * the renormalisation Jacobian is a rank-one correction applied to the four quaternion
-//   rows and columns only (project_attitude()).
+//   rows and columns only (project_attitude(), covariance.hpp).
 // Every product is a fixed-size coefficient-based one (lazyProduct or plain loops): the
 // blocked GEMM path Eigen would pick at this size is slower and not allocation-free.
 #pragma once
@@ -63,10 +81,14 @@
 #include <array>
 #include <cmath>
 #include <cstddef>
-#include <cstdint>
 
+#include "nav_tune/ekf/aid_sources.hpp"
+#include "nav_tune/ekf/alignment.hpp"
 #include "nav_tune/ekf/config.hpp"
+#include "nav_tune/ekf/covariance.hpp"
+#include "nav_tune/ekf/fusion.hpp"
 #include "nav_tune/ekf/innovation.hpp"
+#include "nav_tune/ekf/measurement.hpp"
 #include "nav_tune/ekf/models.hpp"
 #include "nav_tune/ekf/quaternion.hpp"
 #include "nav_tune/ekf/state.hpp"
@@ -78,226 +100,6 @@ enum class PropagateStatus : unsigned char {
   kNotInitialised = 1,     ///< nothing done
   kTimeNotIncreasing = 2,  ///< sample time ≤ filter time; nothing done
   kGap = 3,                ///< propagated, but dt > max_imu_dt_s so ω̇ was set to 0
-};
-
-/// Index of the lowest set bit of a non-zero mask.
-inline int lowest_set_bit(std::uint32_t bits) {
-#if defined(__GNUC__) || defined(__clang__)
-  return __builtin_ctz(bits);
-#else
-  int i = 0;
-  while ((bits & 1u) == 0u) {
-    bits >>= 1;
-    ++i;
-  }
-  return i;
-#endif
-}
-
-/// P ← ½(P + Pᵀ) in place (for a P from outside; the filter keeps its own P symmetric).
-inline void symmetrize(Covariance& p) {
-  const Covariance t = p.transpose();
-  p = 0.5 * (p + t);
-}
-
-/// P ← P − W Wᵀ on the whole matrix, column by column (contiguous packets of Eigen's
-/// SIMD primitives: a plain loop was only partly vectorised, the compiler cannot rule out
-/// that W aliases P). Entry (r, c) and its twin (c, r) are the same operations on the
-/// same numbers, w_r0·w_c0 then w_rm·w_cm + acc for m = 1…K−1 with the packet
-/// multiply-add, in the packet body as in the tail (products commute), so an exactly
-/// symmetric P stays
-/// exactly symmetric without a mirror pass (whose strided stores cost more than the
-/// lower half's arithmetic).
-template <int K>
-inline void subtract_gram(Covariance& p, const Eigen::Matrix<double, kNumStates, K>& w) {
-  namespace ei = Eigen::internal;
-  using Packet = ei::packet_traits<double>::type;
-  constexpr int kSize = ei::packet_traits<double>::size;
-  const double* wd = w.data();
-  for (int c = 0; c < kNumStates; ++c) {
-    double wc[K];
-    Packet wb[K];
-    for (int m = 0; m < K; ++m) {
-      wc[m] = w(c, m);
-      wb[m] = ei::pset1<Packet>(wc[m]);
-    }
-    double* pc = p.data() + static_cast<std::ptrdiff_t>(c) * kNumStates;
-    int r = 0;
-    for (; r + kSize <= kNumStates; r += kSize) {
-      Packet acc = ei::pmul(ei::ploadu<Packet>(wd + r), wb[0]);
-      for (int m = 1; m < K; ++m) {
-        acc = ei::pmadd(ei::ploadu<Packet>(wd + m * kNumStates + r), wb[m], acc);
-      }
-      ei::pstoreu(pc + r, ei::psub(ei::ploadu<Packet>(pc + r), acc));
-    }
-    for (; r < kNumStates; ++r) {
-      // The packet operations on broadcasts, not Eigen's scalar pmadd: on some targets
-      // (NEON) the packet multiply-add is fused and the scalar one is not, and row 16 of
-      // column c must round exactly as row c of column 16 did in the packet loop.
-      Packet acc = ei::pmul(ei::pset1<Packet>(wd[r]), wb[0]);
-      for (int m = 1; m < K; ++m) {
-        acc = ei::pmadd(ei::pset1<Packet>(wd[m * kNumStates + r]), wb[m], acc);
-      }
-      pc[r] = ei::pfirst(ei::psub(ei::pset1<Packet>(pc[r]), acc));
-    }
-  }
-}
-
-/// acc = Σ_t c[t] · P_{:,Cols_t} (+ P_{:,own} if Own): a combination of P's columns, the
-/// building block of the covariance propagation. Written with Eigen's packet primitives:
-/// the column offsets are compile-time constants and the T broadcast coefficients stay in
-/// registers (Eigen's lazy products of these shapes, and plain loops, reload and
-/// re-broadcast them for every packet). The scalar tail does the same operations in the
-/// same order.
-template <bool Own, int... Cols>
-inline void combine_columns(const Covariance& p, const double* c, int own, double* acc) {
-  namespace ei = Eigen::internal;
-  using Packet = ei::packet_traits<double>::type;
-  constexpr int kSize = ei::packet_traits<double>::size;
-  constexpr int kT = sizeof...(Cols);
-  constexpr std::array<int, kT> cols{Cols...};
-  const double* src = p.data();
-  const double* a0 = src + static_cast<std::ptrdiff_t>(own) * kNumStates;
-  Packet cb[kT];
-  for (int t = 0; t < kT; ++t) {
-    cb[t] = ei::pset1<Packet>(c[t]);
-  }
-  int r = 0;
-  for (; r + kSize <= kNumStates; r += kSize) {
-    Packet v = ei::pmul(cb[0], ei::ploadu<Packet>(src + cols[0] * kNumStates + r));
-    for (int t = 1; t < kT; ++t) {
-      v = ei::pmadd(cb[t], ei::ploadu<Packet>(src + cols[t] * kNumStates + r), v);
-    }
-    if constexpr (Own) {
-      v = ei::padd(v, ei::ploadu<Packet>(a0 + r));
-    }
-    ei::pstoreu(acc + r, v);
-  }
-  for (; r < kNumStates; ++r) {
-    double v = c[0] * src[cols[0] * kNumStates + r];
-    for (int t = 1; t < kT; ++t) {
-      v = ei::pmadd(c[t], src[cols[t] * kNumStates + r], v);
-    }
-    if constexpr (Own) {
-      v += a0[r];
-    }
-    acc[r] = v;
-  }
-}
-
-/// Renormalise q and project P through the renormalisation Jacobian (file comment),
-/// for an exactly symmetric P; P stays exactly symmetric. `x`'s quaternion must be
-/// non-zero.
-///
-/// J = (I − q̂q̂ᵀ)/|q| is a rank-one correction of the identity on the quaternion, so
-/// J P Jᵀ changes only the four quaternion rows and columns, and is formed from
-/// u = P_{:,q} q̂ in O(17·4) instead of two 4×17 products:
-///   outside the q block:  P_{c,q_k} = P_{q_k,c} ← (P_{q_k,c} − q̂_k u_c)/|q|,
-///   the q block:  P_qq ← (P_qq − q̂u_qᵀ − u_q q̂ᵀ + (q̂ᵀu_q) q̂q̂ᵀ)/|q|²  (upper, mirrored).
-/// Everything goes by columns: u_c from column c's own four q rows (P is symmetric), the
-/// q rows of every other column as one 4-vector, the q columns as whole segments. Each
-/// entry outside the q block and its twin are the same operation on the same numbers,
-/// so no mirror pass (whose strided scalar stores are slow, and stall the packet loads
-/// of the next operation that reads those columns) is needed.
-inline void project_attitude(StateVector& x, Covariance& p) {
-  const Quat q = attitude(x);
-  const double inv_n = 1.0 / q.norm();
-  const Quat qh = q * inv_n;
-  // u_c = P_{q,c} · q̂ = (P_{:,q} q̂)_c (P symmetric): a combination of the four q columns,
-  // summed in a fixed order, in the packets the columns were written in (no stall).
-  StateVector u;
-  combine_columns<false, kQuat, kQuat + 1, kQuat + 2, kQuat + 3>(p, qh.data(), 0, u.data());
-  const Quat uq(u[kQuat], u[kQuat + 1], u[kQuat + 2], u[kQuat + 3]);
-  const double c = qh.dot(uq);
-  const Eigen::Matrix4d pqq = p.block<4, 4>(kQuat, kQuat);
-  for (int col = 0; col < kNumStates; ++col) {
-    if (col < kQuat || col >= kQuat + 4) {
-      p.block<4, 1>(kQuat, col) = (p.block<4, 1>(kQuat, col) - qh * u[col]) * inv_n;
-    }
-  }
-  for (int k = 0; k < 4; ++k) {
-    auto column = p.col(kQuat + k);
-    column.head<kQuat>() = (column.head<kQuat>() - qh[k] * u.head<kQuat>()) * inv_n;
-    column.tail<kNumStates - kQuat - 4>() =
-        (column.tail<kNumStates - kQuat - 4>() - qh[k] * u.tail<kNumStates - kQuat - 4>()) * inv_n;
-  }
-  // The q block by whole columns (4-vectors: two packets each), then its upper triangle
-  // mirrored, so the block is exactly symmetric whatever the column arithmetic rounds.
-  const double inv_n2 = inv_n * inv_n;
-  Eigen::Matrix4d nq;
-  for (int j = 0; j < 4; ++j) {
-    nq.col(j) = (pqq.col(j) - qh * uq[j] - uq * qh[j] + qh * (c * qh[j])) * inv_n2;
-  }
-  // Each column stored whole, its lower part taken from the upper triangle (the mirror),
-  // so that a later 4-wide load of the column is forwarded from one store.
-  auto& b = nq;
-  p.block<4, 1>(kQuat, kQuat) = Quat(b(0, 0), b(0, 1), b(0, 2), b(0, 3));
-  p.block<4, 1>(kQuat, kQuat + 1) = Quat(b(0, 1), b(1, 1), b(1, 2), b(1, 3));
-  p.block<4, 1>(kQuat, kQuat + 2) = Quat(b(0, 2), b(1, 2), b(2, 2), b(2, 3));
-  p.block<4, 1>(kQuat, kQuat + 3) = Quat(b(0, 3), b(1, 3), b(2, 3), b(3, 3));
-  x.segment<4>(kQuat) = qh;
-}
-
-/// Project the quaternion block of P through the renormalisation Jacobian (see the
-/// file comment), renormalise q; P is symmetrised first, so any P will do (the filter's
-/// hot paths call project_attitude() directly on their exactly symmetric P).
-inline void normalize_attitude(StateVector& x, Covariance& p) {
-  symmetrize(p);
-  project_attitude(x, p);
-}
-
-/// Cholesky factor S = L Lᵀ of a small symmetric S (lower L); false when a pivot is not
-/// positive (S not positive definite, or NaN).
-template <int M>
-inline bool small_cholesky(const Eigen::Matrix<double, M, M>& s, Eigen::Matrix<double, M, M>& l) {
-  l.setZero();
-  for (int j = 0; j < M; ++j) {
-    double d = s(j, j);
-    for (int k = 0; k < j; ++k) {
-      d -= l(j, k) * l(j, k);
-    }
-    if (!(d > 0.0)) {
-      return false;
-    }
-    l(j, j) = std::sqrt(d);
-    const double inv = 1.0 / l(j, j);
-    for (int i = j + 1; i < M; ++i) {
-      double v = s(i, j);
-      for (int k = 0; k < j; ++k) {
-        v -= l(i, k) * l(j, k);
-      }
-      l(i, j) = v * inv;
-    }
-  }
-  return true;
-}
-
-/// Running sums of a static period for initialisation (§3.2.4). Allocation-free.
-struct StaticAlignment {
-  Vector3d accel_sum = Vector3d::Zero();
-  Vector3d gyro_sum = Vector3d::Zero();
-  Vector3d mag_sum = Vector3d::Zero();  ///< sensor axes
-  Vector3d gps_sum = Vector3d::Zero();  ///< antenna position, NED
-  double range_sum = 0.0;               ///< sonar range
-  int imu_count = 0, mag_count = 0, gps_count = 0, range_count = 0;
-
-  void add_imu(const Vector3d& accel, const Vector3d& gyro) {
-    accel_sum += accel;
-    gyro_sum += gyro;
-    ++imu_count;
-  }
-  void add_mag(const Vector3d& field_sensor) {
-    mag_sum += field_sensor;
-    ++mag_count;
-  }
-  void add_gps_position(const Vector3d& antenna_ned) {
-    gps_sum += antenna_ned;
-    ++gps_count;
-  }
-  void add_sonar(double range_m) {
-    range_sum += range_m;
-    ++range_count;
-  }
 };
 
 /// Initial state from a static period (§3.2.4): roll and pitch from the mean specific
@@ -428,77 +230,31 @@ class Filter {
     return gap ? PropagateStatus::kGap : PropagateStatus::kOk;
   }
 
-  /// GPS antenna position (NED, m) arriving at time t; `sigma` the receiver 1σ per
-  /// axis (NaN: not reported) used for R when the configuration says so.
-  InnovationRecord update_gps_position(double t, const Vector3d& pos_ned,
-                                       const Vector3d& sigma = Vector3d::Constant(NAN)) {
-    const GpsConfig& c = cfg_.gps;
-    InnovationRecord rec = begin(SensorId::kGpsPosition, t, c.position_latency_s, 3);
+  /// Fuse one measurement of aid source `Source` (aid_sources.hpp; e.g. GpsPosition)
+  /// arriving at time t: the innovation is formed against the state at t − latency, the
+  /// correction applied to the current state (file comment), and the record says what
+  /// happened. Nothing is applied unless the filter is initialised, the source enabled,
+  /// the history reaches back to the validity time and the source can use the
+  /// measurement (its observe()).
+  template <class Source>
+  InnovationRecord update(double t, const typename Source::Measurement& z) {
+    constexpr int kDim = Source::kDim;
+    const typename Source::SourceConfig& c = Source::config(cfg_);
+    InnovationRecord rec = begin(sensor_id<Source>, t, Source::latency_s(c), kDim);
     PastState past;
     if (!ready(rec, c.enabled, past)) {
       return rec;
     }
-    const Prediction<3> pr =
-        predict_gps_position(past.x, c.antenna_position_m, c.lever_arm_jacobian);
-    const Eigen::Matrix3d r = gps_r(c.position_var_m2, sigma);
-    apply<3>(rec, pos_ned - pr.h, pr, r, c.position_gate_chi2, false);
-    return rec;
-  }
-
-  /// GPS antenna velocity (NED, m/s) arriving at time t; `sigma` as for position.
-  InnovationRecord update_gps_velocity(double t, const Vector3d& vel_ned,
-                                       const Vector3d& sigma = Vector3d::Constant(NAN)) {
-    const GpsConfig& c = cfg_.gps;
-    InnovationRecord rec = begin(SensorId::kGpsVelocity, t, c.velocity_latency_s, 3);
-    PastState past;
-    if (!ready(rec, c.enabled, past)) {
+    Prediction<kDim> pr;
+    Observation<kDim> obs;
+    if (!Source::observe(c, past, z, pr, obs, rec.status)) {
       return rec;
     }
-    const Prediction<3> pr =
-        predict_gps_velocity(past.x, past.gyro, c.antenna_position_m, c.lever_arm_jacobian);
-    const Eigen::Matrix3d r = gps_r(c.velocity_var_m2ps2, sigma);
-    apply<3>(rec, vel_ned - pr.h, pr, r, c.velocity_gate_chi2, false);
-    return rec;
-  }
-
-  /// Magnetometer field (sensor axes, any unit) arriving at time t: heading-only update
-  /// (§3.2.2). The field is rotated to NED with the attitude estimate of its validity
-  /// time, which removes the dip; the angle of its North–East projection against the
-  /// declination is the heading error. The gain's quaternion part is restricted to
-  /// rotations about Down, so roll and pitch never change by this update (P follows in
-  /// Joseph form, valid for that non-optimal gain).
-  InnovationRecord update_mag(double t, const Vector3d& field_sensor) {
-    const MagConfig& c = cfg_.mag;
-    InnovationRecord rec = begin(SensorId::kMagHeading, t, c.latency_s, 1);
-    PastState past;
-    if (!ready(rec, c.enabled, past)) {
-      return rec;
+    StateVector dx;
+    if (fuse<kDim>(pr, obs, x_, p_, rec, dx)) {
+      history_.apply_correction(dx);
     }
-    const Vector3d m = rotation_matrix(attitude(past.x)) * (c.rotation * field_sensor);
-    // |m_NE| > f |m|, squared (f ≥ 0): no hypot, no square root.
-    const double f = c.min_horizontal_fraction;
-    if (!(m.x() * m.x() + m.y() * m.y() > f * f * m.squaredNorm())) {
-      rec.status = UpdateStatus::kDegenerate;
-      return rec;
-    }
-    // Measured heading = ψ̂ + (declination − direction of the projected field), so the
-    // innovation is that bracket itself (ψ̂ itself is not needed, only its Jacobian).
-    Prediction<1> pr;
-    pr.H.block<1, 4>(0, kQuat) = quat_yaw_jacobian(attitude(past.x));
-    pr.columns = state_columns(kQuat, 4);
-    Eigen::Matrix<double, 1, 1> y(wrap_pi(c.declination_rad - std::atan2(m.y(), m.x())));
-    Eigen::Matrix<double, 1, 1> r(c.heading_var_rad2);
-    apply<1>(rec, y, pr, r, c.gate_chi2, true);
     return rec;
-  }
-
-  /// Sonar range (m) arriving at time t (`valid`: the sensor reported an echo).
-  InnovationRecord update_sonar(double t, double range_m, bool valid = true) {
-    return update_range(SensorId::kSonar, cfg_.sonar, t, range_m, valid);
-  }
-  /// Radar altimeter range (m) arriving at time t.
-  InnovationRecord update_radar(double t, double range_m, bool valid = true) {
-    return update_range(SensorId::kRadar, cfg_.radar, t, range_m, valid);
   }
 
  private:
@@ -698,146 +454,6 @@ class Filter {
       return false;
     }
     return true;
-  }
-
-  Eigen::Matrix3d gps_r(const Vector3d& configured, const Vector3d& sigma) const {
-    Vector3d var = configured;
-    if (cfg_.gps.use_receiver_sigma) {
-      for (int i = 0; i < 3; ++i) {
-        const double s = sigma[i] * cfg_.gps.receiver_sigma_scale;
-        if (std::isfinite(s) && s > 0.0) {
-          var[i] = s * s;
-        }
-      }
-    }
-    return var.asDiagonal();
-  }
-
-  InnovationRecord update_range(SensorId id, const RangeConfig& c, double t, double range,
-                                bool valid) {
-    InnovationRecord rec = begin(id, t, c.latency_s, 1);
-    PastState past;
-    if (!ready(rec, c.enabled, past)) {
-      return rec;
-    }
-    if (!valid || !(range >= c.min_range_m && range <= c.max_range_m)) {
-      rec.status = UpdateStatus::kOutOfRange;
-      return rec;
-    }
-    const Prediction<1> pr = predict_range(past.x, c.position_m, c.mount_jacobian);
-    const double sigma = c.sigma0_m + c.sigma_fraction * range;  // eq. 21, R = f(h)
-    Eigen::Matrix<double, 1, 1> y(range - pr.h[0]);
-    Eigen::Matrix<double, 1, 1> r(sigma * sigma);
-    apply<1>(rec, y, pr, r, c.gate_chi2, false);
-    return rec;
-  }
-
-  /// Gate, then K = P Hᵀ S⁻¹ (eq. 7), X ← X + K y on the current state (eq. 9), and P⁺
-  /// equal to the Joseph form (I − KH) P (I − KH)ᵀ + K R Kᵀ:
-  /// * optimal gain: the Joseph form equals eq. 10, P − K H P = P − G S⁻¹ Gᵀ with
-  ///   G = P Hᵀ; with S = L Lᵀ and W = G L⁻ᵀ that is P − W Wᵀ (and K y = W L⁻¹ y, NIS =
-  ///   |L⁻¹ y|²). O(17²·M), exactly symmetric.
-  /// * heading-restricted gain (not optimal): P − K Gᵀ − G Kᵀ + K S Kᵀ, the Joseph form,
-  ///   evaluated as P − W Wᵀ + D S Dᵀ (heading_only_gain()).
-  /// G and S are formed from H's non-zero entries only, found in the columns the
-  /// prediction names (Prediction::columns; for a finite P, skipping exact zeros changes
-  /// no sum; a non-finite entry of P that H does not read is not read).
-  /// A non-finite S (NaN from a diverged P in the entries H reads, or the yaw Jacobian at
-  /// pitch ±90°) or y, or an S that is not positive definite, is kDegenerate.
-  template <int M>
-  void apply(InnovationRecord& rec, const Eigen::Matrix<double, M, 1>& y, const Prediction<M>& pr,
-             const Eigen::Matrix<double, M, M>& r, double gate_chi2, bool heading_only) {
-    using MatM = Eigen::Matrix<double, M, M>;
-    using VecM = Eigen::Matrix<double, M, 1>;
-    using Gain = Eigen::Matrix<double, kNumStates, M>;
-    const Eigen::Matrix<double, M, kNumStates>& h = pr.H;
-    // H's non-zero entries (row i, column j), column-major, from the columns the
-    // prediction names: scanning all 17·M entries, twice, cost more than the products.
-    std::array<int, M * kNumStates> nz_row, nz_col;
-    int nnz = 0;
-    for (std::uint32_t bits = pr.columns & kAllStateColumns; bits != 0; bits &= bits - 1) {
-      const int j = lowest_set_bit(bits);
-      for (int i = 0; i < M; ++i) {
-        if (h(i, j) != 0.0) {
-          nz_row[nnz] = i;
-          nz_col[nnz] = j;
-          ++nnz;
-        }
-      }
-    }
-    Gain g = Gain::Zero();  // G = P Hᵀ = (H P)ᵀ, P symmetric
-    for (int n = 0; n < nnz; ++n) {
-      g.col(nz_row[n]) += h(nz_row[n], nz_col[n]) * p_.col(nz_col[n]);
-    }
-    MatM s = r;  // S = H G + R, from H's non-zero entries (as G)
-    for (int n = 0; n < nnz; ++n) {
-      s.row(nz_row[n]) += h(nz_row[n], nz_col[n]) * g.row(nz_col[n]);
-    }
-    s = (0.5 * (s + s.transpose())).eval();  // exactly symmetric, as it is recorded
-    rec.innovation.template head<M>() = y;
-    rec.S.template topLeftCorner<M, M>() = s;
-    rec.R.template topLeftCorner<M, M>() = r;
-    MatM l;
-    if (!s.allFinite() || !y.allFinite() || !small_cholesky<M>(s, l)) {
-      rec.nis = NAN;
-      rec.gate_ratio = NAN;
-      rec.status = UpdateStatus::kDegenerate;
-      return;
-    }
-    VecM z = y;  // z = L⁻¹ y (forward substitution)
-    for (int i = 0; i < M; ++i) {
-      for (int k = 0; k < i; ++k) {
-        z[i] -= l(i, k) * z[k];
-      }
-      z[i] /= l(i, i);
-    }
-    rec.nis = z.squaredNorm();
-    rec.gate_ratio = rec.nis / gate_chi2;
-    if (!(rec.gate_ratio <= 1.0)) {
-      rec.status = UpdateStatus::kRejectedGate;
-      return;
-    }
-    Gain w = g;  // W = G L⁻ᵀ, column by column
-    for (int j = 0; j < M; ++j) {
-      for (int k = 0; k < j; ++k) {
-        w.col(j) -= l(j, k) * w.col(k);
-      }
-      w.col(j) *= 1.0 / l(j, j);
-    }
-    const bool heading = M == 1 && heading_only;  // heading-only updates are 1-D
-    StateVector dx;
-    Quat d = Quat::Zero();  // heading only: D, the gain's change in the quaternion rows
-    if (heading) {
-      const StateVector k = heading_only_gain(g.col(0), s(0, 0));
-      d = k.template segment<4>(kQuat) - g.template block<4, 1>(kQuat, 0) * (1.0 / s(0, 0));
-      dx = k * y[0];
-    } else {
-      dx = w.lazyProduct(z);  // the optimal gain's K y = W L⁻¹ y
-    }
-    x_ += dx;
-    subtract_gram<M>(p_, w);
-    if (heading) {  // Joseph form of K* + D: P − W Wᵀ + S D Dᵀ (heading_only_gain())
-      for (int j = 0; j < 4; ++j) {  // by columns, so the projection's loads of them forward
-        p_.template block<4, 1>(kQuat, kQuat + j) += (d * d[j]) * s(0, 0);
-      }
-    }
-    project_attitude(x_, p_);
-    history_.apply_correction(dx);
-    rec.accepted = true;
-    rec.status = UpdateStatus::kAccepted;
-  }
-
-  /// The heading-only gain (§3.2.2) for G = P Hᵀ and S: K = G/S with the quaternion rows
-  /// projected on the rotation about Down. That gain is K* + D, K* = G/S the optimal gain
-  /// and D non-zero in the four quaternion rows only, and the Joseph form of any gain
-  /// K* + D is P − K* S K*ᵀ + D S Dᵀ (the cross terms cancel because K* S = G): the Gram
-  /// update every update makes plus a 4×4 term, both exactly symmetric by construction.
-  StateVector heading_only_gain(const StateVector& g, double s) const {
-    StateVector k = g * (1.0 / s);
-    // Direction of a rotation about Down: d/dδ [(cos δ/2, 0, 0, sin δ/2) ⊗ q] at δ = 0.
-    const Quat v = 0.5 * quat_multiply(Quat(0.0, 0.0, 0.0, 1.0), attitude(x_));
-    k.segment<4>(kQuat) = (v.dot(k.segment<4>(kQuat)) / v.squaredNorm()) * v;
-    return k;
   }
 
   Config cfg_;

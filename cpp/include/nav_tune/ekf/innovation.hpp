@@ -7,14 +7,9 @@
 
 namespace nav_tune::ekf {
 
-/// Which measurement an innovation record belongs to.
-enum class SensorId : std::uint8_t {
-  kGpsPosition = 0,
-  kGpsVelocity = 1,
-  kMagHeading = 2,
-  kSonar = 3,
-  kRadar = 4,
-};
+/// Which aid source an innovation record belongs to; the enumerators are defined with
+/// the list of aid sources (aid_sources.hpp), one per source, in its order.
+enum class SensorId : std::uint8_t;
 
 /// Why an update was or was not applied.
 enum class UpdateStatus : std::uint8_t {
@@ -37,8 +32,8 @@ enum class UpdateStatus : std::uint8_t {
 struct InnovationRecord {
   double time = 0.0;        ///< arrival time of the measurement, filter seconds
   double valid_time = 0.0;  ///< time − latency: the state the innovation was formed at, s
-  SensorId sensor = SensorId::kGpsPosition;
-  int dim = 0;  ///< 1..3
+  SensorId sensor{};        ///< 0: the first aid source
+  int dim = 0;              ///< 1..3
   Eigen::Vector3d innovation = Eigen::Vector3d::Zero();
   Eigen::Matrix3d S = Eigen::Matrix3d::Zero();
   Eigen::Matrix3d R = Eigen::Matrix3d::Zero();

@@ -1,11 +1,10 @@
-// The nonlinear process and measurement functions of the thesis' §3.2 and their exact
-// Jacobians. Pure functions of (state, inputs, configuration): the filter calls them,
-// and the tests compare every Jacobian against central finite differences of the
-// function beside it.
+// The nonlinear process model of the thesis' §3.2 (eq. 2–5) and its exact Jacobian.
+// Pure functions of (state, inputs, configuration): the filter's propagation calls them,
+// and the tests compare the Jacobian against central finite differences of the function.
+// The measurement functions live with their aid sources under aid/.
 #pragma once
 
 #include <Eigen/Core>
-#include <cstdint>
 
 #include "nav_tune/ekf/quaternion.hpp"
 #include "nav_tune/ekf/state.hpp"
@@ -84,86 +83,6 @@ inline Covariance process_jacobian(const StateVector& x, const ImuInput& u, cons
   a.block<4, 4>(kQuat, kQuat) = b.qq;
   a.block<4, 3>(kQuat, kGyroBias) = b.qbg;
   return a;
-}
-
-inline constexpr std::uint32_t kAllStateColumns = (std::uint32_t{1} << kNumStates) - 1;
-
-/// A measurement prediction h(X) and its Jacobian H = ∂h/∂X (eq. 8).
-template <int M>
-struct Prediction {
-  Eigen::Matrix<double, M, 1> h = Eigen::Matrix<double, M, 1>::Zero();
-  Eigen::Matrix<double, M, kNumStates> H = Eigen::Matrix<double, M, kNumStates>::Zero();
-  /// The columns of H that may be non-zero, bit j for state j (H is zero elsewhere):
-  /// the update reads only those. Every column unless the function narrows it.
-  std::uint32_t columns = kAllStateColumns;
-};
-
-/// Bit mask of `count` state columns from `first` (for Prediction::columns).
-constexpr std::uint32_t state_columns(int first, int count) {
-  return ((std::uint32_t{1} << count) - 1) << first;
-}
-
-/// GPS antenna position (eq. 11, 13): h = x + T r_GPS. With `full` false, H is the
-/// thesis' [I 0] (the lever-arm term is a known correction); with `full` true it is
-/// the exact Jacobian.
-inline Prediction<3> predict_gps_position(const StateVector& x, const Vector3d& r_gps, bool full) {
-  Prediction<3> p;
-  const Quat q = attitude(x);
-  p.h = position(x) + rotation_matrix(q) * r_gps;
-  p.H.block<3, 3>(0, kPos).setIdentity();
-  p.columns = state_columns(kPos, 3);
-  if (full) {
-    p.H.block<3, 4>(0, kQuat) = rotate_jacobian(q, r_gps);
-    p.columns |= state_columns(kQuat, 4);
-  }
-  return p;
-}
-
-/// GPS antenna velocity (eq. 12, 14): h = v + T (ω̄ × r_GPS), ω̄ = ω_IMU − b̂_ω.
-inline Prediction<3> predict_gps_velocity(const StateVector& x, const Vector3d& gyro,
-                                          const Vector3d& r_gps, bool full) {
-  Prediction<3> p;
-  const Quat q = attitude(x);
-  const Matrix3d rot = rotation_matrix(q);
-  const Vector3d w = gyro - gyro_bias(x);
-  const Vector3d w_r = cross(w, r_gps);
-  p.h = velocity(x) + rot * w_r;
-  p.H.block<3, 3>(0, kVel).setIdentity();
-  p.columns = state_columns(kVel, 3);
-  if (full) {
-    p.H.block<3, 4>(0, kQuat) = rotate_jacobian(q, w_r);
-    // ω̄ × r = −[r]× ω̄ and ∂ω̄/∂b_ω = −I.
-    p.H.block<3, 3>(0, kGyroBias) = rot * skew(r_gps);
-    p.columns |= state_columns(kQuat, 4) | state_columns(kGyroBias, 3);
-  }
-  return p;
-}
-
-/// Heading (§3.2.2, eq. 17): h = ψ(q), the Z-Y-X yaw of the attitude.
-inline Prediction<1> predict_heading(const StateVector& x) {
-  Prediction<1> p;
-  const Quat q = attitude(x);
-  p.h[0] = quat_yaw(q);
-  p.H.block<1, 4>(0, kQuat) = quat_yaw_jacobian(q);
-  p.columns = state_columns(kQuat, 4);
-  return p;
-}
-
-/// Range altimeter (eq. 19–20): vertical distance from the mount down to the terrain,
-/// h = −(x_D + (T r)_D) − h_t, h_t up positive. With `full` false the mount term is a
-/// known correction and H has only x_D (−1) and h_t (−1), as the thesis' eq. 20.
-inline Prediction<1> predict_range(const StateVector& x, const Vector3d& r_mount, bool full) {
-  Prediction<1> p;
-  const Quat q = attitude(x);
-  p.h[0] = -(x[kPos + 2] + (rotation_matrix(q) * r_mount)[2]) - terrain(x);
-  p.H(0, kPos + 2) = -1.0;
-  p.H(0, kTerrain) = -1.0;
-  p.columns = state_columns(kPos + 2, 1) | state_columns(kTerrain, 1);
-  if (full) {
-    p.H.block<1, 4>(0, kQuat) = -rotate_jacobian(q, r_mount).row(2);
-    p.columns |= state_columns(kQuat, 4);
-  }
-  return p;
 }
 
 }  // namespace nav_tune::ekf

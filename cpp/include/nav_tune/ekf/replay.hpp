@@ -15,10 +15,11 @@
 //       is the filter's first rate (history entry and ω̇ of the first propagation).
 //    b. initialised: propagate to t_i (a sample whose time does not increase is
 //       skipped); an estimate row when output_interval_s has passed since the last row.
-//    c. every measurement arriving before t_{i+1}, merged by time over the sensors
-//       (ties in the order GPS position, GPS velocity, magnetometer, sonar, radar),
-//       is applied and gives one innovation record. While aligning, magnetometer, GPS
-//       position and in-range valid sonar samples also join the alignment.
+//    c. every measurement arriving before t_{i+1}, merged by time over the aid sources
+//       (ties in SensorId order: GPS position, GPS velocity, magnetometer, sonar,
+//       radar), is applied and gives one innovation record. While aligning, each also
+//       joins the alignment as its aid source says (align(): magnetometer, GPS position
+//       and in-range valid sonar samples).
 //
 // The driver allocates (its output columns, once, in its constructor); the filter it
 // drives does not.
@@ -32,12 +33,16 @@
 #include <cstdint>
 #include <limits>
 #include <memory>
+#include <tuple>
 
+#include "nav_tune/ekf/aid_sources.hpp"
+#include "nav_tune/ekf/alignment.hpp"
 #include "nav_tune/ekf/column.hpp"
 #include "nav_tune/ekf/config.hpp"
 #include "nav_tune/ekf/filter.hpp"
 #include "nav_tune/ekf/innovation.hpp"
 #include "nav_tune/ekf/quaternion.hpp"
+#include "nav_tune/ekf/series.hpp"
 #include "nav_tune/ekf/state.hpp"
 
 namespace nav_tune::ekf {
@@ -45,8 +50,6 @@ namespace nav_tune::ekf {
 /// Past states kept for latency compensation in replays: 5.1 s at 100 Hz.
 inline constexpr std::size_t kReplayHistory = 512;
 using ReplayFilter = Filter<kReplayHistory>;
-
-inline constexpr int kNumSensors = 5;
 
 /// IMU samples as columns: specific force (m/s²) and rate (rad/s), body FRD.
 struct ImuSeries {
@@ -56,31 +59,27 @@ struct ImuSeries {
   std::size_t n = 0;
 };
 
-/// A 3-vector measurement (GPS position NED m, GPS velocity NED m/s, magnetometer
-/// field in sensor axes) with the receiver-reported 1σ per axis (NaN: none; may be
-/// null pointers for the magnetometer).
-struct Vector3Series {
-  const double* t = nullptr;
-  std::array<const double*, 3> value{};
-  std::array<const double*, 3> sigma{};
-  std::size_t n = 0;
-};
-
-/// Range readings (m) and their valid-echo flags.
-struct RangeSeries {
-  const double* t = nullptr;
-  const double* range = nullptr;
-  const bool* valid = nullptr;
-  std::size_t n = 0;
+/// The measurement series of every aid source (each its Series), in SensorId order.
+template <class List>
+struct SeriesOf;
+template <class... S>
+struct SeriesOf<SourceList<S...>> {
+  using type = std::tuple<typename S::Series...>;
 };
 
 struct ReplayInputs {
   ImuSeries imu;
-  Vector3Series gps_position;
-  Vector3Series gps_velocity;
-  Vector3Series mag;
-  RangeSeries sonar;
-  RangeSeries radar;
+  SeriesOf<AidSources>::type aid;
+
+  /// The series of aid source S.
+  template <class S>
+  typename S::Series& series() {
+    return std::get<AidSources::index_of<S>()>(aid);
+  }
+  template <class S>
+  const typename S::Series& series() const {
+    return std::get<AidSources::index_of<S>()>(aid);
+  }
 };
 
 /// How the replay starts: static alignment over a period, or a given state at a time.
@@ -198,19 +197,19 @@ class Replayer {
   Replayer(const Config& config, const ReplayInputs& inputs, const InitSpec& init,
            double output_interval_s)
       : in_(inputs),
-        times_{inputs.gps_position.t, inputs.gps_velocity.t, inputs.mag.t, inputs.sonar.t,
-               inputs.radar.t},
-        counts_{inputs.gps_position.n, inputs.gps_velocity.n, inputs.mag.n, inputs.sonar.n,
-                inputs.radar.n},
         init_(init),
         output_interval_s_(output_interval_s),
         filter_(std::make_unique<ReplayFilter>(config)),
         estimate_(inputs.imu.n) {  // at most one row per IMU sample
-    const std::array<int, kNumSensors> dims{3, 3, 1, 1, 1};
-    for (int k = 0; k < kNumSensors; ++k) {
-      records_[k] = InnovationRows(dims[k], count(k));
+    AidSources::for_each([this](auto source) {
+      using S = typename decltype(source)::type;
+      constexpr int k = AidSources::index_of<S>();
+      const typename S::Series& series = in_.series<S>();
+      times_[k] = series.t;
+      counts_[k] = series.n;
+      records_[k] = InnovationRows(S::kDim, series.n);
       next_t_[k] = next_time(k);
-    }
+    });
   }
 
   /// Process up to `max_imu_samples` more IMU samples; true when the log is finished.
@@ -306,60 +305,28 @@ class Replayer {
     }
   }
 
-  static Vector3d vec3(const std::array<const double*, 3>& cols, std::size_t j) {
-    if (cols[0] == nullptr) {
-      return Vector3d::Constant(NAN);
-    }
-    return Vector3d(cols[0][j], cols[1][j], cols[2][j]);
+  /// Measurement j of sensor k: joins the alignment while aligning, then the update.
+  void apply(int k, std::size_t j) {
+    AidSources::visit(k, [this, j](auto source) { apply<typename decltype(source)::type>(j); });
   }
 
-  void apply(int k, std::size_t j) {
+  template <class S>
+  void apply(std::size_t j) {
+    const typename S::Series& series = in_.series<S>();
+    const double t = series.t[j];
+    const typename S::Measurement z = S::at(series, j);
     // Measurements before the first IMU sample are outside the alignment window.
-    const bool aligning = init_.static_mode && !filter_->initialised() && in_.imu.n > 0 &&
-                          times(k)[j] >= in_.imu.t[0];
-    InnovationRows& out = records_[k];
-    switch (k) {
-      case 0: {
-        const Vector3d pos = vec3(in_.gps_position.value, j);
-        if (aligning) {
-          alignment_.add_gps_position(pos);
-        }
-        out.append(filter_->update_gps_position(in_.gps_position.t[j], pos,
-                                                vec3(in_.gps_position.sigma, j)));
-        return;
-      }
-      case 1:
-        out.append(filter_->update_gps_velocity(in_.gps_velocity.t[j],
-                                                vec3(in_.gps_velocity.value, j),
-                                                vec3(in_.gps_velocity.sigma, j)));
-        return;
-      case 2: {
-        const Vector3d field = vec3(in_.mag.value, j);
-        if (aligning) {
-          alignment_.add_mag(field);
-        }
-        out.append(filter_->update_mag(in_.mag.t[j], field));
-        return;
-      }
-      case 3: {
-        const double range = in_.sonar.range[j];
-        const bool valid = in_.sonar.valid[j];
-        const RangeConfig& c = filter_->config().sonar;
-        if (aligning && valid && range >= c.min_range_m && range <= c.max_range_m) {
-          alignment_.add_sonar(range);
-        }
-        out.append(filter_->update_sonar(in_.sonar.t[j], range, valid));
-        return;
-      }
-      default:
-        out.append(filter_->update_radar(in_.radar.t[j], in_.radar.range[j], in_.radar.valid[j]));
-        return;
+    const bool aligning =
+        init_.static_mode && !filter_->initialised() && in_.imu.n > 0 && t >= in_.imu.t[0];
+    if (aligning) {
+      S::align(alignment_, S::config(filter_->config()), z);
     }
+    records_[AidSources::index_of<S>()].append(filter_->update<S>(t, z));
   }
 
   ReplayInputs in_;
-  std::array<const double*, kNumSensors> times_;  ///< in_'s arrival-time columns, by sensor id
-  std::array<std::size_t, kNumSensors> counts_;
+  std::array<const double*, kNumSensors> times_{};  ///< in_'s arrival-time columns, by sensor id
+  std::array<std::size_t, kNumSensors> counts_{};
   InitSpec init_;
   double output_interval_s_;
   std::unique_ptr<ReplayFilter> filter_;
