@@ -24,7 +24,13 @@ namespace nav_tune::ekf {
 /// GPS antenna position (eq. 11, 13): h = x + T r_GPS. With `full` false, H is the
 /// thesis' [I 0] (the lever-arm term is a known correction); with `full` true it is
 /// the exact Jacobian.
-inline Prediction<3> predict_gps_position(const StateVector& x, const Vector3d& r_gps, bool full) {
+///
+/// Kept out of line: compiled on its own, the FMA contraction of R(q) r_GPS (built with
+/// -march=x86-64-v3, where GCC contracts a*b + c) does not depend on the update it would
+/// be inlined into, and is the one of the filter before the split into aid sources (the
+/// inlined form moved the last bit of h in one row: tools/replay_hash.py, aggressive).
+[[gnu::noinline]] inline Prediction<3> predict_gps_position(const StateVector& x,
+                                                            const Vector3d& r_gps, bool full) {
   Prediction<3> p;
   const Quat q = attitude(x);
   p.h = position(x) + rotation_matrix(q) * r_gps;
