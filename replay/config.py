@@ -66,10 +66,10 @@ logger = logging.getLogger(__name__)
 Vec3 = tuple[float, float, float]
 Mat3 = tuple[Vec3, Vec3, Vec3]
 
-# Chi-square thresholds at p = 0.9973 (config.hpp kChi2Dof1, kChi2Dof3).
+# Chi-square thresholds at p = 0.9973 (measurement.hpp kChi2Dof1, kChi2Dof3).
 CHI2_DOF1: Final = 9.0
 CHI2_DOF3: Final = 14.156
-# σ²_ψ = 1 deg², the literal of config.hpp (the float64 nearest to it, one ulp above the
+# σ²_ψ = 1 deg², the literal of aid/mag_heading.hpp (the float64 nearest to it, one ulp above the
 # product (π/180)**2 computed in float64).
 HEADING_VAR_1DEG_RAD2: Final = 3.0461741978670859934e-4
 

@@ -28,7 +28,7 @@ EKF_HEADERS = Path(__file__).resolve().parents[1] / "cpp" / "include" / "nav_tun
 
 def _cpp_sensor_ids() -> list[tuple[str, int]]:
     """(enumerator, value) of ``enum class SensorId``, wherever it lives under ekf/."""
-    pattern = re.compile(r"enum\s+class\s+SensorId\b[^{]*\{(?P<body>[^}]*)\}", re.S)
+    pattern = re.compile(r"enum\s+class\s+SensorId\b[^{;]*\{(?P<body>[^}]*)\}", re.S)
     found = [
         m.group("body")
         for path in sorted(EKF_HEADERS.rglob("*.h*"))
