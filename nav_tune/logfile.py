@@ -141,7 +141,7 @@ def read_stream_channels(source: Path | McapFile) -> dict[str, Stream]:
     channels = {cid: ch for cid, ch in source.channels.items() if "nav_tune.stream" in ch.metadata}
     payloads: dict[int, list[bytes]] = {cid: [] for cid in channels}
     topics = {ch.topic for ch in channels.values()}
-    for channel, message in source.messages(topics, log_time_order=False):
+    for channel, message in source.messages(topics):
         if channel.id in payloads:
             payloads[channel.id].append(message.data)
     streams: dict[str, Stream] = {}

@@ -604,22 +604,16 @@ class McapFile:
         how = f"cut off after {size:,} bytes" if cut else f"damaged, {size:,} bytes"
         return f"{self.path}: not a readable MCAP file ({how}: {what})"
 
-    def messages(
-        self, topics: Iterable[str] | None = None, *, log_time_order: bool = True
-    ) -> Iterator[tuple[Channel, Message]]:
-        """(channel, message) of every readable message, optionally of ``topics`` only.
-
-        Intact files give log-time order (or file order when ``log_time_order``
-        is false) through mcap's indexed reader; recovered files always give
-        file order, which is each channel's write order.
-        """
+    def messages(self, topics: Iterable[str] | None = None) -> Iterator[tuple[Channel, Message]]:
+        """(channel, message) of every readable message, optionally of ``topics`` only, in
+        file order: each channel's write order (through mcap's indexed reader when the
+        file is intact). No reader needs a merge of all channels into log-time order."""
         wanted = None if topics is None else set(topics)
         with self.path.open("rb") as f:
             if self._good is None:
                 reader = make_reader(f, validate_crcs=True)
                 for _schema, channel, message in reader.iter_messages(
-                    topics=None if wanted is None else sorted(wanted),
-                    log_time_order=log_time_order,
+                    topics=None if wanted is None else sorted(wanted), log_time_order=False
                 ):
                     yield channel, message
                 return

@@ -92,7 +92,7 @@ class RawCapture:
         not needed for that and cost a fifth of the sample capture's decode time.)
         """
         by_topic = {p.topic: p for p in self.ports}
-        for channel, message in self._file.messages(topics=list(by_topic), log_time_order=False):
+        for channel, message in self._file.messages(topics=list(by_topic)):
             yield by_topic[channel.topic], message.log_time, message.data
 
     def streams(self) -> dict[str, Stream]:
