@@ -27,8 +27,9 @@ from typing import Final, Literal
 
 # How a row's measurements are laid out, in the replay's columns and for the binding:
 # "vector3": a 3-vector per sample with an optional receiver-reported 1σ per axis;
-# "range": one range along the sensor axis, m, with a valid-echo flag.
-Layout = Literal["vector3", "range"]
+# "range": one range along the sensor axis, m, with a valid-echo flag;
+# "scalar": one value per sample (the barometer's static pressure, Pa).
+Layout = Literal["vector3", "range", "scalar"]
 
 
 @dataclass(frozen=True)
@@ -166,6 +167,24 @@ AID_SOURCES: Final[tuple[AidSource, ...]] = (
     ),
     _range_sensor("sonar", 3, "kSonar"),
     _range_sensor("radar", 4, "kRadar"),
+    AidSource(
+        name="baro",
+        sensor_id=5,
+        cpp_enumerator="kBaro",
+        dim=1,
+        unit="m",  # the innovation is a pressure height less the predicted height
+        stream_kind="baro",
+        value_columns=("pressure_pa",),
+        sigma_columns=(),
+        valid_column="",
+        layout="scalar",
+        section="baro",
+        latency_key="baro.latency_s",
+        noise_keys=("baro.height_var_m2", "baro.offset_drift_var_m2ps"),
+        mount_keys=(),  # a pressure port's lever arm is below what the offset absorbs
+        gate_key="baro.gate_chi2",
+        smoother_factor="baro",
+    ),
 )
 
 BY_NAME: Final[dict[str, AidSource]] = {row.name: row for row in AID_SOURCES}

@@ -31,6 +31,10 @@ MAG_DECLINATION_RAD: Final = "mag_declination_rad"
 # Compass calibration, sensor axes: reading = soft_iron · field + hard_iron (T; 3 rows of 3).
 MAG_HARD_IRON_T: Final = "mag_hard_iron_t"
 MAG_SOFT_IRON: Final = "mag_soft_iron"
+# The sensor the onboard filter took its height from: "baro", "gps_position", "range",
+# "beacon", "external_nav" (ArduPilot EK3_SRC1_POSZ / EK2_ALT_SOURCE, PX4 EKF2_HGT_REF /
+# EKF2_HGT_MODE); absent when the log does not say.
+HEIGHT_SOURCE: Final = "height_source"
 SENSOR_MODELS: Final = "sensor_models"  # {stream kind: "make and model"}
 FILTER_NOISE: Final = "filter_noise"  # the onboard filter's noise settings, keys below
 

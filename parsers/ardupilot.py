@@ -1358,7 +1358,8 @@ def filter_prefix(params: Mapping[str, float]) -> str:
 def vehicle_facts(params: Mapping[str, float], firmware: str | None = None) -> dict[str, Any]:
     """Vehicle facts (:mod:`nav_tune.vehicle`) from ArduPilot parameters: GPS antenna
     positions and delays, IMU and rangefinder positions (body FRD, m), the active EKF's
-    noise and delay settings in SI, and the autopilot (firmware, filter)."""
+    noise and delay settings in SI, the sensor its height came from, and the autopilot
+    (firmware, filter)."""
     prefix = filter_prefix(params)
     facts: dict[str, Any] = {**_gps_facts(params, prefix), **_sensor_facts(params)}
     noise = {
@@ -1374,6 +1375,8 @@ def vehicle_facts(params: Mapping[str, float], firmware: str | None = None) -> d
     active = active_filter(params)
     if active:
         autopilot["filter"] = active
+        if any(k in params for k in ("EK3_SRC1_POSZ", "EK3_ALT_SOURCE", "EK2_ALT_SOURCE")):
+            facts[vf.HEIGHT_SOURCE] = height_source(params, active)
     facts[vf.AUTOPILOT] = autopilot
     return facts
 

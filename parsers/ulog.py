@@ -1529,6 +1529,11 @@ def _ekf2_facts(p: Mapping[str, Any], radar_only: bool) -> dict[str, Any]:
             facts[key] = [float(v) for v in xyz]  # type: ignore[arg-type]
     if "EKF2_GPS_DELAY" in p:
         facts[vf.GPS_DELAY_S] = float(p["EKF2_GPS_DELAY"]) * 1e-3
+    # EKF2_HGT_REF (PX4 1.14+) replaced EKF2_HGT_MODE; both number the sources alike.
+    for name in ("EKF2_HGT_REF", "EKF2_HGT_MODE"):
+        if name in p:
+            facts[vf.HEIGHT_SOURCE] = _HEIGHT_SOURCES.get(int(p[name]), "height")
+            break
     noise = {
         key: float(p[name]) * scale for name, (key, scale) in _NOISE_PARAMETERS.items() if name in p
     }

@@ -267,6 +267,30 @@ class RangeConfig:
     gate_chi2: float = _leaf(CHI2_DOF1, "float", "1", "NIS gate, 1 dof", POSITIVE)
 
 
+@dataclass(frozen=True)
+class BaroConfig:
+    """The barometric height update and its offset (``ekf::BaroConfig``, aid/baro.hpp)."""
+
+    enabled: bool = _leaf(True, "bool", "", "apply barometric height updates")
+    latency_s: float = _leaf(0.0, "float", "s", "baro latency", NONNEG)
+    height_var_m2: float = _leaf(
+        4.0, "float", "m²", "R of the ISA pressure height (prop wash, ground effect)", NONNEG
+    )
+    offset_state: bool = _leaf(
+        False,
+        "bool",
+        "",
+        "estimate the offset pressure height − height as a random walk (default: true "
+        "when the log's onboard filter took its height from the barometer); false: "
+        "constant from the first measurement",
+    )
+    offset_drift_var_m2ps: float = _leaf(
+        0.01, "float", "m²/s", "random-walk density of the offset", NONNEG
+    )
+    qnh_pa: float = _leaf(101325.0, "float", "Pa", "sea-level pressure of the ISA height", POSITIVE)
+    gate_chi2: float = _leaf(CHI2_DOF1, "float", "1", "NIS gate, 1 dof", POSITIVE)
+
+
 def radar_defaults() -> RangeConfig:
     """The radar altimeter's defaults (config.hpp ``radar_defaults()``): longer range, coarser."""
     return RangeConfig(min_range_m=0.5, max_range_m=100.0, sigma0_m=0.2, sigma_fraction=0.01)
@@ -344,6 +368,7 @@ class ReplayConfig:
     mag_stream: str = _stream("mag")
     sonar_stream: str = _stream("sonar")
     radar_stream: str = _stream("radar")
+    baro_stream: str = _stream("baro")
 
 
 @dataclass(frozen=True)
@@ -379,6 +404,7 @@ class FilterConfig:
     mag: MagConfig = field(default_factory=MagConfig)
     sonar: RangeConfig = field(default_factory=RangeConfig)
     radar: RangeConfig = field(default_factory=radar_defaults)
+    baro: BaroConfig = field(default_factory=BaroConfig)
     init: InitConfig = field(default_factory=InitConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)
 
@@ -732,6 +758,8 @@ _MEASUREMENT_NOISE: Final = {  # filter_noise key → (dotted key, how to map th
     "range_noise_m": ("sonar.sigma0_m", "same"),
     "mag_delay_s": ("mag.latency_s", "same"),
     "range_delay_s": ("sonar.latency_s", "same"),
+    "baro_noise_m": ("baro.height_var_m2", "square"),
+    "baro_delay_s": ("baro.latency_s", "same"),
 }
 _IMU_NOISE: Final = {  # filter_noise key → (dotted key, factor on σ²·dt_pred)
     "accel_noise_mps2": ("process.accel_var_m2ps3", 1.0),
@@ -783,6 +811,11 @@ def _vehicle_values(
         )
         dt_pred = None
     values.update(_noise_values(noise, dt_pred))
+    if vf.HEIGHT_SOURCE in vehicle:
+        # The onboard filter anchored its height on the barometer: so does ours, with the
+        # offset tracked against GPS height (a drifting baro is what that choice risks).
+        on = vehicle[vf.HEIGHT_SOURCE] == "baro"
+        values["baro.offset_state"] = (on, f"{_VEHICLE_LABEL} {vf.HEIGHT_SOURCE}")
     return values
 
 
@@ -1021,6 +1054,7 @@ _SECTION_DOCS: Final = {
     "mag": "Magnetometer heading update (§3.2.2).",
     "sonar": "Sonar altimeter (eq. 19-21).",
     "radar": "Radar altimeter (eq. 19-21; defaults: longer range, coarser than the sonar).",
+    "baro": "Barometric height (ISA pressure height) and its offset (aid/baro.hpp).",
     "init": "Filter start: mode and the initial 1σ.",
     "replay": "Replay only: output rate and the log streams that feed the filter.",
 }

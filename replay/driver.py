@@ -28,12 +28,14 @@ from nav_tune.replay.types import (
     F64,
     NUM_STATES,
     STATE_NAMES,
+    AidColumns,
     ImuColumns,
     InitialState,
     InnovationColumns,
     RangeColumns,
     ReplayInputs,
     ReplayResult,
+    ScalarColumns,
     Vector3Columns,
 )
 
@@ -164,12 +166,24 @@ def _range(stream: Stream | None, clock: Clock, row: AidSource) -> RangeColumns:
     )
 
 
+def _scalar(stream: Stream | None, clock: Clock, row: AidSource) -> ScalarColumns:
+    if stream is None or len(stream) == 0:
+        return ScalarColumns()
+    value = np.asarray(stream[row.value_columns[0]], dtype=np.float64)
+    ok = np.isfinite(value)
+    return ScalarColumns(
+        t_s=np.ascontiguousarray(clock(stream)[ok]), value=np.ascontiguousarray(value[ok])
+    )
+
+
 def _aid_columns(
     row: AidSource, stream: Stream | None, clock: Clock, keep: np.ndarray | None
-) -> Vector3Columns | RangeColumns:
+) -> AidColumns:
     """The replay columns of one aid source from its stream, by the row's layout."""
     if row.layout == "range":
         return _range(stream, clock, row)
+    if row.layout == "scalar":
+        return _scalar(stream, clock, row)
     names = (row.value_columns[0], row.value_columns[1], row.value_columns[2])
     sigma = row.sigma_columns
     return _vector(stream, clock, names, (sigma[0], sigma[1], sigma[2]) if sigma else None, keep)
@@ -311,12 +325,14 @@ def initial_state(log_: Log, inputs: ReplayInputs, config: FilterConfig) -> Init
     return state
 
 
-def _aid_binding_columns(name: str, aid: Vector3Columns | RangeColumns) -> dict[str, np.ndarray]:
-    """One aid source's columns as the binding reads them (native.cpp ``vector_series`` and
-    ``range_series``): ``<name>.t``, then ``.v0``-``.v2`` with the optional ``.sigma0``-
-    ``.sigma2`` of a 3-vector, or ``.range`` and ``.valid`` of a range sensor."""
+def _aid_binding_columns(name: str, aid: AidColumns) -> dict[str, np.ndarray]:
+    """One aid source's columns as the binding reads them (native.cpp ``read_series``):
+    ``<name>.t``, then ``.v0``-``.v2`` with the optional ``.sigma0``-``.sigma2`` of a
+    3-vector, ``.range`` and ``.valid`` of a range sensor, or ``.value`` of a scalar."""
     if isinstance(aid, RangeColumns):
         return {f"{name}.t": aid.t_s, f"{name}.range": aid.range_m, f"{name}.valid": aid.valid}
+    if isinstance(aid, ScalarColumns):
+        return {f"{name}.t": aid.t_s, f"{name}.value": aid.value}
     cols: dict[str, np.ndarray] = {f"{name}.t": aid.t_s}
     for i in range(3):
         cols[f"{name}.v{i}"] = aid.value[i]

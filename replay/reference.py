@@ -61,6 +61,7 @@ from nav_tune.replay.types import (
     RangeColumns,
     ReplayInputs,
     ReplayResult,
+    ScalarColumns,
     Vector3Columns,
 )
 
@@ -86,6 +87,7 @@ class UpdateStatus(IntEnum):
     NOT_INITIALISED = 4
     DEGENERATE = 5
     DISABLED = 6
+    STARTED_OFFSET = 7
 
 
 class PropagateStatus(IntEnum):
@@ -186,6 +188,25 @@ class RangeConfigLike(Protocol):
     def gate_chi2(self) -> float: ...
 
 
+class BaroConfigLike(Protocol):
+    """``[baro]``: ``nav_tune.replay.config.BaroConfig`` or ``_native.EkfBaroConfig``."""
+
+    @property
+    def enabled(self) -> bool: ...
+    @property
+    def latency_s(self) -> float: ...
+    @property
+    def height_var_m2(self) -> float: ...
+    @property
+    def offset_state(self) -> bool: ...
+    @property
+    def offset_drift_var_m2ps(self) -> float: ...
+    @property
+    def qnh_pa(self) -> float: ...
+    @property
+    def gate_chi2(self) -> float: ...
+
+
 class InitConfigLike(Protocol):
     """cfg.init: initial 1σ after a static alignment."""
 
@@ -227,6 +248,8 @@ class FilterConfigLike(Protocol):
     @property
     def radar(self) -> RangeConfigLike: ...
     @property
+    def baro(self) -> BaroConfigLike: ...
+    @property
     def init(self) -> InitConfigLike: ...
 
 
@@ -260,6 +283,31 @@ class RangeParams:
             float(c.sigma0_m),
             float(c.sigma_fraction),
             bool(c.mount_jacobian),
+            float(c.gate_chi2),
+        )
+
+
+@dataclass(frozen=True)
+class BaroParams:
+    """The barometer's configuration, converted once (plain floats)."""
+
+    enabled: bool
+    latency_s: float
+    height_var_m2: float
+    offset_state: bool
+    offset_drift_var_m2ps: float
+    qnh_pa: float
+    gate_chi2: float
+
+    @classmethod
+    def of(cls, c: BaroConfigLike) -> BaroParams:
+        return cls(
+            bool(c.enabled),
+            float(c.latency_s),
+            float(c.height_var_m2),
+            bool(c.offset_state),
+            float(c.offset_drift_var_m2ps),
+            float(c.qnh_pa),
             float(c.gate_chi2),
         )
 
@@ -300,6 +348,7 @@ class Params:
     mag_gate: float
     sonar: RangeParams
     radar: RangeParams
+    baro: BaroParams
     init_sigma: F64
 
     @classmethod
@@ -347,6 +396,7 @@ class Params:
             mag_gate=float(m.gate_chi2),
             sonar=RangeParams.of(cfg.sonar),
             radar=RangeParams.of(cfg.radar),
+            baro=BaroParams.of(cfg.baro),
             init_sigma=init_sigma,
         )
 
@@ -564,6 +614,32 @@ def predict_range(x: F64, r_mount: F64, full: bool) -> tuple[F64, F64]:
     return np.array([h]), hm
 
 
+def isa_height_m(p_pa: float, qnh_pa: float) -> float:
+    """ISA troposphere pressure height, m: (T₀/L)(1 − (p/p₀)^0.190263), T₀/L = 288.15/0.0065 m
+    (aid/baro.hpp); NaN for p ≤ 0."""
+    if not p_pa > 0.0:
+        return math.nan
+    return float((288.15 / 0.0065) * (1.0 - (p_pa / qnh_pa) ** 0.190263))
+
+
+def predict_baro(x: F64) -> tuple[F64, F64]:
+    """(h, H) of the barometer without its offset: h = −x_D, the CG height."""
+    hm = np.zeros((1, NUM_STATES))
+    hm[0, 2] = -1.0
+    return np.array([-x[2]]), hm
+
+
+@dataclass
+class BaroOffset:
+    """The barometer's offset b = pressure height − height above the origin, m, and its
+    variance, m² (aid/baro.hpp: a one-state filter beside the 17)."""
+
+    started: bool = False
+    offset_m: float = 0.0
+    offset_var: float = 0.0
+    t: float = 0.0
+
+
 def normalize_attitude(x: F64, p: F64) -> tuple[F64, F64]:
     """q ← q/|q| and P ← J P Jᵀ, J = blockdiag(I₆, (I − q̂q̂ᵀ)/|q|, I₇), then symmetrised."""
     q = x[QUAT]
@@ -699,6 +775,10 @@ class History:
     def _corrected(self, i: int, c_now: F64) -> F64:
         return np.asarray(self._x[i] + (c_now - self._c[i]))
 
+    def newest_time(self) -> float:
+        """The time of the newest entry, s (the history is not empty)."""
+        return self._t[-1]
+
     def lookup(self, t: float, c_now: F64) -> tuple[F64, F64] | None:
         """(x, gyro) at time t with unit quaternion; None if empty or t is older than it.
 
@@ -762,6 +842,7 @@ class ReferenceFilter:
         self._last_accel = np.zeros(3)
         self._last_gyro = np.zeros(3)
         self._cov_dt = 0.0
+        self.baro_offset = BaroOffset()
 
     # -- initialisation
 
@@ -785,6 +866,7 @@ class ReferenceFilter:
         self._last_gyro = np.zeros(3) if gyro is None else np.array(gyro, dtype=np.float64)
         self._last_accel = np.zeros(3) if accel is None else np.array(accel, dtype=np.float64)
         self.correction_sum = np.zeros(NUM_STATES)
+        self.baro_offset = BaroOffset()
         self.history.clear()
         self.history.push(t, self.x, self._last_gyro, self.correction_sum)
 
@@ -912,6 +994,41 @@ class ReferenceFilter:
     def update_radar(self, t: float, range_m: float, valid: bool) -> UpdateRecord:
         """Radar altimeter range (m) arriving at t."""
         return self._update_range(self.cfg.radar, t, range_m, valid)
+
+    def update_baro(self, t: float, pressure_pa: float) -> UpdateRecord:
+        """Barometric height from the static pressure (Pa) arriving at t (aid/baro.hpp):
+        the first measurement starts the offset, later ones are fused with it (and, with
+        ``offset_state``, update it by the gain P_b / S of the same innovation)."""
+        c = self.cfg.baro
+        rec = UpdateRecord(t, t - c.latency_s, 1)
+        past = self._ready(rec, c.enabled)
+        if past is None:
+            return rec
+        height = isa_height_m(pressure_pa, c.qnh_pa)
+        if not math.isfinite(height):
+            rec.status = UpdateStatus.DEGENERATE
+            return rec
+        h, hm = predict_baro(past[0])
+        # The time of the state the innovation is formed at (PastState::t): the validity
+        # time, or the newest entry's when the validity time is at or after it.
+        t_state = min(rec.valid_time, self.history.newest_time())
+        b = self.baro_offset
+        if not b.started:
+            self.baro_offset = BaroOffset(True, height - h[0], c.height_var_m2, t_state)
+            rec.status = UpdateStatus.STARTED_OFFSET
+            return rec
+        if c.offset_state and t_state > b.t:
+            b.offset_var += c.offset_drift_var_m2ps * (t_state - b.t)
+            b.t = t_state
+        offset_var = b.offset_var if c.offset_state else 0.0
+        y = np.array([height - (h[0] + b.offset_m)])
+        r = np.array([[c.height_var_m2 + offset_var]])
+        self._apply(rec, y, hm, r, c.gate_chi2, heading_only=False)
+        if c.offset_state and rec.status == UpdateStatus.ACCEPTED:
+            gain = b.offset_var / float(rec.s[0, 0])
+            b.offset_m += gain * float(y[0])
+            b.offset_var -= gain * b.offset_var
+        return rec
 
     def lookup(self, t: float) -> tuple[F64, F64] | None:
         """(x, raw gyro) at time t from the lazily corrected history (None: too old)."""
@@ -1061,6 +1178,11 @@ class _Driver:
             for row in AID_SOURCES
             if isinstance(r := inputs.aid(row.name), RangeColumns)
         }
+        self.scalars = {
+            row.name: v
+            for row in AID_SOURCES
+            if isinstance(v := inputs.aid(row.name), ScalarColumns)
+        }
         self.out = {
             row.name: _Columns(row.name, len(inputs.aid(row.name).t_s)) for row in AID_SOURCES
         }
@@ -1179,12 +1301,18 @@ def _update_radar(d: _Driver, i: int, t: float, aligning: bool) -> UpdateRecord:
     return d.filter.update_radar(t, float(cols.range_m[i]), bool(cols.valid[i]))
 
 
+def _update_baro(d: _Driver, i: int, t: float, aligning: bool) -> UpdateRecord:
+    del aligning  # the alignment does not use the barometer (its offset starts after)
+    return d.filter.update_baro(t, float(d.scalars["baro"].value[i]))
+
+
 _UPDATE_FUNCTIONS: dict[str, Callable[[_Driver, int, float, bool], UpdateRecord]] = {
     "gps_position": _update_gps_position,
     "gps_velocity": _update_gps_velocity,
     "mag": _update_mag,
     "sonar": _update_sonar,
     "radar": _update_radar,
+    "baro": _update_baro,
 }
 # Looked up through the table: a row without its update fails here, at import.
 _UPDATES: Final = {row.name: _UPDATE_FUNCTIONS[row.name] for row in AID_SOURCES}

@@ -49,6 +49,7 @@ STATUS_NAMES: Final = (
     "not_initialised",
     "degenerate",
     "disabled",
+    "started_offset",
 )
 
 
@@ -87,10 +88,21 @@ class RangeColumns:
     valid: npt.NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
 
+@dataclass
+class ScalarColumns:
+    """One value per sample: the barometer's static pressure, Pa."""
+
+    t_s: F64 = field(default_factory=_empty)
+    value: F64 = field(default_factory=_empty)
+
+
+AidColumns = Vector3Columns | RangeColumns | ScalarColumns
+
 # The columns type of each aid-source layout (nav_tune.aiding.Layout).
-_LAYOUT_COLUMNS: Final[dict[str, type[Vector3Columns | RangeColumns]]] = {
+_LAYOUT_COLUMNS: Final[dict[str, type[AidColumns]]] = {
     "vector3": Vector3Columns,
     "range": RangeColumns,
+    "scalar": ScalarColumns,
 }
 
 
@@ -111,11 +123,10 @@ class ReplayInputs:
     mag: Vector3Columns = field(default_factory=Vector3Columns)
     sonar: RangeColumns = field(default_factory=RangeColumns)
     radar: RangeColumns = field(default_factory=RangeColumns)
+    baro: ScalarColumns = field(default_factory=ScalarColumns)
 
     @classmethod
-    def of(
-        cls, t0_ns: int, imu: ImuColumns, aids: Mapping[str, Vector3Columns | RangeColumns]
-    ) -> ReplayInputs:
+    def of(cls, t0_ns: int, imu: ImuColumns, aids: Mapping[str, AidColumns]) -> ReplayInputs:
         """Inputs from the columns of every aid source by row name (TypeError: a source
         missing, unknown, or not of its row's layout)."""
         if set(aids) != set(aiding.NAMES):
@@ -128,9 +139,9 @@ class ReplayInputs:
             setattr(inputs, row.name, columns)
         return inputs
 
-    def aid(self, name: str) -> Vector3Columns | RangeColumns:
+    def aid(self, name: str) -> AidColumns:
         """The columns of aid source ``name`` (a row name of the aid-source table)."""
-        columns: Vector3Columns | RangeColumns = getattr(self, aiding.aid_source(name).name)
+        columns: AidColumns = getattr(self, aiding.aid_source(name).name)
         return columns
 
 
@@ -165,7 +176,7 @@ class InnovationColumns:
     ``innovation`` (n×dim) = z − h(x̂ at valid time); ``s`` and ``r`` (n×dim×dim) the
     innovation and measurement covariances; ``nis`` = yᵀS⁻¹y; ``gate_ratio`` = NIS /
     threshold; ``status`` codes of :data:`STATUS_NAMES`. Units of the sensor (m, m/s,
-    rad for the heading, m for ranges).
+    rad for the heading, m for ranges and the barometer's height).
     """
 
     sensor: str

@@ -388,11 +388,44 @@ def _range(keys: list[int], *, z: float, dt: float, r: Vec3) -> ErrorFunction:
     return error
 
 
-def terrain_walk_factor(terrain_a: int, terrain_b: int, sigma_m: float) -> Any:
-    """Terrain random walk between consecutive keyframes: ``h_b − h_a ~ N(0, σ²)``, m.
+def baro_factor(  # noqa: PLR0917 (the graph builder's fixed signature)
+    pose_key: int, vel_key: int, offset_key: int, height_m: float, dt_s: float, noise: Any
+) -> Any:
+    """Barometric height (aid/baro.hpp), one row, on a keyframe's pose, velocity and baro
+    offset: ``height_m`` the ISA pressure height, m, valid ``dt_s`` after the keyframe;
+    prediction ``h = −(p_d + v_d Δt) + b`` (the CG height above the origin plus the offset).
+    """
+    keys = [pose_key, vel_key, offset_key]
+    fn = _baro(keys, z=float(height_m), dt=float(dt_s))
+    return gtsam.CustomFactor(noise, keys, fn)
 
-    σ² = q Δt is the caller's (q from ``process.terrain_var_m2ps`` and
-    ``terrain_var_per_speed2_s``). A ``gtsam.BetweenFactorDouble``, error ``(h_b − h_a) − 0``.
+
+def _baro(keys: list[int], *, z: float, dt: float) -> ErrorFunction:
+    # e = −(p_d + v_d Δt) + b − z; p_d = t_d is the pose's translation (NED), which GTSAM
+    # perturbs in the body frame: ∂t/∂δt = R, so ∂e/∂δt = −R[2,:], ∂e/∂δθ = 0.
+    pose_key, vel_key, offset_key = keys
+    jac_vel = np.array([[0.0, 0.0, -dt]])
+    jac_offset = np.array([[1.0]])
+
+    def error(_: Any, values: Any, jac: Any) -> F64:
+        cx, cy, cz, pd = values.atPose3(pose_key).matrix()[2].tolist()
+        vd = values.atVector(vel_key).item(2)
+        e = -(pd + vd * dt) + values.atDouble(offset_key) - z
+        if jac is not None:
+            jac[0] = np.array(((0.0, 0.0, 0.0, -cx, -cy, -cz),))
+            jac[1] = jac_vel
+            jac[2] = jac_offset
+        return np.array((e,))
+
+    return error
+
+
+def random_walk_factor(terrain_a: int, terrain_b: int, sigma_m: float) -> Any:
+    """A scalar random walk between consecutive keyframes (the terrain height, the baro
+    offset): ``h_b − h_a ~ N(0, σ²)``, m.
+
+    σ² = q Δt is the caller's (the terrain: q from ``process.terrain_var_m2ps`` and
+    ``terrain_var_per_speed2_s``; the baro offset: ``baro.offset_drift_var_m2ps``). A ``gtsam.BetweenFactorDouble``, error ``(h_b − h_a) − 0``.
     """
     if not (sigma_m > 0.0 and math.isfinite(sigma_m)):
         raise ValueError(f"sigma_m must be positive, got {sigma_m}")

@@ -3,7 +3,9 @@
 Variables at keyframes k (symbols of :mod:`gtsam.symbol_shorthand`): X(k) the body→NED pose
 with the centre of gravity (CG) as translation, V(k) the CG velocity (NED, m/s), B(k) the IMU
 bias (accelerometer m/s², gyro rad/s, body FRD), T(k) the terrain height above the NED origin
-(m, up positive; only when a range sensor gives a factor). Calibration variables, when
+(m, up positive; only when a range sensor gives a factor), Z(k) the barometer's offset (m,
+pressure height − height above the origin; only when the barometer gives a factor).
+Calibration variables, when
 ``[smoother]`` asks for them: L the GPS antenna lever arm (body FRD, m), O and W the GPS
 position and velocity time offsets (s; the measurement was valid at its configured validity
 time − the offset).
@@ -43,7 +45,10 @@ Factors:
   gate rejected left out, the others corrected by the known ½a_dΔt² and mount rotation the
   factor does not model (:func:`_add_range`);
 - a terrain random walk T(k−1) → T(k) with σ² = q·Δt, q = ``terrain_var_m2ps`` +
-  ``terrain_var_per_speed2_s``·|v_NE|² (the EKF's horizontal speed).
+  ``terrain_var_per_speed2_s``·|v_NE|² (the EKF's horizontal speed);
+- barometric height on the nearest keyframe (:func:`_add_baro`) with the offset Z(k): a
+  random walk of ``baro.offset_drift_var_m2ps`` with ``offset_state``, else held constant
+  (as the EKF), and a weak prior on Z(0).
 
 GPS and range factors take the ``[smoother]`` robust kernel. Every factor is tagged with the
 last keyframe it involves so the incremental solver can add the graph in keyframe order.
@@ -63,14 +68,15 @@ from typing import Any, Final
 import gtsam
 import numpy as np
 import numpy.typing as npt
-from gtsam.symbol_shorthand import B, L, O, T, V, W, X
+from gtsam.symbol_shorthand import B, L, O, T, V, W, X, Z
 from scipy.spatial.transform import Rotation, Slerp
 
 from nav_tune import aiding
 from nav_tune.aiding import AID_SOURCES, AidSource
 from nav_tune.errors import NavTuneError
-from nav_tune.replay.config import FilterConfig, RangeConfig
-from nav_tune.replay.types import F64, RangeColumns, ReplayInputs, ReplayResult
+from nav_tune.replay.config import BaroConfig, FilterConfig, RangeConfig
+from nav_tune.replay.reference import isa_height_m
+from nav_tune.replay.types import F64, RangeColumns, ReplayInputs, ReplayResult, ScalarColumns
 from nav_tune.smoother import factors
 from nav_tune.smoother.config import SmootherConfig
 
@@ -115,6 +121,7 @@ class SmootherGraph:
     initial: Any  # gtsam.Values
     measurements: dict[str, Measurements]
     has_terrain: bool
+    has_baro_offset: bool
     calibration_keys: dict[str, int]
     initial_guess: ReplayResult
     timeline: Timeline
@@ -129,7 +136,11 @@ class SmootherGraph:
     def keys_of(self, k: int) -> list[int]:
         """The variables of keyframe k."""
         keys = [X(k), V(k), B(k)]
-        return [*keys, T(k)] if self.has_terrain else keys
+        if self.has_terrain:
+            keys.append(T(k))
+        if self.has_baro_offset:
+            keys.append(Z(k))
+        return keys
 
 
 class _Builder:
@@ -139,6 +150,7 @@ class _Builder:
         self.factors: list[Any] = []
         self.keyframe: list[int] = []
         self.measurements = {s: Measurements(s) for s in MEASUREMENT_SENSORS}
+        self.baro_offset_m = 0.0  # the baro offset's initial value (set by _add_baro)
 
     def add(self, factor: Any, k: int) -> int:
         self.factors.append(factor)
@@ -711,6 +723,59 @@ def _add_range(b: _Builder, ctx: _Context, row: AidSource) -> None:
         )  # fmt: skip
 
 
+# The baro offset with [baro] offset_state = false: constant, as the EKF holds it — a walk
+# this tight (1 mm over 100 s) instead of one shared variable keeps every keyframe's
+# variables its own for the incremental solver.
+CONSTANT_OFFSET_VAR_M2PS: Final = 1e-8
+BARO_OFFSET_PRIOR_SIGMA_M: Final = 100.0  # the offset's prior: the data decide it
+
+
+def _add_baro(b: _Builder, ctx: _Context, row: AidSource) -> None:
+    """Barometric height factors (:func:`~nav_tune.smoother.factors.baro_factor`): every
+    reading the EKF's gate did not reject, on its nearest keyframe as the range factors,
+    the ½ a_d Δt² the factor leaves out corrected from the EKF guess; the offset starts at
+    the median of pressure height − guessed height."""
+    columns = ctx.inputs.aid(row.name)
+    bc: BaroConfig = getattr(ctx.config, row.section)
+    if not isinstance(columns, ScalarColumns):
+        raise TypeError(f"baro factors of {row.name!r}, a {row.layout} aid source")
+    if not bc.enabled or len(columns.t_s) == 0:
+        return
+    height = np.array([isa_height_m(float(p), bc.qnh_pa) for p in columns.value])
+    valid_t = columns.t_s - bc.latency_s
+    good = np.flatnonzero(
+        np.isfinite(height) & ~_ekf_rejected(ctx.guess.result, row.name, columns.t_s)
+    )
+    idx, k = _assign(ctx.kf, valid_t[good], ctx.smoother.nearest_sample_only)
+    if len(idx) == 0:
+        return
+    rows = good[idx]
+    t, dt = valid_t[rows], valid_t[rows] - ctx.kf[k]
+    shift = -0.5 * ctx.kin.accel_at(t)[:, 2] * dt**2  # the height's ½a Δt², up positive
+    z = height[rows] - shift
+    b.baro_offset_m = float(np.median(z + ctx.guess.linear(t, slice(2, 3))[:, 0]))
+    sigma = math.sqrt(bc.height_var_m2)
+    kernel, thr = ctx.smoother.robust_kernel, ctx.smoother.threshold("altimeter")
+    for n in range(len(idx)):
+        i, kk = int(rows[n]), int(k[n])
+        f = factors.baro_factor(
+            X(kk), V(kk), Z(kk), float(z[n]), float(dt[n]),
+            factors.robust(_sigma(sigma), kernel, thr),
+        )  # fmt: skip
+        b.measure(
+            row.name, f, kk, t_s=float(columns.t_s[i]), valid_t_s=float(valid_t[i]),
+            r=np.array([[bc.height_var_m2]]),
+        )  # fmt: skip
+
+
+def _add_offset_walk(b: _Builder, config: FilterConfig, kf: F64) -> None:
+    baro = config.baro
+    q = baro.offset_drift_var_m2ps if baro.offset_state else CONSTANT_OFFSET_VAR_M2PS
+    for k in range(1, len(kf)):
+        sigma = max(math.sqrt(q * float(kf[k] - kf[k - 1])), 1e-6)
+        b.add(factors.random_walk_factor(Z(k - 1), Z(k), sigma), k)
+
+
 @dataclass(frozen=True)
 class _FactorKind:
     """A smoother factor builder an aid source names (``AidSource.smoother_factor``):
@@ -726,6 +791,7 @@ _FACTORS: Final = {
     "gps_velocity": _FactorKind(_add_gps_velocity, observes_terrain=False),
     "heading": _FactorKind(_add_heading, observes_terrain=False),
     "range": _FactorKind(_add_range, observes_terrain=True),
+    "baro": _FactorKind(_add_baro, observes_terrain=False),
 }
 
 
@@ -737,7 +803,7 @@ def _add_terrain_walk(b: _Builder, config: FilterConfig, kf: F64, guess: _Guess)
     q_mid = 0.5 * (q[:-1] + q[1:])
     for k in range(1, len(kf)):
         sigma = max(math.sqrt(float(q_mid[k - 1] * dt[k - 1])), 1e-6)
-        b.add(factors.terrain_walk_factor(T(k - 1), T(k), sigma), k)
+        b.add(factors.random_walk_factor(T(k - 1), T(k), sigma), k)
 
 
 # --- priors and initial values --------------------------------------------------------------
@@ -777,8 +843,13 @@ def _add_priors(b: _Builder, ctx: _Context, x0: F64, has_terrain: bool) -> None:
             b.add(gtsam.PriorFactorDouble(calib[name], 0.0, noise), 0)
 
 
-def _initial_values(
-    guess: _Guess, kf: F64, config: FilterConfig, has_terrain: bool, calib: dict[str, int]
+def _initial_values(  # noqa: PLR0917 (one call site)
+    guess: _Guess,
+    kf: F64,
+    config: FilterConfig,
+    has_terrain: bool,
+    calib: dict[str, int],
+    baro_offset_m: float | None,
 ) -> Any:
     values = gtsam.Values()
     p = guess.linear(kf, slice(0, 3))
@@ -792,6 +863,8 @@ def _initial_values(
         values.insert(B(k), gtsam.imuBias.ConstantBias(bias[k, :3], bias[k, 3:]))
         if has_terrain:
             values.insert(T(k), float(terrain[k]))
+        if baro_offset_m is not None:
+            values.insert(Z(k), baro_offset_m)
     if "gps_lever_arm" in calib:
         values.insert(calib["gps_lever_arm"], np.asarray(config.gps.antenna_position_m, float))
     if "imu_lever_arm" in calib:
@@ -861,6 +934,13 @@ def build_graph(
     )
     if has_terrain:
         _add_terrain_walk(b, config, kf, guess)
+    has_baro_offset = any(
+        len(b.measurements[row.name]) > 0 for row in AID_SOURCES if row.smoother_factor == "baro"
+    )
+    if has_baro_offset:
+        _add_offset_walk(b, config, kf)
+        prior = _sigma(BARO_OFFSET_PRIOR_SIGMA_M)
+        b.add(gtsam.PriorFactorDouble(Z(0), b.baro_offset_m, prior), 0)
     _add_priors(b, ctx, np.asarray(ekf.x[0], dtype=np.float64), has_terrain)
     logger.info(
         "smoother graph: %d keyframes, %d factors (%s)",
@@ -872,9 +952,12 @@ def build_graph(
         keyframe_t_s=kf,
         factors=b.factors,
         factor_keyframe=b.keyframe,
-        initial=_initial_values(guess, kf, config, has_terrain, calib),
+        initial=_initial_values(
+            guess, kf, config, has_terrain, calib, b.baro_offset_m if has_baro_offset else None
+        ),
         measurements=b.measurements,
         has_terrain=has_terrain,
+        has_baro_offset=has_baro_offset,
         calibration_keys=calib,
         initial_guess=ekf,
         timeline=timeline,

@@ -19,7 +19,13 @@ from nav_tune.log import KINDS, Log, Stream, kind_of
 from nav_tune.replay import driver, kernel
 from nav_tune.replay.config import SECTIONS, SPECS, FilterConfig, ReplayConfig, resolve_config
 from nav_tune.replay.estimate import result_streams
-from nav_tune.replay.types import ImuColumns, RangeColumns, ReplayInputs, Vector3Columns
+from nav_tune.replay.types import (
+    ImuColumns,
+    RangeColumns,
+    ReplayInputs,
+    ScalarColumns,
+    Vector3Columns,
+)
 from nav_tune.smoother import graph
 
 SimLog = Callable[..., Log]
@@ -57,7 +63,7 @@ def test_rows_are_consistent() -> None:
         assert row.sensor_id == index, row.name
         assert aiding.aid_source(row.name) is row
     with pytest.raises(KeyError, match="known: gps_position"):
-        aiding.aid_source("baro")
+        aiding.aid_source("airspeed")
 
 
 def test_stream_columns_exist_in_the_log_schema() -> None:
@@ -76,8 +82,8 @@ def test_replay_inputs_hold_one_attribute_per_row_of_its_layout() -> None:
     assert fields == set(aiding.NAMES)
     inputs = ReplayInputs(0, ImuColumns())
     for row in AID_SOURCES:
-        layout = Vector3Columns if row.layout == "vector3" else RangeColumns
-        assert isinstance(inputs.aid(row.name), layout), row.name
+        layout = {"vector3": Vector3Columns, "range": RangeColumns, "scalar": ScalarColumns}
+        assert isinstance(inputs.aid(row.name), layout[row.layout]), row.name
 
 
 class _Reads(dict[str, Stream]):
@@ -101,7 +107,7 @@ def _config(log: Log) -> FilterConfig:
 
 
 def test_replay_reads_the_imu_and_the_tables_streams_only(simulated_log: SimLog) -> None:
-    log = simulated_log("aggressive", 25.0, seed=2)
+    log = simulated_log("aggressive", 25.0, seed=2, baro__enabled=True)
     reads = _Reads(log.streams)
     driver.replay_inputs(dataclasses.replace(log, streams=reads), _config(log))
     assert reads.read == {"imu", *(row.stream_kind for row in AID_SOURCES)}
@@ -109,7 +115,7 @@ def test_replay_reads_the_imu_and_the_tables_streams_only(simulated_log: SimLog)
 
 def test_each_rows_stream_key_feeds_that_row_only(simulated_log: SimLog) -> None:
     """Pointing ``[replay] <kind>_stream`` at an absent instance empties that row alone."""
-    log = simulated_log("aggressive", 25.0, seed=2)
+    log = simulated_log("aggressive", 25.0, seed=2, baro__enabled=True)
     cfg = _config(log)
     full = driver.replay_inputs(log, cfg)
     for row in AID_SOURCES:
@@ -137,7 +143,7 @@ def test_binding_reads_every_packed_column(simulated_log: SimLog) -> None:
     measurement gives one record of its row; without ``<name>.t`` the row's source is absent
     (its records alone vanish); without another of its columns (the optional receiver σ
     aside) the binding refuses."""
-    log = simulated_log("aggressive", 25.0, seed=2)
+    log = simulated_log("aggressive", 25.0, seed=2, baro__enabled=True)
     cfg = _config(log)
     inputs = driver.replay_inputs(log, cfg)
     columns = driver.native_columns(inputs)
@@ -158,7 +164,7 @@ def test_binding_reads_every_packed_column(simulated_log: SimLog) -> None:
 def test_replay_writes_the_tables_innovation_streams(simulated_log: SimLog) -> None:
     """A replay yields one innovation stream per row, in table order, of the row's dim and
     unit (the aggressive flight gives every sensor updates, the radar included)."""
-    log = simulated_log("aggressive", 25.0, seed=2)
+    log = simulated_log("aggressive", 25.0, seed=2, baro__enabled=True)
     cfg = _config(log)
     inputs = driver.replay_inputs(log, cfg)
     result = driver.replay(inputs, cfg, driver.initial_state(log, inputs, cfg))
@@ -174,7 +180,9 @@ def test_replay_writes_the_tables_innovation_streams(simulated_log: SimLog) -> N
 
 
 # The unit a key's name ends in, and the unit its configuration field states.
-_UNIT_SUFFIXES = {"_s": "s", "_m": "m", "_m2": "m²", "_m2ps2": "(m/s)²", "_rad2": "rad²"}
+_UNIT_SUFFIXES = {
+    "_s": "s", "_m": "m", "_m2": "m²", "_m2ps": "m²/s", "_m2ps2": "(m/s)²", "_rad2": "rad²",
+}  # fmt: skip
 
 
 def _unit_in_name(key: str) -> str | None:
@@ -204,7 +212,7 @@ def test_config_schema_has_every_rows_keys_with_units_in_their_names() -> None:
 
 def test_config_sections_and_stream_keys_are_the_tables() -> None:
     aid_sections = [s for s in SECTIONS if s not in ("filter", "process", "init", "replay")]
-    assert tuple(aid_sections) == aiding.sections() == ("gps", "mag", "sonar", "radar")
+    assert tuple(aid_sections) == aiding.sections() == ("gps", "mag", "sonar", "radar", "baro")
     streams = {f.name for f in dataclasses.fields(ReplayConfig) if f.name.endswith("_stream")}
     assert streams == {"imu_stream", *(row.stream_key.split(".")[1] for row in AID_SOURCES)}
     for section in aiding.sections():

@@ -457,13 +457,13 @@ def test_range_jacobians(seed: int) -> None:
 
 
 def test_terrain_walk() -> None:
-    f = factors.terrain_walk_factor(T(0), T(1), 0.5)
+    f = factors.random_walk_factor(T(0), T(1), 0.5)
     values = _values({T(0): 1.0, T(1): 1.75})
     np.testing.assert_allclose(factors.residuals(f, values), [-0.75], atol=1e-12)
     assert f.error(values) == pytest.approx(0.5 * (0.75 / 0.5) ** 2)
-    _assert_jacobians(factors.terrain_walk_factor(T(0), T(1), 1.0), values)
+    _assert_jacobians(factors.random_walk_factor(T(0), T(1), 1.0), values)
     with pytest.raises(ValueError, match="sigma_m"):
-        factors.terrain_walk_factor(T(0), T(1), 0.0)
+        factors.random_walk_factor(T(0), T(1), 0.0)
 
 
 # --- robust kernels ----------------------------------------------------------------------------

@@ -80,11 +80,17 @@ def flight_log(scenario: str, duration_s: float, seed: int) -> Log:
     return log
 
 
+def _sensors(result: ReplayResult) -> list[str]:
+    """The sensors with records, sorted: a sensor the flight does not have (one added to the
+    aid-source table since) leaves the hash of the flight unchanged."""
+    return sorted(name for name, inn in result.innovations.items() if len(inn) > 0)
+
+
 def _arrays(result: ReplayResult) -> Iterator[np.ndarray]:
     """Every output array of a replay, in a fixed order."""
     yield from (result.t_s, result.x, result.p_diag, result.att_var, result.final_p)
     yield np.array([result.init_t_s, float(result.imu_samples)])
-    for name in sorted(result.innovations):
+    for name in _sensors(result):
         inn = result.innovations[name]
         yield from (inn.t_s, inn.valid_t_s, inn.status, inn.nis, inn.gate_ratio)
         yield from (inn.innovation, inn.s, inn.r)
@@ -93,7 +99,7 @@ def _arrays(result: ReplayResult) -> Iterator[np.ndarray]:
 def result_hash(result: ReplayResult) -> str:
     """SHA-256 over the raw bytes of every output array (with shapes and dtypes)."""
     h = hashlib.sha256()
-    for name in sorted(result.innovations):
+    for name in _sensors(result):
         h.update(name.encode())
     for a in _arrays(result):
         c = np.ascontiguousarray(a)

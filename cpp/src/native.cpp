@@ -274,6 +274,26 @@ void read_series(const nb::dict& cols, const std::string& name, std::vector<nb::
   s.valid = arr.data();
 }
 
+/// '<name>.t' and '<name>.value' into s.
+void read_series(const nb::dict& cols, const std::string& name, std::vector<nb::object>& keep,
+                 ekf::ScalarSeries& s) {
+  s.n = length_of(cols, name);
+  if (s.n == 0) {
+    return;
+  }
+  s.t = column(cols, (name + ".t").c_str(), s.n, keep);
+  s.value = column(cols, (name + ".value").c_str(), s.n, keep);
+}
+
+/// The barometer's offset (aid/baro.hpp) as a dict: started, offset_m, offset_var_m2.
+nb::dict baro_offset_to_dict(const ekf::Baro::AuxState& b) {
+  nb::dict d;
+  d["started"] = b.started;
+  d["offset_m"] = b.offset_m;
+  d["offset_var_m2"] = b.offset_var;
+  return d;
+}
+
 ekf::ImuSeries imu_series(const nb::dict& cols, std::vector<nb::object>& keep) {
   ekf::ImuSeries s;
   s.n = length_of(cols, "imu");
@@ -360,6 +380,15 @@ static void bind_ekf(nb::module_& m) {
       .def_rw("sigma_fraction", &ekf::RangeConfig::sigma_fraction)
       .def_rw("mount_jacobian", &ekf::RangeConfig::mount_jacobian)
       .def_rw("gate_chi2", &ekf::RangeConfig::gate_chi2);
+  nb::class_<ekf::BaroConfig>(m, "EkfBaroConfig", "Barometric height update with its offset.")
+      .def(nb::init<>())
+      .def_rw("enabled", &ekf::BaroConfig::enabled)
+      .def_rw("latency_s", &ekf::BaroConfig::latency_s)
+      .def_rw("height_var_m2", &ekf::BaroConfig::height_var_m2)
+      .def_rw("offset_state", &ekf::BaroConfig::offset_state)
+      .def_rw("offset_drift_var_m2ps", &ekf::BaroConfig::offset_drift_var_m2ps)
+      .def_rw("qnh_pa", &ekf::BaroConfig::qnh_pa)
+      .def_rw("gate_chi2", &ekf::BaroConfig::gate_chi2);
   nb::class_<ekf::InitConfig>(m, "EkfInitConfig", "Initial 1-sigma after static alignment.")
       .def(nb::init<>())
       .def_rw("position_sigma_m", &ekf::InitConfig::position_sigma_m)
@@ -380,6 +409,7 @@ static void bind_ekf(nb::module_& m) {
       .def_rw("mag", &Config::mag)
       .def_rw("sonar", &Config::sonar)
       .def_rw("radar", &Config::radar)
+      .def_rw("baro", &Config::baro)
       .def_rw("init", &Config::init);
 
   using Vec3 = Eigen::Vector3d;
@@ -441,6 +471,17 @@ static void bind_ekf(nb::module_& m) {
             return record_to_dict(f.filter->update<ekf::Radar>(t, {range, valid}));
           },
           nb::arg("t"), nb::arg("range_m"), nb::arg("valid") = true)
+      .def(
+          "update_baro",
+          [](StepFilter& f, double t, double pressure) {
+            return record_to_dict(f.filter->update<ekf::Baro>(t, {pressure}));
+          },
+          nb::arg("t"), nb::arg("pressure_pa"))
+      .def_prop_ro(
+          "baro_offset",
+          [](const StepFilter& f) { return baro_offset_to_dict(f.filter->aux_state<ekf::Baro>()); },
+          "The barometer's offset: pressure height - height above the origin, m, and its "
+          "variance.")
       .def_prop_ro("initialised", [](const StepFilter& f) { return f.filter->initialised(); })
       .def_prop_ro("time", [](const StepFilter& f) { return f.filter->time(); })
       .def_prop_ro("state", [](const StepFilter& f) { return Vec17(f.filter->state()); })
@@ -473,7 +514,7 @@ static void bind_ekf(nb::module_& m) {
           nb::arg("output_interval_s"),
           "columns: float64 C-contiguous 1-D arrays 'imu.t', 'imu.ax'..'imu.gz', "
           "'<gps_position|gps_velocity|mag>.t/.v0-.v2/.sigma0-.sigma2' (sigma optional), "
-          "'<sonar|radar>.t/.range' and bool '.valid'; times in seconds.")
+          "'<sonar|radar>.t/.range' and bool '.valid', 'baro.t/.value' (Pa); times in seconds.")
       .def(
           "run",
           [](BatchReplayer& r, size_t max_imu_samples) {
@@ -488,6 +529,10 @@ static void bind_ekf(nb::module_& m) {
                    [](const BatchReplayer& r) { return r.replayer->imu_propagated(); })
       .def_prop_ro("imu_skipped", [](const BatchReplayer& r) { return r.replayer->imu_skipped(); })
       .def_prop_ro("init_time", [](const BatchReplayer& r) { return r.replayer->init_time(); })
+      .def_prop_ro("baro_offset",
+                   [](const BatchReplayer& r) {
+                     return baro_offset_to_dict(r.replayer->filter().aux_state<ekf::Baro>());
+                   })
       .def_prop_ro("final_covariance",
                    [](const BatchReplayer& r) { return Mat17(r.replayer->filter().covariance()); })
       .def(

@@ -303,6 +303,25 @@ SETTINGS: tuple[Setting, ...] = (
        lo=0.0, hi=1.0),
     _s("radar.dropout_rate", "float", 0.0, "1/sample", "probability that a sample has no return",
        lo=0.0, hi=1.0),
+    # ---------------------------------------------------------------- barometer
+    _s("baro.enabled", "bool", False, "",
+       "simulate a barometer (MAVLink SCALED_PRESSURE); off: the thesis' helicopter had none"),
+    _s("baro.rate_hz", "float", 10.0, "Hz", "sample rate", lo=0.1, hi=200.0),
+    _s("baro.baud", "int", 57600, "bit/s", "barometer serial line rate (8N1)",
+       lo=1200, hi=10_000_000),
+    _s("baro.latency_s", "float", 0.02, "s",
+       "sample instant → last byte at the recorder's port", lo=0.0, hi=1.0),
+    _s("baro.qnh_pa", "float", 101325.0, "Pa",
+       "the day's sea-level pressure: the pressure is the ISA one of (origin height + height "
+       "+ offset) over it", lo=80000.0, hi=110000.0),
+    _s("baro.offset_m", "float", 3.0, "m",
+       "pressure height − true height at the start (weather, sensor offset)", lo=-1000.0,
+       hi=1000.0),
+    _s("baro.offset_walk_m_per_sqrt_s", "float", 0.05, "m/√s",
+       "random-walk density of the offset's drift", lo=0.0, hi=10.0),
+    _s("baro.noise_m", "float", 0.1, "m", "white pressure-height noise, 1σ", lo=0.0, hi=100.0),
+    _s("baro.temperature_c", "float", 25.0, "°C", "sensor temperature (reported)",
+       lo=-60.0, hi=85.0),
 )  # fmt: skip
 
 BY_KEY: dict[str, Setting] = {s.key: s for s in SETTINGS}
@@ -336,6 +355,8 @@ IDEAL: Mapping[str, Any] = {
     "radar.noise_fraction": 0.0,
     "radar.dropout_rate": 0.0,
     "radar.resolution_m": 0.0,
+    "baro.offset_walk_m_per_sqrt_s": 0.0,
+    "baro.noise_m": 0.0,
 }
 """Overrides that switch every error source off: no noise, bias, scale error, quantization,
 vibration, outlier, dropout or iron. Geometry stays (lever arms, latencies, mounting

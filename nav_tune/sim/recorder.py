@@ -63,13 +63,14 @@ from nav_tune.sim.sensors import (
 )
 from nav_tune.sim.truth import Trajectory
 
-RECORDER_STREAM = len(SENSOR_STREAMS)  # the recorder's child of the seed: (this, port index)
+RECORDER_STREAM = 5  # the recorder's child of the seed: (this, port index); sensors.SEED_CHILD
 DEVICES = {
     "imu": "Inertial Science ISIS-IMU (simulated)",
     "gps": "NovAtel Millennium RT-2 (simulated)",
     "mag": "Honeywell HMR2300 (simulated)",
     "sonar": "Polaroid 6500 sonar altimeter, MaxBotix serial lines (simulated)",
     "radar": "Roke Manor MRA Mk IV radar altimeter (simulated)",
+    "baro": "MAVLink barometer, SCALED_PRESSURE (simulated)",
 }
 GPS_DEVICES = {"ubx": "u-blox receiver (simulated)", "nmea": "NMEA 0183 receiver (simulated)"}
 
@@ -330,7 +331,7 @@ def simulate_reads(
     suite = simulate_sensors(trajectory, cfg, seed)
     outputs: dict[str, SensorOutput | None] = {
         "imu": suite.imu, "gps": suite.gps, "mag": suite.mag,
-        "sonar": suite.sonar, "radar": suite.radar,
+        "sonar": suite.sonar, "radar": suite.radar, "baro": suite.baro,
     }  # fmt: skip
     ports = plan_ports(cfg, outputs)
     reads = [

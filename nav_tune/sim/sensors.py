@@ -60,6 +60,7 @@ from scipy.signal import lfilter
 
 from nav_tune.log import FIX_NONE
 from nav_tune.parsers.records import (
+    BaroSample,
     GpsPosition,
     GpsVelocity,
     ImuSample,
@@ -655,6 +656,50 @@ def simulate_range(
     return SensorOutput(messages, _range_drawn(sensor, t_s, r), derived)
 
 
+# ------------------------------------------------------------------ barometer
+
+ISA_T0_OVER_L_M = 288.15 / 0.0065  # ISA troposphere: T₀/L, m (aid/baro.hpp)
+ISA_EXPONENT = 0.190263  # R L / (g M)
+
+
+def isa_pressure_pa(height_m: FloatArray, qnh_pa: float) -> FloatArray:
+    """Static pressure, Pa, at ISA pressure height ``height_m`` over sea-level ``qnh_pa``
+    (the inverse of the filter's ``isa_height_m``)."""
+    return np.asarray(qnh_pa * (1.0 - height_m / ISA_T0_OVER_L_M) ** (1.0 / ISA_EXPONENT))
+
+
+def baro_offsets(n: int, dt_s: float, cfg: SimConfig, rng: np.random.Generator) -> FloatArray:
+    """The offset pressure height − true height at each of n samples dt_s apart, m: the
+    configured start plus a random walk (``baro.offset_walk_m_per_sqrt_s``)."""
+    steps = rng.standard_normal(n) * (cfg.number("baro.offset_walk_m_per_sqrt_s") * math.sqrt(dt_s))
+    steps[0] = 0.0
+    return np.asarray(cfg.number("baro.offset_m") + np.cumsum(steps))
+
+
+def simulate_baro(
+    trajectory: Trajectory, cfg: SimConfig, time: Timebase, rng: np.random.Generator
+) -> SensorOutput:
+    """Barometer messages (one :class:`BaroSample` each, sent as MAVLink SCALED_PRESSURE):
+    the ISA pressure of origin height + CG height + offset + white noise. The drawn record
+    keeps the offset's start and end (the truth a replay's offset estimate is held to)."""
+    rate = cfg.number("baro.rate_hz")
+    t_ns = sample_times_ns(rate, trajectory.duration_s)
+    truth = trajectory.sample(_seconds(t_ns))
+    offsets = baro_offsets(len(t_ns), 1.0 / rate, cfg, rng)
+    noise = rng.standard_normal(len(t_ns)) * cfg.number("baro.noise_m")
+    height = cfg.number("origin.height_m") - truth.position_ned_m[:, 2] + offsets + noise
+    pressure = isa_pressure_pa(height, cfg.number("baro.qnh_pa"))
+    ends = t_ns + round(cfg.number("baro.latency_s") * NS)
+    temperature = cfg.number("baro.temperature_c")
+    messages = [
+        Message(end, (BaroSample(time.host_epoch_ns + end, p, temperature,
+                                 sensor_time_ns=time.boot_ns + tk),))
+        for tk, end, p in zip(t_ns.tolist(), ends.tolist(), pressure.tolist(), strict=True)
+    ]  # fmt: skip
+    drawn = {"baro.offset_start_m": float(offsets[0]), "baro.offset_end_m": float(offsets[-1])}
+    return SensorOutput(messages, drawn)
+
+
 # ------------------------------------------------------------------ all sensors
 
 
@@ -667,24 +712,32 @@ class SensorSuite:
     mag: SensorOutput | None
     sonar: SensorOutput | None
     radar: SensorOutput | None
+    baro: SensorOutput | None = None
+
+    def _outputs(self) -> tuple[ImuOutput | SensorOutput | None, ...]:
+        return (self.imu, self.gps, self.mag, self.sonar, self.radar, self.baro)
 
     def drawn(self) -> dict[str, Any]:
         out: dict[str, Any] = {}
-        for s in (self.imu, self.gps, self.mag, self.sonar, self.radar):
+        for s in self._outputs():
             if s is not None:
                 out.update(s.drawn)
         return out
 
     def derived(self) -> dict[str, Any]:
         out: dict[str, Any] = {}
-        for s in (self.imu, self.gps, self.mag, self.sonar, self.radar):
+        for s in self._outputs():
             if s is not None:
                 out.update(s.derived)
         return out
 
 
-SENSOR_STREAMS = ("imu", "gps", "mag", "sonar", "radar")
-"""Order of the seed's child streams: stream i of seed s is ``child_rng(s, i)``."""
+SENSOR_STREAMS = ("imu", "gps", "mag", "sonar", "radar", "baro")
+"""The simulated sensors, in port order."""
+SEED_CHILD = {"imu": 0, "gps": 1, "mag": 2, "sonar": 3, "radar": 4, "baro": 6}
+"""The seed's child stream each sensor draws from: ``child_rng(seed, SEED_CHILD[name])``.
+Child 5 is the recorder's (recorder.RECORDER_STREAM); a sensor added later takes the next
+free child, so that a seed keeps drawing the same flight for the sensors it had."""
 
 
 def child_rng(seed: int, *key: int) -> np.random.Generator:
@@ -696,7 +749,7 @@ def simulate_sensors(trajectory: Trajectory, cfg: SimConfig, seed: int) -> Senso
     """Every sensor of ``cfg`` over ``trajectory``, seeded by ``seed``: sensor i of
     :data:`SENSOR_STREAMS` draws from ``child_rng(seed, i)``."""
     time = Timebase.from_config(cfg)
-    rngs = [child_rng(seed, i) for i in range(len(SENSOR_STREAMS))]
+    rngs = [child_rng(seed, SEED_CHILD[name]) for name in SENSOR_STREAMS]
     return SensorSuite(
         imu=simulate_imu(trajectory, cfg, time, rngs[0]),
         gps=simulate_gps(trajectory, cfg, time, rngs[1]) if cfg.flag("gps.enabled") else None,
@@ -711,4 +764,5 @@ def simulate_sensors(trajectory: Trajectory, cfg: SimConfig, seed: int) -> Senso
             if cfg.flag("radar.enabled")
             else None
         ),
+        baro=simulate_baro(trajectory, cfg, time, rngs[5]) if cfg.flag("baro.enabled") else None,
     )

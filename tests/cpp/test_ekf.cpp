@@ -244,12 +244,13 @@ void test_aid_sources() {
           std::string(S::kName) + ": SensorId is its position in AidSources");
     ++k;
   });
-  check(ekf::kNumSensors == 5 && k == ekf::kNumSensors, "five aid sources registered");
+  check(ekf::kNumSensors == 6 && k == ekf::kNumSensors, "six aid sources registered");
   check(ekf::sensor_id<ekf::GpsPosition> == ekf::SensorId::kGpsPosition &&
             ekf::sensor_id<ekf::GpsVelocity> == ekf::SensorId::kGpsVelocity &&
             ekf::sensor_id<ekf::MagHeading> == ekf::SensorId::kMagHeading &&
             ekf::sensor_id<ekf::Sonar> == ekf::SensorId::kSonar &&
-            ekf::sensor_id<ekf::Radar> == ekf::SensorId::kRadar,
+            ekf::sensor_id<ekf::Radar> == ekf::SensorId::kRadar &&
+            ekf::sensor_id<ekf::Baro> == ekf::SensorId::kBaro,
         "SensorId enumerators in AidSources order");
 }
 
@@ -292,6 +293,11 @@ void run_manoeuvre(Fixed& f, Fixed& truth, int steps, bool check_invariants) {
     if (k % 10 == 0) {
       const double range = -(x[ekf::kPos + 2] + (rot * c.sonar.position_m)[2]) - x[ekf::kTerrain];
       f.update<ekf::Sonar>(t, {range + 0.02 * wiggle});
+    }
+    if (k % 10 == 5) {  // pressure of the true height over a 300 m-high origin
+      const double height = 300.0 - x[ekf::kPos + 2] + 0.05 * wiggle;
+      f.update<ekf::Baro>(t,
+                          {101325.0 * std::pow(1.0 - height / (288.15 / 0.0065), 1.0 / 0.190263)});
     }
     if (check_invariants && k % 50 == 0) {
       const double qn = ekf::attitude(f.state()).norm();
@@ -569,6 +575,52 @@ void test_range_update() {
   check(!r.accepted && r.status == ekf::UpdateStatus::kOutOfRange, "invalid echo skipped");
   r = f.update<ekf::Radar>(0.1, {4.7});
   check(r.sensor == ekf::SensorId::kRadar && r.accepted, "radar update");
+}
+
+void test_baro_update() {
+  check_near(ekf::isa_height_m(101325.0, 101325.0), 0.0, 1e-12, "ISA height 0 at QNH");
+  // ICAO standard atmosphere table: 89 874.6 Pa at 1000 m, 54 019.9 Pa at 5000 m.
+  check_near(ekf::isa_height_m(89874.6, 101325.0), 1000.0, 0.05, "ISA height at 1000 m");
+  check_near(ekf::isa_height_m(54019.9, 101325.0), 5000.0, 0.5, "ISA height at 5000 m");
+  const auto pressure_at = [](double h) {
+    return 101325.0 * std::pow(1.0 - h / (288.15 / 0.0065), 1.0 / 0.190263);
+  };
+  for (const bool offset_state : {false, true}) {
+    ekf::Config cfg = test_config();
+    cfg.baro.offset_state = offset_state;
+    cfg.baro.height_var_m2 = 0.25;
+    Fixed f(cfg);
+    StateVector x = level_state();
+    x[ekf::kPos + 2] = -5.0;  // CG 5 m above the origin, whose pressure height is 300 m
+    f.initialise(0.0, x, initial_covariance());
+    for (int k = 1; k <= 10; ++k) {
+      f.propagate(0.01 * k, Vector3d(0.0, 0.0, -kG), Vector3d::Zero());
+    }
+    const std::string tag = offset_state ? " (offset state)" : " (constant offset)";
+    ekf::InnovationRecord r = f.update<ekf::Baro>(0.1, {pressure_at(305.0)});
+    check(!r.accepted && r.status == ekf::UpdateStatus::kStartedOffset &&
+              r.sensor == ekf::SensorId::kBaro,
+          "the first baro measurement starts the offset" + tag);
+    const double offset0 = f.aux_state<ekf::Baro>().offset_m;
+    check_near(offset0, 305.0 + f.state()[ekf::kPos + 2], 1e-9, "offset = z − height" + tag);
+    const double p_dd = f.covariance()(ekf::kPos + 2, ekf::kPos + 2);
+    r = f.update<ekf::Baro>(0.1, {pressure_at(306.0)});  // reads 1 m higher
+    check(r.accepted && std::fabs(r.innovation[0] - 1.0) < 1e-6, "baro innovation" + tag);
+    const double p_b = offset_state ? cfg.baro.height_var_m2 : 0.0;
+    check_near(r.S(0, 0), p_dd + cfg.baro.height_var_m2 + p_b, 1e-12, "S = P_DD + R + P_b" + tag);
+    check(f.state()[ekf::kPos + 2] < -5.0, "a higher reading raises the vehicle" + tag);
+    const double moved = f.aux_state<ekf::Baro>().offset_m - offset0;
+    if (offset_state) {
+      check_near(moved, p_b / r.S(0, 0) * r.innovation[0], 1e-9, "offset gain P_b / S");
+      check(f.aux_state<ekf::Baro>().offset_var < p_b, "the update shrinks P_b");
+    } else {
+      check(moved == 0.0, "a constant offset does not move");
+    }
+    r = f.update<ekf::Baro>(0.1, {-1.0});
+    check(!r.accepted && r.status == ekf::UpdateStatus::kDegenerate, "no height from p ≤ 0" + tag);
+    f.initialise(0.2, x, initial_covariance());
+    check(!f.aux_state<ekf::Baro>().started, "restarting the filter resets the offset" + tag);
+  }
 }
 
 void test_static_alignment() {
@@ -857,6 +909,7 @@ int main() {
   test_latency_history();
   test_heading_update();
   test_range_update();
+  test_baro_update();
   test_static_alignment();
   test_determinism();
   test_structured_covariance_propagation();

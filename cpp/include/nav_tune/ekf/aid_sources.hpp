@@ -17,6 +17,10 @@
 //                  shared fusion step (fusion.hpp) applies, or says why the
 //                  measurement is not used;
 //   align(alignment, c, z)  what the measurement adds to a static alignment (§3.2.4).
+// A source that keeps a state of its own outside the filter's 17 (the barometer's
+// offset) declares it as AuxState; its observe() then takes that state as a last
+// argument and after_fusion(c, record, aux) runs after the shared fusion step. The
+// filter keeps one AuxState per such source and resets it when it (re)starts.
 // Nothing there allocates or throws: Filter::update<Source>() runs it in real time.
 //
 // Adding an aid source: its header under aid/, its include, enumerator and list entry
@@ -25,8 +29,10 @@
 
 #include <array>
 #include <cstdint>
+#include <tuple>
 #include <type_traits>
 
+#include "nav_tune/ekf/aid/baro.hpp"
 #include "nav_tune/ekf/aid/gps_position.hpp"
 #include "nav_tune/ekf/aid/gps_velocity.hpp"
 #include "nav_tune/ekf/aid/mag_heading.hpp"
@@ -42,6 +48,7 @@ enum class SensorId : std::uint8_t {
   kMagHeading = 2,
   kSonar = 3,
   kRadar = 4,
+  kBaro = 5,
 };
 
 /// A type standing for aid source S (what for_each() and visit() hand their function).
@@ -49,6 +56,20 @@ template <class S>
 struct SourceTag {
   using type = S;
 };
+
+/// The state an aid source keeps outside the filter's (NoAuxState: none).
+struct NoAuxState {};
+template <class S, class = void>
+struct AuxStateOf {
+  using type = NoAuxState;
+};
+template <class S>
+struct AuxStateOf<S, std::void_t<typename S::AuxState>> {
+  using type = typename S::AuxState;
+};
+/// Whether aid source S keeps an AuxState.
+template <class S>
+inline constexpr bool has_aux_state = !std::is_same_v<typename AuxStateOf<S>::type, NoAuxState>;
 
 /// A compile-time list of aid sources.
 template <class... S>
@@ -73,12 +94,14 @@ struct SourceList {
     static_cast<void>(((std::is_same_v<T, S> ? true : (++i, false)) || ...));
     return i;
   }
+  /// One AuxState per source (NoAuxState for those without), in list order.
+  using AuxStates = std::tuple<typename AuxStateOf<S>::type...>;
   /// Each source's measurement dimension, in list order.
   static constexpr std::array<int, sizeof...(S)> dims{S::kDim...};
 };
 
 /// Every aid source the filter fuses, in SensorId order: the registration.
-using AidSources = SourceList<GpsPosition, GpsVelocity, MagHeading, Sonar, Radar>;
+using AidSources = SourceList<GpsPosition, GpsVelocity, MagHeading, Sonar, Radar, Baro>;
 
 inline constexpr int kNumSensors = AidSources::size;
 

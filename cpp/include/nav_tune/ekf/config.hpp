@@ -26,7 +26,7 @@
 // * Latencies and lever arms: the thesis tunes them experimentally (§4.2.1) and lists
 //   no values; defaults are 0.
 //
-// The sensor rows' structs (GpsConfig, MagConfig, RangeConfig) live with their aid
+// The sensor rows' structs (GpsConfig, MagConfig, RangeConfig, BaroConfig) live with their aid
 // sources under aid/; Config holds one per registered source (aid_sources.hpp).
 #pragma once
 
@@ -79,6 +79,7 @@ struct Config {
   MagConfig mag;
   RangeConfig sonar;
   RangeConfig radar = radar_defaults();
+  BaroConfig baro;
   InitConfig init;
 };
 

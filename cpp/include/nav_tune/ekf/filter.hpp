@@ -8,7 +8,8 @@
 //   aid/*.hpp         one header per aid source: its configuration, its measurement,
 //                     predict() with Jacobian and Prediction::columns, a thin observe()
 //                     (GPS position eq. 11/13, GPS velocity eq. 12/14, magnetometer
-//                     heading §3.2.2, range eq. 19–21 as the Sonar and Radar instances);
+//                     heading §3.2.2, range eq. 19–21 as the Sonar and Radar instances,
+//                     barometric height with its offset);
 //   aid_sources.hpp   the registry: the list of aid sources, SensorId, their dimensions;
 //   fusion.hpp        the fusion step they share (gate, gain, state and P update, eq. 7–10);
 //   covariance.hpp    P primitives (Gram downdate, quaternion projection);
@@ -81,6 +82,7 @@
 #include <array>
 #include <cmath>
 #include <cstddef>
+#include <tuple>
 
 #include "nav_tune/ekf/aid_sources.hpp"
 #include "nav_tune/ekf/alignment.hpp"
@@ -247,18 +249,39 @@ class Filter {
     }
     Prediction<kDim> pr;
     Observation<kDim> obs;
-    if (!Source::observe(c, past, z, pr, obs, rec.status)) {
-      return rec;
-    }
-    StateVector dx;
-    if (fuse<kDim>(pr, obs, x_, p_, rec, dx)) {
-      history_.apply_correction(dx);
+    if constexpr (has_aux_state<Source>) {
+      auto& aux = std::get<AidSources::index_of<Source>()>(aux_);
+      if (!Source::observe(c, past, z, pr, obs, rec.status, aux)) {
+        return rec;
+      }
+      fuse_observation(pr, obs, rec);
+      Source::after_fusion(c, rec, aux);
+    } else {
+      if (!Source::observe(c, past, z, pr, obs, rec.status)) {
+        return rec;
+      }
+      fuse_observation(pr, obs, rec);
     }
     return rec;
   }
 
+  /// The state aid source `Source` keeps outside the 17 (its AuxState, aid_sources.hpp).
+  template <class Source>
+  const typename Source::AuxState& aux_state() const {
+    return std::get<AidSources::index_of<Source>()>(aux_);
+  }
+
  private:
+  template <int M>
+  void fuse_observation(const Prediction<M>& pr, const Observation<M>& obs, InnovationRecord& rec) {
+    StateVector dx;
+    if (fuse<M>(pr, obs, x_, p_, rec, dx)) {
+      history_.apply_correction(dx);
+    }
+  }
+
   void start(double t, const StateVector& x, const Covariance& p, const ImuInput* sample) {
+    aux_ = AidSources::AuxStates{};
     t_ = t;
     x_ = x;
     p_ = p;
@@ -466,6 +489,7 @@ class Filter {
   StateVector x_ = StateVector::Zero();
   Covariance p_ = Covariance::Zero();
   History history_;
+  AidSources::AuxStates aux_{};  ///< the aid sources' own states (the barometer's offset)
 };
 
 }  // namespace nav_tune::ekf

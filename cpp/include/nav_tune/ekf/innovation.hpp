@@ -21,6 +21,8 @@ enum class UpdateStatus : std::uint8_t {
   kDegenerate = 5,      ///< S not positive definite or measurement unusable (e.g. no
                         ///< horizontal magnetic field); nothing applied
   kDisabled = 6,        ///< sensor disabled in the configuration; nothing applied
+  kStartedOffset = 7,   ///< the first measurement of a source with an offset (the
+                        ///< barometer): it set the offset; nothing applied
 };
 
 /// One update, accepted or not. Unused rows/columns (beyond `dim`) are zero.

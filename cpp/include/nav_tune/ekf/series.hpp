@@ -33,6 +33,13 @@ struct Vector3Series {
   }
 };
 
+/// One scalar per measurement (the barometer's static pressure, Pa).
+struct ScalarSeries {
+  const double* t = nullptr;
+  const double* value = nullptr;
+  std::size_t n = 0;
+};
+
 /// Range readings (m) and their valid-echo flags.
 struct RangeSeries {
   const double* t = nullptr;
