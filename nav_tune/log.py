@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 import numpy.typing as npt
@@ -122,6 +122,12 @@ def _matrix_columns(prefix: str, unit: str, what: str) -> list[tuple[str, str, s
     ]
 
 
+# Meta of an ``onboard_estimate`` stream: "false" when its NED origin is the autopilot's own
+# and the log does not say where that is (an ArduPilot log without ORGN), so its positions
+# sit a constant offset from the log origin's; comparisons then remove that offset.
+ONBOARD_ORIGIN_IS_LOG_ORIGIN: Final = "ned_origin_is_log_origin"
+
+
 # One measurement update of nav_tune's filter, accepted or not (DESIGN.md's innovation
 # record). Stream ``innovation.<sensor>`` per sensor; meta ``sensor``, ``dim``, ``unit``.
 _INNOVATION_COLUMNS = _cols(
@@ -132,7 +138,8 @@ _INNOVATION_COLUMNS = _cols(
         "int64",
         "1",
         "0 accepted, 1 rejected by the gate, 2 out of range, 3 older than the state history, "
-        "4 filter not initialised, 5 degenerate, 6 sensor disabled",
+        "4 filter not initialised, 5 degenerate, 6 sensor disabled, 7 the first reading of "
+        "a sensor with an offset (the barometer): it set the offset",
     ),
     ("accepted", "bool", "1", "the update was applied"),
     ("nis", "float64", "1", "normalised innovation squared yᵀS⁻¹y (0: no innovation formed)"),

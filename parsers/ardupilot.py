@@ -112,7 +112,17 @@ from pymavlink import DFReader
 
 from nav_tune import vehicle as vf
 from nav_tune.errors import FormatError
-from nav_tune.log import FIX_2D, FIX_3D, AnyArray, Log, Origin, PortStats, Stream, sorted_stream
+from nav_tune.log import (
+    FIX_2D,
+    FIX_3D,
+    ONBOARD_ORIGIN_IS_LOG_ORIGIN,
+    AnyArray,
+    Log,
+    Origin,
+    PortStats,
+    Stream,
+    sorted_stream,
+)
 from nav_tune.parsers import logformats
 from nav_tune.parsers.base import warn_damage
 from nav_tune.parsers.mavlink import euler_to_quaternion
@@ -1189,6 +1199,7 @@ def _estimate_streams(
                 if origin_source == "ORGN"
                 else "the EKF origin, which this log does not give (no ORGN): not the log origin"
             ),
+            ONBOARD_ORIGIN_IS_LOG_ORIGIN: "true" if origin_source == "ORGN" else "false",
         }
         imu = _imu_of_core(params, core)
         if imu is not None:

@@ -402,4 +402,5 @@ def replay(
         init_t_s=float(replayer.init_time),
         imu_samples=int(replayer.imu_propagated),
         final_p=np.asarray(replayer.final_covariance),
+        source_states={"baro": {k: float(v) for k, v in replayer.baro_offset.items()}},
     )

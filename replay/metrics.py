@@ -9,7 +9,9 @@ samples inside the reference's time span are compared (no extrapolation).
 
 What the positions refer to: nav_tune's estimate is the centre of gravity; simulator
 truth is the centre of gravity too, an autopilot's onboard estimate is its IMU / body
-reference point. Both are about the same log origin, and no lever-arm shift is applied
+reference point. Both are about the same log origin (an onboard estimate whose origin the
+log does not give, meta ``ned_origin_is_log_origin`` "false", is compared after removing
+the mean position difference, reported as ``origin_offset_m``), and no lever-arm shift is applied
 here, so against an autopilot's estimate the position error includes the CG-to-IMU
 offset rotated into NED (and the velocity error ω × that offset).
 
@@ -29,6 +31,7 @@ import numpy.typing as npt
 from scipy.spatial.transform import Rotation, Slerp
 from scipy.stats import chi2
 
+from nav_tune.log import ONBOARD_ORIGIN_IS_LOG_ORIGIN
 from nav_tune.replay.types import F64, SENSOR_DIMS, STATUS_NAMES, InnovationColumns
 
 log = logging.getLogger(__name__)
@@ -53,7 +56,9 @@ class ErrorSeries:
     ``index`` (n) the rows of the estimate compared (to pick its covariance rows);
     ``t_ns`` (n) their times; ``position`` (n×3, m) and ``velocity`` (n×3, m/s) NED;
     ``attitude`` (n×3, rad) the NED rotation vector δθ with q_est = exp(δθ) ⊗ q_ref;
-    ``angle_rad`` (n) its norm, in [0, π].
+    ``angle_rad`` (n) its norm, in [0, π]. ``origin_offset_m``: the constant NED offset
+    (m) removed from ``position`` because the reference's origin is not the log's (None:
+    nothing removed).
     """
 
     index: npt.NDArray[np.int64]
@@ -62,6 +67,7 @@ class ErrorSeries:
     velocity: F64
     attitude: F64
     angle_rad: F64
+    origin_offset_m: tuple[float, float, float] | None = None
 
     def __len__(self) -> int:
         return len(self.t_ns)
@@ -132,10 +138,19 @@ def errors_against(estimate: Columns, reference: Columns) -> ErrorSeries:
     r_ref = _rotations(q_ref)
     r_i = Slerp(x_ref, r_ref)(x_est) if len(x_ref) > 1 else r_ref[np.zeros(len(index), int)]
     dtheta = np.asarray((_rotations(q_est[index]) * r_i.inv()).as_rotvec(), dtype=np.float64)
+    position = p_est[index] - p_i
+    offset = None
+    if getattr(reference, "meta", {}).get(ONBOARD_ORIGIN_IS_LOG_ORIGIN) == "false":
+        # The autopilot's own origin, which the log does not give: its positions differ
+        # from ours by a constant the data alone fix (the mean difference), not an error.
+        mean = position.mean(axis=0)
+        position = position - mean
+        offset = (float(mean[0]), float(mean[1]), float(mean[2]))
     return ErrorSeries(
         index=index,
         t_ns=t_est[index],
-        position=p_est[index] - p_i,
+        position=position,
+        origin_offset_m=offset,
         velocity=v_est[index] - v_i,
         attitude=dtheta,
         angle_rad=np.linalg.norm(dtheta, axis=1),
@@ -160,6 +175,7 @@ def rms_summary(err: ErrorSeries) -> dict[str, Any]:
         "horizontal_rms_m": _rms(np.sum(err.position[:, :2] ** 2, axis=1)),
         "vertical_rms_m": _rms(err.position[:, 2] ** 2),
         "samples": n,
+        **({} if err.origin_offset_m is None else {"origin_offset_m": list(err.origin_offset_m)}),
     }
 
 

@@ -639,6 +639,14 @@ class BaroOffset:
     offset_var: float = 0.0
     t: float = 0.0
 
+    def as_dict(self) -> dict[str, float]:
+        """As ``ReplayResult.source_states["baro"]`` holds it."""
+        return {
+            "started": float(self.started),
+            "offset_m": self.offset_m,
+            "offset_var_m2": self.offset_var,
+        }
+
 
 def normalize_attitude(x: F64, p: F64) -> tuple[F64, F64]:
     """q ← q/|q| and P ← J P Jᵀ, J = blockdiag(I₆, (I − q̂q̂ᵀ)/|q|, I₇), then symmetrised."""
@@ -1014,7 +1022,8 @@ class ReferenceFilter:
         t_state = min(rec.valid_time, self.history.newest_time())
         b = self.baro_offset
         if not b.started:
-            self.baro_offset = BaroOffset(True, height - h[0], c.height_var_m2, t_state)
+            p_dd = float(self.p[2, 2])  # H P Hᵀ: the offset's uncertainty at its start
+            self.baro_offset = BaroOffset(True, height - h[0], p_dd + c.height_var_m2, t_state)
             rec.status = UpdateStatus.STARTED_OFFSET
             return rec
         if c.offset_state and t_state > b.t:
@@ -1259,6 +1268,7 @@ class _Driver:
             init_t_s=self.init_t,
             imu_samples=self.imu_samples,
             final_p=self.filter.p.copy(),
+            source_states={"baro": self.filter.baro_offset.as_dict()},
         )
 
 

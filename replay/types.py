@@ -205,7 +205,10 @@ class ReplayResult:
     right after propagating to that sample, in :data:`STATE_NAMES` order; ``p_diag``
     (n×17) the covariance diagonal at that moment (in the 20 Hz covariance mode, the P
     of the last covariance propagation or update). ``innovations`` by sensor name.
-    ``init_t_s`` is when the filter initialised (NaN: never).
+    ``init_t_s`` is when the filter initialised (NaN: never). ``source_states``: what the
+    aid sources keep beside the 17 states at the end, by sensor name — the barometer's
+    ``offset_m`` (pressure height − height above the origin, m), ``offset_var_m2`` and
+    ``started`` (1.0 once its first reading set the offset).
     """
 
     t0_ns: int
@@ -217,3 +220,4 @@ class ReplayResult:
     init_t_s: float
     imu_samples: int  # IMU samples propagated (after initialisation)
     final_p: F64 = field(default_factory=lambda: np.zeros((NUM_STATES, NUM_STATES)))
+    source_states: dict[str, dict[str, float]] = field(default_factory=dict)

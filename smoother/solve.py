@@ -81,6 +81,7 @@ _KINDS: Final = {
     "I": (3, "atVector"),
     "O": (1, "atDouble"),
     "W": (1, "atDouble"),
+    "Z": (1, "atDouble"),
 }
 
 

@@ -602,11 +602,14 @@ void test_baro_update() {
               r.sensor == ekf::SensorId::kBaro,
           "the first baro measurement starts the offset" + tag);
     const double offset0 = f.aux_state<ekf::Baro>().offset_m;
+    const double p_b0 = f.aux_state<ekf::Baro>().offset_var;
+    check_near(p_b0, f.covariance()(ekf::kPos + 2, ekf::kPos + 2) + cfg.baro.height_var_m2, 1e-15,
+               "the offset starts with P_DD + R" + tag);
     check_near(offset0, 305.0 + f.state()[ekf::kPos + 2], 1e-9, "offset = z − height" + tag);
     const double p_dd = f.covariance()(ekf::kPos + 2, ekf::kPos + 2);
     r = f.update<ekf::Baro>(0.1, {pressure_at(306.0)});  // reads 1 m higher
     check(r.accepted && std::fabs(r.innovation[0] - 1.0) < 1e-6, "baro innovation" + tag);
-    const double p_b = offset_state ? cfg.baro.height_var_m2 : 0.0;
+    const double p_b = offset_state ? p_b0 : 0.0;
     check_near(r.S(0, 0), p_dd + cfg.baro.height_var_m2 + p_b, 1e-12, "S = P_DD + R + P_b" + tag);
     check(f.state()[ekf::kPos + 2] < -5.0, "a higher reading raises the vehicle" + tag);
     const double moved = f.aux_state<ekf::Baro>().offset_m - offset0;

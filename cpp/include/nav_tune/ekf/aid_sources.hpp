@@ -18,8 +18,9 @@
 //                  measurement is not used;
 //   align(alignment, c, z)  what the measurement adds to a static alignment (§3.2.4).
 // A source that keeps a state of its own outside the filter's 17 (the barometer's
-// offset) declares it as AuxState; its observe() then takes that state as a last
-// argument and after_fusion(c, record, aux) runs after the shared fusion step. The
+// offset) declares it as AuxState; its observe() then takes that state and the filter's
+// covariance as last arguments and after_fusion(c, record, aux) runs after the shared
+// fusion step. The
 // filter keeps one AuxState per such source and resets it when it (re)starts.
 // Nothing there allocates or throws: Filter::update<Source>() runs it in real time.
 //

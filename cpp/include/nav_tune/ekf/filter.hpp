@@ -251,7 +251,7 @@ class Filter {
     Observation<kDim> obs;
     if constexpr (has_aux_state<Source>) {
       auto& aux = std::get<AidSources::index_of<Source>()>(aux_);
-      if (!Source::observe(c, past, z, pr, obs, rec.status, aux)) {
+      if (!Source::observe(c, past, z, pr, obs, rec.status, aux, p_)) {
         return rec;
       }
       fuse_observation(pr, obs, rec);

@@ -10,7 +10,8 @@
 // The offset is kept by the source itself, outside the 17 filter states, as a one-state
 // Kalman filter decoupled from them (PX4 EKF2 keeps the offsets of its height sources
 // the same way, its BiasEstimator): the first measurement after initialisation starts
-// it at b = z − (−x_D) with variance R and is not fused (kStartedOffset). Then
+// it at b = z − (−x_D) with the variance of that difference, H P Hᵀ + R, and is not fused
+// (kStartedOffset). Then
 // * BaroConfig::offset_state false: b stays there (a constant calibration);
 // * true: b is a random walk (offset_drift_var_m2ps), and each measurement updates the
 //   filter and b together with the joint gain of the augmented state [X; b] with
@@ -95,10 +96,12 @@ struct Baro {
   static Prediction<1> predict(const BaroConfig& /*c*/, const PastState& past) {
     return predict_baro(past.x);
   }
-  /// The first measurement starts the offset (kStartedOffset); an unusable pressure
-  /// (not positive, not finite) is kDegenerate.
+  /// The first measurement starts the offset (kStartedOffset; `p` the filter's covariance,
+  /// whose P_DD is the offset's uncertainty then); an unusable pressure (not positive,
+  /// not finite) is kDegenerate.
   static bool observe(const BaroConfig& c, const PastState& past, const Measurement& z,
-                      Prediction<1>& pr, Observation<1>& obs, UpdateStatus& why, AuxState& b) {
+                      Prediction<1>& pr, Observation<1>& obs, UpdateStatus& why, AuxState& b,
+                      const Covariance& p) {
     const double height = isa_height_m(z.pressure_pa, c.qnh_pa);
     if (!std::isfinite(height)) {
       why = UpdateStatus::kDegenerate;
@@ -106,7 +109,8 @@ struct Baro {
     }
     pr = predict(c, past);
     if (!b.started) {
-      b = AuxState{true, height - pr.h[0], c.height_var_m2, past.t};
+      const double p_dd = p(kPos + 2, kPos + 2);  // H P Hᵀ, H = −e_D
+      b = AuxState{true, height - pr.h[0], p_dd + c.height_var_m2, past.t};
       why = UpdateStatus::kStartedOffset;
       return false;
     }
