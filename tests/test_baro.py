@@ -6,7 +6,6 @@ forum ArduCopter log whose onboard height follows its barometer."""
 from __future__ import annotations
 
 import dataclasses
-import logging
 import math
 from collections.abc import Callable
 from pathlib import Path
@@ -196,7 +195,6 @@ def test_forum_copter_log_agrees_with_its_baro_following_onboard_height() -> Non
     """The issue's proof: the ArduCopter log (EK2_ALT_SOURCE 0: height from the baro, no
     ORGN) turns the offset state on, fuses its barometer, and agrees with the onboard
     height within 0.5 m RMS once the onboard origin's unknown offset is removed."""
-    logging.getLogger("nav_tune").setLevel(logging.ERROR)
     log = ingest([FORUM_LOG], progress=False)
     assert log.vehicle[vf.HEIGHT_SOURCE] == "baro"
     outcome = run_replay(log)

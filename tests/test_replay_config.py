@@ -23,6 +23,7 @@ from nav_tune.errors import ConfigError, NavTuneError
 from nav_tune.log import Origin
 from nav_tune.replay.config import (
     FIELDS,
+    NATIVE_FIELDS,
     SECTIONS,
     SPECS,
     FieldSpec,
@@ -153,7 +154,7 @@ class _CopyingNative:
     """Like a binding whose nested struct attributes return copies: only assignment sticks."""
 
     def __init__(self) -> None:
-        for section in ("process", "gps", "mag", "sonar", "radar", "init"):
+        for section in {s.path[0] for s in NATIVE_FIELDS if len(s.path) > 1}:
             object.__setattr__(self, section, _FakeSub())
 
     def __getattribute__(self, name: str) -> Any:

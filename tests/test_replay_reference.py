@@ -91,6 +91,15 @@ def default_config() -> Any:
         ),
         sonar=rng(0.2, 10.0, 0.05),
         radar=rng(0.5, 100.0, 0.2),
+        baro=SimpleNamespace(
+            enabled=True,
+            latency_s=0.0,
+            height_var_m2=4.0,
+            offset_state=False,
+            offset_drift_var_m2ps=0.01,
+            qnh_pa=101325.0,
+            gate_chi2=9.0,
+        ),
         init=SimpleNamespace(
             position_sigma_m=1.0,
             velocity_sigma_mps=0.1,
