@@ -26,8 +26,8 @@ F64Array = npt.NDArray[np.float64]
 class EkfProcessNoise:
     accel_var_m2ps3: F64Array
     quat_var_ps: float
-    accel_bias_var: float
-    gyro_bias_var: float
+    accel_bias_var_m2ps5: float
+    gyro_bias_var_rad2ps3: float
     terrain_var_m2ps: float
     terrain_var_per_speed2_s: float
     def __init__(self) -> None: ...

@@ -51,7 +51,7 @@ else:  # pragma: no cover - Python 3.10
 logger = logging.getLogger(__name__)
 
 
-class Invalid(ValueError):
+class InvalidValueError(ValueError):
     """Why a value does not fit its field; :meth:`Field.parse` adds the key to the message.
 
     Raised by the converters and checks (a stage's own ``convert`` and ``check`` too)."""
@@ -111,51 +111,62 @@ def number(raw: Any) -> float:
     if isinstance(raw, (bool, np.bool_)) or not isinstance(
         raw, (int, float, np.integer, np.floating)
     ):
-        raise Invalid(f"expected a number, got {_describe(raw)}")
+        raise InvalidValueError(f"expected a number, got {_describe(raw)}")
     try:
         value = float(raw)
     except OverflowError:
         value = math.inf
     if not math.isfinite(value):
-        raise Invalid(f"expected a finite number, got {show(raw)}")
+        raise InvalidValueError(f"expected a finite number, got {show(raw)}")
     return value
 
 
 def vector(raw: Any, n: int = 3) -> tuple[float, ...]:
     """``n`` finite numbers (a list, tuple or array) as a tuple of floats."""
     if not isinstance(raw, (list, tuple, np.ndarray)) or len(raw) != n:
-        raise Invalid(f"expected {n} numbers, got {_describe(raw)}")
+        raise InvalidValueError(f"expected {n} numbers, got {_describe(raw)}")
     return tuple(number(v) for v in raw)
 
 
 def matrix(raw: Any) -> tuple[tuple[float, ...], ...]:
     """3 rows of 3 finite numbers as a tuple of tuples."""
     if not isinstance(raw, (list, tuple, np.ndarray)) or len(raw) != 3:
-        raise Invalid(f"expected 3 rows of 3 numbers, got {_describe(raw)}")
+        raise InvalidValueError(f"expected 3 rows of 3 numbers, got {_describe(raw)}")
     rows = []
     for i, row in enumerate(raw):
         try:
             rows.append(vector(row))
-        except Invalid as exc:
-            raise Invalid(f"row {i}: {exc}") from None
+        except InvalidValueError as exc:
+            raise InvalidValueError(f"row {i}: {exc}") from None
     return tuple(rows)
+
+
+def parse_number(raw: Any, label: str, bounds: Bounds = ANY) -> float:
+    """A finite number within ``bounds`` outside any field (a vehicle fact, a date);
+    ConfigError ``"<label>: <why>"`` when it is not."""
+    try:
+        value = number(raw)
+        check_bounds(bounds, value)
+    except InvalidValueError as exc:
+        raise ConfigError(f"{label}: {exc}") from None
+    return value
 
 
 def _integer(raw: Any) -> int:
     if isinstance(raw, (bool, np.bool_)) or not isinstance(raw, (int, np.integer)):
-        raise Invalid(f"expected an integer, got {_describe(raw)}")
+        raise InvalidValueError(f"expected an integer, got {_describe(raw)}")
     return int(raw)
 
 
 def _flag(raw: Any) -> bool:
     if not isinstance(raw, (bool, np.bool_)):
-        raise Invalid(f"expected true or false, got {_describe(raw)}")
+        raise InvalidValueError(f"expected true or false, got {_describe(raw)}")
     return bool(raw)
 
 
 def _string(raw: Any) -> str:
     if not isinstance(raw, str):
-        raise Invalid(f"expected a string, got {_describe(raw)}")
+        raise InvalidValueError(f"expected a string, got {_describe(raw)}")
     return raw
 
 
@@ -183,7 +194,7 @@ def check_bounds(bounds: Bounds, value: Any) -> None:
     for i, x in enumerate(elements):
         if not bounds.contains(x):
             where = f"element {i} " if len(elements) > 1 else ""
-            raise Invalid(f"{where}must be {bounds.describe()}, got {x!r}")
+            raise InvalidValueError(f"{where}must be {bounds.describe()}, got {x!r}")
 
 
 # --- fields ------------------------------------------------------------------------------------
@@ -195,7 +206,7 @@ class Field:
 
     ``convert`` (raw → value) replaces the kind's own converter (a stage's own kind);
     ``check`` (value → None) adds a check the kind cannot express (a rotation is
-    orthonormal); both raise :class:`Invalid`. ``native``: the value is a field of the C++
+    orthonormal); both raise :class:`InvalidValueError`. ``native``: the value is a field of the C++
     ``ekf::Config`` (bound by ``cpp/src/native.cpp``, stubbed in ``nav_tune/_native.pyi``).
     """
 
@@ -228,20 +239,20 @@ class Field:
                 return self.validate(None)
             converter = self.convert or _CONVERTERS[self.kind]
             return self.validate(converter(raw))
-        except Invalid as exc:
+        except InvalidValueError as exc:
             raise ConfigError(f"{label}: {exc}") from None
 
     def validate(self, value: Any) -> Any:
         """A converted value checked against the bounds, choices and ``check`` (raises
-        :class:`Invalid`)."""
+        :class:`InvalidValueError`)."""
         if value is None:
             if self.nullable:
                 return None
-            raise Invalid("null is not allowed here")
+            raise InvalidValueError("null is not allowed here")
         if self.kind in _NUMERIC_KINDS or self.bounds.bounded:
             check_bounds(self.bounds, value)
         if self.choices and value not in self.choices:
-            raise Invalid(f"must be one of {', '.join(self.choices)}, got {value!r}")
+            raise InvalidValueError(f"must be one of {', '.join(self.choices)}, got {value!r}")
         if self.check is not None:
             self.check(value)
         return value
@@ -276,7 +287,7 @@ def _jsonable(value: Any) -> Any:
 class Alias:
     """Another spelling of a field's value in a file, in the same section.
 
-    ``read`` (raw → the canonical field's value, raising :class:`Invalid`) converts a
+    ``read`` (raw → the canonical field's value, raising :class:`InvalidValueError`) converts a
     value given in another unit; without it the value is the field's own (a renamed
     key). ``deprecated``: reading it logs a warning that names the key to use instead.
     """
@@ -414,7 +425,7 @@ class Schema:
         else:
             try:
                 value = spec.validate(alias.read(raw))
-            except Invalid as exc:
+            except InvalidValueError as exc:
                 raise ConfigError(f"{label}: {exc}") from None
         if alias is not None and alias.deprecated:
             # A warning, not an error: files written before the rename keep working.
@@ -436,9 +447,7 @@ class Schema:
                     raise ConfigError(f"{where}{section}: a key outside any section{hint}")
                 raise ConfigError(f"{where}[{section}]: unknown section{hint}")
             if not isinstance(table, dict):
-                raise ConfigError(
-                    f"{where}{section}: expected a [{section}] section, got a value"
-                )
+                raise ConfigError(f"{where}{section}: expected a [{section}] section, got a value")
             values.update(self.read_section(section, table, where))
         return values
 

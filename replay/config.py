@@ -10,7 +10,10 @@ The TOML file has the sections ``[filter]`` (the top-level fields of ``ekf::Conf
 ``[process]``, ``[gps]``, ``[mag]``, ``[sonar]``, ``[radar]``, ``[init]`` and ``[replay]``; every
 key carries its unit in its name. A few values may instead be given the way people think of
 them (:data:`ALIASES`: ``mag.declination_deg``, ``mag.heading_sigma_deg``,
-``gps.position_sigma_m``, ``gps.velocity_sigma_mps``), never both spellings in one file.
+``gps.position_sigma_m``, ``gps.velocity_sigma_mps``), never both spellings in one file; the
+keys renamed to carry their unit (``process.accel_bias_var`` → ``accel_bias_var_m2ps5``,
+``process.gyro_bias_var`` → ``gyro_bias_var_rad2ps3``) still read, with a warning. The
+schema engine (fields, parsing, suggestions, TOML output) is :mod:`nav_tune.schema`.
 
 :func:`resolve_config` takes each value from, in this order, the file, the log's vehicle facts
 (:mod:`nav_tune.vehicle`), and the default; the magnetic declination falls back to the World
@@ -23,7 +26,7 @@ Vehicle noise facts are the onboard filter's 1σ values (``filter_noise``). Auto
 the IMU noise σ once per prediction step of length ``dt_pred`` as a variance (σ·dt_pred)² on a
 velocity (or angle, or bias) state, a variance rate of σ²·dt_pred per second, which is what the
 continuous-time Q of config.hpp holds: ``accel_var_m2ps3 = σ_a²·dt``,
-``accel_bias_var = σ_ba²·dt``, ``gyro_bias_var = σ_bg²·dt``, and, since config.hpp puts
+``accel_bias_var_m2ps5 = σ_ba²·dt``, ``gyro_bias_var_rad2ps3 = σ_bg²·dt``, and, since config.hpp puts
 σ²_ω on each quaternion element where a body-rate noise density d gives σ²_ω = d²/4,
 ``quat_var_ps = σ_g²·dt/4``. ``dt_pred`` is the filter's target step (:data:`PREDICTION_DT_S`):
 0.012 s for ArduPilot EKF3, 0.01 s for ArduPilot EKF2 and PX4 EKF2. For another autopilot the
@@ -35,14 +38,11 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as dt
-import difflib
 import functools
-import json
 import logging
 import math
 import re
-import sys
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import ModuleType
@@ -50,16 +50,12 @@ from typing import Any, Final, cast
 
 import numpy as np
 
-from nav_tune import _native, aiding
+from nav_tune import _native, aiding, schema
 from nav_tune import vehicle as vf
 from nav_tune.errors import ConfigError, FormatError
 from nav_tune.log import Origin
 from nav_tune.replay import kernel
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
+from nav_tune.schema import NONNEG, POSITIVE, Alias, Bounds, Field, InvalidValueError, read_toml
 
 logger = logging.getLogger(__name__)
 
@@ -91,61 +87,35 @@ OTHER_SECTIONS: Final = ("smoother",)
 Source = str  # "file" | "vehicle" | "default" | "wmm"
 
 
-@dataclass(frozen=True)
-class Bounds:
-    """An interval a number (or each element of a vector) must lie in."""
-
-    lo: float = -math.inf
-    hi: float = math.inf
-    lo_open: bool = False
-    hi_open: bool = False
-
-    def contains(self, x: float) -> bool:
-        above = x > self.lo if self.lo_open else x >= self.lo
-        below = x < self.hi if self.hi_open else x <= self.hi
-        return above and below
-
-    def describe(self) -> str:
-        if self.hi == math.inf:
-            return f"{'>' if self.lo_open else '>='} {self.lo:g}"
-        if self.lo == -math.inf:
-            return f"{'<' if self.hi_open else '<='} {self.hi:g}"
-        left, right = "(" if self.lo_open else "[", ")" if self.hi_open else "]"
-        return f"in {left}{self.lo:g}, {self.hi:g}{right}"
-
-
-ANY: Final = Bounds()
-NONNEG: Final = Bounds(lo=0.0)
-POSITIVE: Final = Bounds(lo=0.0, lo_open=True)
-
-
-@dataclass(frozen=True)
-class _Meta:
-    kind: str  # "float" | "bool" | "int" | "str" | "vec3" | "mat3" (a rotation) | "matrix3"
-    unit: str
-    doc: str
-    bounds: Bounds
-    choices: tuple[str, ...]
-    stream_kind: str | None
-    native: bool
-
-
-_META: Final = "nav_tune.config"
-
-
 def _leaf(
     default: Any,
     kind: str,
     unit: str,
     doc: str,
-    bounds: Bounds = ANY,
+    bounds: Bounds = schema.ANY,
     *,
     choices: tuple[str, ...] = (),
-    stream_kind: str | None = None,
     native: bool = True,
+    check: Any = None,
 ) -> Any:
-    meta = _Meta(kind, unit, doc, bounds, choices, stream_kind, native)
-    return field(default=default, metadata={_META: meta})
+    """A schema field of the filter configuration; ``native``: a field of ``ekf::Config``."""
+    return schema.leaf(
+        default, kind, unit, doc, bounds, choices=choices, native=native, check=check
+    )
+
+
+def _rotation(value: Mat3) -> None:
+    r = np.array(value, dtype=np.float64)
+    error = float(np.max(np.abs(r.T @ r - np.eye(3))))
+    if error > ROTATION_TOLERANCE:
+        raise InvalidValueError(f"not orthonormal (max |RᵀR − I| = {error:.3g})")
+    if np.linalg.det(r) < 0:
+        raise InvalidValueError("a reflection (determinant −1), not a rotation")
+
+
+def _invertible(value: Mat3) -> None:
+    if not abs(np.linalg.det(np.array(value))) > 1e-6:
+        raise InvalidValueError("the matrix must be invertible")
 
 
 _ZERO3: Final[Vec3] = (0.0, 0.0, 0.0)
@@ -166,10 +136,10 @@ class ProcessNoise:
         "Q7..Q10 on each of q0..q3; a body-rate noise density d (rad/√s) is d²/4",
         NONNEG,
     )
-    accel_bias_var: float = _leaf(
+    accel_bias_var_m2ps5: float = _leaf(
         0.0001, "float", "(m/s²)²/s", "Q11..Q13, accelerometer bias random walk", NONNEG
     )
-    gyro_bias_var: float = _leaf(
+    gyro_bias_var_rad2ps3: float = _leaf(
         0.000001, "float", "(rad/s)²/s", "Q14..Q16, gyro bias random walk", NONNEG
     )
     terrain_var_m2ps: float = _leaf(1e-4, "float", "m²/s", "Q17 at rest", NONNEG)
@@ -222,7 +192,11 @@ class MagConfig:
         0.0, "float", "rad", "magnetic declination, east positive", Bounds(-math.pi, math.pi)
     )
     rotation: Mat3 = _leaf(  # noqa: RUF009 - a tuple, immutable
-        _IDENTITY, "mat3", "1", "sensor → body rotation (field_body = rotation · field_sensor)"
+        _IDENTITY,
+        "mat3",
+        "1",
+        "sensor → body rotation (field_body = rotation · field_sensor)",
+        check=_rotation,
     )
     latency_s: float = _leaf(0.0, "float", "s", "magnetometer latency", NONNEG)
     heading_var_rad2: float = _leaf(
@@ -243,10 +217,11 @@ class MagConfig:
     )
     soft_iron: Mat3 = _leaf(  # noqa: RUF009 - a tuple, immutable
         _IDENTITY,
-        "matrix3",
+        "mat3",
         "1",
         "soft-iron distortion S of the reading (reading = S·field + hard_iron)",
         native=False,
+        check=_invertible,
     )
 
 
@@ -283,7 +258,7 @@ class InitConfig:
 
     mode: str = _leaf(
         "auto",
-        "str",
+        "choice",
         "",
         "replay only: auto | static | onboard | truth",
         choices=INIT_MODES,
@@ -302,14 +277,22 @@ class InitConfig:
     terrain_sigma_m: float = _leaf(1.0, "float", "m", "initial terrain height 1σ", NONNEG)
 
 
+def _stream_name(kind: str, value: str) -> None:
+    if not re.fullmatch(rf"{kind}(\.[1-9][0-9]*)?", value):
+        raise InvalidValueError(
+            f"expected a {kind} stream name ({kind} or {kind}.<n>), got {value!r}"
+        )
+
+
 def _stream(kind: str) -> Any:
+    """A ``[replay] <kind>_stream`` field: its default is the kind (see :data:`STREAM_KINDS`)."""
     return _leaf(
         kind,
         "str",
         "",
         f"log stream of kind {kind} to use ({kind}, {kind}.1, …)",
-        stream_kind=kind,
         native=False,
+        check=functools.partial(_stream_name, kind),
     )
 
 
@@ -327,7 +310,7 @@ class ReplayConfig:
     )
     time_source: str = _leaf(
         "host",
-        "str",
+        "choice",
         "",
         "host: each sample's receive time (DESIGN.md); sensor: its sensor's own time tag "
         "mapped onto host time by a robust clock fit (removes serial read jitter; streams "
@@ -384,7 +367,7 @@ class FilterConfig:
 
     def get(self, dotted: str) -> Any:
         """The value under a dotted key of :data:`FIELDS` (``"gps.position_var_m2"``)."""
-        return _get_path(self, SPECS[dotted].path)
+        return _get_path(self, path_of(SPECS[dotted]))
 
     def to_native(self, module: ModuleType | None = None) -> _native.EkfConfig:
         """This configuration as an ``EkfConfig`` of ``module`` (default: the build the EKF
@@ -399,43 +382,10 @@ class FilterConfig:
     @classmethod
     def from_native(cls, native: _native.EkfConfig) -> FilterConfig:
         """A configuration from a ``nav_tune._native.EkfConfig``; replay-only fields default."""
-        values = {s.dotted: _from_native_value(s, _get_path(native, s.path)) for s in NATIVE_FIELDS}
+        values = {
+            s.dotted: _from_native_value(s, _get_path(native, path_of(s))) for s in NATIVE_FIELDS
+        }
         return _build(values)
-
-
-@dataclass(frozen=True)
-class FieldSpec:
-    """One configuration value: where it lives, its type, unit, meaning and valid range."""
-
-    section: str
-    key: str
-    path: tuple[str, ...]  # attribute path in FilterConfig (and in the native EkfConfig)
-    kind: str
-    unit: str
-    doc: str
-    bounds: Bounds
-    choices: tuple[str, ...]
-    stream_kind: str | None
-    native: bool
-    default: Any
-
-    @property
-    def dotted(self) -> str:
-        return f"{self.section}.{self.key}"
-
-
-@dataclass(frozen=True)
-class Alias:
-    """Another spelling of a value, in the unit people think in: ``convert`` maps it."""
-
-    section: str
-    key: str
-    canonical: str
-    kind: str
-    unit: str
-    doc: str
-    bounds: Bounds
-    convert: Callable[[Any], Any]
 
 
 def _squares(v: Vec3) -> Vec3:
@@ -447,75 +397,52 @@ ALIASES: Final = (
         "mag",
         "declination_deg",
         "declination_rad",
-        "float",
         "deg",
         "declination in degrees, east positive",
-        Bounds(-180.0, 180.0),
-        math.radians,
+        schema.converted("float", Bounds(-180.0, 180.0), math.radians),
     ),
     Alias(
         "mag",
         "heading_sigma_deg",
         "heading_var_rad2",
-        "float",
         "deg",
         "1σ heading noise in degrees",
-        NONNEG,
-        lambda s: math.radians(s) ** 2,
+        schema.converted("float", NONNEG, lambda s: math.radians(s) ** 2),
     ),
     Alias(
         "gps",
         "position_sigma_m",
         "position_var_m2",
-        "vec3",
         "m",
         "1σ position noise N, E, D",
-        NONNEG,
-        _squares,
+        schema.converted("vec3", NONNEG, _squares),
     ),
     Alias(
         "gps",
         "velocity_sigma_mps",
         "velocity_var_m2ps2",
-        "vec3",
         "m/s",
         "1σ velocity noise N, E, D",
-        NONNEG,
-        _squares,
+        schema.converted("vec3", NONNEG, _squares),
     ),
+    # The names before the unit went into them (files written by older versions).
+    schema.renamed("process", "accel_bias_var", "accel_bias_var_m2ps5"),
+    schema.renamed("process", "gyro_bias_var", "gyro_bias_var_rad2ps3"),
 )
 
 
-def _field_specs() -> tuple[FieldSpec, ...]:
+def _field_specs() -> tuple[Field, ...]:
     default = FilterConfig()
-    specs: list[FieldSpec] = []
-
-    def add(section: str, f: dataclasses.Field[Any], path: tuple[str, ...]) -> None:
-        m: _Meta = f.metadata[_META]
-        value = _get_path(default, path)
-        specs.append(
-            FieldSpec(
-                section,
-                f.name,
-                path,
-                m.kind,
-                m.unit,
-                m.doc,
-                m.bounds,
-                m.choices,
-                m.stream_kind,
-                m.native,
-                value,
-            )
-        )
-
-    for f in dataclasses.fields(FilterConfig):
-        if _META in f.metadata:
-            add("filter", f, (f.name,))
+    specs = list(schema.dataclass_fields("filter", default))
     for section in SECTIONS[1:]:
-        for f in dataclasses.fields(getattr(default, section)):
-            add(section, f, (section, f.name))
+        specs += schema.dataclass_fields(section, getattr(default, section))
     return tuple(specs)
+
+
+def path_of(spec: Field) -> tuple[str, ...]:
+    """The attribute path of a field in FilterConfig and in the native EkfConfig
+    (``[filter]`` holds the top-level attributes)."""
+    return (spec.key,) if spec.section == "filter" else (spec.section, spec.key)
 
 
 def _get_path(obj: Any, path: tuple[str, ...]) -> Any:
@@ -525,8 +452,13 @@ def _get_path(obj: Any, path: tuple[str, ...]) -> Any:
 
 
 FIELDS: Final = _field_specs()
-SPECS: Final = {s.dotted: s for s in FIELDS}
+SCHEMA: Final = schema.Schema(FIELDS, ALIASES)
+SPECS: Final = SCHEMA.by_key
 NATIVE_FIELDS: Final = tuple(s for s in FIELDS if s.native)
+# The log stream kind each [replay] <kind>_stream key names (its default).
+STREAM_KINDS: Final = {
+    s.dotted: s.default for s in FIELDS if s.section == "replay" and s.key.endswith("_stream")
+}
 
 
 @dataclass(frozen=True)
@@ -540,176 +472,6 @@ class ResolvedConfig:
     config: FilterConfig
     sources: dict[str, Source]
     path: Path | None = None
-
-
-# --- value conversion and checks --------------------------------------------------------
-
-
-def _show(raw: Any) -> str:
-    text = repr(raw)
-    return text if len(text) <= 40 else text[:37] + "..."
-
-
-def _describe(raw: Any) -> str:
-    if isinstance(raw, (list, tuple, np.ndarray)):
-        return f"{len(raw)}"
-    return f"{type(raw).__name__} {_show(raw)}"
-
-
-def _number(raw: Any, label: str) -> float:
-    if isinstance(raw, (bool, np.bool_)) or not isinstance(
-        raw, (int, float, np.integer, np.floating)
-    ):
-        raise ConfigError(f"{label}: expected a number, got {_describe(raw)}")
-    try:
-        value = float(raw)
-    except OverflowError:
-        value = math.inf
-    if not math.isfinite(value):
-        raise ConfigError(f"{label}: expected a finite number, got {_show(raw)}")
-    return value
-
-
-def _vector(raw: Any, label: str) -> Vec3:
-    if not isinstance(raw, (list, tuple, np.ndarray)) or len(raw) != 3:
-        raise ConfigError(f"{label}: expected 3 numbers, got {_describe(raw)}")
-    x, y, z = (_number(v, label) for v in raw)
-    return (x, y, z)
-
-
-def _matrix(raw: Any, label: str) -> Mat3:
-    if not isinstance(raw, (list, tuple, np.ndarray)) or len(raw) != 3:
-        raise ConfigError(f"{label}: expected 3 rows of 3 numbers, got {_describe(raw)}")
-    a, b, c = (_vector(row, f"{label} row {i}") for i, row in enumerate(raw))
-    return (a, b, c)
-
-
-def _convert(kind: str, raw: Any, label: str) -> Any:
-    if kind == "float":
-        return _number(raw, label)
-    if kind == "vec3":
-        return _vector(raw, label)
-    if kind in ("mat3", "matrix3"):
-        return _matrix(raw, label)
-    if kind == "bool":
-        if not isinstance(raw, bool):
-            raise ConfigError(f"{label}: expected true or false, got {_describe(raw)}")
-        return raw
-    if kind == "int":
-        if isinstance(raw, bool) or not isinstance(raw, int):
-            raise ConfigError(f"{label}: expected an integer, got {_describe(raw)}")
-        return raw
-    if not isinstance(raw, str):
-        raise ConfigError(f"{label}: expected a string, got {_describe(raw)}")
-    return raw
-
-
-def _check_bounds(bounds: Bounds, value: Any, label: str) -> None:
-    elements = value if isinstance(value, tuple) else (value,)
-    for i, x in enumerate(elements):
-        if not bounds.contains(x):
-            where = f"element {i} " if len(elements) > 1 else ""
-            raise ConfigError(f"{label}: {where}must be {bounds.describe()}, got {x!r}")
-
-
-def _check_rotation(value: Mat3, label: str) -> None:
-    r = np.array(value, dtype=np.float64)
-    error = float(np.max(np.abs(r.T @ r - np.eye(3))))
-    if error > ROTATION_TOLERANCE:
-        raise ConfigError(f"{label}: not orthonormal (max |RᵀR − I| = {error:.3g})")
-    if np.linalg.det(r) < 0:
-        raise ConfigError(f"{label}: a reflection (determinant −1), not a rotation")
-
-
-def _check(spec: FieldSpec, value: Any, label: str) -> None:
-    if spec.kind in ("float", "int", "vec3"):
-        _check_bounds(spec.bounds, value, label)
-    if spec.kind == "mat3":
-        _check_rotation(value, label)
-    if spec.kind == "matrix3" and not abs(np.linalg.det(np.array(value))) > 1e-6:
-        raise ConfigError(f"{label}: the matrix must be invertible")
-    if spec.choices and value not in spec.choices:
-        raise ConfigError(f"{label}: must be one of {', '.join(spec.choices)}, got {value!r}")
-    if spec.stream_kind and not re.fullmatch(rf"{spec.stream_kind}(\.[1-9][0-9]*)?", value):
-        raise ConfigError(
-            f"{label}: expected a {spec.stream_kind} stream name "
-            f"({spec.stream_kind} or {spec.stream_kind}.<n>), got {value!r}"
-        )
-
-
-def _parse(spec: FieldSpec, raw: Any, label: str) -> Any:
-    value = _convert(spec.kind, raw, label)
-    _check(spec, value, label)
-    return value
-
-
-# --- the file ------------------------------------------------------------------------------
-
-
-def _suggest(section: str, key: str, known: list[str]) -> str:
-    close = difflib.get_close_matches(key, known, n=1, cutoff=0.6)
-    if close:
-        return f" (did you mean {close[0]!r}?)"
-    elsewhere = [s.section for s in FIELDS if s.key == key and s.section != section]
-    elsewhere += [a.section for a in ALIASES if a.key == key and a.section != section]
-    return f" (did you mean [{elsewhere[0]}] {key}?)" if elsewhere else ""
-
-
-def read_toml(path: Path) -> dict[str, Any]:
-    """The parsed TOML document at ``path`` (ConfigError with the reason when it is not)."""
-    try:
-        with path.open("rb") as f:
-            return tomllib.load(f)
-    except OSError as exc:
-        raise ConfigError(f"cannot read config {path}: {exc.strerror or exc}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: not UTF-8 ({exc.reason})") from exc
-
-
-def _file_values(doc: Mapping[str, Any], where: str) -> dict[str, Any]:
-    """Validated canonical values by dotted key from a parsed TOML document."""
-    values: dict[str, Any] = {}
-    for section, table in doc.items():
-        if section in OTHER_SECTIONS:
-            continue  # read and checked by its own stage
-        if section not in SECTIONS:
-            hint = _suggest("", section, [*SECTIONS, *OTHER_SECTIONS])
-            if not isinstance(table, dict):
-                raise ConfigError(f"{where}{section}: a key outside any section{hint}")
-            raise ConfigError(f"{where}[{section}]: unknown section{hint}")
-        if not isinstance(table, dict):
-            raise ConfigError(f"{where}{section}: expected a [{section}] section, got a value")
-        values.update(_section_values(section, table, where))
-    return values
-
-
-def _section_values(section: str, table: Mapping[str, Any], where: str) -> dict[str, Any]:
-    canonical = [s.key for s in FIELDS if s.section == section]
-    aliases = {a.key: a for a in ALIASES if a.section == section}
-    values: dict[str, Any] = {}
-    given: dict[str, str] = {}  # canonical key → spelling used
-    for key, raw in table.items():
-        label = f"{where}[{section}] {key}"
-        alias = aliases.get(key)
-        name = alias.canonical if alias else key
-        if name not in canonical:
-            raise ConfigError(
-                f"{label}: unknown key{_suggest(section, key, canonical + list(aliases))}"
-            )
-        if name in given:
-            raise ConfigError(f"{label}: the same value as {given[name]}; give only one of them")
-        given[name] = key
-        spec = SPECS[f"{section}.{name}"]
-        if alias is None:
-            values[spec.dotted] = _parse(spec, raw, label)
-            continue
-        value = _convert(alias.kind, raw, label)
-        _check_bounds(alias.bounds, value, label)
-        values[spec.dotted] = alias.convert(value)
-        _check(spec, values[spec.dotted], label)
-    return values
 
 
 # --- vehicle facts -------------------------------------------------------------------------
@@ -736,8 +498,8 @@ _MEASUREMENT_NOISE: Final = {  # filter_noise key → (dotted key, how to map th
 _IMU_NOISE: Final = {  # filter_noise key → (dotted key, factor on σ²·dt_pred)
     "accel_noise_mps2": ("process.accel_var_m2ps3", 1.0),
     "gyro_noise_radps": ("process.quat_var_ps", 0.25),
-    "accel_bias_noise_mps3": ("process.accel_bias_var", 1.0),
-    "gyro_bias_noise_radps2": ("process.gyro_bias_var", 1.0),
+    "accel_bias_noise_mps3": ("process.accel_bias_var_m2ps5", 1.0),
+    "gyro_bias_noise_radps2": ("process.gyro_bias_var_rad2ps3", 1.0),
 }
 _GPS_NOISE: Final = {  # dotted key → (horizontal σ key, vertical σ key)
     "gps.position_var_m2": ("gps_position_noise_m", "gps_vertical_position_noise_m"),
@@ -768,7 +530,7 @@ def _vehicle_values(
     noise = vehicle.get(vf.FILTER_NOISE, {})
     if not isinstance(noise, Mapping):
         raise ConfigError(
-            f"{_VEHICLE_LABEL} {vf.FILTER_NOISE}: expected a table, got {_show(noise)}"
+            f"{_VEHICLE_LABEL} {vf.FILTER_NOISE}: expected a table, got {schema.show(noise)}"
         )
     dt_pred = prediction_dt_s(vehicle)
     if dt_pred is not None and imu_rate_hz is not None and imu_rate_hz * dt_pred < 0.5:
@@ -788,9 +550,7 @@ def _vehicle_values(
 
 def _sigma(noise: Mapping[str, Any], key: str) -> float:
     label = f"{_VEHICLE_LABEL} {vf.FILTER_NOISE}.{key}"
-    value = _number(noise[key], label)
-    _check_bounds(NONNEG, value, label)
-    return value
+    return schema.parse_number(noise[key], label, NONNEG)
 
 
 def _noise_values(noise: Mapping[str, Any], dt_pred: float | None) -> dict[str, tuple[Any, str]]:
@@ -808,7 +568,7 @@ def _noise_values(noise: Mapping[str, Any], dt_pred: float | None) -> dict[str, 
     for key, (dotted, factor) in _IMU_NOISE.items():
         if key in noise and dt_pred is not None:
             var = factor * _sigma(noise, key) ** 2 * dt_pred
-            values[dotted] = ((var, var, var) if dotted.endswith("m2ps3") else var, label(key))
+            values[dotted] = ((var, var, var) if SPECS[dotted].kind == "vec3" else var, label(key))
     for dotted, (h_key, v_key) in _GPS_NOISE.items():
         default = list(SPECS[dotted].default)
         if h_key in noise:
@@ -841,7 +601,7 @@ def decimal_year(date: dt.date | dt.datetime | float | None) -> float:
         day = date.date() if isinstance(date, dt.datetime) else date
         start, end = dt.date(day.year, 1, 1), dt.date(day.year + 1, 1, 1)
         return day.year + (day - start).days / (end - start).days
-    return _number(date, "date")
+    return schema.parse_number(date, "date")
 
 
 # WMM coefficient sets that pygeomag ships, by first year of their five-year life span.
@@ -909,28 +669,26 @@ def resolve_config(
 
     Raises :class:`~nav_tune.errors.ConfigError` naming the offending key or vehicle fact.
     """
-    file_values = _file_values(read_toml(path), f"{path}: ") if path is not None else {}
+    where = f"{path}: " if path is not None else ""
+    file_values = SCHEMA.read_document(read_toml(path), where, OTHER_SECTIONS) if path else {}
     imu_stream = file_values.get("replay.imu_stream", SPECS["replay.imu_stream"].default)
     imu_rate_hz = (imu_rates_hz or {}).get(imu_stream)
-    vehicle_values = _vehicle_values(vehicle, imu_rate_hz)
-    values: dict[str, Any] = {}
-    sources: dict[str, Source] = {}
-    for spec in FIELDS:
-        if spec.dotted in file_values:
-            values[spec.dotted], sources[spec.dotted] = file_values[spec.dotted], "file"
-        elif spec.dotted in vehicle_values:
-            raw, label = vehicle_values[spec.dotted]
-            values[spec.dotted], sources[spec.dotted] = _parse(spec, raw, label), "vehicle"
-        elif spec.dotted == "mag.declination_rad" and origin is not None:
-            o = _origin(origin)
-            values[spec.dotted] = wmm_declination_rad(
-                o.lat_deg, o.lon_deg, o.height_m, decimal_year(date)
-            )
-            sources[spec.dotted] = "wmm"
-        else:
-            values[spec.dotted], sources[spec.dotted] = spec.default, "default"
+    # A vehicle fact is checked only where the file does not override it.
+    vehicle_values = {
+        dotted: SPECS[dotted].parse(raw, label)
+        for dotted, (raw, label) in _vehicle_values(vehicle, imu_rate_hz).items()
+        if dotted not in file_values
+    }
+    wmm: dict[str, Any] = {}
+    declination = "mag.declination_rad"
+    if origin is not None and declination not in file_values | vehicle_values:
+        o = _origin(origin)
+        wmm[declination] = wmm_declination_rad(o.lat_deg, o.lon_deg, o.height_m, decimal_year(date))
+    values, sources = schema.layered(
+        FIELDS, [("wmm", wmm), ("vehicle", vehicle_values), ("file", file_values)]
+    )
     config = _build(values)
-    _cross_check(config, sources, f"{path}: " if path is not None else "")
+    _cross_check(config, sources, where)
     return ResolvedConfig(config, sources, path)
 
 
@@ -961,13 +719,13 @@ def _cross_check(config: FilterConfig, sources: Mapping[str, Source], where: str
 # --- native ---------------------------------------------------------------------------------
 
 
-def _to_native_value(spec: FieldSpec, value: Any) -> Any:
+def _to_native_value(spec: Field, value: Any) -> Any:
     if spec.kind in ("vec3", "mat3"):
         return np.array(value, dtype=np.float64)
     return value
 
 
-def _from_native_value(spec: FieldSpec, value: Any) -> Any:
+def _from_native_value(spec: Field, value: Any) -> Any:
     if spec.kind == "vec3":
         x, y, z = (float(v) for v in np.asarray(value, dtype=np.float64).reshape(3))
         return (x, y, z)
@@ -985,8 +743,9 @@ def write_native(config: FilterConfig, target: Any) -> None:
     """
     subs: dict[str, Any] = {}
     for spec in NATIVE_FIELDS:
-        value = _to_native_value(spec, _get_path(config, spec.path))
-        if len(spec.path) == 1:
+        path = path_of(spec)
+        value = _to_native_value(spec, _get_path(config, path))
+        if len(path) == 1:
             setattr(target, spec.key, value)
             continue
         sub = subs.get(spec.section)
@@ -998,20 +757,6 @@ def write_native(config: FilterConfig, target: Any) -> None:
 
 
 # --- writing TOML ----------------------------------------------------------------------------
-
-
-def _toml_value(kind: str, value: Any) -> str:
-    if kind == "bool":
-        return "true" if value else "false"
-    if kind == "int":
-        return str(int(value))
-    if kind == "str":
-        return json.dumps(value)  # a JSON string with ASCII escapes is a TOML basic string
-    if kind == "float":
-        return repr(float(value))  # shortest repr: reads back to the same float64
-    if kind == "vec3":
-        return "[" + ", ".join(repr(float(v)) for v in value) + "]"
-    return "[" + ", ".join(_toml_value("vec3", row) for row in value) + "]"
 
 
 _SECTION_DOCS: Final = {
@@ -1026,27 +771,24 @@ _SECTION_DOCS: Final = {
 }
 
 
-def _toml_lines(resolved: ResolvedConfig) -> Iterator[str]:
-    yield "# nav_tune replay filter configuration (SI units; the unit is in each key's name)."
+def _toml_lines(resolved: ResolvedConfig, others: Iterable[Iterable[str]]) -> Iterator[str]:
+    yield "# nav_tune configuration (SI units; the unit is in each key's name)."
     yield "# Precedence: this file > the log's vehicle facts > the thesis' Table 2 defaults."
     yield "# Trailing comments: unit; where the value came from when this file was written."
+    values = {spec.dotted: resolved.config.get(spec.dotted) for spec in FIELDS}
     for section in SECTIONS:
         yield ""
-        yield f"# {_SECTION_DOCS[section]}"
-        yield f"[{section}]"
-        for spec in FIELDS:
-            if spec.section != section:
-                continue
-            value = _get_path(resolved.config, spec.path)
-            source = resolved.sources.get(spec.dotted)
-            unit = spec.unit if spec.unit not in ("", "1") else ""
-            note = "; ".join(p for p in (unit, f"source: {source}" if source else "") if p)
-            yield f"# {spec.doc}"
-            line = f"{spec.key} = {_toml_value(spec.kind, value)}"
-            yield f"{line}  # {note}" if note else line
+        yield from SCHEMA.toml_lines(section, _SECTION_DOCS[section], values, resolved.sources)
+    for lines in others:
+        yield ""
+        yield from lines
 
 
-def config_to_toml(resolved: ResolvedConfig) -> str:
+def config_to_toml(resolved: ResolvedConfig, *others: Iterable[str]) -> str:
     """A complete, commented TOML document of ``resolved`` (every key, its unit and source)
-    that :func:`resolve_config` reads back to the identical :class:`FilterConfig`."""
-    return "\n".join(_toml_lines(resolved)) + "\n"
+    that :func:`resolve_config` reads back to the identical :class:`FilterConfig`.
+
+    ``others``: the lines of other stages' sections of the same file (the smoother's
+    :func:`nav_tune.smoother.config.smoother_toml_lines`), appended, so a file records every
+    section that produced it."""
+    return "\n".join(_toml_lines(resolved, others)) + "\n"

@@ -108,9 +108,9 @@ class ProcessNoiseLike(Protocol):
     @property
     def quat_var_ps(self) -> float: ...
     @property
-    def accel_bias_var(self) -> float: ...
+    def accel_bias_var_m2ps5(self) -> float: ...
     @property
-    def gyro_bias_var(self) -> float: ...
+    def gyro_bias_var_rad2ps3(self) -> float: ...
     @property
     def terrain_var_m2ps(self) -> float: ...
     @property
@@ -268,36 +268,39 @@ class RangeParams:
 class Params:
     """The configuration as the filter reads it: converted once, so the loop does no parsing.
 
+    Names are the configuration's keys (:mod:`nav_tune.replay.config`, units in them),
+    prefixed with their section where two sections share a key (``mag_latency_s``).
+
     ``q_diag`` is the diagonal of the continuous Q of eq. 6 without the terrain row
     (which depends on the speed); ``init_sigma`` the 17 initial 1σ of a static alignment.
     """
 
-    gravity: float
-    imu_position: F64
+    gravity_mps2: float
+    imu_position_m: F64
     covariance_interval_s: float
     max_imu_dt_s: float
-    imu_trapezoid: bool
+    imu_samples_instantaneous: bool
     q_diag: F64
     terrain_var_m2ps: float
     terrain_var_per_speed2_s: float
     gps_enabled: bool
-    antenna: F64
-    gps_pos_latency: float
-    gps_vel_latency: float
-    gps_pos_var: F64
-    gps_vel_var: F64
+    antenna_position_m: F64
+    position_latency_s: float
+    velocity_latency_s: float
+    position_var_m2: F64
+    velocity_var_m2ps2: F64
     use_receiver_sigma: bool
     receiver_sigma_scale: float
     lever_arm_jacobian: bool
-    gps_pos_gate: float
-    gps_vel_gate: float
+    position_gate_chi2: float
+    velocity_gate_chi2: float
     mag_enabled: bool
-    declination: float
+    declination_rad: float
     mag_rotation: F64
-    mag_latency: float
-    heading_var: float
+    mag_latency_s: float
+    heading_var_rad2: float
     min_horizontal_fraction: float
-    mag_gate: float
+    mag_gate_chi2: float
     sonar: RangeParams
     radar: RangeParams
     init_sigma: F64
@@ -308,8 +311,8 @@ class Params:
         q_diag = np.zeros(NUM_STATES)
         q_diag[VEL] = _vec(p.accel_var_m2ps3)
         q_diag[QUAT] = float(p.quat_var_ps)
-        q_diag[ACC_BIAS] = float(p.accel_bias_var)
-        q_diag[GYRO_BIAS] = float(p.gyro_bias_var)
+        q_diag[ACC_BIAS] = float(p.accel_bias_var_m2ps5)
+        q_diag[GYRO_BIAS] = float(p.gyro_bias_var_rad2ps3)
         init_sigma = np.array(
             [float(i.position_sigma_m)] * 3
             + [float(i.velocity_sigma_mps)] * 3
@@ -319,32 +322,32 @@ class Params:
             + [float(i.terrain_sigma_m)]
         )
         return cls(
-            gravity=float(cfg.gravity_mps2),
-            imu_position=_vec(cfg.imu_position_m),
+            gravity_mps2=float(cfg.gravity_mps2),
+            imu_position_m=_vec(cfg.imu_position_m),
             covariance_interval_s=float(cfg.covariance_interval_s),
             max_imu_dt_s=float(cfg.max_imu_dt_s),
-            imu_trapezoid=bool(cfg.imu_samples_instantaneous),
+            imu_samples_instantaneous=bool(cfg.imu_samples_instantaneous),
             q_diag=q_diag,
             terrain_var_m2ps=float(p.terrain_var_m2ps),
             terrain_var_per_speed2_s=float(p.terrain_var_per_speed2_s),
             gps_enabled=bool(g.enabled),
-            antenna=_vec(g.antenna_position_m),
-            gps_pos_latency=float(g.position_latency_s),
-            gps_vel_latency=float(g.velocity_latency_s),
-            gps_pos_var=_vec(g.position_var_m2),
-            gps_vel_var=_vec(g.velocity_var_m2ps2),
+            antenna_position_m=_vec(g.antenna_position_m),
+            position_latency_s=float(g.position_latency_s),
+            velocity_latency_s=float(g.velocity_latency_s),
+            position_var_m2=_vec(g.position_var_m2),
+            velocity_var_m2ps2=_vec(g.velocity_var_m2ps2),
             use_receiver_sigma=bool(g.use_receiver_sigma),
             receiver_sigma_scale=float(g.receiver_sigma_scale),
             lever_arm_jacobian=bool(g.lever_arm_jacobian),
-            gps_pos_gate=float(g.position_gate_chi2),
-            gps_vel_gate=float(g.velocity_gate_chi2),
+            position_gate_chi2=float(g.position_gate_chi2),
+            velocity_gate_chi2=float(g.velocity_gate_chi2),
             mag_enabled=bool(m.enabled),
-            declination=float(m.declination_rad),
+            declination_rad=float(m.declination_rad),
             mag_rotation=np.array(m.rotation, dtype=np.float64).reshape(3, 3),
-            mag_latency=float(m.latency_s),
-            heading_var=float(m.heading_var_rad2),
+            mag_latency_s=float(m.latency_s),
+            heading_var_rad2=float(m.heading_var_rad2),
             min_horizontal_fraction=float(m.min_horizontal_fraction),
-            mag_gate=float(m.gate_chi2),
+            mag_gate_chi2=float(m.gate_chi2),
             sonar=RangeParams.of(cfg.sonar),
             radar=RangeParams.of(cfg.radar),
             init_sigma=init_sigma,
@@ -648,11 +651,11 @@ def align_static(s: StaticAlignment, prm: Params) -> tuple[F64, F64] | None:
     pitch = math.atan2(f[0], math.sqrt(f[1] * f[1] + f[2] * f[2]))
     m_body = prm.mag_rotation @ (s.mag_sum / s.mag_count)
     m_level = rotation_matrix(quat_from_euler(roll, pitch, 0.0)) @ m_body
-    yaw = wrap_pi(math.atan2(-m_level[1], m_level[0]) + prm.declination)
+    yaw = wrap_pi(math.atan2(-m_level[1], m_level[0]) + prm.declination_rad)
     q = quat_from_euler(roll, pitch, yaw)
     t = rotation_matrix(q)
     x = np.zeros(NUM_STATES)
-    x[POS] = s.gps_sum / s.gps_count - t @ prm.antenna
+    x[POS] = s.gps_sum / s.gps_count - t @ prm.antenna_position_m
     x[QUAT] = q
     x[GYRO_BIAS] = s.gyro_sum / s.imu_count
     range_m = s.range_sum / s.range_count if s.range_count > 0 else 0.0
@@ -818,7 +821,7 @@ class ReferenceFilter:
         step_accel, step_gyro = accel, gyro
         if self._have_gyro and not gap:
             omega_dot = (gyro - self._last_gyro) / dt
-            if self.cfg.imu_trapezoid:
+            if self.cfg.imu_samples_instantaneous:
                 # Instantaneous samples at both ends of the step: integrate their mean.
                 step_accel = 0.5 * (accel + self._last_accel)
                 step_gyro = 0.5 * (gyro + self._last_gyro)
@@ -837,9 +840,9 @@ class ReferenceFilter:
     def _propagate_state(self, accel: F64, gyro: F64, omega_dot: F64, dt: float) -> None:
         x = self.x.copy()
         c = self.cfg
-        f = cg_specific_force(x, accel, gyro, omega_dot, c.imu_position)
+        f = cg_specific_force(x, accel, gyro, omega_dot, c.imu_position_m)
         acc = rotation_matrix(x[QUAT]) @ f
-        acc[2] += c.gravity
+        acc[2] += c.gravity_mps2
         # Constant acceleration over the step: exact ½at² for a constant input.
         x[POS] = x[POS] + x[VEL] * dt + (0.5 * dt * dt) * acc
         x[VEL] = x[VEL] + acc * dt
@@ -850,7 +853,7 @@ class ReferenceFilter:
 
     def _propagate_covariance(self, accel: F64, gyro: F64, omega_dot: F64, dt: float) -> None:
         c = self.cfg
-        ad = process_jacobian(self.x, accel, gyro, omega_dot, c.imu_position) * dt
+        ad = process_jacobian(self.x, accel, gyro, omega_dot, c.imu_position_m) * dt
         phi = _EYE17 + ad + 0.5 * (ad @ ad)
         # Position rows: the mean step p⁺ = p + (dt/2)(v + v⁺) differentiated with
         # ∂v⁺/∂X = Φ_v (the C++ forms them this way; third order away from the series).
@@ -866,31 +869,31 @@ class ReferenceFilter:
     def update_gps_position(self, t: float, pos_ned: F64, sigma: F64) -> UpdateRecord:
         """GPS antenna position (NED, m) arriving at t; sigma the receiver 1σ (NaN: none)."""
         c = self.cfg
-        rec = UpdateRecord(t, t - c.gps_pos_latency, 3)
+        rec = UpdateRecord(t, t - c.position_latency_s, 3)
         past = self._ready(rec, c.gps_enabled)
         if past is None:
             return rec
-        h, hm = predict_gps_position(past[0], c.antenna, c.lever_arm_jacobian)
-        r = self._gps_r(c.gps_pos_var, sigma)
-        self._apply(rec, pos_ned - h, hm, r, c.gps_pos_gate, heading_only=False)
+        h, hm = predict_gps_position(past[0], c.antenna_position_m, c.lever_arm_jacobian)
+        r = self._gps_r(c.position_var_m2, sigma)
+        self._apply(rec, pos_ned - h, hm, r, c.position_gate_chi2, heading_only=False)
         return rec
 
     def update_gps_velocity(self, t: float, vel_ned: F64, sigma: F64) -> UpdateRecord:
         """GPS antenna velocity (NED, m/s) arriving at t; sigma as for position."""
         c = self.cfg
-        rec = UpdateRecord(t, t - c.gps_vel_latency, 3)
+        rec = UpdateRecord(t, t - c.velocity_latency_s, 3)
         past = self._ready(rec, c.gps_enabled)
         if past is None:
             return rec
-        h, hm = predict_gps_velocity(past[0], past[1], c.antenna, c.lever_arm_jacobian)
-        r = self._gps_r(c.gps_vel_var, sigma)
-        self._apply(rec, vel_ned - h, hm, r, c.gps_vel_gate, heading_only=False)
+        h, hm = predict_gps_velocity(past[0], past[1], c.antenna_position_m, c.lever_arm_jacobian)
+        r = self._gps_r(c.velocity_var_m2ps2, sigma)
+        self._apply(rec, vel_ned - h, hm, r, c.velocity_gate_chi2, heading_only=False)
         return rec
 
     def update_mag(self, t: float, field_sensor: F64) -> UpdateRecord:
         """Heading-only magnetometer update (§3.2.2) from the field in sensor axes."""
         c = self.cfg
-        rec = UpdateRecord(t, t - c.mag_latency, 1)
+        rec = UpdateRecord(t, t - c.mag_latency_s, 1)
         past = self._ready(rec, c.mag_enabled)
         if past is None:
             return rec
@@ -900,9 +903,11 @@ class ReferenceFilter:
             rec.status = UpdateStatus.DEGENERATE
             return rec
         h, hm = predict_heading(past[0])
-        psi_meas = h[0] + wrap_pi(c.declination - math.atan2(m[1], m[0]))
+        psi_meas = h[0] + wrap_pi(c.declination_rad - math.atan2(m[1], m[0]))
         y = np.array([wrap_pi(psi_meas - h[0])])
-        self._apply(rec, y, hm, np.array([[c.heading_var]]), c.mag_gate, heading_only=True)
+        self._apply(
+            rec, y, hm, np.array([[c.heading_var_rad2]]), c.mag_gate_chi2, heading_only=True
+        )
         return rec
 
     def update_sonar(self, t: float, range_m: float, valid: bool) -> UpdateRecord:

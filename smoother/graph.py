@@ -25,7 +25,7 @@ Factors:
   (f − ω̇ × r − ω × (ω × r), with the EKF's gyro bias; GTSAM's body_P_sensor would leave out
   the ω̇ × r term); noise from ``[process]``: accelerometer (m/s²)²/Hz = ``accel_var_m2ps3``,
   gyro (rad/s)²/Hz = 4·``quat_var_ps`` (config.hpp puts d²/4 on each quaternion element), bias
-  random walks ``accel_bias_var`` / ``gyro_bias_var``;
+  random walks ``accel_bias_var_m2ps5`` / ``gyro_bias_var_rad2ps3``;
 - GPS position on its keyframe (lever arm, optional lever-arm calibration; with the time-offset
   calibration :func:`~nav_tune.smoother.factors.gps_position_offset_factor`, which moves the antenna back along its
   whole velocity, lever-arm rotation included);
@@ -264,8 +264,8 @@ def imu_params(config: FilterConfig) -> Any:
     q = config.process
     p.setAccelerometerCovariance(np.diag(np.asarray(q.accel_var_m2ps3, dtype=np.float64)))
     p.setGyroscopeCovariance(np.eye(3) * 4.0 * q.quat_var_ps)
-    p.setBiasAccCovariance(np.eye(3) * q.accel_bias_var)
-    p.setBiasOmegaCovariance(np.eye(3) * q.gyro_bias_var)
+    p.setBiasAccCovariance(np.eye(3) * q.accel_bias_var_m2ps5)
+    p.setBiasOmegaCovariance(np.eye(3) * q.gyro_bias_var_rad2ps3)
     p.setIntegrationCovariance(np.eye(3) * INTEGRATION_VAR)
     # No body_P_sensor: the samples are moved to the CG beforehand (with_cg_force), with the
     # Euler term GTSAM's own lever-arm correction leaves out.

@@ -17,7 +17,14 @@ from nav_tune import aiding
 from nav_tune.aiding import AID_SOURCES
 from nav_tune.log import KINDS, Log, Stream, kind_of
 from nav_tune.replay import driver, kernel
-from nav_tune.replay.config import SECTIONS, SPECS, FilterConfig, ReplayConfig, resolve_config
+from nav_tune.replay.config import (
+    SECTIONS,
+    SPECS,
+    STREAM_KINDS,
+    FilterConfig,
+    ReplayConfig,
+    resolve_config,
+)
 from nav_tune.replay.estimate import result_streams
 from nav_tune.replay.types import ImuColumns, RangeColumns, ReplayInputs, Vector3Columns
 from nav_tune.smoother import graph
@@ -186,7 +193,7 @@ def test_config_schema_has_every_rows_keys_with_units_in_their_names() -> None:
     """Tuning fits these keys: each exists, in the row's section, its unit in its name."""
     for row in AID_SOURCES:
         assert row.section in SECTIONS, row.name
-        assert SPECS[row.stream_key].stream_kind == row.stream_kind
+        assert STREAM_KINDS[row.stream_key] == row.stream_kind
         assert SPECS[row.latency_key].unit == "s" and row.latency_key.endswith("_s")
         keys = (row.latency_key, *row.noise_keys, *row.mount_keys, row.gate_key)
         for dotted in keys:

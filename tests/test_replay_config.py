@@ -25,7 +25,7 @@ from nav_tune.replay.config import (
     FIELDS,
     SECTIONS,
     SPECS,
-    FieldSpec,
+    STREAM_KINDS,
     FilterConfig,
     GpsConfig,
     RangeConfig,
@@ -37,6 +37,7 @@ from nav_tune.replay.config import (
     wmm_declination_rad,
     write_native,
 )
+from nav_tune.schema import Field
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -74,8 +75,8 @@ def test_defaults_are_table2_as_read_in_config_hpp() -> None:
     assert c.max_imu_dt_s == 0.1
     assert c.process.accel_var_m2ps3 == (0.01, 0.01, 0.01)
     assert c.process.quat_var_ps == 0.0001
-    assert c.process.accel_bias_var == 0.0001
-    assert c.process.gyro_bias_var == 1e-6
+    assert c.process.accel_bias_var_m2ps5 == 0.0001
+    assert c.process.gyro_bias_var_rad2ps3 == 1e-6
     assert c.process.terrain_var_m2ps == 1e-4
     assert c.process.terrain_var_per_speed2_s == 1e-3
     assert c.gps.enabled and not c.gps.use_receiver_sigma and not c.gps.lever_arm_jacobian
@@ -251,8 +252,8 @@ def test_onboard_noise_maps_to_continuous_variances(
     assert p.accel_var_m2ps3[0] == pytest.approx(0.00147 if dt_pred == 0.012 else 0.001225)
     # quat_var_ps = (rate density)²/4: EK3 0.015² · 0.012 / 4 = 6.75e-7; PX4 5.625e-7.
     assert p.quat_var_ps == pytest.approx(6.75e-7 if dt_pred == 0.012 else 5.625e-7, rel=1e-12)
-    assert p.accel_bias_var == pytest.approx(0.003**2 * dt_pred, rel=1e-12)
-    assert p.gyro_bias_var == pytest.approx(0.001**2 * dt_pred, rel=1e-12)
+    assert p.accel_bias_var_m2ps5 == pytest.approx(0.003**2 * dt_pred, rel=1e-12)
+    assert p.gyro_bias_var_rad2ps3 == pytest.approx(0.001**2 * dt_pred, rel=1e-12)
     g, m, s = r.config.gps, r.config.mag, r.config.sonar
     # No vertical figure: 1.5× the horizontal σ, (1.5 · 0.5)².
     assert g.position_var_m2 == pytest.approx((0.25, 0.25, 0.5625))
@@ -512,7 +513,7 @@ def test_example_file_loads() -> None:
 # --- property: random valid configurations round-trip through TOML -------------------------
 
 
-def _float(spec: FieldSpec) -> st.SearchStrategy[float]:
+def _float(spec: Field) -> st.SearchStrategy[float]:
     b = spec.bounds
     lo = b.lo if math.isfinite(b.lo) else -1e3
     hi = b.hi if math.isfinite(b.hi) else lo + 1e3
@@ -534,12 +535,12 @@ def _rotations(draw: st.DrawFn) -> tuple[tuple[float, ...], ...]:
     return tuple(tuple(float(v) for v in row) for row in r)
 
 
-def _strategy(spec: FieldSpec) -> st.SearchStrategy[Any]:
+def _strategy(spec: Field) -> st.SearchStrategy[Any]:
     if spec.kind == "float":
         return _float(spec)
     if spec.kind == "vec3":
         return st.tuples(_float(spec), _float(spec), _float(spec))
-    if spec.kind in ("mat3", "matrix3"):
+    if spec.kind == "mat3":
         return _rotations()
     if spec.kind == "bool":
         return st.booleans()
@@ -547,7 +548,7 @@ def _strategy(spec: FieldSpec) -> st.SearchStrategy[Any]:
         return st.integers(int(spec.bounds.lo), int(spec.bounds.hi))
     if spec.choices:
         return st.sampled_from(spec.choices)
-    kind = spec.stream_kind or ""
+    kind = STREAM_KINDS[spec.dotted]
     return st.sampled_from([kind, f"{kind}.1", f"{kind}.12"])
 
 

@@ -62,8 +62,8 @@ def default_config() -> Any:
         process=SimpleNamespace(
             accel_var_m2ps3=(0.01, 0.01, 0.01),
             quat_var_ps=1e-4,
-            accel_bias_var=1e-4,
-            gyro_bias_var=1e-6,
+            accel_bias_var_m2ps5=1e-4,
+            gyro_bias_var_rad2ps3=1e-6,
             terrain_var_m2ps=1e-4,
             terrain_var_per_speed2_s=1e-3,
         ),

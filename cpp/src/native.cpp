@@ -323,8 +323,8 @@ static void bind_ekf(nb::module_& m) {
       .def(nb::init<>())
       .def_rw("accel_var_m2ps3", &ekf::ProcessNoise::accel_var_m2ps3)
       .def_rw("quat_var_ps", &ekf::ProcessNoise::quat_var_ps)
-      .def_rw("accel_bias_var", &ekf::ProcessNoise::accel_bias_var)
-      .def_rw("gyro_bias_var", &ekf::ProcessNoise::gyro_bias_var)
+      .def_rw("accel_bias_var_m2ps5", &ekf::ProcessNoise::accel_bias_var_m2ps5)
+      .def_rw("gyro_bias_var_rad2ps3", &ekf::ProcessNoise::gyro_bias_var_rad2ps3)
       .def_rw("terrain_var_m2ps", &ekf::ProcessNoise::terrain_var_m2ps)
       .def_rw("terrain_var_per_speed2_s", &ekf::ProcessNoise::terrain_var_per_speed2_s);
   nb::class_<ekf::GpsConfig>(m, "EkfGpsConfig", "GPS position and velocity updates (eq. 11-16).")

@@ -651,8 +651,8 @@ void test_structured_covariance_propagation() {
   const ekf::ProcessNoise& n = cfg.process;
   for (int i = 0; i < 3; ++i) {
     p_dense(ekf::kVel + i, ekf::kVel + i) += n.accel_var_m2ps3[i] * 0.01;
-    p_dense(ekf::kAccBias + i, ekf::kAccBias + i) += n.accel_bias_var * 0.01;
-    p_dense(ekf::kGyroBias + i, ekf::kGyroBias + i) += n.gyro_bias_var * 0.01;
+    p_dense(ekf::kAccBias + i, ekf::kAccBias + i) += n.accel_bias_var_m2ps5 * 0.01;
+    p_dense(ekf::kGyroBias + i, ekf::kGyroBias + i) += n.gyro_bias_var_rad2ps3 * 0.01;
   }
   for (int i = 0; i < 4; ++i) {
     p_dense(ekf::kQuat + i, ekf::kQuat + i) += n.quat_var_ps * 0.01;

@@ -40,8 +40,8 @@ namespace nav_tune::ekf {
 struct ProcessNoise {
   Eigen::Vector3d accel_var_m2ps3{0.01, 0.01, 0.01};  ///< Q44..Q66, (m/s)²/s
   double quat_var_ps = 0.0001;                        ///< Q7-10, 1/s, each of q0..q3
-  double accel_bias_var = 0.0001;                     ///< Q11-13, (m/s²)²/s
-  double gyro_bias_var = 0.000001;                    ///< Q14-16, (rad/s)²/s
+  double accel_bias_var_m2ps5 = 0.0001;               ///< Q11-13, (m/s²)²/s
+  double gyro_bias_var_rad2ps3 = 0.000001;            ///< Q14-16, (rad/s)²/s
   double terrain_var_m2ps = 1e-4;                     ///< Q17 at rest, m²/s
   double terrain_var_per_speed2_s = 1e-3;             ///< Q17 growth with |v_NE|², s
 };

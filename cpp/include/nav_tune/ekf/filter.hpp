@@ -419,8 +419,8 @@ class Filter {
     const ProcessNoise& n = cfg_.process;
     for (int i = 0; i < 3; ++i) {
       p_(kVel + i, kVel + i) += n.accel_var_m2ps3[i] * dt;
-      p_(kAccBias + i, kAccBias + i) += n.accel_bias_var * dt;
-      p_(kGyroBias + i, kGyroBias + i) += n.gyro_bias_var * dt;
+      p_(kAccBias + i, kAccBias + i) += n.accel_bias_var_m2ps5 * dt;
+      p_(kGyroBias + i, kGyroBias + i) += n.gyro_bias_var_rad2ps3 * dt;
     }
     for (int i = 0; i < 4; ++i) {
       p_(kQuat + i, kQuat + i) += n.quat_var_ps * dt;
