@@ -355,3 +355,12 @@ def result_from_log(log: Log, name: str = "estimate") -> ReplayResult:
         imu_samples=samples,
         final_p=_final_p(log, name),
     )
+
+
+def recorded_config(log: Log) -> str:
+    """The TOML configuration an estimate file records (``nav_tune.config``): every section
+    that produced it, written so that it configures the same run again (``--config``)."""
+    record = log.metadata.get(CONFIG_RECORD)
+    if not isinstance(record, Mapping) or not isinstance(record.get("toml"), str):
+        raise FormatError(f"the log has no {CONFIG_RECORD} record with a configuration")
+    return str(record["toml"])

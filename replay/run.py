@@ -13,7 +13,7 @@ import datetime as dt
 import logging
 import time
 from collections import Counter
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
@@ -61,12 +61,14 @@ def outcome_log(
     resolved: ResolvedConfig,
     summary: Mapping[str, Any],
     producer: str = ESTIMATE_SOURCE,
+    *others: Iterable[str],
 ) -> Log:
     """The estimate file of a replay or a smoothing of ``source``: the summary goes in
     without its :data:`TIMINGS`, so the file is a function of the log and the configuration
-    only (byte-reproducible)."""
+    only (byte-reproducible). Its configuration record is every section that produced it:
+    ``resolved`` and the lines of ``others`` (the smoother's ``[smoother]``)."""
     kept = {k: v for k, v in summary.items() if k not in TIMINGS}
-    return estimate_log(result, source, config_to_toml(resolved), kept, producer)
+    return estimate_log(result, source, config_to_toml(resolved, *others), kept, producer)
 
 
 def log_date(log: Log) -> dt.datetime | None:

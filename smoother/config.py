@@ -8,12 +8,13 @@ same style: every error names the key, an unknown key gets a suggestion, and all
 
 Keys (units in their names):
 
-``keyframes``
-    ``"gps"`` (default): a keyframe at the validity instant (arrival − latency) of every GPS
+``keyframe_rate_hz``
+    unset (default): a keyframe at the validity instant (arrival − latency) of every GPS
     position measurement, and every 0.5 s through gaps between them (an outage); or a
-    number, a minimum keyframe rate in Hz: the GPS keyframes plus
-    extra ones wherever two would be more than 1/rate apart (a GPS outage, a slow receiver).
-    GPS position factors always sit on keyframes.
+    minimum keyframe rate in Hz: the GPS keyframes plus extra ones wherever two would be
+    more than 1/rate apart (a GPS outage, a slow receiver). GPS position factors always sit
+    on keyframes. The older key ``keyframes`` (``"gps"`` or the rate) still reads, with a
+    warning.
 ``robust_kernel``
     ``"none"``, ``"huber"`` (default) or ``"cauchy"``: the M-estimator on GPS position and
     velocity and on the sonar and radar ranges.
@@ -52,15 +53,15 @@ Keys (units in their names):
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import math
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
 
+from nav_tune import schema
 from nav_tune.errors import ConfigError
-from nav_tune.replay.config import read_toml
+from nav_tune.schema import NONNEG, POSITIVE, Bounds, InvalidValueError, leaf, read_toml
 
 SECTION: Final = "smoother"
 KERNELS: Final = ("none", "huber", "cauchy")
@@ -68,33 +69,72 @@ SOLVERS: Final = ("batch", "isam2", "auto")
 SAMPLE_CHOICES: Final = ("all", "nearest")
 # Thresholds (σ units) with 95 % asymptotic efficiency on Gaussian noise.
 DEFAULT_THRESHOLDS: Final = {"none": math.inf, "huber": 1.345, "cauchy": 2.3849}
+AT_LEAST_ONE: Final = Bounds(lo=1.0)
+_SIGMA: Final = "σ"  # a robust threshold's unit: the residual's own standard deviation
 
 
 @dataclass(frozen=True)
 class SmootherConfig:
     """The ``[smoother]`` settings (see the module doc for each key).
 
-    ``keyframe_rate_hz`` None means keyframes at the GPS epochs only (``keyframes = "gps"``).
-    A threshold of None takes the kernel's default (:data:`DEFAULT_THRESHOLDS`).
+    ``keyframe_rate_hz`` None means keyframes at the GPS epochs only. A threshold of None
+    takes the kernel's default (:data:`DEFAULT_THRESHOLDS`).
     """
 
-    keyframe_rate_hz: float | None = None
-    robust_kernel: str = "huber"
-    gps_robust_threshold: float | None = None
-    altimeter_robust_threshold: float | None = None
-    solver: str = "auto"
-    batch_max_duration_s: float = 3600.0
-    isam2_chunk_keyframes: int = 200
-    max_iterations: int = 50
-    relative_error_tol: float = 1e-4
-    calibrate_gps_lever_arm: bool = False
-    gps_lever_arm_sigma_m: float = 0.5
-    calibrate_imu_lever_arm: bool = False
-    imu_lever_arm_sigma_m: float = 0.5
-    calibrate_gps_time_offsets: bool = False
-    gps_time_offset_sigma_s: float = 0.1
-    marginals: bool = True
-    heading_range_samples: str = "all"
+    keyframe_rate_hz: float | None = leaf(
+        None,
+        "float",
+        "Hz",
+        "minimum keyframe rate; unset: the GPS epochs (and every 0.5 s through gaps)",
+        POSITIVE,
+        nullable=True,
+    )
+    robust_kernel: str = leaf(
+        "huber", "choice", "", "M-estimator on GPS and the altimeters", choices=KERNELS
+    )
+    gps_robust_threshold: float | None = leaf(
+        None, "float", _SIGMA, "GPS kernel threshold; unset: the kernel's default", POSITIVE,
+        nullable=True,
+    )  # fmt: skip
+    altimeter_robust_threshold: float | None = leaf(
+        None, "float", _SIGMA, "altimeter kernel threshold; unset: the kernel's default",
+        POSITIVE, nullable=True,
+    )  # fmt: skip
+    solver: str = leaf(
+        "auto", "choice", "", "batch | isam2 | auto (by batch_max_duration_s)", choices=SOLVERS
+    )
+    batch_max_duration_s: float = leaf(
+        3600.0, "float", "s", "auto: batch up to this flight duration, iSAM2 beyond", NONNEG
+    )
+    isam2_chunk_keyframes: int = leaf(
+        200, "int", "1", "keyframes added per iSAM2 update", AT_LEAST_ONE
+    )
+    max_iterations: int = leaf(50, "int", "1", "batch solver iterations at most", AT_LEAST_ONE)
+    relative_error_tol: float = leaf(
+        1e-4, "float", "1", "stop when an iteration lowers the error by less than this", POSITIVE
+    )
+    calibrate_gps_lever_arm: bool = leaf(False, "bool", "", "estimate the GPS antenna position")
+    gps_lever_arm_sigma_m: float = leaf(
+        0.5, "float", "m", "prior 1σ per axis of the GPS lever arm", POSITIVE
+    )
+    calibrate_imu_lever_arm: bool = leaf(False, "bool", "", "estimate the IMU position r_IMU")
+    imu_lever_arm_sigma_m: float = leaf(
+        0.5, "float", "m", "prior 1σ per axis of the IMU lever arm", POSITIVE
+    )
+    calibrate_gps_time_offsets: bool = leaf(
+        False, "bool", "", "estimate GPS position and velocity time offsets"
+    )
+    gps_time_offset_sigma_s: float = leaf(
+        0.1, "float", "s", "prior 1σ of each GPS time offset", POSITIVE
+    )
+    marginals: bool = leaf(True, "bool", "", "marginal covariances at the keyframes (σ columns)")
+    heading_range_samples: str = leaf(
+        "all",
+        "choice",
+        "",
+        "all: every magnetometer/range sample a factor; nearest: the one nearest each keyframe",
+        choices=SAMPLE_CHOICES,
+    )
 
     @property
     def nearest_sample_only(self) -> bool:
@@ -113,108 +153,74 @@ class SmootherConfig:
         return "batch" if duration_s <= self.batch_max_duration_s else "isam2"
 
 
-def _number(raw: Any, label: str, *, positive: bool) -> float:
-    if isinstance(raw, bool) or not isinstance(raw, int | float):
-        raise ConfigError(f"{label}: expected a number, got {type(raw).__name__} {raw!r}")
-    value = float(raw)
-    if not math.isfinite(value) or value < 0 or (positive and value == 0):
-        raise ConfigError(f"{label}: must be {'> 0' if positive else '>= 0'}, got {raw!r}")
-    return value
-
-
-def _integer(raw: Any, label: str) -> int:
-    if isinstance(raw, bool) or not isinstance(raw, int):
-        raise ConfigError(f"{label}: expected an integer, got {type(raw).__name__} {raw!r}")
-    if raw < 1:
-        raise ConfigError(f"{label}: must be >= 1, got {raw!r}")
-    return int(raw)
-
-
-def _flag(raw: Any, label: str) -> bool:
-    if not isinstance(raw, bool):
-        raise ConfigError(f"{label}: expected true or false, got {type(raw).__name__} {raw!r}")
-    return raw
-
-
-def _choice(raw: Any, label: str, choices: tuple[str, ...]) -> str:
-    if not isinstance(raw, str) or raw not in choices:
-        raise ConfigError(f"{label}: must be one of {', '.join(choices)}, got {raw!r}")
-    return raw
-
-
-def _keyframes(raw: Any, label: str) -> float | None:
+def _keyframes(raw: Any) -> float | None:
+    """The old ``keyframes`` key: ``"gps"`` (GPS epochs only) or a rate in Hz."""
     if raw == "gps":
         return None
     if isinstance(raw, str):
-        raise ConfigError(f'{label}: expected "gps" or a rate in Hz, got {raw!r}')
-    return _number(raw, label, positive=True)
+        raise InvalidValueError(f'expected "gps" or a rate in Hz, got {raw!r}')
+    return schema.number(raw)
 
 
-# TOML key → (dataclass field, parser).
-_KEYS: Final = {
-    "keyframes": ("keyframe_rate_hz", _keyframes),
-    "robust_kernel": ("robust_kernel", lambda r, lab: _choice(r, lab, KERNELS)),
-    "gps_robust_threshold": (
-        "gps_robust_threshold",
-        lambda r, lab: _number(r, lab, positive=True),
-    ),
-    "altimeter_robust_threshold": (
-        "altimeter_robust_threshold",
-        lambda r, lab: _number(r, lab, positive=True),
-    ),
-    "solver": ("solver", lambda r, lab: _choice(r, lab, SOLVERS)),
-    "batch_max_duration_s": (
-        "batch_max_duration_s",
-        lambda r, lab: _number(r, lab, positive=False),
-    ),
-    "isam2_chunk_keyframes": ("isam2_chunk_keyframes", _integer),
-    "max_iterations": ("max_iterations", _integer),
-    "relative_error_tol": ("relative_error_tol", lambda r, lab: _number(r, lab, positive=True)),
-    "calibrate_gps_lever_arm": ("calibrate_gps_lever_arm", _flag),
-    "gps_lever_arm_sigma_m": (
-        "gps_lever_arm_sigma_m",
-        lambda r, lab: _number(r, lab, positive=True),
-    ),
-    "calibrate_imu_lever_arm": ("calibrate_imu_lever_arm", _flag),
-    "imu_lever_arm_sigma_m": (
-        "imu_lever_arm_sigma_m",
-        lambda r, lab: _number(r, lab, positive=True),
-    ),
-    "calibrate_gps_time_offsets": ("calibrate_gps_time_offsets", _flag),
-    "gps_time_offset_sigma_s": (
-        "gps_time_offset_sigma_s",
-        lambda r, lab: _number(r, lab, positive=True),
-    ),
-    "marginals": ("marginals", _flag),
-    "heading_range_samples": (
-        "heading_range_samples",
-        lambda r, lab: _choice(r, lab, SAMPLE_CHOICES),
-    ),
-}
+FIELDS: Final = schema.dataclass_fields(SECTION, SmootherConfig())
+SCHEMA: Final = schema.Schema(
+    FIELDS,
+    [
+        schema.Alias(
+            SECTION,
+            "keyframes",
+            "keyframe_rate_hz",
+            "Hz",
+            '"gps" or the minimum keyframe rate (the name before the unit went into it)',
+            _keyframes,
+            deprecated=True,
+        )
+    ],
+)
+
+
+@dataclass(frozen=True)
+class ResolvedSmootherConfig:
+    """The ``[smoother]`` settings and where each came from (``"file"`` or ``"default"``, by
+    dotted key ``"smoother.solver"``)."""
+
+    config: SmootherConfig
+    sources: dict[str, str]
 
 
 def smoother_config_from(table: Mapping[str, Any], where: str = "") -> SmootherConfig:
     """A :class:`SmootherConfig` from the parsed ``[smoother]`` table (``where``: the
     ``"path: "`` prefix of error messages)."""
-    values: dict[str, Any] = {}
-    for key, raw in table.items():
-        label = f"{where}[{SECTION}] {key}"
-        if key not in _KEYS:
-            close = difflib.get_close_matches(key, list(_KEYS), n=1, cutoff=0.6)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise ConfigError(f"{label}: unknown key{hint}")
-        name, parse = _KEYS[key]
-        values[name] = parse(raw, label)
-    return dataclasses.replace(SmootherConfig(), **values)
+    return _resolved(table, where).config
+
+
+def _resolved(table: Mapping[str, Any], where: str) -> ResolvedSmootherConfig:
+    values, sources = schema.layered(FIELDS, [("file", SCHEMA.read_section(SECTION, table, where))])
+    config = dataclasses.replace(SmootherConfig(), **{f.key: values[f.dotted] for f in FIELDS})
+    return ResolvedSmootherConfig(config, sources)
+
+
+def resolve_smoother_config(path: Path | None) -> ResolvedSmootherConfig:
+    """The ``[smoother]`` section of the TOML file at ``path`` with its sources (defaults
+    without a file or without the section)."""
+    if path is None:
+        return _resolved({}, "")
+    doc = read_toml(path)
+    table = doc.get(SECTION, {})
+    if not isinstance(table, dict):
+        raise ConfigError(f"{path}: {SECTION}: expected a [{SECTION}] section, got a value")
+    return _resolved(table, f"{path}: ")
 
 
 def read_smoother_config(path: Path | None) -> SmootherConfig:
     """The ``[smoother]`` section of the TOML file at ``path`` (defaults without a file or
     without the section)."""
-    if path is None:
-        return SmootherConfig()
-    doc = read_toml(path)
-    table = doc.get(SECTION, {})
-    if not isinstance(table, dict):
-        raise ConfigError(f"{path}: {SECTION}: expected a [{SECTION}] section, got a value")
-    return smoother_config_from(table, f"{path}: ")
+    return resolve_smoother_config(path).config
+
+
+def smoother_toml_lines(resolved: ResolvedSmootherConfig) -> Iterator[str]:
+    """``[smoother]`` as commented TOML (units, sources) that reads back to the same
+    :class:`SmootherConfig` (an unset value is a commented-out key)."""
+    values = {f.dotted: getattr(resolved.config, f.key) for f in FIELDS}
+    doc = "Smoother: keyframes, robust kernel, solver, calibrations."
+    return SCHEMA.toml_lines(SECTION, doc, values, resolved.sources)

@@ -22,7 +22,12 @@ from nav_tune.replay import driver
 from nav_tune.replay.config import ResolvedConfig
 from nav_tune.replay.run import config_summary, outcome_log, resolve_for_log, summarize
 from nav_tune.replay.types import InitialState, ReplayInputs, ReplayResult
-from nav_tune.smoother.config import SmootherConfig, read_smoother_config
+from nav_tune.smoother.config import (
+    ResolvedSmootherConfig,
+    SmootherConfig,
+    resolve_smoother_config,
+    smoother_toml_lines,
+)
 from nav_tune.smoother.graph import SmootherGraph, build_graph
 from nav_tune.smoother.output import calibration_summary, smoothed_result
 from nav_tune.smoother.solve import Progress, Solution, solve
@@ -44,11 +49,15 @@ class SmootherOutcome:
     graph: SmootherGraph
     solution: Solution
     summary: dict[str, Any]
+    smoother_sources: dict[str, str]
 
     def estimate_log(self, source: Log) -> Log:
         """The reference file's contents: the estimate format of the replay (same streams,
-        records), its ``source`` "nav_tune smoother"; the summary without timings."""
-        return outcome_log(self.result, source, self.resolved, self.summary, SOURCE)
+        records), its ``source`` "nav_tune smoother"; the summary without timings. Its
+        configuration record holds the filter sections and ``[smoother]``."""
+        smoother = ResolvedSmootherConfig(self.smoother, self.smoother_sources)
+        lines = smoother_toml_lines(smoother)
+        return outcome_log(self.result, source, self.resolved, self.summary, SOURCE, lines)
 
 
 def run_smoother(
@@ -59,7 +68,8 @@ def run_smoother(
 ) -> SmootherOutcome:
     """Smooth ``log`` (see the module doc); ``progress(description, done, total)`` follows
     the stages and the solver's iterations."""
-    smoother = read_smoother_config(config_path)
+    resolved_smoother = resolve_smoother_config(config_path)
+    smoother = resolved_smoother.config
     resolved = resolve_for_log(log, config_path)
     cfg = resolved.config
     start = time.perf_counter()
@@ -98,4 +108,6 @@ def run_smoother(
         },
         config=config_summary(resolved),
     )
-    return SmootherOutcome(result, resolved, smoother, inputs, init, sg, solution, summary)
+    return SmootherOutcome(
+        result, resolved, smoother, inputs, init, sg, solution, summary, resolved_smoother.sources
+    )

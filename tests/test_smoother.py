@@ -25,10 +25,18 @@ from nav_tune.errors import ConfigError
 from nav_tune.log import Log
 from nav_tune.logfile import load_log, save_log
 from nav_tune.parsers.ingest import ingest
-from nav_tune.replay.estimate import estimate_stream, result_from_log
+from nav_tune.replay.config import resolve_config
+from nav_tune.replay.estimate import estimate_stream, recorded_config, result_from_log
 from nav_tune.replay.metrics import errors_against
-from nav_tune.replay.run import run_replay
-from nav_tune.smoother.config import SmootherConfig, read_smoother_config, smoother_config_from
+from nav_tune.replay.run import resolve_for_log, run_replay
+from nav_tune.smoother.config import (
+    FIELDS,
+    SmootherConfig,
+    read_smoother_config,
+    resolve_smoother_config,
+    smoother_config_from,
+    smoother_toml_lines,
+)
 from nav_tune.smoother.factors import gps_position_offset_factor
 from nav_tune.smoother.run import run_smoother
 
@@ -296,13 +304,13 @@ def test_isam2_carries_every_calibration_variable(simulated_log: SimLog, tmp_pat
 
 
 def test_keyframe_rate_fills_a_gps_outage(simulated_log: SimLog, tmp_path: Path) -> None:
-    """fig17 loses GPS from 15 to 30 s: with ``keyframes = 5`` the outage has keyframes
+    """fig17 loses GPS from 15 to 30 s: with ``keyframe_rate_hz = 5`` the outage has keyframes
     every 0.2 s; with GPS keyframes (the default) every MAX_KEYFRAME_GAP_S (0.5 s), so its
     magnetometer and altimeter samples attach near where they were taken."""
     log = simulated_log("fig17", 45.0, seed=1)
     counts = {}
-    for name, value in (("gps", '"gps"'), ("rate", "5")):
-        text = TRUE_LATENCIES + f"[smoother]\nkeyframes = {value}\nmarginals = false\n"
+    for name, line in (("gps", ""), ("rate", "keyframe_rate_hz = 5\n")):
+        text = TRUE_LATENCIES + f"[smoother]\n{line}marginals = false\n"
         outcome = run_smoother(log, _write(tmp_path, f"{name}.toml", text))
         kf = outcome.graph.keyframe_t_s
         t_sim = kf - (log["truth"].t_ns[0] - outcome.inputs.t0_ns) * 1e-9  # simulation time
@@ -329,8 +337,11 @@ def test_smooth_command_json_and_reference_file(
     source = tmp_path / "log.mcap"
     save_log(simulated_log("fig16", 45.0, seed=3), source)
     reference = tmp_path / "reference.mcap"
+    # Two [smoother] values that do not change a 45 s batch solve, to see them recorded.
+    smoother_text = "[smoother]\nbatch_max_duration_s = 7200.0\nisam2_chunk_keyframes = 100\n"
+    config = _write(tmp_path, "config.toml", true_latencies.read_text() + smoother_text)
     code, out = _cli(
-        ["smooth", str(source), "--config", str(true_latencies), "-o", str(reference), "--json"]
+        ["smooth", str(source), "--config", str(config), "-o", str(reference), "--json"]
     )
     assert code == 0
     result = json.loads(out)
@@ -353,10 +364,25 @@ def test_smooth_command_json_and_reference_file(
     assert set(back.innovations) == {"gps_position", "gps_velocity", "mag", "sonar", "radar"}
     assert np.all(np.isfinite(back.p_diag[:, :16]))
     assert "wall_s" not in saved.metadata["nav_tune.replay"]
+    _check_recorded_config(saved, load_log(source), config, tmp_path)
     err = errors_against(saved["estimate"], saved["truth"])
     assert math.isclose(
         math.sqrt(float(np.mean(np.sum(err.position**2, axis=1)))), result["position_rms_m"]
     )
+
+
+def _check_recorded_config(saved: Log, source: Log, config: Path, tmp_path: Path) -> None:
+    """The file records every section that produced it: read back as a --config, it gives
+    the same filter configuration and the same [smoother] settings (with their sources)."""
+    text = recorded_config(saved)
+    assert "\n[smoother]\n" in text and "isam2_chunk_keyframes = 100  # source: file" in text
+    again = _write(tmp_path, "recorded.toml", text)
+    assert (
+        read_smoother_config(again)
+        == read_smoother_config(config)
+        == SmootherConfig(batch_max_duration_s=7200.0, isam2_chunk_keyframes=100)
+    )
+    assert resolve_config(again, {}).config == resolve_for_log(source, config).config
 
 
 def test_bad_smoother_key_is_a_user_error(
@@ -379,7 +405,7 @@ def test_smoother_config_defaults_and_values(tmp_path: Path) -> None:
     assert read_smoother_config(None) == SmootherConfig()
     assert read_smoother_config(_write(tmp_path, "none.toml", TRUE_LATENCIES)) == SmootherConfig()
     c = smoother_config_from(
-        {"keyframes": 10, "robust_kernel": "cauchy", "solver": "isam2", "marginals": False}
+        {"keyframe_rate_hz": 10, "robust_kernel": "cauchy", "solver": "isam2", "marginals": False}
     )
     assert c.keyframe_rate_hz == 10.0 and c.solver_for(10.0) == "isam2" and not c.marginals
     assert c.threshold("gps") == pytest.approx(2.3849)
@@ -392,7 +418,14 @@ def test_smoother_config_defaults_and_values(tmp_path: Path) -> None:
     "table, message",
     [
         ({"keyframes": "imu"}, '[smoother] keyframes: expected "gps" or a rate in Hz'),
-        ({"keyframes": 0}, "[smoother] keyframes: must be > 0"),
+        ({"keyframes": 0}, "[smoother] keyframes: must be > 0, got 0.0"),
+        ({"keyframe_rate_hz": 0}, "[smoother] keyframe_rate_hz: must be > 0, got 0.0"),
+        ({"keyframe_rate_hz": "gps"}, "[smoother] keyframe_rate_hz: expected a number, got str"),
+        (
+            {"keyframes": 2, "keyframe_rate_hz": 2},
+            "[smoother] keyframe_rate_hz: the same value as keyframes; give only one of them",
+        ),
+        ({"gps_robust_threshold": -1.0}, "[smoother] gps_robust_threshold: must be > 0"),
         (
             {"robust_kernel": "tukey"},
             "[smoother] robust_kernel: must be one of none, huber, cauchy",
@@ -408,6 +441,33 @@ def test_smoother_config_errors_name_the_key(table: dict[str, Any], message: str
     with pytest.raises(ConfigError) as info:
         smoother_config_from(table, "f.toml: ")
     assert message in str(info.value) and str(info.value).startswith("f.toml: ")
+
+
+def test_the_old_keyframes_key_still_reads_with_a_warning(caplog: pytest.LogCaptureFixture) -> None:
+    with caplog.at_level("WARNING", logger="nav_tune.schema"):
+        assert smoother_config_from({"keyframes": 4}, "f.toml: ").keyframe_rate_hz == 4.0
+        assert smoother_config_from({"keyframes": "gps"}).keyframe_rate_hz is None
+    assert "f.toml: [smoother] keyframes: deprecated key, use keyframe_rate_hz" in caplog.text
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "",
+        'keyframe_rate_hz = 2.5\nrobust_kernel = "cauchy"\naltimeter_robust_threshold = 3.0\n'
+        'solver = "isam2"\nmax_iterations = 7\ncalibrate_imu_lever_arm = true\n'
+        'heading_range_samples = "nearest"\n',
+    ],
+)
+def test_smoother_section_round_trips_through_toml(tmp_path: Path, text: str) -> None:
+    path = _write(tmp_path, "s.toml", f"[smoother]\n{text}")
+    resolved = resolve_smoother_config(path)
+    written = "\n".join(smoother_toml_lines(resolved)) + "\n"
+    again = resolve_smoother_config(_write(tmp_path, "again.toml", written))
+    assert again.config == resolved.config
+    for spec in FIELDS:  # every key is written, with its unit and source
+        assert f"{spec.key} = " in written, spec.key
+    assert "# gps_robust_threshold = (unset)  # σ; source: default" in written
 
 
 def test_repeated_imu_times_are_skipped_as_the_filter_skips_them() -> None:
