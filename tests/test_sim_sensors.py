@@ -478,7 +478,7 @@ def test_simulation_record_holds_settings_and_draws(ideal: Run) -> None:
     sim = RawCapture(ideal.path).metadata["simulation"]
     assert sim["scenario"] == "test" and sim["seed"] == 1 and sim["duration_s"] == 60.0
     assert sim["terrain.profile_m"] == DITCH and sim["imu.accel_noise_mps2"] == 0.0
-    assert all(s.key in sim for s in config.SETTINGS)
+    assert all(s.dotted in sim for s in config.SETTINGS)
     assert sim["drawn"]["imu.accel_bias_mps2"] == [0.0, 0.0, 0.0]
     assert set(sim["drawn"]["recorder.read_phase_s"]) == {"imu", "gps", "mag", "sonar", "radar"}
     assert sim["time"]["gps_epoch_ns"] == (1_700_000_000 - 315_964_800 + 18) * 10**9

@@ -74,7 +74,7 @@ def test_list(main: Callable[..., int], capsys: pytest.CaptureFixture[str]) -> N
     assert [s["name"] for s in listing["scenarios"]] == ["hover", "broken"]
     assert listing["scenarios"][0]["settings"] == {"gps.protocol": "ubx", "mag.rate_hz": 10.0}
     keys = {s["key"]: s for s in listing["settings"]}
-    assert list(keys) == [s.key for s in config.SETTINGS]
+    assert list(keys) == [s.dotted for s in config.SETTINGS]
     for key in (  # the keys the scenarios rely on
         "gps.outages_s", "imu.vibration_amplitude_mps2", "imu.vibration_frequency_hz",
         "imu.bias_step_time_s", "sonar.enabled", "radar.enabled", "engine.running",
@@ -132,26 +132,26 @@ def _alternative(s: config.Setting) -> Any:
         "terrain.profile_m": [[0.0, 0.0], [10.0, 1.0]], "imu.bias_step_time_s": 1.5,
         "mag.soft_iron": [[1.0, 0.02, 0.0], [0.02, 1.0, 0.0], [0.0, 0.0, 0.99]],
     }  # fmt: skip
-    if s.key in special:
-        return special[s.key]
+    if s.dotted in special:
+        return special[s.dotted]
     if s.kind == "bool":
         return not s.default
     if s.kind == "choice":
         return s.choices[(s.choices.index(s.default) + 1) % len(s.choices)]
     if s.kind == "int":
-        return int(s.default * 0.9) if s.key.startswith("time.") else s.default * 2
+        return int(s.default * 0.9) if s.section == "time" else s.default * 2
     if s.kind == "vec3":
         base = s.default if s.default is not None else [0.01, 0.02, 0.03]
         return [v * 0.9 if v else 0.01 * (i + 1) for i, v in enumerate(base)]
-    assert s.kind == "float", s.key
+    assert s.kind == "float", s.dotted
     return s.default * 0.9 if s.default else 0.001
 
 
 def test_every_setting_round_trips_into_the_simulation_record(
     main: Callable[..., int], tmp_path: Path
 ) -> None:
-    values = {s.key: _alternative(s) for s in config.SETTINGS}
-    assert all(values[s.key] != s.default for s in config.SETTINGS)
+    values = {s.dotted: _alternative(s) for s in config.SETTINGS}
+    assert all(values[s.dotted] != s.default for s in config.SETTINGS)
     sets = [x for k, v in values.items() for x in ("--set", f"{k}={json.dumps(v)}")]
     out = tmp_path / "all.mcap"
     assert main("simulate", "--scenario", "hover", "--duration", "3", "-o", str(out), *sets) == 0
@@ -172,11 +172,11 @@ def test_same_arguments_give_the_same_bytes(main: Callable[..., int], tmp_path: 
     ("args", "message"),
     [
         (["--set", "imu.nope=1"], "unknown setting 'imu.nope'"),
-        (["--set", "imu.rate_hz=fast"], 'setting imu.rate_hz: expected a number, got "fast"'),
-        (["--set", "imu.rate_hz=0"], "setting imu.rate_hz: 0 is outside [1, 1000]"),
-        (["--set", "gps.protocol=sirf"], "setting gps.protocol: expected one of"),
+        (["--set", "imu.rate_hz=fast"], "setting imu.rate_hz: expected a number, got str 'fast'"),
+        (["--set", "imu.rate_hz=0"], "setting imu.rate_hz: must be in [1, 1000], got 0.0"),
+        (["--set", "gps.protocol=sirf"], "setting gps.protocol: must be one of novatel-oem, ubx, nmea"),
         (["--set", "engine.running=2"], "setting engine.running: expected true or false"),
-        (["--set", "imu.position_m=[1,2]"], "setting imu.position_m: expected a list of 3"),
+        (["--set", "imu.position_m=[1,2]"], "setting imu.position_m: expected 3 numbers, got 2"),
         (["--set", "noequals"], "--set takes section.key=value"),
         (["--set", "gps.outages_s=[[5,1]]"], "setting gps.outages_s: interval [5, 1]"),
         (["--set", "sonar.range_unit=mm"], "setting sonar.max_range_m: 10.668 m does not fit"),

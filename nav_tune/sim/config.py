@@ -15,31 +15,33 @@ Values given on the command line (``--set section.key=value``) are parsed as JSO
 where they are JSON (numbers, ``true``/``false``, ``null``, lists such as
 ``[[30, 45]]``); otherwise ``true``/``false``/``yes``/``no``/``on``/``off`` and
 ``null``/``none`` in any case, and anything else as a plain string (``gps.protocol=ubx``).
-Every value is validated against its key's kind and range; an unknown key or a bad value
-raises :class:`~nav_tune.errors.NavTuneError` naming the key. Layers apply in order:
+Every value is validated against its key's kind and range by the shared schema engine
+(:mod:`nav_tune.schema`; a setting is a :class:`~nav_tune.schema.Field`); an unknown key or
+a bad value raises :class:`~nav_tune.errors.ConfigError` naming the key. Layers apply in order:
 defaults, then a scenario's ``settings``, then ``--set`` assignments
 (:func:`build_config`).
 """
 
 from __future__ import annotations
 
-import difflib
 import itertools
 import json
-import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, TypeAlias
 
 import numpy as np
 import numpy.typing as npt
 
+from nav_tune import schema
 from nav_tune.errors import NavTuneError
+from nav_tune.schema import Bounds, Field, InvalidValueError
 
 FloatArray = npt.NDArray[np.float64]
 Kind = Literal[
     "float", "int", "bool", "choice", "vec3", "mat3", "intervals", "fix_changes", "profile"
 ]
+Setting: TypeAlias = Field  # a simulator setting is a schema field, ``section.key``
 
 FEET_M = 0.3048
 INCH_M = 0.0254
@@ -58,46 +60,84 @@ MAX_READING = 9999  # a MaxBotix line has at most four digits
 UNIT_PER_M = {"cm": 100.0, "mm": 1000.0}
 
 
-@dataclass(frozen=True)
-class Setting:
-    """One settable parameter: dotted key, kind, default, unit, meaning and valid range.
-
-    ``lo``/``hi`` bound every number of the value (inclusive); ``nullable`` admits
-    ``null`` (meaning given in ``doc``); ``choices`` lists a ``choice`` key's values.
-    """
-
-    key: str
-    kind: Kind
-    default: Any
-    unit: str
-    doc: str
-    lo: float = -math.inf
-    hi: float = math.inf
-    choices: tuple[str, ...] = ()
-    nullable: bool = False
-
-    def describe(self) -> dict[str, Any]:
-        """JSON-compatible description (for ``nav-tune simulate --list``)."""
-        out: dict[str, Any] = {
-            "key": self.key,
-            "type": self.kind + (" or null" if self.nullable else ""),
-            "default": self.default,
-            "unit": self.unit,
-            "description": self.doc,
-        }
-        if self.choices:
-            out["choices"] = list(self.choices)
-        if math.isfinite(self.lo) or math.isfinite(self.hi):
-            out["range"] = [_json_number(self.lo), _json_number(self.hi)]
-        return out
+# ------------------------------------------------------------------ the simulator's own kinds
+# Lists of rows; each converter checks the shape and order, the field's bounds then apply
+# to every number (raising schema.InvalidValueError like the engine's own kinds).
 
 
-def _json_number(x: float) -> float | None:
-    return x if math.isfinite(x) else None
+def _rows(x: Any, what: str) -> list[Any]:
+    if not isinstance(x, list) or not all(isinstance(r, list) for r in x):
+        raise InvalidValueError(f"expected a list of {what}, got {json.dumps(x)}")
+    return x
 
 
-def _s(key: str, kind: Kind, default: Any, unit: str, doc: str, **kw: Any) -> Setting:
-    return Setting(key, kind, default, unit, doc, **kw)
+def _intervals(x: Any) -> list[list[float]]:
+    out = []
+    for row in _rows(x, "[start_s, end_s] pairs"):
+        start, end = schema.vector(row, 2)
+        if not start < end:
+            raise InvalidValueError(f"interval {row} must have start < end")
+        out.append([start, end])
+    return sorted(out)
+
+
+def _fix_type(x: Any) -> int:
+    value = schema.number(x)
+    if not value.is_integer() or not 1 <= value <= 8:
+        raise InvalidValueError(f"fix type must be an integer in [1, 8], got {x}")
+    return int(value)
+
+
+def _fix_changes(x: Any) -> list[list[float]]:
+    out: list[list[float]] = []
+    for row in _rows(x, "[time_s, fix_type(, noise_scale)] entries"):
+        if len(row) not in (2, 3):
+            raise InvalidValueError(
+                f"entry {row} must be [time_s, fix_type] or [time_s, fix_type, noise_scale]"
+            )
+        entry: list[float] = [schema.number(row[0]), _fix_type(row[1])]
+        if len(row) == 3:
+            entry.append(schema.number(row[2]))
+            schema.check_bounds(Bounds(0.0, 1e4), entry[2])
+        out.append(entry)
+    if any(b[0] < a[0] for a, b in itertools.pairwise(out)):
+        raise InvalidValueError("entries must be in time order")
+    return out
+
+
+def _profile(x: Any) -> list[list[float]]:
+    out = [list(schema.vector(row, 2)) for row in _rows(x, "[north_m, height_m] points")]
+    if any(b[0] <= a[0] for a, b in itertools.pairwise(out)):
+        raise InvalidValueError("north_m must be strictly increasing")
+    return out
+
+
+_CONVERTERS: dict[str, Callable[[Any], Any]] = {
+    "intervals": _intervals,
+    "fix_changes": _fix_changes,
+    "profile": _profile,
+}
+
+
+def _s(
+    key: str,
+    kind: Kind,
+    default: Any,
+    unit: str,
+    doc: str,
+    *,
+    lo: float = -float("inf"),
+    hi: float = float("inf"),
+    choices: tuple[str, ...] = (),
+    nullable: bool = False,
+) -> Setting:
+    """A setting ``section.key``: ``lo``/``hi`` bound every number of its value (inclusive);
+    ``nullable`` admits null (meaning given in ``doc``)."""
+    section, name = key.split(".", 1)
+    return Field(
+        section, name, kind, default, unit, doc, Bounds(lo, hi), choices, nullable,
+        convert=_CONVERTERS.get(kind),
+    )  # fmt: skip
 
 
 _IDENTITY = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
@@ -305,7 +345,8 @@ SETTINGS: tuple[Setting, ...] = (
        lo=0.0, hi=1.0),
 )  # fmt: skip
 
-BY_KEY: dict[str, Setting] = {s.key: s for s in SETTINGS}
+SCHEMA = schema.Schema(SETTINGS)
+BY_KEY: dict[str, Setting] = SCHEMA.by_key
 
 IDEAL: Mapping[str, Any] = {
     "imu.accel_noise_mps2": 0.0,
@@ -376,121 +417,22 @@ def setting_of(key: str) -> Setting:
     """The :class:`Setting` of ``key``; an unknown key raises with the closest names."""
     if key in BY_KEY:
         return BY_KEY[key]
-    close = difflib.get_close_matches(key, BY_KEY, n=3, cutoff=0.6)
+    close = SCHEMA.closest(key)
     hint = f" (did you mean {', '.join(close)}?)" if close else ""
     raise NavTuneError(f"unknown setting {key!r}{hint}; `nav-tune simulate --list` shows them all")
 
 
-# ------------------------------------------------------------------ validation
-
-
-class _BadValueError(ValueError):
-    """A value that does not fit its setting (the message says why)."""
-
-
-def _bounded(x: Any, lo: float, hi: float, integer: bool = False) -> float:
-    if isinstance(x, bool) or not isinstance(x, int | float):
-        raise _BadValueError(f"expected a number, got {json.dumps(x)}")
-    if not math.isfinite(x):
-        raise _BadValueError(f"expected a finite number, got {x}")
-    if integer and not float(x).is_integer():
-        raise _BadValueError(f"expected an integer, got {x}")
-    if not lo <= x <= hi:
-        raise _BadValueError(f"{x} is outside [{lo:g}, {hi:g}]")
-    return float(x)
-
-
-def _number(x: Any, s: Setting, integer: bool = False) -> float:
-    return _bounded(x, s.lo, s.hi, integer)
-
-
-def _vector(x: Any, s: Setting, n: int) -> list[float]:
-    if not isinstance(x, list) or len(x) != n:
-        raise _BadValueError(f"expected a list of {n} numbers, got {json.dumps(x)}")
-    return [_number(v, s) for v in x]
-
-
-def _rows(x: Any, what: str) -> list[Any]:
-    if not isinstance(x, list) or not all(isinstance(r, list) for r in x):
-        raise _BadValueError(f"expected a list of {what}, got {json.dumps(x)}")
-    return x
-
-
-def _intervals(x: Any, s: Setting) -> list[list[float]]:
-    out = []
-    for row in _rows(x, "[start_s, end_s] pairs"):
-        start, end = _vector(row, s, 2)
-        if not start < end:
-            raise _BadValueError(f"interval {row} must have start < end")
-        out.append([start, end])
-    return sorted(out)
-
-
-def _fix_changes(x: Any, s: Setting) -> list[list[float]]:
-    out: list[list[float]] = []
-    for row in _rows(x, "[time_s, fix_type(, noise_scale)] entries"):
-        if len(row) not in (2, 3):
-            raise _BadValueError(
-                f"entry {row} must be [time_s, fix_type] or [time_s, fix_type, noise_scale]"
-            )
-        entry: list[float] = [_number(row[0], s), int(_bounded(row[1], 1, 8, integer=True))]
-        if len(row) == 3:
-            entry.append(_bounded(row[2], 0.0, 1e4))
-        out.append(entry)
-    if any(b[0] < a[0] for a, b in itertools.pairwise(out)):
-        raise _BadValueError("entries must be in time order")
-    return out
-
-
-def _profile(x: Any, s: Setting) -> list[list[float]]:
-    out = [_vector(row, s, 2) for row in _rows(x, "[north_m, height_m] points")]
-    if any(b[0] <= a[0] for a, b in itertools.pairwise(out)):
-        raise _BadValueError("north_m must be strictly increasing")
-    return out
-
-
-def _normalized(s: Setting, x: Any) -> Any:
-    if x is None:
-        if s.nullable:
-            return None
-        raise _BadValueError("null is not allowed here")
-    if s.kind == "float":
-        return _number(x, s)
-    if s.kind == "int":
-        return int(_number(x, s, integer=True))
-    if s.kind == "bool":
-        if not isinstance(x, bool):
-            raise _BadValueError(f"expected true or false, got {json.dumps(x)}")
-        return x
-    if s.kind == "choice":
-        if x not in s.choices:
-            raise _BadValueError(f"expected one of {', '.join(s.choices)}, got {json.dumps(x)}")
-        return x
-    if s.kind == "vec3":
-        return _vector(x, s, 3)
-    if s.kind == "mat3":
-        return [_vector(row, s, 3) for row in _vector_rows(x)]
-    if s.kind == "intervals":
-        return _intervals(x, s)
-    if s.kind == "fix_changes":
-        return _fix_changes(x, s)
-    return _profile(x, s)
-
-
-def _vector_rows(x: Any) -> list[Any]:
-    if not isinstance(x, list) or len(x) != 3:
-        raise _BadValueError(f"expected 3 rows of 3 numbers, got {json.dumps(x)}")
-    return x
+def _jsonable(value: Any) -> Any:
+    """Tuples (the engine's vectors) as lists: a configuration's values stay JSON-like."""
+    if isinstance(value, (tuple, list)):
+        return [_jsonable(v) for v in value]
+    return value
 
 
 def validate(key: str, value: Any) -> Any:
     """``value`` checked against ``key``'s setting and normalized (ints → floats where a
     float is due, intervals sorted)."""
-    s = setting_of(key)
-    try:
-        return _normalized(s, value)
-    except _BadValueError as exc:
-        raise NavTuneError(f"setting {key}: {exc}") from None
+    return _jsonable(setting_of(key).parse(value, f"setting {key}"))
 
 
 # ------------------------------------------------------------------ the configuration
@@ -545,18 +487,18 @@ class SimConfig:
 
     def as_dict(self) -> dict[str, Any]:
         """Every setting, JSON-compatible, in :data:`SETTINGS` order."""
-        return {s.key: self.values[s.key] for s in SETTINGS}
+        return {s.dotted: self.values[s.dotted] for s in SETTINGS}
 
 
 def defaults() -> dict[str, Any]:
     """Every setting at its default."""
-    return {s.key: s.default for s in SETTINGS}
+    return {s.dotted: s.default for s in SETTINGS}
 
 
 def build_config(layers: Iterable[Mapping[str, Any]] = ()) -> SimConfig:
     """Defaults overridden by each of ``layers`` in turn (a scenario's settings, then
     ``--set``), every value validated, then the checks that involve several keys."""
-    values = {s.key: validate(s.key, s.default) for s in SETTINGS}
+    values = {s.dotted: validate(s.dotted, s.default) for s in SETTINGS}
     for layer in layers:
         for key, value in layer.items():
             values[key] = validate(key, value)
