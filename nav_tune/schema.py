@@ -385,9 +385,11 @@ class Schema:
         ``candidates`` (default: the section's keys and aliases), else another section
         that has this key; ``""`` when nothing is close."""
         if candidates is None:
-            candidates = [f.key for f in self.in_section(section)]
-            candidates += [a.key for a in self.aliases if a.section == section]
-        close = difflib.get_close_matches(key, list(candidates), n=1, cutoff=0.6)
+            names = [f.key for f in self.in_section(section)]
+            names += [a.key for a in self.aliases if a.section == section]
+        else:
+            names = list(candidates)
+        close = difflib.get_close_matches(key, names, n=1, cutoff=0.6)
         if close:
             return f" (did you mean {close[0]!r}?)"
         elsewhere = [f.section for f in self.fields if f.key == key and f.section != section]

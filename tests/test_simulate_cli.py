@@ -174,7 +174,10 @@ def test_same_arguments_give_the_same_bytes(main: Callable[..., int], tmp_path: 
         (["--set", "imu.nope=1"], "unknown setting 'imu.nope'"),
         (["--set", "imu.rate_hz=fast"], "setting imu.rate_hz: expected a number, got str 'fast'"),
         (["--set", "imu.rate_hz=0"], "setting imu.rate_hz: must be in [1, 1000], got 0.0"),
-        (["--set", "gps.protocol=sirf"], "setting gps.protocol: must be one of novatel-oem, ubx, nmea"),
+        (
+            ["--set", "gps.protocol=sirf"],
+            "setting gps.protocol: must be one of novatel-oem, ubx, nmea",
+        ),
         (["--set", "engine.running=2"], "setting engine.running: expected true or false"),
         (["--set", "imu.position_m=[1,2]"], "setting imu.position_m: expected 3 numbers, got 2"),
         (["--set", "noequals"], "--set takes section.key=value"),
