@@ -13,11 +13,18 @@ from typing import Any
 import numpy as np
 import pytest
 
-from nav_tune import aiding
+from nav_tune import aiding, schema
 from nav_tune.aiding import AID_SOURCES
 from nav_tune.log import KINDS, Log, Stream, kind_of
 from nav_tune.replay import driver, kernel
-from nav_tune.replay.config import SECTIONS, SPECS, FilterConfig, ReplayConfig, resolve_config
+from nav_tune.replay.config import (
+    SECTIONS,
+    SPECS,
+    STREAM_KINDS,
+    FilterConfig,
+    ReplayConfig,
+    resolve_config,
+)
 from nav_tune.replay.estimate import result_streams
 from nav_tune.replay.types import (
     ImuColumns,
@@ -179,28 +186,17 @@ def test_replay_writes_the_tables_innovation_streams(simulated_log: SimLog) -> N
         assert result.innovations[row.name].innovation.shape[1] == row.dim
 
 
-# The unit a key's name ends in, and the unit its configuration field states.
-_UNIT_SUFFIXES = {
-    "_s": "s", "_m": "m", "_m2": "m²", "_m2ps": "m²/s", "_m2ps2": "(m/s)²", "_rad2": "rad²",
-}  # fmt: skip
-
-
-def _unit_in_name(key: str) -> str | None:
-    suffixes = [s for s in _UNIT_SUFFIXES if key.endswith(s)]
-    return _UNIT_SUFFIXES[max(suffixes, key=len)] if suffixes else None
-
-
 def test_config_schema_has_every_rows_keys_with_units_in_their_names() -> None:
     """Tuning fits these keys: each exists, in the row's section, its unit in its name."""
     for row in AID_SOURCES:
         assert row.section in SECTIONS, row.name
-        assert SPECS[row.stream_key].stream_kind == row.stream_kind
+        assert STREAM_KINDS[row.stream_key] == row.stream_kind
         assert SPECS[row.latency_key].unit == "s" and row.latency_key.endswith("_s")
         keys = (row.latency_key, *row.noise_keys, *row.mount_keys, row.gate_key)
         for dotted in keys:
             spec = SPECS[dotted]  # KeyError: the table names a key the schema lacks
             assert spec.section == row.section and spec.native, dotted
-            named = _unit_in_name(spec.key)
+            named = schema.named_unit(spec.key)
             dimensionless = spec.unit in ("1", "m/m")  # gates, σ fraction, a rotation
             assert named == spec.unit or (named is None and dimensionless), dotted
         for dotted in row.mount_keys:
