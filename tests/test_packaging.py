@@ -13,7 +13,7 @@ import nav_tune
 REPO = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.parametrize("stage", ["parsers", "replay", "smoother", "reports"])
+@pytest.mark.parametrize("stage", ["parsers", "sim", "replay", "smoother", "reports"])
 def test_bare_stage_import_is_refused(stage: str) -> None:
     run = subprocess.run(
         [sys.executable, "-c", f"import {stage}"],

@@ -8,7 +8,7 @@
 //         b_ω (3) gyro bias, body FRD, rad/s
 //         h_t (1) terrain height above the NED origin, UP positive, m ]
 //
-// h_t is up positive (the simulator's convention, nav_tune/sim/sensors.py) so a range
+// h_t is up positive (the simulator's convention, sim/sensors.py) so a range
 // sensor measures −(x_D + (T r)_D) − h_t; the thesis' eq. 19–20 writes the same
 // relation with its own signs (C_sonar has +1 on h_t, i.e. its h_t is a Down
 // coordinate). Everything here is allocation-free (fixed-size Eigen, std::array).
