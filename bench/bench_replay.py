@@ -29,12 +29,12 @@ from typing import Any
 import numpy as np
 from _missions import mission_log
 
+from nav_tune.estimation import ReplayResult
 from nav_tune.log import Log
 from nav_tune.logfile import load_log
 from nav_tune.replay import driver, kernel
 from nav_tune.replay.config import FilterConfig, resolve_config
 from nav_tune.replay.reference import reference_replay
-from nav_tune.replay.types import ReplayResult
 
 MODES = {"every sample": 0.0, "20 Hz (thesis)": 0.05}
 

@@ -38,7 +38,7 @@ class AidSource:
     Fields:
 
     * ``name`` — the sensor's name: the ``innovation.<name>`` stream, the
-      :class:`~nav_tune.replay.types.ReplayInputs` attribute and the prefix of its
+      :class:`~nav_tune.estimation.ReplayInputs` attribute and the prefix of its
       binding columns (``<name>.t`` …).
     * ``sensor_id`` — the C++ ``SensorId`` value; ``cpp_enumerator`` its enumerator.
     * ``dim`` — components of its innovation; ``unit`` their unit (S and R in unit²).

@@ -21,10 +21,7 @@ import numpy.typing as npt
 from nav_tune.aiding import AID_SOURCES, AidSource
 from nav_tune.clock import fit_clock
 from nav_tune.errors import NavTuneError
-from nav_tune.log import Log, Stream
-from nav_tune.replay import kernel
-from nav_tune.replay.config import FilterConfig
-from nav_tune.replay.types import (
+from nav_tune.estimation import (
     F64,
     NUM_STATES,
     STATE_NAMES,
@@ -36,6 +33,9 @@ from nav_tune.replay.types import (
     ReplayResult,
     Vector3Columns,
 )
+from nav_tune.log import Log, Stream
+from nav_tune.replay import kernel
+from nav_tune.replay.config import FilterConfig
 
 log = logging.getLogger(__name__)
 _MIN_CLOCK_SAMPLES: Final = 10

@@ -2,7 +2,7 @@
 
 This module re-implements, in plain Python + numpy, the 17-state EKF of the thesis' §3.2
 (cpp/include/nav_tune/ekf/) and the replay driver semantics of the C++ batch driver, so
-the two can be run on the same :class:`~nav_tune.replay.types.ReplayInputs` and compared
+the two can be run on the same :class:`~nav_tune.estimation.ReplayInputs` and compared
 element by element (they agree to rounding). It is written from the equations, not
 transliterated from the C++: dense 17×17 matrices, Φ = I + A dt + ½(A dt)² as a matrix
 product (position rows from the velocity rows, as the mean step), P ← J P Jᵀ with the dense 17×17 renormalisation Jacobian, ``np.linalg`` solves, and
@@ -13,7 +13,7 @@ velocity NED about the log origin, m and m/s; attitude a Hamilton quaternion, sc
 body FRD → NED; accelerometers measure specific force (level at rest: (0, 0, −g)), m/s²;
 rates rad/s; terrain height h_t UP positive, m (so a range sensor reads
 −(x_D + (T r)_D) − h_t); the magnetometer field in sensor axes, any unit (only its
-direction is used). State order: :data:`~nav_tune.replay.types.STATE_NAMES`.
+direction is used). State order: :data:`~nav_tune.estimation.STATE_NAMES`.
 
 Filter, as the C++ (file comment of filter.hpp for the reasons):
 
@@ -53,7 +53,7 @@ import numpy as np
 import numpy.typing as npt
 
 from nav_tune.aiding import AID_SOURCES, aid_source
-from nav_tune.replay.types import (
+from nav_tune.estimation import (
     F64,
     NUM_STATES,
     InitialState,

@@ -4,36 +4,27 @@
 it resolves the configuration (file > the log's vehicle facts > thesis Table 2),
 chooses the streams and the initialisation, runs the C++ driver (or the numpy
 reference implementation), and measures the result against the log's truth and
-onboard estimate when it has them.
+onboard estimate when it has them (:func:`nav_tune.summary.summarize`, as the smoother).
 """
 
 from __future__ import annotations
 
 import datetime as dt
-import logging
 import time
-from collections import Counter
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
 
-import numpy as np
-
-from nav_tune.log import Log, Stream
+from nav_tune.estimation import InitialState, ReplayInputs, ReplayResult
+from nav_tune.log import Log
 from nav_tune.replay import driver, kernel
 from nav_tune.replay.config import ResolvedConfig, config_to_toml, resolve_config
-from nav_tune.replay.estimate import SOURCE as ESTIMATE_SOURCE
-from nav_tune.replay.estimate import estimate_log, estimate_stream
-from nav_tune.replay.metrics import consistency, errors_against, rms_summary, sensor_summary
 from nav_tune.replay.reference import reference_replay
-from nav_tune.replay.types import InitialState, ReplayInputs, ReplayResult
+from nav_tune.summary import config_summary, outcome_log, summarize
 
 ENGINES: Final = ("native", "reference")
-logger = logging.getLogger(__name__)
 GPS_EPOCH: Final = dt.datetime(1980, 1, 6, tzinfo=dt.timezone.utc)
-TIMINGS: Final = ("wall_s", "realtime_factor", "stage_s")  # summary keys kept out of files
-_HEADLINE: Final = ("position_rms_m", "velocity_rms_mps", "attitude_rms_deg")
 
 
 @dataclass
@@ -52,21 +43,7 @@ class ReplayOutcome:
         The summary goes in without its timings (wall_s, realtime_factor): the file is a
         function of the log and the configuration only, so a replay is byte-reproducible.
         """
-        return outcome_log(self.result, source, self.resolved, self.summary)
-
-
-def outcome_log(
-    result: ReplayResult,
-    source: Log,
-    resolved: ResolvedConfig,
-    summary: Mapping[str, Any],
-    producer: str = ESTIMATE_SOURCE,
-) -> Log:
-    """The estimate file of a replay or a smoothing of ``source``: the summary goes in
-    without its :data:`TIMINGS`, so the file is a function of the log and the configuration
-    only (byte-reproducible)."""
-    kept = {k: v for k, v in summary.items() if k not in TIMINGS}
-    return estimate_log(result, source, config_to_toml(resolved), kept, producer)
+        return outcome_log(self.result, source, config_to_toml(self.resolved), self.summary)
 
 
 def log_date(log: Log) -> dt.datetime | None:
@@ -93,14 +70,6 @@ def resolve_for_log(log: Log, config_path: Path | None) -> ResolvedConfig:
         date=log_date(log),
         imu_rates_hz={name: stream.rate_hz for name, stream in log.streams.items()},
     )
-
-
-def config_summary(resolved: ResolvedConfig) -> dict[str, Any]:
-    """The summary's ``config``: the file read and how many values came from each source."""
-    return {
-        "path": str(resolved.path) if resolved.path is not None else None,
-        "sources": dict(sorted(Counter(resolved.sources.values()).items())),
-    }
 
 
 def run_replay(
@@ -134,74 +103,3 @@ def run_replay(
         summary["kernel"] = kernel.name()
     summary["config"] = config_summary(resolved)
     return ReplayOutcome(result, resolved, inputs, init, summary)
-
-
-def _against(log: Log, result: ReplayResult, estimate: Stream, name: str) -> dict[str, Any] | None:
-    if name not in log or len(log[name]) == 0 or len(result.t_s) == 0:
-        return None
-    err = errors_against(estimate, log[name])
-    if len(err) == 0:
-        return None
-    return {**rms_summary(err), **consistency(err, result.p_diag, result.att_var)}
-
-
-MIN_INERTIAL_RATE_HZ: Final = 20.0
-
-
-def _warnings(inputs: ReplayInputs) -> list[str]:
-    """What makes this replay's estimate weaker than the filter can do (logged, and in the
-    summary)."""
-    out = []
-    t = inputs.imu.t_s
-    rate = (len(t) - 1) / (t[-1] - t[0]) if len(t) > 1 and t[-1] > t[0] else 0.0
-    if rate < MIN_INERTIAL_RATE_HZ:
-        out.append(
-            f"the IMU stream runs at {rate:.1f} Hz, too slow to integrate motion "
-            f"(below {MIN_INERTIAL_RATE_HZ:.0f} Hz): expect a poor estimate"
-        )
-    if len(inputs.gps_position.t_s) == 0:
-        out.append("no usable GPS position: the estimate is dead reckoning")
-    for w in out:
-        logger.warning("%s", w)
-    return out
-
-
-def summarize(
-    log: Log, result: ReplayResult, inputs: ReplayInputs, init: InitialState, wall_s: float
-) -> dict[str, Any]:
-    """The replay's JSON summary: counts, speed, per-sensor statistics, and errors
-    against the truth (top level) and the onboard estimate (``vs_onboard``)."""
-    t = inputs.imu.t_s
-    duration_s = float(t[-1] - t[0]) if len(t) > 1 else 0.0
-    summary: dict[str, Any] = {
-        "warnings": _warnings(inputs),
-        "duration_s": duration_s,
-        # The IMU samples of the log from the initialisation on: the same count for the
-        # EKF and the smoother of one log (their outputs end differently: the smoother's
-        # at its last keyframe). The EKF propagated one step fewer than it used.
-        "imu_samples": int(np.count_nonzero(t >= result.init_t_s)),
-        "imu_propagated": result.imu_samples,
-        "estimate_rows": len(result.t_s),
-        "wall_s": wall_s,
-        "realtime_factor": duration_s / wall_s if wall_s > 0 else None,
-        "init": {
-            "mode": init.mode,
-            "source": init.source,
-            "chosen_by_auto": init.chosen_by_auto,
-            "t_s": result.init_t_s,
-        },
-        "sensors": {
-            name: sensor_summary(innov)
-            for name, innov in result.innovations.items()
-            if len(innov) > 0
-        },
-    }
-    estimate = estimate_stream(result)
-    truth = _against(log, result, estimate, "truth")
-    if truth is not None:
-        summary.update({k: truth[k] for k in _HEADLINE})
-        summary["truth"] = truth
-    onboard = _against(log, result, estimate, "onboard_estimate")
-    if onboard is not None:
-        summary["vs_onboard"] = onboard
-    return summary

@@ -69,8 +69,8 @@ from scipy.spatial.transform import Rotation, Slerp
 from nav_tune import aiding
 from nav_tune.aiding import AID_SOURCES, AidSource
 from nav_tune.errors import NavTuneError
+from nav_tune.estimation import F64, RangeColumns, ReplayInputs, ReplayResult
 from nav_tune.replay.config import FilterConfig, RangeConfig
-from nav_tune.replay.types import F64, RangeColumns, ReplayInputs, ReplayResult
 from nav_tune.smoother import factors
 from nav_tune.smoother.config import SmootherConfig
 
@@ -647,7 +647,7 @@ def _add_heading(b: _Builder, ctx: _Context, row: AidSource) -> None:
         )  # fmt: skip
 
 
-REJECTED_GATE: Final = 1  # UpdateStatus kRejectedGate (replay/types.py STATUS_NAMES)
+REJECTED_GATE: Final = 1  # UpdateStatus kRejectedGate (nav_tune/estimation.py STATUS_NAMES)
 
 
 def _ekf_rejected(ekf: ReplayResult, sensor: str, t_s: F64) -> npt.NDArray[np.bool_]:

@@ -15,7 +15,7 @@ terrain at every fifth), interpolated linearly: the pose marginal is in the body
 position and attitude σ; velocity, bias and terrain marginals are in their own axes. The
 quaternion columns carry the attitude marginal mapped through ∂q/∂δθ (δq = ½ q ⊗ (0, δθ)).
 
-Residuals: one :class:`~nav_tune.replay.types.InnovationColumns` per sensor with factors, the
+Residuals: one :class:`~nav_tune.estimation.InnovationColumns` per sensor with factors, the
 unwhitened z − h(x̂) of each factor at the solution; status 0 (used), ``nis`` = rᵀR⁻¹r with R
 the measurement covariance (before the robust kernel), ``s`` = ``r`` = R (the covariance of
 the smoothed residual itself, R − HΣHᵀ, is not formed), ``gate_ratio`` = nis / the filter's
@@ -33,8 +33,8 @@ from gtsam.symbol_shorthand import B, T, V, X
 from scipy.spatial.transform import Rotation
 
 from nav_tune.aiding import AID_SOURCES
+from nav_tune.estimation import F64, NUM_STATES, InnovationColumns, ReplayResult
 from nav_tune.replay.config import FilterConfig
-from nav_tune.replay.types import F64, NUM_STATES, InnovationColumns, ReplayResult
 from nav_tune.smoother import factors
 from nav_tune.smoother.graph import SmootherGraph, Timeline, cumulative_trapezoid, with_cg_force
 from nav_tune.smoother.solve import Solution

@@ -6,7 +6,10 @@ exactly as :func:`nav_tune.replay.run.run_replay` does (file > vehicle facts > T
 reads the file's ``[smoother]`` section, replays the log through the C++ EKF (its
 initialisation is the smoother's prior, its states the initial values; it takes a fraction of
 the smoothing time), builds and solves the graph, and measures the smoothed trajectory with the
-same metrics as the replay (against the truth and the onboard estimate).
+same summary as the replay (:func:`nav_tune.summary.summarize`: against the truth and the
+onboard estimate). From the replay it uses only its entry points: the configuration of a log
+(:func:`~nav_tune.replay.run.resolve_for_log`) and the EKF's batch driver
+(:mod:`nav_tune.replay.driver`: the inputs, the initialisation, the replay).
 """
 
 from __future__ import annotations
@@ -17,15 +20,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
 
+from nav_tune.estimation import InitialState, ReplayInputs, ReplayResult
 from nav_tune.log import Log
 from nav_tune.replay import driver
-from nav_tune.replay.config import ResolvedConfig
-from nav_tune.replay.run import config_summary, outcome_log, resolve_for_log, summarize
-from nav_tune.replay.types import InitialState, ReplayInputs, ReplayResult
+from nav_tune.replay.config import ResolvedConfig, config_to_toml
+from nav_tune.replay.run import resolve_for_log
 from nav_tune.smoother.config import SmootherConfig, read_smoother_config
 from nav_tune.smoother.graph import SmootherGraph, build_graph
 from nav_tune.smoother.output import calibration_summary, smoothed_result
 from nav_tune.smoother.solve import Progress, Solution, solve
+from nav_tune.summary import config_summary, outcome_log, summarize
 
 logger = logging.getLogger(__name__)
 SOURCE: Final = "nav_tune smoother"
@@ -48,7 +52,8 @@ class SmootherOutcome:
     def estimate_log(self, source: Log) -> Log:
         """The reference file's contents: the estimate format of the replay (same streams,
         records), its ``source`` "nav_tune smoother"; the summary without timings."""
-        return outcome_log(self.result, source, self.resolved, self.summary, SOURCE)
+        toml = config_to_toml(self.resolved)
+        return outcome_log(self.result, source, toml, self.summary, SOURCE)
 
 
 def run_smoother(

@@ -15,11 +15,11 @@ import pytest
 
 from nav_tune import aiding
 from nav_tune.aiding import AID_SOURCES
+from nav_tune.estimatefile import result_streams
+from nav_tune.estimation import ImuColumns, RangeColumns, ReplayInputs, Vector3Columns
 from nav_tune.log import KINDS, Log, Stream, kind_of
 from nav_tune.replay import driver, kernel
 from nav_tune.replay.config import SECTIONS, SPECS, FilterConfig, ReplayConfig, resolve_config
-from nav_tune.replay.estimate import result_streams
-from nav_tune.replay.types import ImuColumns, RangeColumns, ReplayInputs, Vector3Columns
 from nav_tune.smoother import graph
 
 SimLog = Callable[..., Log]

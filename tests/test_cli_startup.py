@@ -20,7 +20,8 @@ HEAVY = (
     "numpy", "scipy", "gtsam", "mcap", "mcap_ros2", "pymavlink", "pyulog", "pyubx2",
     "pynmeagps", "pyrtcm", "dpkt", "pymap3d", "pygeomag", "rich",
     "nav_tune._native", "nav_tune._native_x86_64_v3", "nav_tune.parsers", "nav_tune.replay",
-    "nav_tune.smoother", "nav_tune.sim", "nav_tune.log",
+    "nav_tune.smoother", "nav_tune.sim", "nav_tune.log", "nav_tune.estimation",
+    "nav_tune.estimatefile", "nav_tune.metrics", "nav_tune.summary",
 )  # fmt: skip
 
 _CHILD = """

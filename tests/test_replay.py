@@ -14,15 +14,15 @@ import pytest
 
 from nav_tune.cli import main
 from nav_tune.commands import replay as replay_command
+from nav_tune.estimatefile import result_from_log
+from nav_tune.estimation import ReplayResult
 from nav_tune.log import Log, Stream
 from nav_tune.logfile import load_log, save_log
 from nav_tune.progress import Bar
 from nav_tune.replay import driver, kernel
 from nav_tune.replay.config import FilterConfig, resolve_config
-from nav_tune.replay.estimate import result_from_log
 from nav_tune.replay.reference import reference_replay
 from nav_tune.replay.run import run_replay
-from nav_tune.replay.types import ReplayResult
 
 SimLog = Callable[..., Log]
 

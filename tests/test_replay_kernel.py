@@ -14,11 +14,11 @@ import pytest
 from nav_tune import _native
 from nav_tune.cli import main
 from nav_tune.errors import NavTuneError
+from nav_tune.estimation import ReplayResult
 from nav_tune.log import Log
 from nav_tune.logfile import save_log
 from nav_tune.replay import driver, kernel
 from nav_tune.replay.config import FilterConfig, resolve_config
-from nav_tune.replay.types import ReplayResult
 
 SimLog = Callable[..., Log]
 

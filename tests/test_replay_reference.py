@@ -20,9 +20,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from nav_tune.replay import reference as ref
-from nav_tune.replay.config import FilterConfig
-from nav_tune.replay.types import (
+from nav_tune.estimation import (
     F64,
     NUM_STATES,
     ImuColumns,
@@ -32,6 +30,8 @@ from nav_tune.replay.types import (
     ReplayResult,
     Vector3Columns,
 )
+from nav_tune.replay import reference as ref
+from nav_tune.replay.config import FilterConfig
 
 G = 9.80665
 DEG = math.pi / 180.0

@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from nav_tune.estimatefile import estimate_stream
 from nav_tune.log import Log
-from nav_tune.replay.estimate import estimate_stream
-from nav_tune.replay.metrics import ErrorSeries, errors_against
+from nav_tune.metrics import ErrorSeries, errors_against
 from nav_tune.replay.run import ReplayOutcome, run_replay
 
 from .conftest import NOISE_FREE, SIMULATOR_LATENCIES

@@ -22,11 +22,11 @@ from scipy.spatial.transform import Rotation
 
 from nav_tune.cli import main
 from nav_tune.errors import ConfigError
+from nav_tune.estimatefile import estimate_stream, result_from_log
 from nav_tune.log import Log
 from nav_tune.logfile import load_log, save_log
+from nav_tune.metrics import errors_against
 from nav_tune.parsers.ingest import ingest
-from nav_tune.replay.estimate import estimate_stream, result_from_log
-from nav_tune.replay.metrics import errors_against
 from nav_tune.replay.run import run_replay
 from nav_tune.smoother.config import SmootherConfig, read_smoother_config, smoother_config_from
 from nav_tune.smoother.factors import gps_position_offset_factor

@@ -33,13 +33,13 @@ from pathlib import Path
 import numpy as np
 
 from nav_tune.commands.simulate import simulate_capture
+from nav_tune.estimation import ReplayResult
 from nav_tune.log import Log
 from nav_tune.logfile import load_log, save_log
 from nav_tune.parsers.ingest import ingest
 from nav_tune.replay import driver, kernel
 from nav_tune.replay.config import FilterConfig
 from nav_tune.replay.run import resolve_for_log
-from nav_tune.replay.types import ReplayResult
 
 CACHE = Path("build/replay_hash")
 FLIGHTS = (("fig18", 30.0, 11), ("aggressive", 120.0, 1), ("mission", 1800.0, 3))

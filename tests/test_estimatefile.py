@@ -12,15 +12,13 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
 from nav_tune import cli
-from nav_tune.log import KINDS, Log, Origin, Stream
-from nav_tune.logfile import load_log, save_log
-from nav_tune.replay.estimate import (
+from nav_tune.estimatefile import (
     estimate_log,
     estimate_stream,
     result_from_log,
     result_streams,
 )
-from nav_tune.replay.types import (
+from nav_tune.estimation import (
     NUM_STATES,
     SENSOR_DIMS,
     STATE_NAMES,
@@ -28,6 +26,8 @@ from nav_tune.replay.types import (
     InnovationColumns,
     ReplayResult,
 )
+from nav_tune.log import KINDS, Log, Origin, Stream
+from nav_tune.logfile import load_log, save_log
 
 T0_NS = 1_718_000_000_123_456_789  # a realistic epoch-scale host time
 

@@ -1,9 +1,14 @@
-"""The data that goes into and comes out of a replay, as plain NumPy columns.
+"""The data that goes into and comes out of an estimator, as plain NumPy columns.
 
-Both replay engines — the C++ batch driver (:mod:`nav_tune.replay.driver`) and the
-numpy reference implementation (:mod:`nav_tune.replay.reference`) — take a
-:class:`ReplayInputs` and an :class:`InitialState` and return a :class:`ReplayResult`,
-so their outputs can be compared element by element.
+Every estimator of a log reads and writes these: both replay engines — the C++ batch
+driver (:mod:`nav_tune.replay.driver`) and the numpy oracle (:mod:`nav_tune.replay.oracle`)
+— take a :class:`ReplayInputs` and an :class:`InitialState` and return a
+:class:`ReplayResult`, so their outputs can be compared element by element; the smoother
+(:mod:`nav_tune.smoother`) builds its graph from the same inputs and returns its smoothed
+trajectory in the same :class:`ReplayResult` shape; the metrics (:mod:`nav_tune.metrics`),
+the estimate file (:mod:`nav_tune.estimatefile`) and tuning read them. They live in the
+core package, not in a stage, because every stage that estimates imports them (DESIGN.md:
+a stage imports only from the stages above it).
 
 Times are float64 seconds from ``ReplayInputs.t0_ns`` (the filter's clock, DESIGN.md:
 "float64 seconds from the log start"); each measurement time is its arrival (host

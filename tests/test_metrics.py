@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
+from nav_tune.estimatefile import estimate_stream
+from nav_tune.estimation import NUM_STATES, InnovationColumns, ReplayResult
 from nav_tune.log import KINDS, Stream
-from nav_tune.replay.estimate import estimate_stream
-from nav_tune.replay.metrics import consistency, errors_against, rms_summary, sensor_summary
-from nav_tune.replay.types import NUM_STATES, InnovationColumns, ReplayResult
+from nav_tune.metrics import consistency, errors_against, rms_summary, sensor_summary
 
 T0_NS = 1_718_000_000_000_000_000
 

@@ -29,7 +29,7 @@ import numpy.typing as npt
 from scipy.spatial.transform import Rotation, Slerp
 from scipy.stats import chi2
 
-from nav_tune.replay.types import F64, SENSOR_DIMS, STATUS_NAMES, InnovationColumns
+from nav_tune.estimation import F64, SENSOR_DIMS, STATUS_NAMES, InnovationColumns
 
 log = logging.getLogger(__name__)
 

@@ -1,6 +1,12 @@
-"""A replay's output as normalized-log streams: the estimate file, and reading it back.
+"""An estimate as normalized-log streams: the estimate file, and reading it back.
 
-:func:`result_streams` turns a :class:`~nav_tune.replay.types.ReplayResult` into one
+The one file format of every estimate of a log: ``nav-tune replay -o`` writes the EKF's,
+``nav-tune smooth -o`` the smoother's reference trajectory in the same streams and
+records (told apart by the ``source`` meta, :data:`SOURCE` or the smoother's); tuning and
+reports read either with :func:`result_from_log`. The record keeps the name
+``nav_tune.replay`` (:data:`REPLAY_RECORD`) for both, so files written before stay readable.
+
+:func:`result_streams` turns a :class:`~nav_tune.estimation.ReplayResult` into one
 ``estimate`` stream (the 17 states, their covariance diagonal and the attitude error
 variance about N, E, D, one row per IMU sample) and one ``innovation.<sensor>`` stream
 per sensor that produced at least one update (the kinds of :mod:`nav_tune.log`).
@@ -34,8 +40,7 @@ import numpy as np
 
 from nav_tune import aiding
 from nav_tune.errors import FormatError
-from nav_tune.log import AnyArray, Log, Stream, kind_of
-from nav_tune.replay.types import (
+from nav_tune.estimation import (
     F64,
     NUM_STATES,
     SENSOR_DIMS,
@@ -45,6 +50,7 @@ from nav_tune.replay.types import (
     InnovationColumns,
     ReplayResult,
 )
+from nav_tune.log import AnyArray, Log, Stream, kind_of
 
 REPLAY_RECORD: Final = "nav_tune.replay"
 CONFIG_RECORD: Final = "nav_tune.config"

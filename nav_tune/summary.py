@@ -1,0 +1,131 @@
+"""The JSON summary of an estimate of a log, and the estimate file it goes into.
+
+Stage-neutral: the replay (:func:`nav_tune.replay.run.run_replay`) and the smoother
+(:func:`nav_tune.smoother.run.run_smoother`) summarise their results with the same
+:func:`summarize` — counts, per-sensor NIS statistics, errors against the log's truth and
+onboard estimate (:mod:`nav_tune.metrics`) — so their summaries have the same keys and
+compare directly, and each writes its file with :func:`outcome_log`. The stage adds what
+only it knows (engine, kernel, solver, stage timings).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import Counter
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Final, Protocol
+
+import numpy as np
+
+from nav_tune.estimatefile import SOURCE as ESTIMATE_SOURCE
+from nav_tune.estimatefile import estimate_log, estimate_stream
+from nav_tune.estimation import InitialState, ReplayInputs, ReplayResult
+from nav_tune.log import Log, Stream
+from nav_tune.metrics import consistency, errors_against, rms_summary, sensor_summary
+
+logger = logging.getLogger(__name__)
+TIMINGS: Final = ("wall_s", "realtime_factor", "stage_s")  # summary keys kept out of files
+_HEADLINE: Final = ("position_rms_m", "velocity_rms_mps", "attitude_rms_deg")
+MIN_INERTIAL_RATE_HZ: Final = 20.0
+
+
+class ConfigProvenance(Protocol):
+    """Where a resolved configuration came from (``nav_tune.replay.config.ResolvedConfig``):
+    the file read, if any, and the source of every dotted key."""
+
+    @property
+    def path(self) -> Path | None: ...
+
+    @property
+    def sources(self) -> Mapping[str, str]: ...
+
+
+def config_summary(resolved: ConfigProvenance) -> dict[str, Any]:
+    """The summary's ``config``: the file read and how many values came from each source."""
+    return {
+        "path": str(resolved.path) if resolved.path is not None else None,
+        "sources": dict(sorted(Counter(resolved.sources.values()).items())),
+    }
+
+
+def outcome_log(
+    result: ReplayResult,
+    source: Log,
+    config_toml: str,
+    summary: Mapping[str, Any],
+    producer: str = ESTIMATE_SOURCE,
+) -> Log:
+    """The estimate file of a replay or a smoothing of ``source`` (``config_toml``: the
+    configuration it ran with, as TOML): the summary goes in without its :data:`TIMINGS`,
+    so the file is a function of the log and the configuration only (byte-reproducible)."""
+    kept = {k: v for k, v in summary.items() if k not in TIMINGS}
+    return estimate_log(result, source, config_toml, kept, producer)
+
+
+def _against(log: Log, result: ReplayResult, estimate: Stream, name: str) -> dict[str, Any] | None:
+    if name not in log or len(log[name]) == 0 or len(result.t_s) == 0:
+        return None
+    err = errors_against(estimate, log[name])
+    if len(err) == 0:
+        return None
+    return {**rms_summary(err), **consistency(err, result.p_diag, result.att_var)}
+
+
+def _warnings(inputs: ReplayInputs) -> list[str]:
+    """What makes this estimate weaker than the filter can do (logged, and in the summary)."""
+    out = []
+    t = inputs.imu.t_s
+    rate = (len(t) - 1) / (t[-1] - t[0]) if len(t) > 1 and t[-1] > t[0] else 0.0
+    if rate < MIN_INERTIAL_RATE_HZ:
+        out.append(
+            f"the IMU stream runs at {rate:.1f} Hz, too slow to integrate motion "
+            f"(below {MIN_INERTIAL_RATE_HZ:.0f} Hz): expect a poor estimate"
+        )
+    if len(inputs.gps_position.t_s) == 0:
+        out.append("no usable GPS position: the estimate is dead reckoning")
+    for w in out:
+        logger.warning("%s", w)
+    return out
+
+
+def summarize(
+    log: Log, result: ReplayResult, inputs: ReplayInputs, init: InitialState, wall_s: float
+) -> dict[str, Any]:
+    """The estimate's JSON summary: counts, speed (``wall_s``: seconds it took), per-sensor
+    statistics, and errors against the truth (top level) and the onboard estimate
+    (``vs_onboard``)."""
+    t = inputs.imu.t_s
+    duration_s = float(t[-1] - t[0]) if len(t) > 1 else 0.0
+    summary: dict[str, Any] = {
+        "warnings": _warnings(inputs),
+        "duration_s": duration_s,
+        # The IMU samples of the log from the initialisation on: the same count for the
+        # EKF and the smoother of one log (their outputs end differently: the smoother's
+        # at its last keyframe). The EKF propagated one step fewer than it used.
+        "imu_samples": int(np.count_nonzero(t >= result.init_t_s)),
+        "imu_propagated": result.imu_samples,
+        "estimate_rows": len(result.t_s),
+        "wall_s": wall_s,
+        "realtime_factor": duration_s / wall_s if wall_s > 0 else None,
+        "init": {
+            "mode": init.mode,
+            "source": init.source,
+            "chosen_by_auto": init.chosen_by_auto,
+            "t_s": result.init_t_s,
+        },
+        "sensors": {
+            name: sensor_summary(innov)
+            for name, innov in result.innovations.items()
+            if len(innov) > 0
+        },
+    }
+    estimate = estimate_stream(result)
+    truth = _against(log, result, estimate, "truth")
+    if truth is not None:
+        summary.update({k: truth[k] for k in _HEADLINE})
+        summary["truth"] = truth
+    onboard = _against(log, result, estimate, "onboard_estimate")
+    if onboard is not None:
+        summary["vs_onboard"] = onboard
+    return summary
