@@ -1,4 +1,4 @@
-"""EKF replay speed: the C++ batch driver against the numpy reference, in one run.
+"""EKF replay speed: the C++ batch driver against the numpy oracle, in one run.
 
 Both engines replay the same long simulated mission (``nav-tune simulate --scenario
 mission``: 30 minutes, 100 Hz IMU, GPS 5 Hz, magnetometer 20 Hz, sonar and radar
@@ -7,8 +7,8 @@ propagated at every IMU sample, and at the thesis' 20 Hz. The figure is IMU samp
 per second of wall time (one core; the C++ runs with the GIL released), best of
 ``--repeat`` runs for the C++ on each kernel this machine runs (the baseline build, and
 the x86-64-v3 build that the replay picks where the CPU has AVX2/FMA:
-nav_tune.replay.kernel), one run for the numpy reference (it takes tens of seconds). The
-outputs are also compared: the reference is an independent check.
+nav_tune.replay.kernel), one run for the numpy oracle (it takes tens of seconds). The
+outputs are also compared: the oracle is an independent check.
 
 Usage: ``python bench/bench_replay.py [--log mission_log.mcap] [--repeat 20] [--json]``.
 Without ``--log`` the mission is simulated and decoded first (about a minute), and
@@ -34,7 +34,7 @@ from nav_tune.log import Log
 from nav_tune.logfile import load_log
 from nav_tune.replay import driver, kernel
 from nav_tune.replay.config import FilterConfig, resolve_config
-from nav_tune.replay.reference import reference_replay
+from nav_tune.replay.oracle import oracle_replay
 
 MODES = {"every sample": 0.0, "20 Hz (thesis)": 0.05}
 
@@ -55,9 +55,9 @@ def _native_rate(
     return result.imu_samples / best, result
 
 
-def _reference_rate(inputs: Any, cfg: FilterConfig, init: Any) -> tuple[float, ReplayResult]:
+def _oracle_rate(inputs: Any, cfg: FilterConfig, init: Any) -> tuple[float, ReplayResult]:
     t0 = time.perf_counter()
-    result = reference_replay(inputs, cfg, init, cfg.replay.output_interval_s)
+    result = oracle_replay(inputs, cfg, init, cfg.replay.output_interval_s)
     return result.imu_samples / (time.perf_counter() - t0), result
 
 
@@ -80,7 +80,7 @@ def run(log: Log, repeat: int) -> dict[str, Any]:
     rows = []
     for label, interval in MODES.items():
         cfg = dataclasses.replace(base, covariance_interval_s=interval)
-        numpy_rate, reference = _reference_rate(inputs, cfg, init)
+        numpy_rate, oracle = _oracle_rate(inputs, cfg, init)
         for name in kernel.available():
             with kernel.forced(name):
                 native_rate, native = _native_rate(inputs, cfg, init, repeat)
@@ -92,7 +92,7 @@ def run(log: Log, repeat: int) -> dict[str, Any]:
                     "cpp_samples_per_s": native_rate,
                     "numpy_samples_per_s": numpy_rate,
                     "ratio": native_rate / numpy_rate,
-                    "max_state_difference": float(np.abs(native.x - reference.x).max()),
+                    "max_state_difference": float(np.abs(native.x - oracle.x).max()),
                 }
             )
     return {

@@ -2,16 +2,16 @@
 
 Every place that used to spell a sensor out — the replay's sensor names, innovation
 dimensions and units, the streams the replay reads and the columns it hands the C++
-binding, the numpy reference's update dispatch, the smoother's factor choice, the
+binding, the numpy oracle's update dispatch, the smoother's factor choice, the
 configuration sections and the keys tuning fits — is derived from :data:`AID_SOURCES`.
 Adding a sensor is adding a row here (and the code the row names: its configuration
-section, its numpy reference update, its smoother factor builder, its C++ update).
+section, its numpy oracle update, its smoother factor builder, its C++ update).
 
 Why here, in the core package and not in ``nav_tune.replay``: replay, smoother and
 tuning all read the table, and a stage imports only from the stages above it
 (DESIGN.md). Placed in the core, the smoother and tuning read it without reaching into
 the replay's internals, and the table itself imports nothing of any stage — which is
-why a row names its configuration keys, reference update and smoother factor by
+why a row names its configuration keys, oracle update and smoother factor by
 string; the stages look them up and their tests check every name resolves.
 
 The order of the rows is the C++ ``SensorId`` order (cpp/include/nav_tune/ekf/

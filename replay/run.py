@@ -3,13 +3,14 @@
 :func:`run_replay` is what ``nav-tune replay`` calls and what a notebook calls:
 it resolves the configuration (file > the log's vehicle facts > thesis Table 2),
 chooses the streams and the initialisation, runs the C++ driver (or the numpy
-reference implementation), and measures the result against the log's truth and
+oracle), and measures the result against the log's truth and
 onboard estimate when it has them (:func:`nav_tune.summary.summarize`, as the smoother).
 """
 
 from __future__ import annotations
 
 import datetime as dt
+import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -20,10 +21,14 @@ from nav_tune.estimation import InitialState, ReplayInputs, ReplayResult
 from nav_tune.log import Log
 from nav_tune.replay import driver, kernel
 from nav_tune.replay.config import ResolvedConfig, config_to_toml, resolve_config
-from nav_tune.replay.reference import reference_replay
+from nav_tune.replay.oracle import oracle_replay
 from nav_tune.summary import config_summary, outcome_log, summarize
 
-ENGINES: Final = ("native", "reference")
+ENGINES: Final = ("native", "oracle")
+# Former engine names, still accepted (with a warning) for the name they stand for: the oracle
+# was "reference" until that word was left to the smoother's trajectory.
+RENAMED_ENGINES: Final = {"reference": "oracle"}
+logger = logging.getLogger(__name__)
 GPS_EPOCH: Final = dt.datetime(1980, 1, 6, tzinfo=dt.timezone.utc)
 
 
@@ -72,6 +77,18 @@ def resolve_for_log(log: Log, config_path: Path | None) -> ResolvedConfig:
     )
 
 
+def engine_name(engine: str) -> str:
+    """The engine ``engine`` names, one of :data:`ENGINES` (a former name: with a warning)."""
+    if engine in RENAMED_ENGINES:
+        logger.warning(
+            "engine %r is now called %r (the old name will go)", engine, RENAMED_ENGINES[engine]
+        )
+        return RENAMED_ENGINES[engine]
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {', '.join(ENGINES)}, not {engine!r}")
+    return engine
+
+
 def run_replay(
     log: Log,
     config_path: Path | None = None,
@@ -82,9 +99,12 @@ def run_replay(
 ) -> ReplayOutcome:
     """Replay ``log`` through the filter and summarise the result (see the module doc).
 
+    ``engine``: ``"native"`` the C++ EKF, ``"oracle"`` the numpy one (:mod:`nav_tune.replay.oracle`).
+
     ``progress(n)`` is told of every n IMU samples consumed; ``progress_total(n)``, once
     the configuration has chosen the IMU stream, how many samples that stream has.
     """
+    engine = engine_name(engine)
     resolved = resolve_for_log(log, config_path)
     cfg = resolved.config
     inputs = driver.replay_inputs(log, cfg)
@@ -95,7 +115,7 @@ def run_replay(
     if engine == "native":
         result = driver.replay(inputs, cfg, init, progress)
     else:
-        result = reference_replay(inputs, cfg, init, cfg.replay.output_interval_s, progress)
+        result = oracle_replay(inputs, cfg, init, cfg.replay.output_interval_s, progress)
     wall_s = time.perf_counter() - start
     summary = summarize(log, result, inputs, init, wall_s)
     summary["engine"] = engine

@@ -30,7 +30,7 @@ SHARED = REPO.parent / "shared"
 ELLIPSIS = "…"
 _MASKS = (
     (re.compile(r"in [\d.,]+ s \([\d,]+× real time"), "in # s (#× real time"),
-    (re.compile(r"\b(native|reference) (baseline|x86-64-v3)\b"), r"\1 KERNEL"),
+    (re.compile(r"\b(native|oracle) (baseline|x86-64-v3)\b"), r"\1 KERNEL"),
 )
 
 

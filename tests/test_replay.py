@@ -1,4 +1,4 @@
-"""``nav-tune replay`` and the C++ batch driver: agreement with the numpy reference,
+"""``nav-tune replay`` and the C++ batch driver: agreement with the numpy oracle,
 determinism, the estimate file, the step API, JSON keys and user errors."""
 
 from __future__ import annotations
@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+import logging
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -21,8 +22,8 @@ from nav_tune.logfile import load_log, save_log
 from nav_tune.progress import Bar
 from nav_tune.replay import driver, kernel
 from nav_tune.replay.config import FilterConfig, resolve_config
-from nav_tune.replay.reference import reference_replay
-from nav_tune.replay.run import run_replay
+from nav_tune.replay.oracle import oracle_replay
+from nav_tune.replay.run import engine_name, run_replay
 
 SimLog = Callable[..., Log]
 
@@ -31,8 +32,8 @@ def _both(log: Log, cfg: FilterConfig) -> tuple[ReplayResult, ReplayResult]:
     inputs = driver.replay_inputs(log, cfg)
     init = driver.initial_state(log, inputs, cfg)
     native = driver.replay(inputs, cfg, init)
-    reference = reference_replay(inputs, cfg, init, cfg.replay.output_interval_s)
-    return native, reference
+    oracle = oracle_replay(inputs, cfg, init, cfg.replay.output_interval_s)
+    return native, oracle
 
 
 def _assert_agree(a: ReplayResult, b: ReplayResult) -> None:
@@ -51,7 +52,7 @@ def _assert_agree(a: ReplayResult, b: ReplayResult) -> None:
 @pytest.mark.parametrize(
     "covariance_interval_s, exact_jacobians", [(0.05, False), (0.0, True)], ids=["20Hz", "every"]
 )
-def test_cpp_agrees_with_numpy_reference(
+def test_cpp_agrees_with_the_numpy_oracle(
     simulated_log: SimLog, covariance_interval_s: float, exact_jacobians: bool
 ) -> None:
     """The issue's independent check: both engines give the same states and records."""
@@ -63,10 +64,21 @@ def test_cpp_agrees_with_numpy_reference(
         gps=dataclasses.replace(cfg.gps, lever_arm_jacobian=exact_jacobians),
         sonar=dataclasses.replace(cfg.sonar, mount_jacobian=exact_jacobians),
     )
-    native, reference = _both(log, cfg)
+    native, oracle = _both(log, cfg)
     assert native.imu_samples > 1500
     assert (native.innovations["gps_position"].status == 0).sum() > 50
-    _assert_agree(native, reference)
+    _assert_agree(native, oracle)
+
+
+def test_engine_names_and_the_oracles_former_name(caplog: pytest.LogCaptureFixture) -> None:
+    """``--engine reference`` (the oracle's name before the smoother's trajectory took the
+    word) still runs the oracle, with a warning; an unknown engine is refused."""
+    assert [engine_name(e) for e in ("native", "oracle")] == ["native", "oracle"]
+    with caplog.at_level(logging.WARNING):
+        assert engine_name("reference") == "oracle"
+    assert "now called 'oracle'" in caplog.text
+    with pytest.raises(ValueError, match="native, oracle"):
+        engine_name("numpy")
 
 
 def test_replay_is_deterministic_byte_for_byte(simulated_log: SimLog, tmp_path: Path) -> None:

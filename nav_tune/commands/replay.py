@@ -16,7 +16,7 @@ from nav_tune.commands._text import say
 from nav_tune.logfile import save_log
 from nav_tune.progress import progress_bar
 from nav_tune.replay.config import config_to_toml
-from nav_tune.replay.run import ENGINES, run_replay
+from nav_tune.replay.run import ENGINES, RENAMED_ENGINES, run_replay
 
 INPUTS = ("log", "config")
 OUTPUTS = ("output", "write_config")
@@ -51,9 +51,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--engine",
-        choices=ENGINES,
+        choices=(*ENGINES, *RENAMED_ENGINES),
+        metavar="{" + ",".join(ENGINES) + "}",
         default="native",
-        help="native: the C++ filter (default); reference: the numpy implementation (slow)",
+        help="native: the C++ filter (default); oracle: the numpy implementation that checks "
+        "it (slow; 'reference' still works, the oracle's former name)",
     )
 
 

@@ -3,7 +3,7 @@
 // Inputs are column pointers (the caller's arrays, read in place, never copied) in
 // float64 seconds from the log start; each measurement time is its arrival time, the
 // filter subtracts the configured latency. The event order, exactly (the numpy
-// reference implementation nav_tune.replay.reference does the same):
+// oracle nav_tune.replay.oracle does the same):
 //
 // 1. Measurements arriving before the first IMU sample give records (not initialised).
 // 2. Each IMU sample i, in order:

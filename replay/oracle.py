@@ -1,5 +1,8 @@
-"""A straightforward numpy implementation of the replay EKF: the baseline and independent check.
+"""The oracle: a straightforward numpy implementation of the replay EKF, the independent check.
 
+Called the oracle (not "the reference": that is the smoother's trajectory, the reference
+tuning measures the filter against) because it is what the C++ is tested against: ``nav-tune
+replay --engine oracle`` runs it, and tests/test_replay.py requires the C++ to match it.
 This module re-implements, in plain Python + numpy, the 17-state EKF of the thesis' §3.2
 (cpp/include/nav_tune/ekf/) and the replay driver semantics of the C++ batch driver, so
 the two can be run on the same :class:`~nav_tune.estimation.ReplayInputs` and compared
@@ -747,7 +750,7 @@ class UpdateRecord:
         self.r = np.zeros((self.dim, self.dim))
 
 
-class ReferenceFilter:
+class OracleFilter:
     """The 17-state EKF of §3.2 in numpy (same contract as filter.hpp's Filter<512>)."""
 
     def __init__(self, cfg: Params, history_capacity: int = HISTORY_CAPACITY) -> None:
@@ -1038,14 +1041,15 @@ def _xyz(cols: tuple[F64, F64, F64]) -> F64:
 
 
 class _Driver:
-    """The replay event loop of helper_issue5_driver_semantics.md (one instance per run)."""
+    """The replay event loop of the C++ batch driver (the event order at the top of
+    cpp/include/nav_tune/ekf/replay.hpp), one instance per run."""
 
     def __init__(self, inputs: ReplayInputs, prm: Params, init: InitialState) -> None:
         if init.mode not in ("static", "given"):
             raise ValueError(f"InitialState.mode must be 'static' or 'given', not {init.mode!r}")
         self.prm = prm
         self.init = init
-        self.filter = ReferenceFilter(prm)
+        self.filter = OracleFilter(prm)
         self.align = StaticAlignment()
         self.meas = _Measurements.merge(inputs)
         self.cursor = 0
@@ -1190,7 +1194,7 @@ _UPDATE_FUNCTIONS: dict[str, Callable[[_Driver, int, float, bool], UpdateRecord]
 _UPDATES: Final = {row.name: _UPDATE_FUNCTIONS[row.name] for row in AID_SOURCES}
 
 
-def reference_replay(
+def oracle_replay(
     inputs: ReplayInputs,
     config: FilterConfigLike,
     init: InitialState,

@@ -1,4 +1,4 @@
-"""Tests of the numpy reference EKF replay (nav_tune.replay.reference), no C++ needed.
+"""Tests of the numpy oracle EKF replay (nav_tune.replay.oracle), no C++ needed.
 
 Quaternion helpers against scipy's Rotation; every Jacobian against central finite
 differences of the function beside it; a noise-free synthetic flight (constant-rate turn,
@@ -30,7 +30,7 @@ from nav_tune.estimation import (
     ReplayResult,
     Vector3Columns,
 )
-from nav_tune.replay import reference as ref
+from nav_tune.replay import oracle
 from nav_tune.replay.config import FilterConfig
 
 G = 9.80665
@@ -110,10 +110,10 @@ def scalar_first(r: Rotation) -> F64:
 
 def random_state(rng: np.random.Generator, unit: bool = True) -> F64:
     x = rng.normal(size=NUM_STATES)
-    x[ref.ACC_BIAS] *= 0.1
-    x[ref.GYRO_BIAS] *= 0.01
+    x[oracle.ACC_BIAS] *= 0.1
+    x[oracle.GYRO_BIAS] *= 0.01
     if unit:
-        x[ref.QUAT] /= np.linalg.norm(x[ref.QUAT])
+        x[oracle.QUAT] /= np.linalg.norm(x[oracle.QUAT])
     return x
 
 
@@ -139,43 +139,44 @@ def test_quaternion_helpers_match_scipy() -> None:
     for _ in range(50):
         ra, rb = Rotation.random(random_state=rng), Rotation.random(random_state=rng)
         qa, qb = scalar_first(ra), scalar_first(rb)
-        np.testing.assert_allclose(ref.rotation_matrix(qa), ra.as_matrix(), atol=1e-14)
-        prod = ref.quat_multiply(qa, qb)
+        np.testing.assert_allclose(oracle.rotation_matrix(qa), ra.as_matrix(), atol=1e-14)
+        prod = oracle.quat_multiply(qa, qb)
         np.testing.assert_allclose(prod * np.sign(prod[0]), scalar_first(ra * rb), atol=1e-14)
-        np.testing.assert_allclose(ref.quat_left_matrix(qa) @ qb, prod, atol=1e-15)
-        np.testing.assert_allclose(ref.quat_right_matrix(qb) @ qa, prod, atol=1e-15)
+        np.testing.assert_allclose(oracle.quat_left_matrix(qa) @ qb, prod, atol=1e-15)
+        np.testing.assert_allclose(oracle.quat_right_matrix(qb) @ qa, prod, atol=1e-15)
         theta = rng.normal(size=3)
         np.testing.assert_allclose(
-            ref.quat_from_rotation_vector(theta) * np.sign(math.cos(0.5 * np.linalg.norm(theta))),
+            oracle.quat_from_rotation_vector(theta)
+            * np.sign(math.cos(0.5 * np.linalg.norm(theta))),
             scalar_first(Rotation.from_rotvec(theta)),
             atol=1e-14,
         )
         roll, pitch, yaw = rng.uniform(-3, 3), rng.uniform(-1.5, 1.5), rng.uniform(-3, 3)
-        q = ref.quat_from_euler(roll, pitch, yaw)
+        q = oracle.quat_from_euler(roll, pitch, yaw)
         re = Rotation.from_euler("ZYX", [yaw, pitch, roll])
         np.testing.assert_allclose(q * np.sign(q[0]), scalar_first(re), atol=1e-14)
-        assert ref.quat_yaw(q) == pytest.approx(re.as_euler("ZYX")[0], abs=1e-12)
-        assert ref.quat_yaw(3.0 * q) == pytest.approx(yaw, abs=1e-12)  # homogeneous
+        assert oracle.quat_yaw(q) == pytest.approx(re.as_euler("ZYX")[0], abs=1e-12)
+        assert oracle.quat_yaw(3.0 * q) == pytest.approx(yaw, abs=1e-12)  # homogeneous
         # Ω(ω) q = q ⊗ (0, ω) and Ξ(q) ω = the same.
         w = rng.normal(size=3)
-        qw = ref.quat_multiply(qa, np.array([0.0, *w]))
-        np.testing.assert_allclose(ref.omega_matrix(w) @ qa, qw, atol=1e-15)
-        np.testing.assert_allclose(ref.xi_matrix(qa) @ w, qw, atol=1e-15)
+        qw = oracle.quat_multiply(qa, np.array([0.0, *w]))
+        np.testing.assert_allclose(oracle.omega_matrix(w) @ qa, qw, atol=1e-15)
+        np.testing.assert_allclose(oracle.xi_matrix(qa) @ w, qw, atol=1e-15)
         # δθ = G δq: a small NED rotation exp(δθ) ⊗ q has δq ≈ ½ (0, δθ) ⊗ q.
         dtheta = 1e-7 * rng.normal(size=3)
-        dq = ref.quat_multiply(ref.quat_from_rotation_vector(dtheta), qa) - qa
-        np.testing.assert_allclose(ref.attitude_error_jacobian(qa) @ dq, dtheta, atol=1e-13)
+        dq = oracle.quat_multiply(oracle.quat_from_rotation_vector(dtheta), qa) - qa
+        np.testing.assert_allclose(oracle.attitude_error_jacobian(qa) @ dq, dtheta, atol=1e-13)
     tiny = np.array([1e-10, -2e-10, 3e-10])
     np.testing.assert_allclose(
-        ref.quat_from_rotation_vector(tiny), scalar_first(Rotation.from_rotvec(tiny)), atol=1e-18
+        oracle.quat_from_rotation_vector(tiny), scalar_first(Rotation.from_rotvec(tiny)), atol=1e-18
     )
 
 
 def test_wrap_pi() -> None:
     for a, want in [(0.0, 0.0), (math.pi, math.pi), (-math.pi, math.pi), (3 * math.pi, math.pi)]:
-        assert ref.wrap_pi(a) == pytest.approx(want, abs=1e-12)
+        assert oracle.wrap_pi(a) == pytest.approx(want, abs=1e-12)
     for a in np.linspace(-20, 20, 101):
-        w = ref.wrap_pi(float(a))
+        w = oracle.wrap_pi(float(a))
         assert -math.pi < w <= math.pi
         assert math.cos(w) == pytest.approx(math.cos(a), abs=1e-12)
 
@@ -188,13 +189,13 @@ def test_rotation_jacobians_against_finite_differences() -> None:
     for _ in range(10):
         q, v = rng.normal(size=4), rng.normal(size=3)  # non-unit on purpose: homogeneous forms
         fd = central_difference(partial(rotate, v=v), q)
-        np.testing.assert_allclose(ref.rotate_jacobian(q, v), fd, atol=1e-8)
-        fd = central_difference(ref.quat_yaw, q)
-        np.testing.assert_allclose(ref.quat_yaw_jacobian(q), fd, atol=1e-7)
+        np.testing.assert_allclose(oracle.rotate_jacobian(q, v), fd, atol=1e-8)
+        fd = central_difference(oracle.quat_yaw, q)
+        np.testing.assert_allclose(oracle.quat_yaw_jacobian(q), fd, atol=1e-7)
 
 
 def rotate(q: F64, v: F64) -> F64:
-    return ref.rotation_matrix(q) @ v
+    return oracle.rotation_matrix(q) @ v
 
 
 def test_process_jacobian_against_finite_differences() -> None:
@@ -204,19 +205,21 @@ def test_process_jacobian_against_finite_differences() -> None:
         x = random_state(rng, unit)
         accel, gyro, wdot = rng.normal(size=3), rng.normal(size=3), rng.normal(size=3)
         f = partial(
-            ref.process_function, accel=accel, gyro=gyro, omega_dot=wdot, r_imu=r_imu, gravity=G
+            oracle.process_function, accel=accel, gyro=gyro, omega_dot=wdot, r_imu=r_imu, gravity=G
         )
         fd = central_difference(f, x)
-        np.testing.assert_allclose(ref.process_jacobian(x, accel, gyro, wdot, r_imu), fd, atol=1e-7)
+        np.testing.assert_allclose(
+            oracle.process_jacobian(x, accel, gyro, wdot, r_imu), fd, atol=1e-7
+        )
 
 
 def measurement_models(gyro: F64, r: F64) -> dict[str, Callable[[F64, bool], tuple[F64, F64]]]:
     """Every measurement model as (x, full) -> (h, H)."""
     return {
-        "gps_position": lambda xx, full: ref.predict_gps_position(xx, r, full),
-        "gps_velocity": lambda xx, full: ref.predict_gps_velocity(xx, gyro, r, full),
-        "heading": lambda xx, full: ref.predict_heading(xx),
-        "range": lambda xx, full: ref.predict_range(xx, r, full),
+        "gps_position": lambda xx, full: oracle.predict_gps_position(xx, r, full),
+        "gps_velocity": lambda xx, full: oracle.predict_gps_velocity(xx, gyro, r, full),
+        "heading": lambda xx, full: oracle.predict_heading(xx),
+        "range": lambda xx, full: oracle.predict_range(xx, r, full),
     }
 
 
@@ -237,7 +240,7 @@ def test_measurement_jacobians_against_finite_differences() -> None:
             part = model(x, False)[1]
             kept = part != 0.0
             np.testing.assert_allclose(part[kept], fd[kept], atol=1e-7, err_msg=name)
-    h, hm = ref.predict_range(np.zeros(NUM_STATES) + np.eye(NUM_STATES)[6], r, False)
+    h, hm = oracle.predict_range(np.zeros(NUM_STATES) + np.eye(NUM_STATES)[6], r, False)
     assert h[0] == pytest.approx(-r[2]) and set(np.flatnonzero(hm[0])) == {2, 16}
 
 
@@ -245,9 +248,9 @@ def test_normalize_attitude_projects_out_the_radial_direction() -> None:
     rng = np.random.default_rng(5)
     x = random_state(rng, unit=False)
     a = rng.normal(size=(NUM_STATES, NUM_STATES))
-    xn, pn = ref.normalize_attitude(x, a @ a.T)
-    assert np.linalg.norm(xn[ref.QUAT]) == pytest.approx(1.0, abs=1e-15)
-    np.testing.assert_allclose(pn[ref.QUAT, ref.QUAT] @ xn[ref.QUAT], 0.0, atol=1e-12)
+    xn, pn = oracle.normalize_attitude(x, a @ a.T)
+    assert np.linalg.norm(xn[oracle.QUAT]) == pytest.approx(1.0, abs=1e-15)
+    np.testing.assert_allclose(pn[oracle.QUAT, oracle.QUAT] @ xn[oracle.QUAT], 0.0, atol=1e-12)
     np.testing.assert_array_equal(pn, pn.T)
 
 
@@ -287,9 +290,9 @@ class Turn:
     def state(self, t: float) -> F64:
         tt = np.array([t])
         x = np.zeros(NUM_STATES)
-        x[ref.POS], x[ref.VEL] = self.position(tt)[0], self.velocity(tt)[0]
-        x[ref.QUAT] = scalar_first(self.rotation(tt)[0])
-        x[ref.TERRAIN] = TERRAIN_UP
+        x[oracle.POS], x[oracle.VEL] = self.position(tt)[0], self.velocity(tt)[0]
+        x[oracle.QUAT] = scalar_first(self.rotation(tt)[0])
+        x[oracle.TERRAIN] = TERRAIN_UP
         return x
 
 
@@ -352,7 +355,7 @@ def given_init(tr: Turn) -> InitialState:
 def turn_run() -> tuple[Turn, ReplayInputs, ReplayResult]:
     cfg = turn_config()
     tr, inputs = turn_inputs(cfg)
-    return tr, inputs, ref.reference_replay(inputs, cfg, given_init(tr))
+    return tr, inputs, oracle.oracle_replay(inputs, cfg, given_init(tr))
 
 
 def test_noise_free_turn_follows_the_truth(
@@ -362,14 +365,14 @@ def test_noise_free_turn_follows_the_truth(
     assert res.init_t_s == 0.0
     assert res.imu_samples == len(inputs.imu.t_s) - 1
     np.testing.assert_array_equal(res.t_s, inputs.imu.t_s)
-    pos_err = np.linalg.norm(res.x[:, ref.POS] - tr.position(res.t_s), axis=1)
+    pos_err = np.linalg.norm(res.x[:, oracle.POS] - tr.position(res.t_s), axis=1)
     assert pos_err.max() < 0.01
-    vel_err = np.linalg.norm(res.x[:, ref.VEL] - tr.velocity(res.t_s), axis=1)
+    vel_err = np.linalg.norm(res.x[:, oracle.VEL] - tr.velocity(res.t_s), axis=1)
     assert vel_err.max() < 0.01
     att_err = (tr.rotation(res.t_s).inv() * Rotation.from_quat(res.x[:, [7, 8, 9, 6]])).magnitude()
     assert att_err.max() < 0.2 * DEG
-    assert abs(res.x[-1, ref.TERRAIN] - TERRAIN_UP) < 0.02
-    np.testing.assert_allclose(np.linalg.norm(res.x[:, ref.QUAT], axis=1), 1.0, atol=1e-14)
+    assert abs(res.x[-1, oracle.TERRAIN] - TERRAIN_UP) < 0.02
+    np.testing.assert_allclose(np.linalg.norm(res.x[:, oracle.QUAT], axis=1), 1.0, atol=1e-14)
     np.testing.assert_array_equal(res.final_p, res.final_p.T)
     assert np.linalg.eigvalsh(res.final_p).min() > -1e-15
     assert (res.p_diag > 0).all() and (res.att_var > 0).all()
@@ -384,7 +387,7 @@ def test_noise_free_turn_follows_the_truth(
 def test_covariance_stays_symmetric_psd_along_the_run() -> None:
     cfg = turn_config()
     tr, inputs = turn_inputs(cfg, duration=3.0)
-    f = ref.ReferenceFilter(ref.Params.of(cfg))
+    f = oracle.OracleFilter(oracle.Params.of(cfg))
     init = given_init(tr)
     f.initialise(0.0, init.x, init.p)
     accel = np.column_stack(inputs.imu.accel)
@@ -397,12 +400,14 @@ def test_covariance_stays_symmetric_psd_along_the_run() -> None:
         np.testing.assert_array_equal(f.p, f.p.T)
         assert np.linalg.eigvalsh(f.p).min() > -1e-15
         if i % 5 == 0:  # right after a covariance propagation (20 Hz): no radial part
-            np.testing.assert_allclose(f.p[ref.QUAT, ref.QUAT] @ f.x[ref.QUAT], 0.0, atol=1e-15)
+            np.testing.assert_allclose(
+                f.p[oracle.QUAT, oracle.QUAT] @ f.x[oracle.QUAT], 0.0, atol=1e-15
+            )
 
 
 def test_reruns_are_bit_identical(turn_run: tuple[Turn, ReplayInputs, ReplayResult]) -> None:
     _, inputs, first = turn_run
-    again = ref.reference_replay(inputs, turn_config(), given_init(Turn()))
+    again = oracle.oracle_replay(inputs, turn_config(), given_init(Turn()))
     for name in ("t_s", "x", "p_diag", "att_var", "final_p"):
         assert getattr(first, name).tobytes() == getattr(again, name).tobytes(), name
     for sensor, rec in first.innovations.items():
@@ -415,7 +420,7 @@ def test_output_interval_and_progress() -> None:
     cfg = turn_config()
     tr, inputs = turn_inputs(cfg, duration=12.0)
     seen: list[int] = []
-    res = ref.reference_replay(inputs, cfg, given_init(tr), 0.1, progress=seen.append)
+    res = oracle.oracle_replay(inputs, cfg, given_init(tr), 0.1, progress=seen.append)
     assert seen == [1000, len(inputs.imu.t_s) - 1000]  # increments, as driver.replay
     np.testing.assert_allclose(np.diff(res.t_s), 0.1, atol=1e-9)
     assert res.imu_samples == len(inputs.imu.t_s) - 1
@@ -426,8 +431,8 @@ def test_lever_arm_jacobians_follow_the_truth() -> None:
     cfg.gps.lever_arm_jacobian = True
     cfg.sonar.mount_jacobian = True
     tr, inputs = turn_inputs(cfg, duration=20.0)
-    res = ref.reference_replay(inputs, cfg, given_init(tr))
-    assert np.linalg.norm(res.x[:, ref.POS] - tr.position(res.t_s), axis=1).max() < 0.01
+    res = oracle.oracle_replay(inputs, cfg, given_init(tr))
+    assert np.linalg.norm(res.x[:, oracle.POS] - tr.position(res.t_s), axis=1).max() < 0.01
 
 
 # ------------------------------------------------------------------ static alignment
@@ -435,19 +440,19 @@ def test_lever_arm_jacobians_follow_the_truth() -> None:
 
 def static_inputs(cfg: Any, truth: F64, duration: float = 8.0) -> ReplayInputs:
     """A vehicle at rest with attitude/position/gyro bias of `truth`; exact sensors."""
-    q = truth[ref.QUAT]
+    q = truth[oracle.QUAT]
     rot = Rotation.from_quat([q[1], q[2], q[3], q[0]])
     t = np.arange(int(duration * 100) + 1, dtype=np.float64) * 0.01 + 0.5
     n = len(t)
     f = np.tile(rot.inv().apply([0.0, 0.0, -G]), (n, 1))
-    w = np.tile(truth[ref.GYRO_BIAS], (n, 1))
+    w = np.tile(truth[oracle.GYRO_BIAS], (n, 1))
     tg = np.arange(0.45, duration + 0.5, 0.2)
-    antenna = truth[ref.POS] + rot.apply(np.asarray(cfg.gps.antenna_position_m))
+    antenna = truth[oracle.POS] + rot.apply(np.asarray(cfg.gps.antenna_position_m))
     tm = np.arange(0.42, duration + 0.5, 0.05)
     mag = rot.inv().apply(MAG_NED)
     ts = np.arange(0.41, duration + 0.5, 0.1)
     mount_d = rot.apply(np.asarray(cfg.sonar.position_m))[2]
-    range_m = -(truth[2] + mount_d) - truth[ref.TERRAIN]
+    range_m = -(truth[2] + mount_d) - truth[oracle.TERRAIN]
 
     def const(v: F64, n: int) -> Any:
         return tuple(np.full(n, c) for c in v)
@@ -474,42 +479,42 @@ def test_static_alignment_recovers_attitude_and_gyro_bias() -> None:
     cfg.mag.declination_rad = decl
     roll, pitch, yaw = 3.0 * DEG, -2.0 * DEG, 120.0 * DEG
     truth = np.zeros(NUM_STATES)
-    truth[ref.POS] = (12.0, -7.0, -1.5)
-    truth[ref.QUAT] = scalar_first(Rotation.from_euler("ZYX", [yaw, pitch, roll]))
-    truth[ref.GYRO_BIAS] = (0.001, -0.002, 0.0005)
-    truth[ref.TERRAIN] = 0.3
+    truth[oracle.POS] = (12.0, -7.0, -1.5)
+    truth[oracle.QUAT] = scalar_first(Rotation.from_euler("ZYX", [yaw, pitch, roll]))
+    truth[oracle.GYRO_BIAS] = (0.001, -0.002, 0.0005)
+    truth[oracle.TERRAIN] = 0.3
     inputs = static_inputs(cfg, truth)
-    res = ref.reference_replay(inputs, cfg, InitialState(mode="static", static_duration_s=5.0))
+    res = oracle.oracle_replay(inputs, cfg, InitialState(mode="static", static_duration_s=5.0))
     assert res.init_t_s == pytest.approx(5.5)
     x0 = res.x[0]
     euler = Rotation.from_quat(x0[[7, 8, 9, 6]]).as_euler("ZYX")
     np.testing.assert_allclose(euler, [yaw, pitch, roll], atol=1e-12)
-    np.testing.assert_allclose(x0[ref.GYRO_BIAS], truth[ref.GYRO_BIAS], atol=1e-15)
-    np.testing.assert_allclose(x0[ref.POS], truth[ref.POS], atol=1e-12)
-    assert x0[ref.TERRAIN] == pytest.approx(truth[ref.TERRAIN], abs=1e-12)
-    np.testing.assert_array_equal(x0[ref.VEL], 0.0)
-    np.testing.assert_array_equal(x0[ref.ACC_BIAS], 0.0)
+    np.testing.assert_allclose(x0[oracle.GYRO_BIAS], truth[oracle.GYRO_BIAS], atol=1e-15)
+    np.testing.assert_allclose(x0[oracle.POS], truth[oracle.POS], atol=1e-12)
+    assert x0[oracle.TERRAIN] == pytest.approx(truth[oracle.TERRAIN], abs=1e-12)
+    np.testing.assert_array_equal(x0[oracle.VEL], 0.0)
+    np.testing.assert_array_equal(x0[oracle.ACC_BIAS], 0.0)
     # Measurements before the first IMU sample: not initialised, and not aligned.
     mag = res.innovations["mag"]
-    assert (mag.status[mag.t_s < 0.5] == ref.UpdateStatus.NOT_INITIALISED).all()
-    assert (mag.status[mag.t_s < 5.5] == ref.UpdateStatus.NOT_INITIALISED).all()
-    assert (mag.status[mag.t_s >= 5.5] == ref.UpdateStatus.ACCEPTED).all()
+    assert (mag.status[mag.t_s < 0.5] == oracle.UpdateStatus.NOT_INITIALISED).all()
+    assert (mag.status[mag.t_s < 5.5] == oracle.UpdateStatus.NOT_INITIALISED).all()
+    assert (mag.status[mag.t_s >= 5.5] == oracle.UpdateStatus.ACCEPTED).all()
     # At rest the estimate stays put.
-    assert np.abs(res.x[:, ref.POS] - truth[ref.POS]).max() < 1e-6
+    assert np.abs(res.x[:, oracle.POS] - truth[oracle.POS]).max() < 1e-6
 
 
 def test_static_alignment_waits_for_every_sensor() -> None:
     cfg = default_config()
     truth = np.zeros(NUM_STATES)
-    truth[ref.QUAT] = (1.0, 0.0, 0.0, 0.0)
+    truth[oracle.QUAT] = (1.0, 0.0, 0.0, 0.0)
     inputs = static_inputs(cfg, truth)
     inputs.mag = Vector3Columns(
         inputs.mag.t_s + 6.0, inputs.mag.value, inputs.mag.sigma
     )  # first field at 6.42 s
-    res = ref.reference_replay(inputs, cfg, InitialState(mode="static", static_duration_s=1.0))
+    res = oracle.oracle_replay(inputs, cfg, InitialState(mode="static", static_duration_s=1.0))
     assert res.init_t_s == pytest.approx(6.43)
-    s = ref.StaticAlignment()
-    assert ref.align_static(s, ref.Params.of(cfg)) is None
+    s = oracle.StaticAlignment()
+    assert oracle.align_static(s, oracle.Params.of(cfg)) is None
 
 
 # ------------------------------------------------------------------ gating and statuses
@@ -527,17 +532,17 @@ def with_extra(cols: Vector3Columns, t: float, value: F64) -> Vector3Columns:
 def test_gps_outlier_is_rejected_and_changes_nothing() -> None:
     cfg = turn_config()
     tr, inputs = turn_inputs(cfg, duration=10.0)
-    clean = ref.reference_replay(inputs, cfg, given_init(tr))
+    clean = oracle.oracle_replay(inputs, cfg, given_init(tr))
     t_bad = 5.0 + 0.05 + 0.1  # arrival; validity 5.1 s, between two regular fixes
     truth = tr.position(np.array([5.1]))[0] + tr.rotation(np.array([5.1]))[0].apply(
         np.asarray(cfg.gps.antenna_position_m)
     )
     bad = truth + np.array([0.0, 100.0 * 0.05, 0.0])  # 100σ east
     dirty_inputs = replace(inputs, gps_position=with_extra(inputs.gps_position, t_bad, bad))
-    dirty = ref.reference_replay(dirty_inputs, cfg, given_init(tr))
+    dirty = oracle.oracle_replay(dirty_inputs, cfg, given_init(tr))
     rec = dirty.innovations["gps_position"]
     k = int(np.flatnonzero(rec.t_s == t_bad)[0])
-    assert rec.status[k] == ref.UpdateStatus.REJECTED_GATE
+    assert rec.status[k] == oracle.UpdateStatus.REJECTED_GATE
     assert rec.innovation[k, 1] == pytest.approx(5.0, abs=0.01)
     assert rec.gate_ratio[k] > 100.0
     assert rec.nis[k] == pytest.approx(
@@ -571,23 +576,23 @@ def test_statuses_of_unusable_measurements() -> None:
         tuple(np.concatenate([[0.0], c]) for c in inputs.gps_velocity.value),  # type: ignore[arg-type]
         tuple(np.concatenate([[np.nan], c]) for c in inputs.gps_velocity.sigma),  # type: ignore[arg-type]
     )
-    res = ref.reference_replay(inputs, cfg, init)
+    res = oracle.oracle_replay(inputs, cfg, init)
     assert res.init_t_s == pytest.approx(1.0)
     s = res.innovations["sonar"]
-    np.testing.assert_array_equal(s.status[50:53], [ref.UpdateStatus.OUT_OF_RANGE] * 3)
+    np.testing.assert_array_equal(s.status[50:53], [oracle.UpdateStatus.OUT_OF_RANGE] * 3)
     np.testing.assert_array_equal(s.nis[50:53], 0.0)
-    assert (s.status[s.t_s < 1.0] == ref.UpdateStatus.NOT_INITIALISED).all()
+    assert (s.status[s.t_s < 1.0] == oracle.UpdateStatus.NOT_INITIALISED).all()
     v = res.innovations["gps_velocity"]
-    assert v.status[0] == ref.UpdateStatus.NOT_INITIALISED  # before the first IMU sample
+    assert v.status[0] == oracle.UpdateStatus.NOT_INITIALISED  # before the first IMU sample
     # Radar: before init; then, its 6 s latency being longer than the 5.12 s history (512
     # samples at 100 Hz), every validity time is older than the oldest entry.
     np.testing.assert_array_equal(res.innovations["radar"].status, [4, 3, 3, 3, 3])
     np.testing.assert_allclose(res.innovations["radar"].valid_t_s, t_radar - 6.0)
     # Sonar right after initialisation: validity 1.01 − 0.02 s is before the first entry.
     first = int(np.flatnonzero(s.t_s > 1.0)[0])
-    assert s.status[first] in (ref.UpdateStatus.NO_HISTORY, ref.UpdateStatus.ACCEPTED)
+    assert s.status[first] in (oracle.UpdateStatus.NO_HISTORY, oracle.UpdateStatus.ACCEPTED)
     assert s.status[first] == (
-        ref.UpdateStatus.NO_HISTORY if s.valid_t_s[first] < 1.0 else ref.UpdateStatus.ACCEPTED
+        oracle.UpdateStatus.NO_HISTORY if s.valid_t_s[first] < 1.0 else oracle.UpdateStatus.ACCEPTED
     )
 
 
@@ -599,10 +604,10 @@ def test_disabled_and_degenerate() -> None:
     rot = tr.rotation(inputs.mag.t_s)
     mag[5] = rot[5].inv().apply([0.0, 0.0, 4.5e-5])  # vertical field: no heading
     inputs.mag = Vector3Columns(inputs.mag.t_s, cols3(mag), inputs.mag.sigma)
-    res = ref.reference_replay(inputs, cfg, given_init(tr))
-    assert (res.innovations["gps_position"].status == ref.UpdateStatus.DISABLED).all()
-    assert (res.innovations["gps_velocity"].status == ref.UpdateStatus.DISABLED).all()
-    assert res.innovations["mag"].status[5] == ref.UpdateStatus.DEGENERATE
+    res = oracle.oracle_replay(inputs, cfg, given_init(tr))
+    assert (res.innovations["gps_position"].status == oracle.UpdateStatus.DISABLED).all()
+    assert (res.innovations["gps_velocity"].status == oracle.UpdateStatus.DISABLED).all()
+    assert res.innovations["mag"].status[5] == oracle.UpdateStatus.DEGENERATE
     assert (np.delete(res.innovations["mag"].status, 5) == 0).all()
 
 
@@ -614,7 +619,7 @@ def test_receiver_sigma_sets_r() -> None:
     n = len(inputs.gps_position.t_s)
     sig = (np.full(n, 0.02), np.full(n, np.nan), np.full(n, -1.0))
     inputs.gps_position = Vector3Columns(inputs.gps_position.t_s, inputs.gps_position.value, sig)
-    res = ref.reference_replay(inputs, cfg, given_init(tr))
+    res = oracle.oracle_replay(inputs, cfg, given_init(tr))
     np.testing.assert_allclose(
         res.innovations["gps_position"].r[0], np.diag([0.0016, 0.0025, 0.0049])
     )
@@ -626,11 +631,11 @@ def test_receiver_sigma_sets_r() -> None:
 def test_lazy_history_equals_pushed_state_plus_corrections() -> None:
     cfg = turn_config()
     tr, inputs = turn_inputs(cfg, duration=8.0)
-    prm = ref.Params.of(cfg)
-    f = ref.ReferenceFilter(prm)
+    prm = oracle.Params.of(cfg)
+    f = oracle.OracleFilter(prm)
     init = given_init(tr)
     x0 = init.x.copy()
-    x0[ref.POS] += (0.05, -0.03, 0.02)  # an error the updates will correct
+    x0[oracle.POS] += (0.05, -0.03, 0.02)  # an error the updates will correct
     f.initialise(0.0, x0, init.p * 100)
     accel, gyro = np.column_stack(inputs.imu.accel), np.column_stack(inputs.imu.gyro)
     pushed = [(0.0, f.x.copy())]
@@ -643,13 +648,13 @@ def test_lazy_history_equals_pushed_state_plus_corrections() -> None:
     for k in range(3):
         x_before = f.x.copy()
         rec = f.update_gps_position(2.9 + 0.01 * k, pos[13], np.full(3, np.nan))
-        assert rec.status == ref.UpdateStatus.ACCEPTED
+        assert rec.status == oracle.UpdateStatus.ACCEPTED
         assert np.abs(f.x - x_before).max() > 0
     applied = f.correction_sum - before
-    assert np.abs(applied[ref.POS]).max() > 1e-3
+    assert np.abs(applied[oracle.POS]).max() > 1e-3
     for t, x in pushed[::37] + pushed[-1:]:
         want = x + applied
-        want[ref.QUAT] /= np.linalg.norm(want[ref.QUAT])
+        want[oracle.QUAT] /= np.linalg.norm(want[oracle.QUAT])
         got = f.lookup(t)
         assert got is not None
         np.testing.assert_allclose(got[0], want, rtol=0, atol=1e-14)
@@ -658,7 +663,7 @@ def test_lazy_history_equals_pushed_state_plus_corrections() -> None:
     got = f.lookup(0.25 * ta + 0.75 * tb)
     assert got is not None
     want = (xa + applied) + 0.75 * ((xb + applied) - (xa + applied))
-    want[ref.QUAT] /= np.linalg.norm(want[ref.QUAT])
+    want[oracle.QUAT] /= np.linalg.norm(want[oracle.QUAT])
     np.testing.assert_allclose(got[0], want, atol=1e-14)
     np.testing.assert_allclose(got[1], gyro[100] + 0.75 * (gyro[101] - gyro[100]), atol=1e-15)
     # The newest entry agrees with the current state up to second order in the corrections:
@@ -669,7 +674,7 @@ def test_lazy_history_equals_pushed_state_plus_corrections() -> None:
     # Capacity: 512 entries; older lookups fail.
     for i in range(301, 700):
         f.propagate(float(inputs.imu.t_s[i]), accel[i], gyro[i])
-    assert len(f.history) == ref.HISTORY_CAPACITY
+    assert len(f.history) == oracle.HISTORY_CAPACITY
     oldest = float(inputs.imu.t_s[699 - 511])
     assert f.lookup(oldest) is not None
     assert f.lookup(oldest - 1e-6) is None
@@ -677,33 +682,33 @@ def test_lazy_history_equals_pushed_state_plus_corrections() -> None:
 
 def test_propagate_statuses() -> None:
     cfg = default_config()
-    f = ref.ReferenceFilter(ref.Params.of(cfg))
+    f = oracle.OracleFilter(oracle.Params.of(cfg))
     a, w = np.array([0.0, 0.0, -G]), np.array([0.0, 0.0, 0.1])
-    assert f.propagate(1.0, a, w) == ref.PropagateStatus.NOT_INITIALISED
+    assert f.propagate(1.0, a, w) == oracle.PropagateStatus.NOT_INITIALISED
     x = np.zeros(NUM_STATES)
-    x[ref.QUAT] = (2.0, 0.0, 0.0, 0.0)  # renormalised by initialise
+    x[oracle.QUAT] = (2.0, 0.0, 0.0, 0.0)  # renormalised by initialise
     f.initialise(1.0, x, np.eye(NUM_STATES))
     assert f.x[6] == 1.0
-    assert f.propagate(1.0, a, w) == ref.PropagateStatus.TIME_NOT_INCREASING
-    assert f.propagate(0.9, a, w) == ref.PropagateStatus.TIME_NOT_INCREASING
-    assert f.propagate(1.01, a, w) == ref.PropagateStatus.OK
-    assert f.propagate(1.5, a, w) == ref.PropagateStatus.GAP
-    np.testing.assert_allclose(f.x[ref.VEL], 0.0, atol=1e-12)  # level, at rest
-    assert ref.quat_yaw(f.x[ref.QUAT]) == pytest.approx(0.05, abs=1e-12)
+    assert f.propagate(1.0, a, w) == oracle.PropagateStatus.TIME_NOT_INCREASING
+    assert f.propagate(0.9, a, w) == oracle.PropagateStatus.TIME_NOT_INCREASING
+    assert f.propagate(1.01, a, w) == oracle.PropagateStatus.OK
+    assert f.propagate(1.5, a, w) == oracle.PropagateStatus.GAP
+    np.testing.assert_allclose(f.x[oracle.VEL], 0.0, atol=1e-12)  # level, at rest
+    assert oracle.quat_yaw(f.x[oracle.QUAT]) == pytest.approx(0.05, abs=1e-12)
 
 
 def test_bad_initial_mode() -> None:
     cfg = default_config()
     _, inputs = turn_inputs(cfg, duration=1.0)
     with pytest.raises(ValueError, match="mode"):
-        ref.reference_replay(inputs, cfg, InitialState(mode="magic"))
+        oracle.oracle_replay(inputs, cfg, InitialState(mode="magic"))
 
 
 def test_accepts_the_replay_config_dataclasses() -> None:
     """The FilterConfig tree of replay/config.py duck-types as FilterConfigLike; its defaults
     are config.hpp's, so it replays exactly as the SimpleNamespace defaults here."""
     tr, inputs = turn_inputs(default_config(), duration=3.0)
-    a = ref.reference_replay(inputs, FilterConfig(), given_init(tr))
-    b = ref.reference_replay(inputs, default_config(), given_init(tr))
+    a = oracle.oracle_replay(inputs, FilterConfig(), given_init(tr))
+    b = oracle.oracle_replay(inputs, default_config(), given_init(tr))
     np.testing.assert_array_equal(a.x, b.x)
     np.testing.assert_array_equal(a.final_p, b.final_p)
