@@ -17,7 +17,7 @@ import pytest
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
-from nav_tune import _native as _native_module
+from nav_tune import _native
 from nav_tune import vehicle as vf
 from nav_tune.errors import ConfigError, NavTuneError
 from nav_tune.log import Origin
@@ -44,11 +44,6 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 REPO = Path(__file__).resolve().parents[1]
-_native: Any = _native_module  # EkfConfig is not in the committed _native.pyi yet
-HAS_NATIVE_CONFIG = hasattr(_native, "EkfConfig")
-needs_native = pytest.mark.skipif(
-    not HAS_NATIVE_CONFIG, reason="nav_tune._native has no EkfConfig yet (extension not rebuilt)"
-)
 
 
 def write(tmp_path: Path, text: str) -> Path:
@@ -112,7 +107,6 @@ def test_every_field_has_unit_doc_and_a_dotted_key() -> None:
     assert not any(s.native for s in FIELDS if s.section == "replay")
 
 
-@needs_native
 def test_defaults_equal_a_default_constructed_native_config() -> None:
     assert FilterConfig.from_native(_native.EkfConfig()) == FilterConfig()
 
@@ -135,7 +129,6 @@ def _non_default_config() -> FilterConfig:
     )
 
 
-@needs_native
 def test_to_native_and_back() -> None:
     cfg = _non_default_config()
     native = cfg.to_native()
