@@ -3,8 +3,8 @@
 :func:`run_replay` is what ``nav-tune replay`` calls and what a notebook calls:
 it resolves the configuration (file > the log's vehicle facts > thesis Table 2),
 chooses the streams and the initialisation, runs the C++ driver (or the numpy
-reference implementation), and measures the result against the log's truth and
-onboard estimate when it has them.
+oracle), and measures the result against the log's truth and
+onboard estimate when it has them (:func:`nav_tune.summary.summarize`, as the smoother).
 """
 
 from __future__ import annotations
@@ -12,28 +12,24 @@ from __future__ import annotations
 import datetime as dt
 import logging
 import time
-from collections import Counter
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
 
-import numpy as np
-
-from nav_tune.log import Log, Stream
+from nav_tune.estimation import InitialState, ReplayInputs, ReplayResult
+from nav_tune.log import Log
 from nav_tune.replay import driver, kernel
 from nav_tune.replay.config import ResolvedConfig, config_to_toml, resolve_config
-from nav_tune.replay.estimate import SOURCE as ESTIMATE_SOURCE
-from nav_tune.replay.estimate import estimate_log, estimate_stream
-from nav_tune.replay.metrics import consistency, errors_against, rms_summary, sensor_summary
-from nav_tune.replay.reference import reference_replay
-from nav_tune.replay.types import InitialState, ReplayInputs, ReplayResult
+from nav_tune.replay.oracle import oracle_replay
+from nav_tune.summary import config_summary, outcome_log, summarize
 
-ENGINES: Final = ("native", "reference")
+ENGINES: Final = ("native", "oracle")
+# Former engine names, still accepted (with a warning) for the name they stand for: the oracle
+# was "reference" until that word was left to the smoother's trajectory.
+RENAMED_ENGINES: Final = {"reference": "oracle"}
 logger = logging.getLogger(__name__)
 GPS_EPOCH: Final = dt.datetime(1980, 1, 6, tzinfo=dt.timezone.utc)
-TIMINGS: Final = ("wall_s", "realtime_factor", "stage_s")  # summary keys kept out of files
-_HEADLINE: Final = ("position_rms_m", "velocity_rms_mps", "attitude_rms_deg")
 
 
 @dataclass
@@ -52,23 +48,7 @@ class ReplayOutcome:
         The summary goes in without its timings (wall_s, realtime_factor): the file is a
         function of the log and the configuration only, so a replay is byte-reproducible.
         """
-        return outcome_log(self.result, source, self.resolved, self.summary)
-
-
-def outcome_log(
-    result: ReplayResult,
-    source: Log,
-    resolved: ResolvedConfig,
-    summary: Mapping[str, Any],
-    producer: str = ESTIMATE_SOURCE,
-    *others: Iterable[str],
-) -> Log:
-    """The estimate file of a replay or a smoothing of ``source``: the summary goes in
-    without its :data:`TIMINGS`, so the file is a function of the log and the configuration
-    only (byte-reproducible). Its configuration record is every section that produced it:
-    ``resolved`` and the lines of ``others`` (the smoother's ``[smoother]``)."""
-    kept = {k: v for k, v in summary.items() if k not in TIMINGS}
-    return estimate_log(result, source, config_to_toml(resolved, *others), kept, producer)
+        return outcome_log(self.result, source, config_to_toml(self.resolved), self.summary)
 
 
 def log_date(log: Log) -> dt.datetime | None:
@@ -97,12 +77,16 @@ def resolve_for_log(log: Log, config_path: Path | None) -> ResolvedConfig:
     )
 
 
-def config_summary(resolved: ResolvedConfig) -> dict[str, Any]:
-    """The summary's ``config``: the file read and how many values came from each source."""
-    return {
-        "path": str(resolved.path) if resolved.path is not None else None,
-        "sources": dict(sorted(Counter(resolved.sources.values()).items())),
-    }
+def engine_name(engine: str) -> str:
+    """The engine ``engine`` names, one of :data:`ENGINES` (a former name: with a warning)."""
+    if engine in RENAMED_ENGINES:
+        logger.warning(
+            "engine %r is now called %r (the old name will go)", engine, RENAMED_ENGINES[engine]
+        )
+        return RENAMED_ENGINES[engine]
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {', '.join(ENGINES)}, not {engine!r}")
+    return engine
 
 
 def run_replay(
@@ -115,9 +99,12 @@ def run_replay(
 ) -> ReplayOutcome:
     """Replay ``log`` through the filter and summarise the result (see the module doc).
 
+    ``engine``: ``"native"`` the C++ EKF, ``"oracle"`` the numpy one (:mod:`nav_tune.replay.oracle`).
+
     ``progress(n)`` is told of every n IMU samples consumed; ``progress_total(n)``, once
     the configuration has chosen the IMU stream, how many samples that stream has.
     """
+    engine = engine_name(engine)
     resolved = resolve_for_log(log, config_path)
     cfg = resolved.config
     inputs = driver.replay_inputs(log, cfg)
@@ -128,7 +115,7 @@ def run_replay(
     if engine == "native":
         result = driver.replay(inputs, cfg, init, progress)
     else:
-        result = reference_replay(inputs, cfg, init, cfg.replay.output_interval_s, progress)
+        result = oracle_replay(inputs, cfg, init, cfg.replay.output_interval_s, progress)
     wall_s = time.perf_counter() - start
     summary = summarize(log, result, inputs, init, wall_s)
     summary["engine"] = engine
@@ -136,74 +123,3 @@ def run_replay(
         summary["kernel"] = kernel.name()
     summary["config"] = config_summary(resolved)
     return ReplayOutcome(result, resolved, inputs, init, summary)
-
-
-def _against(log: Log, result: ReplayResult, estimate: Stream, name: str) -> dict[str, Any] | None:
-    if name not in log or len(log[name]) == 0 or len(result.t_s) == 0:
-        return None
-    err = errors_against(estimate, log[name])
-    if len(err) == 0:
-        return None
-    return {**rms_summary(err), **consistency(err, result.p_diag, result.att_var)}
-
-
-MIN_INERTIAL_RATE_HZ: Final = 20.0
-
-
-def _warnings(inputs: ReplayInputs) -> list[str]:
-    """What makes this replay's estimate weaker than the filter can do (logged, and in the
-    summary)."""
-    out = []
-    t = inputs.imu.t_s
-    rate = (len(t) - 1) / (t[-1] - t[0]) if len(t) > 1 and t[-1] > t[0] else 0.0
-    if rate < MIN_INERTIAL_RATE_HZ:
-        out.append(
-            f"the IMU stream runs at {rate:.1f} Hz, too slow to integrate motion "
-            f"(below {MIN_INERTIAL_RATE_HZ:.0f} Hz): expect a poor estimate"
-        )
-    if len(inputs.gps_position.t_s) == 0:
-        out.append("no usable GPS position: the estimate is dead reckoning")
-    for w in out:
-        logger.warning("%s", w)
-    return out
-
-
-def summarize(
-    log: Log, result: ReplayResult, inputs: ReplayInputs, init: InitialState, wall_s: float
-) -> dict[str, Any]:
-    """The replay's JSON summary: counts, speed, per-sensor statistics, and errors
-    against the truth (top level) and the onboard estimate (``vs_onboard``)."""
-    t = inputs.imu.t_s
-    duration_s = float(t[-1] - t[0]) if len(t) > 1 else 0.0
-    summary: dict[str, Any] = {
-        "warnings": _warnings(inputs),
-        "duration_s": duration_s,
-        # The IMU samples of the log from the initialisation on: the same count for the
-        # EKF and the smoother of one log (their outputs end differently: the smoother's
-        # at its last keyframe). The EKF propagated one step fewer than it used.
-        "imu_samples": int(np.count_nonzero(t >= result.init_t_s)),
-        "imu_propagated": result.imu_samples,
-        "estimate_rows": len(result.t_s),
-        "wall_s": wall_s,
-        "realtime_factor": duration_s / wall_s if wall_s > 0 else None,
-        "init": {
-            "mode": init.mode,
-            "source": init.source,
-            "chosen_by_auto": init.chosen_by_auto,
-            "t_s": result.init_t_s,
-        },
-        "sensors": {
-            name: sensor_summary(innov)
-            for name, innov in result.innovations.items()
-            if len(innov) > 0
-        },
-    }
-    estimate = estimate_stream(result)
-    truth = _against(log, result, estimate, "truth")
-    if truth is not None:
-        summary.update({k: truth[k] for k in _HEADLINE})
-        summary["truth"] = truth
-    onboard = _against(log, result, estimate, "onboard_estimate")
-    if onboard is not None:
-        summary["vs_onboard"] = onboard
-    return summary

@@ -14,16 +14,16 @@ import numpy as np
 import pytest
 
 from nav_tune import vehicle as vf
+from nav_tune.atmosphere import isa_height_m, isa_pressure_pa
+from nav_tune.estimatefile import estimate_stream
+from nav_tune.estimation import ReplayResult
 from nav_tune.log import ONBOARD_ORIGIN_IS_LOG_ORIGIN, Log, Stream
+from nav_tune.metrics import errors_against, rms_summary
 from nav_tune.parsers.ingest import ingest
 from nav_tune.replay import driver
 from nav_tune.replay.config import FilterConfig, resolve_config
-from nav_tune.replay.estimate import estimate_stream
-from nav_tune.replay.metrics import errors_against, rms_summary
-from nav_tune.replay.reference import isa_height_m, reference_replay
+from nav_tune.replay.oracle import oracle_replay
 from nav_tune.replay.run import run_replay
-from nav_tune.replay.types import ReplayResult
-from nav_tune.sim.sensors import isa_pressure_pa
 from nav_tune.smoother.config import SmootherConfig
 from nav_tune.smoother.graph import build_graph
 from nav_tune.smoother.solve import solve
@@ -90,7 +90,7 @@ def test_cpp_agrees_with_the_numpy_oracle_with_the_barometer(
     inputs = driver.replay_inputs(log, cfg)
     init = driver.initial_state(log, inputs, cfg)
     native = driver.replay(inputs, cfg, init)
-    oracle = reference_replay(inputs, cfg, init, cfg.replay.output_interval_s)
+    oracle = oracle_replay(inputs, cfg, init, cfg.replay.output_interval_s)
     records = native.innovations["baro"]
     assert (records.status == 0).sum() > 150 and (records.status == 7).sum() == 1
     np.testing.assert_allclose(native.x, oracle.x, rtol=1e-9, atol=1e-10)

@@ -22,12 +22,12 @@ from scipy.spatial.transform import Rotation
 
 from nav_tune.cli import main
 from nav_tune.errors import ConfigError
+from nav_tune.estimatefile import estimate_stream, recorded_config, result_from_log
 from nav_tune.log import Log
 from nav_tune.logfile import load_log, save_log
+from nav_tune.metrics import errors_against
 from nav_tune.parsers.ingest import ingest
 from nav_tune.replay.config import resolve_config
-from nav_tune.replay.estimate import estimate_stream, recorded_config, result_from_log
-from nav_tune.replay.metrics import errors_against
 from nav_tune.replay.run import resolve_for_log, run_replay
 from nav_tune.smoother.config import (
     FIELDS,

@@ -1,8 +1,11 @@
-"""A straightforward numpy implementation of the replay EKF: the baseline and independent check.
+"""The oracle: a straightforward numpy implementation of the replay EKF, the independent check.
 
+Called the oracle (not "the reference": that is the smoother's trajectory, the reference
+tuning measures the filter against) because it is what the C++ is tested against: ``nav-tune
+replay --engine oracle`` runs it, and tests/test_replay.py requires the C++ to match it.
 This module re-implements, in plain Python + numpy, the 17-state EKF of the thesis' §3.2
 (cpp/include/nav_tune/ekf/) and the replay driver semantics of the C++ batch driver, so
-the two can be run on the same :class:`~nav_tune.replay.types.ReplayInputs` and compared
+the two can be run on the same :class:`~nav_tune.estimation.ReplayInputs` and compared
 element by element (they agree to rounding). It is written from the equations, not
 transliterated from the C++: dense 17×17 matrices, Φ = I + A dt + ½(A dt)² as a matrix
 product (position rows from the velocity rows, as the mean step), P ← J P Jᵀ with the dense 17×17 renormalisation Jacobian, ``np.linalg`` solves, and
@@ -13,7 +16,7 @@ velocity NED about the log origin, m and m/s; attitude a Hamilton quaternion, sc
 body FRD → NED; accelerometers measure specific force (level at rest: (0, 0, −g)), m/s²;
 rates rad/s; terrain height h_t UP positive, m (so a range sensor reads
 −(x_D + (T r)_D) − h_t); the magnetometer field in sensor axes, any unit (only its
-direction is used). State order: :data:`~nav_tune.replay.types.STATE_NAMES`.
+direction is used). State order: :data:`~nav_tune.estimation.STATE_NAMES`.
 
 Filter, as the C++ (file comment of filter.hpp for the reasons):
 
@@ -37,7 +40,7 @@ Filter, as the C++ (file comment of filter.hpp for the reasons):
 
 The configuration is read by attribute with the field names of config.hpp
 (``cfg.gps.antenna_position_m``, ``cfg.process.accel_var_m2ps3``, …): any object tree with
-those names works (the :class:`FilterConfigLike` protocol).
+those names works (:data:`FilterConfigLike`).
 """
 
 from __future__ import annotations
@@ -47,13 +50,14 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import Final, Protocol
+from typing import TYPE_CHECKING, Final, TypeAlias
 
 import numpy as np
 import numpy.typing as npt
 
 from nav_tune.aiding import AID_SOURCES, aid_source
-from nav_tune.replay.types import (
+from nav_tune.atmosphere import isa_height_m
+from nav_tune.estimation import (
     F64,
     NUM_STATES,
     InitialState,
@@ -64,6 +68,10 @@ from nav_tune.replay.types import (
     ScalarColumns,
     Vector3Columns,
 )
+
+if TYPE_CHECKING:
+    from nav_tune import _native
+    from nav_tune.replay.config import BaroConfig, FilterConfig, RangeConfig
 
 HISTORY_CAPACITY = 512  # entries, one per IMU sample (the driver's Filter<512>)
 PROGRESS_EVERY = 1000  # IMU samples between progress callbacks
@@ -102,155 +110,12 @@ class PropagateStatus(IntEnum):
 # --------------------------------------------------------------------------- configuration
 
 
-class ProcessNoiseLike(Protocol):
-    """cfg.process: continuous-time process noise, variance per second (eq. 6)."""
-
-    @property
-    def accel_var_m2ps3(self) -> npt.ArrayLike: ...
-    @property
-    def quat_var_ps(self) -> float: ...
-    @property
-    def accel_bias_var_m2ps5(self) -> float: ...
-    @property
-    def gyro_bias_var_rad2ps3(self) -> float: ...
-    @property
-    def terrain_var_m2ps(self) -> float: ...
-    @property
-    def terrain_var_per_speed2_s(self) -> float: ...
-
-
-class GpsConfigLike(Protocol):
-    """cfg.gps: GPS position and velocity (eq. 11–16)."""
-
-    @property
-    def enabled(self) -> bool: ...
-    @property
-    def antenna_position_m(self) -> npt.ArrayLike: ...
-    @property
-    def position_latency_s(self) -> float: ...
-    @property
-    def velocity_latency_s(self) -> float: ...
-    @property
-    def position_var_m2(self) -> npt.ArrayLike: ...
-    @property
-    def velocity_var_m2ps2(self) -> npt.ArrayLike: ...
-    @property
-    def use_receiver_sigma(self) -> bool: ...
-    @property
-    def receiver_sigma_scale(self) -> float: ...
-    @property
-    def lever_arm_jacobian(self) -> bool: ...
-    @property
-    def position_gate_chi2(self) -> float: ...
-    @property
-    def velocity_gate_chi2(self) -> float: ...
-
-
-class MagConfigLike(Protocol):
-    """cfg.mag: heading-only magnetometer update (§3.2.2)."""
-
-    @property
-    def enabled(self) -> bool: ...
-    @property
-    def declination_rad(self) -> float: ...
-    @property
-    def rotation(self) -> npt.ArrayLike: ...
-    @property
-    def latency_s(self) -> float: ...
-    @property
-    def heading_var_rad2(self) -> float: ...
-    @property
-    def min_horizontal_fraction(self) -> float: ...
-    @property
-    def gate_chi2(self) -> float: ...
-
-
-class RangeConfigLike(Protocol):
-    """cfg.sonar / cfg.radar: one range altimeter (eq. 19–21)."""
-
-    @property
-    def enabled(self) -> bool: ...
-    @property
-    def position_m(self) -> npt.ArrayLike: ...
-    @property
-    def latency_s(self) -> float: ...
-    @property
-    def min_range_m(self) -> float: ...
-    @property
-    def max_range_m(self) -> float: ...
-    @property
-    def sigma0_m(self) -> float: ...
-    @property
-    def sigma_fraction(self) -> float: ...
-    @property
-    def mount_jacobian(self) -> bool: ...
-    @property
-    def gate_chi2(self) -> float: ...
-
-
-class BaroConfigLike(Protocol):
-    """``[baro]``: ``nav_tune.replay.config.BaroConfig`` or ``_native.EkfBaroConfig``."""
-
-    @property
-    def enabled(self) -> bool: ...
-    @property
-    def latency_s(self) -> float: ...
-    @property
-    def height_var_m2(self) -> float: ...
-    @property
-    def offset_state(self) -> bool: ...
-    @property
-    def offset_drift_var_m2ps(self) -> float: ...
-    @property
-    def qnh_pa(self) -> float: ...
-    @property
-    def gate_chi2(self) -> float: ...
-
-
-class InitConfigLike(Protocol):
-    """cfg.init: initial 1σ after a static alignment."""
-
-    @property
-    def position_sigma_m(self) -> float: ...
-    @property
-    def velocity_sigma_mps(self) -> float: ...
-    @property
-    def quat_sigma(self) -> float: ...
-    @property
-    def accel_bias_sigma_mps2(self) -> float: ...
-    @property
-    def gyro_bias_sigma_radps(self) -> float: ...
-    @property
-    def terrain_sigma_m(self) -> float: ...
-
-
-class FilterConfigLike(Protocol):
-    """The whole filter configuration, field names of config.hpp's Config."""
-
-    @property
-    def gravity_mps2(self) -> float: ...
-    @property
-    def imu_position_m(self) -> npt.ArrayLike: ...
-    @property
-    def covariance_interval_s(self) -> float: ...
-    @property
-    def max_imu_dt_s(self) -> float: ...
-    @property
-    def imu_samples_instantaneous(self) -> bool: ...
-    @property
-    def process(self) -> ProcessNoiseLike: ...
-    @property
-    def gps(self) -> GpsConfigLike: ...
-    @property
-    def mag(self) -> MagConfigLike: ...
-    @property
-    def sonar(self) -> RangeConfigLike: ...
-    @property
-    def radar(self) -> RangeConfigLike: ...
-    @property
-    def baro(self) -> BaroConfigLike: ...
-    @property
-    def init(self) -> InitConfigLike: ...
+# What the oracle reads its configuration from: the replay's dataclasses or the binding's
+# structs, which have config.hpp's field names (tests/test_config_schema.py holds the two
+# equal); any object tree with those names works (the tests hand in SimpleNamespace trees).
+FilterConfigLike: TypeAlias = "FilterConfig | _native.EkfConfig"
+RangeConfigLike: TypeAlias = "RangeConfig | _native.EkfRangeConfig"
+BaroConfigLike: TypeAlias = "BaroConfig | _native.EkfBaroConfig"
 
 
 def _vec(v: npt.ArrayLike) -> F64:
@@ -617,14 +482,6 @@ def predict_range(x: F64, r_mount: F64, full: bool) -> tuple[F64, F64]:
     return np.array([h]), hm
 
 
-def isa_height_m(p_pa: float, qnh_pa: float) -> float:
-    """ISA troposphere pressure height, m: (T₀/L)(1 − (p/p₀)^0.190263), T₀/L = 288.15/0.0065 m
-    (aid/baro.hpp); NaN for p ≤ 0."""
-    if not p_pa > 0.0:
-        return math.nan
-    return float((288.15 / 0.0065) * (1.0 - (p_pa / qnh_pa) ** 0.190263))
-
-
 def predict_baro(x: F64) -> tuple[F64, F64]:
     """(h, H) of the barometer without its offset: h = −x_D, the CG height."""
     hm = np.zeros((1, NUM_STATES))
@@ -838,7 +695,7 @@ class UpdateRecord:
         self.r = np.zeros((self.dim, self.dim))
 
 
-class ReferenceFilter:
+class OracleFilter:
     """The 17-state EKF of §3.2 in numpy (same contract as filter.hpp's Filter<512>)."""
 
     def __init__(self, cfg: Params, history_capacity: int = HISTORY_CAPACITY) -> None:
@@ -1169,14 +1026,15 @@ def _xyz(cols: tuple[F64, F64, F64]) -> F64:
 
 
 class _Driver:
-    """The replay event loop of helper_issue5_driver_semantics.md (one instance per run)."""
+    """The replay event loop of the C++ batch driver (the event order at the top of
+    cpp/include/nav_tune/ekf/replay.hpp), one instance per run."""
 
     def __init__(self, inputs: ReplayInputs, prm: Params, init: InitialState) -> None:
         if init.mode not in ("static", "given"):
             raise ValueError(f"InitialState.mode must be 'static' or 'given', not {init.mode!r}")
         self.prm = prm
         self.init = init
-        self.filter = ReferenceFilter(prm)
+        self.filter = OracleFilter(prm)
         self.align = StaticAlignment()
         self.meas = _Measurements.merge(inputs)
         self.cursor = 0
@@ -1333,7 +1191,7 @@ _UPDATE_FUNCTIONS: dict[str, Callable[[_Driver, int, float, bool], UpdateRecord]
 _UPDATES: Final = {row.name: _UPDATE_FUNCTIONS[row.name] for row in AID_SOURCES}
 
 
-def reference_replay(
+def oracle_replay(
     inputs: ReplayInputs,
     config: FilterConfigLike,
     init: InitialState,

@@ -58,6 +58,7 @@ import numpy.typing as npt
 import pymap3d
 from scipy.signal import lfilter
 
+from nav_tune.atmosphere import isa_pressure_pa
 from nav_tune.log import FIX_NONE
 from nav_tune.parsers.records import (
     BaroSample,
@@ -657,15 +658,6 @@ def simulate_range(
 
 
 # ------------------------------------------------------------------ barometer
-
-ISA_T0_OVER_L_M = 288.15 / 0.0065  # ISA troposphere: T₀/L, m (aid/baro.hpp)
-ISA_EXPONENT = 0.190263  # R L / (g M)
-
-
-def isa_pressure_pa(height_m: FloatArray, qnh_pa: float) -> FloatArray:
-    """Static pressure, Pa, at ISA pressure height ``height_m`` over sea-level ``qnh_pa``
-    (the inverse of the filter's ``isa_height_m``)."""
-    return np.asarray(qnh_pa * (1.0 - height_m / ISA_T0_OVER_L_M) ** (1.0 / ISA_EXPONENT))
 
 
 def baro_offsets(n: int, dt_s: float, cfg: SimConfig, rng: np.random.Generator) -> FloatArray:
