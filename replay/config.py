@@ -574,11 +574,19 @@ def _vehicle_values(
         dt_pred = None
     values.update(_noise_values(noise, dt_pred))
     if vf.HEIGHT_SOURCE in vehicle:
-        # The onboard filter anchored its height on the barometer: so does ours, with the
-        # offset tracked against GPS height (a drifting baro is what that choice risks).
-        on = vehicle[vf.HEIGHT_SOURCE] == "baro"
-        values["baro.offset_state"] = (on, f"{_VEHICLE_LABEL} {vf.HEIGHT_SOURCE}")
+        values.update(_height_source_values(vehicle[vf.HEIGHT_SOURCE]))
     return values
+
+
+def _height_source_values(source: Any) -> dict[str, tuple[Any, str]]:
+    """Follow the onboard filter's height source. The barometer: fuse it, its offset
+    tracked against GPS height (a drifting baro is what that choice risks). Another sensor
+    (GPS, a rangefinder): the onboard filter did not fuse the barometer, and a baro nobody
+    tuned pulls the height off what it anchored on, so ours does not either."""
+    label = f"{_VEHICLE_LABEL} {vf.HEIGHT_SOURCE}"
+    if source == "baro":
+        return {"baro.offset_state": (True, label)}
+    return {"baro.enabled": (False, label)}
 
 
 def _sigma(noise: Mapping[str, Any], key: str) -> float:

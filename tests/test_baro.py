@@ -166,12 +166,16 @@ def test_smoother_fuses_the_barometer_with_its_offset(simulated_log: SimLog) -> 
     assert offset == pytest.approx(true_offset, abs=0.5)
 
 
-@pytest.mark.parametrize(("source", "on"), [("baro", True), ("gps_position", False)])
-def test_the_onboard_height_source_sets_the_offset_state(source: str, on: bool) -> None:
-    resolved = resolve_config(None, {vf.HEIGHT_SOURCE: source})
-    assert resolved.config.baro.offset_state is on
-    assert resolved.sources["baro.offset_state"] == "vehicle"
-    assert resolve_config(None, {}).config.baro.offset_state is False  # the thesis' default
+def test_the_onboard_height_source_decides_how_the_barometer_is_used() -> None:
+    """Baro as the onboard height source: fused with its offset state. GPS (or a
+    rangefinder): not fused, as onboard. Unknown: fused, offset constant (the defaults)."""
+    baro = resolve_config(None, {vf.HEIGHT_SOURCE: "baro"})
+    assert baro.config.baro.enabled and baro.config.baro.offset_state
+    assert baro.sources["baro.offset_state"] == "vehicle"
+    gps = resolve_config(None, {vf.HEIGHT_SOURCE: "gps_position"})
+    assert not gps.config.baro.enabled and gps.sources["baro.enabled"] == "vehicle"
+    unknown = resolve_config(None, {}).config.baro
+    assert unknown.enabled and not unknown.offset_state
 
 
 def test_an_onboard_origin_the_log_does_not_give_is_compared_without_its_offset() -> None:
