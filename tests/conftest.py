@@ -8,10 +8,12 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, settings
 
 from nav_tune.commands.simulate import simulate_capture
+from nav_tune.estimation import ReplayResult
 from nav_tune.log import Log
 from nav_tune.parsers.ingest import ingest
 
@@ -47,6 +49,27 @@ settings.register_profile(
     "dev", max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow]
 )
 settings.load_profile("ci" if os.environ.get("CI") else os.environ.get("HYPOTHESIS_PROFILE", "dev"))
+
+
+def assert_replays_agree(a: ReplayResult, b: ReplayResult) -> None:
+    """Two engines' replays of the same inputs agree (the C++ and the numpy oracle: same
+    events, states to 1e-9 relative, every record's status, innovation, S and NIS; the
+    aid sources' own states, e.g. the baro offset, alike)."""
+    assert a.init_t_s == b.init_t_s and a.imu_samples == b.imu_samples
+    np.testing.assert_array_equal(a.t_s, b.t_s)
+    np.testing.assert_allclose(a.x, b.x, rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(a.p_diag, b.p_diag, rtol=1e-9, atol=1e-14)
+    np.testing.assert_allclose(a.att_var, b.att_var, rtol=1e-9, atol=1e-16)
+    for name, ra in a.innovations.items():
+        rb = b.innovations[name]
+        np.testing.assert_array_equal(ra.status, rb.status, err_msg=name)
+        np.testing.assert_allclose(ra.innovation, rb.innovation, rtol=1e-7, atol=1e-10)
+        np.testing.assert_allclose(ra.s, rb.s, rtol=1e-9, atol=1e-12, err_msg=name)
+        np.testing.assert_allclose(ra.nis, rb.nis, rtol=1e-7, atol=1e-9)
+    for name, state in a.source_states.items():
+        for key, value in state.items():
+            other = b.source_states[name][key]
+            np.testing.assert_allclose(value, other, rtol=1e-9, atol=1e-9, err_msg=f"{name}.{key}")
 
 
 def shared_data(*parts: str) -> Path:

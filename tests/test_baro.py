@@ -28,9 +28,10 @@ from nav_tune.smoother.config import SmootherConfig
 from nav_tune.smoother.graph import build_graph
 from nav_tune.smoother.solve import solve
 
+from .conftest import assert_replays_agree, shared_data
+
 SimLog = Callable[..., Log]
 REPO = Path(__file__).resolve().parents[1]
-FORUM_LOG = REPO.parent / "shared" / "data" / "ardupilot-forum" / "log_0036_mechanical_failure.bin"
 ORIGIN_HEIGHT_M = 290.0  # the simulator's origin.height_m default
 # A barometer that drifts visibly against GPS height over a short flight.
 BARO = {"baro__enabled": True, "baro__offset_m": 4.0, "baro__offset_walk_m_per_sqrt_s": 0.05}
@@ -93,16 +94,8 @@ def test_cpp_agrees_with_the_numpy_oracle_with_the_barometer(
     oracle = oracle_replay(inputs, cfg, init, cfg.replay.output_interval_s)
     records = native.innovations["baro"]
     assert (records.status == 0).sum() > 150 and (records.status == 7).sum() == 1
-    np.testing.assert_allclose(native.x, oracle.x, rtol=1e-9, atol=1e-10)
-    np.testing.assert_allclose(native.p_diag, oracle.p_diag, rtol=1e-9, atol=1e-14)
-    for name, ra in native.innovations.items():
-        rb = oracle.innovations[name]
-        np.testing.assert_array_equal(ra.status, rb.status, err_msg=name)
-        np.testing.assert_allclose(ra.innovation, rb.innovation, rtol=1e-7, atol=1e-10)
-        np.testing.assert_allclose(ra.s, rb.s, rtol=1e-9, atol=1e-12)
-    a, b = native.source_states["baro"], oracle.source_states["baro"]
-    assert a["offset_m"] == pytest.approx(b["offset_m"], abs=1e-9)
-    assert a["offset_var_m2"] == pytest.approx(b["offset_var_m2"], rel=1e-9)
+    assert native.source_states["baro"]["started"] == 1.0
+    assert_replays_agree(native, oracle)
 
 
 def test_offset_state_tracks_the_simulated_drift(simulated_log: SimLog) -> None:
@@ -194,12 +187,13 @@ def test_an_onboard_origin_the_log_does_not_give_is_compared_without_its_offset(
     assert summary["origin_offset_m"] == pytest.approx([0.8, 0.0, -2.0])
 
 
-@pytest.mark.skipif(not FORUM_LOG.exists(), reason=f"{FORUM_LOG} absent (../shared/data)")
 def test_forum_copter_log_agrees_with_its_baro_following_onboard_height() -> None:
     """The issue's proof: the ArduCopter log (EK2_ALT_SOURCE 0: height from the baro, no
     ORGN) turns the offset state on, fuses its barometer, and agrees with the onboard
     height within 0.5 m RMS once the onboard origin's unknown offset is removed."""
-    log = ingest([FORUM_LOG], progress=False)
+    log = ingest(
+        [shared_data("ardupilot-forum", "log_0036_mechanical_failure.bin")], progress=False
+    )
     assert log.vehicle[vf.HEIGHT_SOURCE] == "baro"
     outcome = run_replay(log)
     assert outcome.resolved.config.baro.offset_state is True

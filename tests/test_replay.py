@@ -25,6 +25,8 @@ from nav_tune.replay.config import FilterConfig, resolve_config
 from nav_tune.replay.oracle import oracle_replay
 from nav_tune.replay.run import engine_name, run_replay
 
+from .conftest import assert_replays_agree
+
 SimLog = Callable[..., Log]
 
 
@@ -34,19 +36,6 @@ def _both(log: Log, cfg: FilterConfig) -> tuple[ReplayResult, ReplayResult]:
     native = driver.replay(inputs, cfg, init)
     oracle = oracle_replay(inputs, cfg, init, cfg.replay.output_interval_s)
     return native, oracle
-
-
-def _assert_agree(a: ReplayResult, b: ReplayResult) -> None:
-    assert a.init_t_s == b.init_t_s and a.imu_samples == b.imu_samples
-    np.testing.assert_array_equal(a.t_s, b.t_s)
-    np.testing.assert_allclose(a.x, b.x, rtol=1e-9, atol=1e-10)
-    np.testing.assert_allclose(a.p_diag, b.p_diag, rtol=1e-9, atol=1e-14)
-    np.testing.assert_allclose(a.att_var, b.att_var, rtol=1e-9, atol=1e-16)
-    for name, ra in a.innovations.items():
-        rb = b.innovations[name]
-        np.testing.assert_array_equal(ra.status, rb.status, err_msg=name)
-        np.testing.assert_allclose(ra.innovation, rb.innovation, rtol=1e-7, atol=1e-10)
-        np.testing.assert_allclose(ra.nis, rb.nis, rtol=1e-7, atol=1e-9)
 
 
 @pytest.mark.parametrize(
@@ -67,7 +56,7 @@ def test_cpp_agrees_with_the_numpy_oracle(
     native, oracle = _both(log, cfg)
     assert native.imu_samples > 1500
     assert (native.innovations["gps_position"].status == 0).sum() > 50
-    _assert_agree(native, oracle)
+    assert_replays_agree(native, oracle)
 
 
 def test_engine_names_and_the_oracles_former_name(caplog: pytest.LogCaptureFixture) -> None:
