@@ -153,31 +153,6 @@ class RangeParams:
 
 
 @dataclass(frozen=True)
-class BaroParams:
-    """The barometer's configuration, converted once (plain floats)."""
-
-    enabled: bool
-    latency_s: float
-    height_var_m2: float
-    offset_state: bool
-    offset_drift_var_m2ps: float
-    qnh_pa: float
-    gate_chi2: float
-
-    @classmethod
-    def of(cls, c: BaroConfigLike) -> BaroParams:
-        return cls(
-            bool(c.enabled),
-            float(c.latency_s),
-            float(c.height_var_m2),
-            bool(c.offset_state),
-            float(c.offset_drift_var_m2ps),
-            float(c.qnh_pa),
-            float(c.gate_chi2),
-        )
-
-
-@dataclass(frozen=True)
 class Params:
     """The configuration as the filter reads it: converted once, so the loop does no parsing.
 
@@ -216,7 +191,7 @@ class Params:
     mag_gate_chi2: float
     sonar: RangeParams
     radar: RangeParams
-    baro: BaroParams
+    baro: BaroConfigLike  # plain floats and flags already: read as given
     init_sigma: F64
 
     @classmethod
@@ -264,7 +239,7 @@ class Params:
             mag_gate_chi2=float(m.gate_chi2),
             sonar=RangeParams.of(cfg.sonar),
             radar=RangeParams.of(cfg.radar),
-            baro=BaroParams.of(cfg.baro),
+            baro=cfg.baro,
             init_sigma=init_sigma,
         )
 

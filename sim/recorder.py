@@ -50,6 +50,7 @@ from nav_tune.progress import Advance
 from nav_tune.sim.config import UNIT_PER_M, SimConfig
 from nav_tune.sim.sensors import (
     NS,
+    SEED_CHILD,
     SENSOR_STREAMS,
     ImuOutput,
     IntArray,
@@ -63,7 +64,7 @@ from nav_tune.sim.sensors import (
 )
 from nav_tune.sim.truth import Trajectory
 
-RECORDER_STREAM = 5  # the recorder's child of the seed: (this, port index); sensors.SEED_CHILD
+RECORDER_STREAM = SEED_CHILD["recorder"]  # the recorder's child of the seed: (this, port index)
 DEVICES = {
     "imu": "Inertial Science ISIS-IMU (simulated)",
     "gps": "NovAtel Millennium RT-2 (simulated)",

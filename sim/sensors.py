@@ -726,10 +726,10 @@ class SensorSuite:
 
 SENSOR_STREAMS = ("imu", "gps", "mag", "sonar", "radar", "baro")
 """The simulated sensors, in port order."""
-SEED_CHILD = {"imu": 0, "gps": 1, "mag": 2, "sonar": 3, "radar": 4, "baro": 6}
-"""The seed's child stream each sensor draws from: ``child_rng(seed, SEED_CHILD[name])``.
-Child 5 is the recorder's (recorder.RECORDER_STREAM); a sensor added later takes the next
-free child, so that a seed keeps drawing the same flight for the sensors it had."""
+SEED_CHILD = {"imu": 0, "gps": 1, "mag": 2, "sonar": 3, "radar": 4, "recorder": 5, "baro": 6}
+"""The seed's child stream each sensor (and the recorder's read timing) draws from:
+``child_rng(seed, SEED_CHILD[name])``. A sensor added later takes the next free child, so
+that a seed keeps drawing the same flight for the sensors it had."""
 
 
 def child_rng(seed: int, *key: int) -> np.random.Generator:

@@ -779,19 +779,21 @@ def _add_offset_walk(b: _Builder, config: FilterConfig, kf: F64) -> None:
 @dataclass(frozen=True)
 class _FactorKind:
     """A smoother factor builder an aid source names (``AidSource.smoother_factor``):
-    ``build(b, ctx, row)`` adds the row's factors; ``observes_terrain``: the factors
-    involve the terrain height, which then gets its states and random walk."""
+    ``build(b, ctx, row)`` adds the row's factors; ``observes_terrain`` /
+    ``observes_baro_offset``: the factors involve the terrain height T(k) / the baro offset
+    Z(k), which then get their states, random walk (and, the offset, its prior)."""
 
     build: Callable[[_Builder, _Context, AidSource], None]
-    observes_terrain: bool
+    observes_terrain: bool = False
+    observes_baro_offset: bool = False
 
 
 _FACTORS: Final = {
-    "gps_position": _FactorKind(_add_gps_position, observes_terrain=False),
-    "gps_velocity": _FactorKind(_add_gps_velocity, observes_terrain=False),
-    "heading": _FactorKind(_add_heading, observes_terrain=False),
+    "gps_position": _FactorKind(_add_gps_position),
+    "gps_velocity": _FactorKind(_add_gps_velocity),
+    "heading": _FactorKind(_add_heading),
     "range": _FactorKind(_add_range, observes_terrain=True),
-    "baro": _FactorKind(_add_baro, observes_terrain=False),
+    "baro": _FactorKind(_add_baro, observes_baro_offset=True),
 }
 
 
@@ -927,16 +929,11 @@ def build_graph(
         b.add(factor, k + 1)
     for row in AID_SOURCES:  # the table's order: the order of the factors in the graph
         _FACTORS[row.smoother_factor].build(b, ctx, row)
-    has_terrain = any(
-        len(b.measurements[row.name]) > 0
-        for row in AID_SOURCES
-        if _FACTORS[row.smoother_factor].observes_terrain
-    )
+    measured = [row for row in AID_SOURCES if len(b.measurements[row.name]) > 0]
+    has_terrain = any(_FACTORS[row.smoother_factor].observes_terrain for row in measured)
     if has_terrain:
         _add_terrain_walk(b, config, kf, guess)
-    has_baro_offset = any(
-        len(b.measurements[row.name]) > 0 for row in AID_SOURCES if row.smoother_factor == "baro"
-    )
+    has_baro_offset = any(_FACTORS[row.smoother_factor].observes_baro_offset for row in measured)
     if has_baro_offset:
         _add_offset_walk(b, config, kf)
         prior = _sigma(BARO_OFFSET_PRIOR_SIGMA_M)
