@@ -1,6 +1,7 @@
 """Refuse imports of the mapped stage folders under their bare names.
 
-``parsers/``, ``sim/``, ``replay/``, ``smoother/`` and ``reports/`` live at the top of
+The stage folders (``parsers/``, ``sim/``, ``replay/``, ``smoother/``, ``tuning/``,
+``reports/``: pyproject.toml's ``wheel.packages``) live at the top of
 the repository but install as ``nav_tune.parsers`` and so on. Importing one as
 a bare ``parsers`` (for example from a script run in the repository root)
 would create a second, distinct module tree; this check turns that mistake

@@ -395,6 +395,14 @@ class FilterConfig:
         """The value under a dotted key of :data:`FIELDS` (``"gps.position_var_m2"``)."""
         return _get_path(self, path_of(SPECS[dotted]))
 
+    def with_values(self, values: Mapping[str, Any]) -> FilterConfig:
+        """A copy with the values under the given dotted keys replaced (each validated by
+        its field: a bad value raises :class:`~nav_tune.schema.InvalidValueError`)."""
+        current = {spec.dotted: self.get(spec.dotted) for spec in FIELDS}
+        for dotted, value in values.items():
+            current[dotted] = SPECS[dotted].validate(value)
+        return _build(current)
+
     def to_native(self, module: ModuleType | None = None) -> _native.EkfConfig:
         """This configuration as an ``EkfConfig`` of ``module`` (default: the build the EKF
         runs in, :func:`nav_tune.replay.kernel.native`; replay-only fields dropped). The

@@ -11,10 +11,23 @@ import pytest
 
 import nav_tune
 
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
 REPO = Path(__file__).resolve().parents[1]
+# The stage folders, as pyproject.toml maps them into the package (the one list of them).
+STAGES = tuple(
+    target.split("/", 1)[1]
+    for target in tomllib.loads((REPO / "pyproject.toml").read_text(encoding="utf-8"))["tool"][
+        "scikit-build"
+    ]["wheel"]["packages"]
+    if "/" in target
+)
 
 
-@pytest.mark.parametrize("stage", ["parsers", "sim", "replay", "smoother", "reports"])
+@pytest.mark.parametrize("stage", STAGES)
 def test_bare_stage_import_is_refused(stage: str) -> None:
     run = subprocess.run(
         [sys.executable, "-c", f"import {stage}"],
@@ -29,9 +42,6 @@ def test_bare_stage_import_is_refused(stage: str) -> None:
 
 def test_headers_ship_with_the_package() -> None:
     assert (Path(nav_tune.get_include()) / "nav_tune" / "framing.hpp").is_file()
-
-
-STAGES = ("parsers", "sim", "replay", "smoother", "reports")
 
 
 def _imported(path: Path) -> set[str]:
