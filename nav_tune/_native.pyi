@@ -145,6 +145,7 @@ class Replayer:
         init_x: F64Array,
         init_p: F64Array,
         output_interval_s: float,
+        validity_order: bool = False,
     ) -> None: ...
     def run(self, max_imu_samples: int) -> bool: ...
     @property

@@ -45,6 +45,10 @@ STATE_NAMES: Final = (
 SENSORS: Final = aiding.NAMES
 SENSOR_DIMS: Final = {row.name: row.dim for row in aiding.AID_SOURCES}
 
+# When a replay fuses each measurement ([replay] fusion_order; replay.hpp's FusionOrder):
+# on arrival, as the flight code must, or right after the state passes its validity time.
+FUSION_ORDERS: Final = ("arrival", "validity")
+
 # UpdateStatus of innovation.hpp, by code.
 STATUS_NAMES: Final = (
     "accepted",

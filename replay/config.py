@@ -53,6 +53,7 @@ import numpy as np
 from nav_tune import _native, aiding, schema
 from nav_tune import vehicle as vf
 from nav_tune.errors import ConfigError, FormatError
+from nav_tune.estimation import FUSION_ORDERS
 from nav_tune.log import Origin
 from nav_tune.replay import kernel
 from nav_tune.schema import NONNEG, POSITIVE, Alias, Bounds, Field, InvalidValueError, read_toml
@@ -340,6 +341,17 @@ class ReplayConfig:
         "mapped onto host time by a robust clock fit (removes serial read jitter; streams "
         "without tags keep host time)",
         choices=("sensor", "host"),
+        native=False,
+    )
+    fusion_order: str = _leaf(
+        "arrival",
+        "choice",
+        "",
+        "arrival: each measurement fused when it arrives, against the state at its validity "
+        "time, as the flight code must; validity: fused right after the state passes its "
+        "validity time — the measurements in the order they were taken, which only an "
+        "offline replay can do (tuning identifies latencies this way; replay.hpp)",
+        choices=FUSION_ORDERS,
         native=False,
     )
     imu_stream: str = _stream("imu")

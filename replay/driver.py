@@ -369,6 +369,7 @@ def replay(
         np.asarray(init.x, dtype=np.float64),
         np.asarray(init.p, dtype=np.float64),
         config.replay.output_interval_s,
+        config.replay.fusion_order == "validity",
     )
     done = False
     consumed = 0

@@ -47,7 +47,7 @@ from __future__ import annotations
 
 import bisect
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import TYPE_CHECKING, Final, TypeAlias
@@ -55,10 +55,11 @@ from typing import TYPE_CHECKING, Final, TypeAlias
 import numpy as np
 import numpy.typing as npt
 
-from nav_tune.aiding import AID_SOURCES, aid_source
+from nav_tune.aiding import AID_SOURCES, AidSource, aid_source
 from nav_tune.atmosphere import isa_height_m
 from nav_tune.estimation import (
     F64,
+    FUSION_ORDERS,
     NUM_STATES,
     InitialState,
     InnovationColumns,
@@ -957,15 +958,18 @@ class _Measurements:
     t: F64
     sensor: npt.NDArray[np.int64]
     index: npt.NDArray[np.int64]
+    key: F64  # the merge key: t, or in validity order t − the row's latency
 
     @classmethod
-    def merge(cls, inputs: ReplayInputs) -> _Measurements:
+    def merge(cls, inputs: ReplayInputs, shifts: Sequence[float]) -> _Measurements:
+        """Merged by ``t − shifts[row]`` (zeros: arrival order; latencies: validity order)."""
         times = [np.asarray(inputs.aid(row.name).t_s, dtype=np.float64) for row in AID_SOURCES]
         t = np.concatenate(times)
+        key = np.concatenate([ts - shift for ts, shift in zip(times, shifts, strict=True)])
         sensor = np.concatenate([np.full(len(ts), k, dtype=np.int64) for k, ts in enumerate(times)])
         index = np.concatenate([np.arange(len(ts), dtype=np.int64) for ts in times])
-        order = np.lexsort((index, sensor, t))
-        return cls(t[order], sensor[order], index[order])
+        order = np.lexsort((index, sensor, key))
+        return cls(t[order], sensor[order], index[order], key[order])
 
 
 class _Columns:
@@ -1004,14 +1008,16 @@ class _Driver:
     """The replay event loop of the C++ batch driver (the event order at the top of
     cpp/include/nav_tune/ekf/replay.hpp), one instance per run."""
 
-    def __init__(self, inputs: ReplayInputs, prm: Params, init: InitialState) -> None:
+    def __init__(
+        self, inputs: ReplayInputs, prm: Params, init: InitialState, shifts: Sequence[float]
+    ) -> None:
         if init.mode not in ("static", "given"):
             raise ValueError(f"InitialState.mode must be 'static' or 'given', not {init.mode!r}")
         self.prm = prm
         self.init = init
         self.filter = OracleFilter(prm)
         self.align = StaticAlignment()
-        self.meas = _Measurements.merge(inputs)
+        self.meas = _Measurements.merge(inputs, shifts)
         self.cursor = 0
         # Per aid source, the samples as the updates take them: a 3-vector layout as n×3
         # value and receiver-σ arrays, a range layout as its RangeColumns.
@@ -1045,10 +1051,11 @@ class _Driver:
         self.init_t = math.nan
 
     def process_until(self, t_next: float) -> None:
-        """Process every measurement with t_m < t_next (all that remain for t_next = +inf)."""
+        """Process every measurement whose merge key is < t_next (all that remain for
+        t_next = +inf)."""
         m = self.meas
         last = t_next == math.inf
-        while self.cursor < len(m.t) and (last or m.t[self.cursor] < t_next):
+        while self.cursor < len(m.t) and (last or m.key[self.cursor] < t_next):
             k = self.cursor
             row = AID_SOURCES[int(m.sensor[k])]
             self._measure(row.name, int(m.index[k]), float(m.t[k]))
@@ -1166,12 +1173,20 @@ _UPDATE_FUNCTIONS: dict[str, Callable[[_Driver, int, float, bool], UpdateRecord]
 _UPDATES: Final = {row.name: _UPDATE_FUNCTIONS[row.name] for row in AID_SOURCES}
 
 
+def _row_latency(config: FilterConfigLike, row: AidSource) -> float:
+    """The latency of aid source ``row`` in either kind of configuration (its latency key)."""
+    section, key = row.latency_key.split(".")
+    return float(getattr(getattr(config, section), key))
+
+
 def oracle_replay(
     inputs: ReplayInputs,
     config: FilterConfigLike,
     init: InitialState,
     output_interval_s: float = 0.0,
     progress: Callable[[int], None] | None = None,
+    *,
+    fusion_order: str = "arrival",
 ) -> ReplayResult:
     """Replay ``inputs`` through the numpy EKF with the C++ batch driver's semantics.
 
@@ -1179,9 +1194,14 @@ def oracle_replay(
     IMU sample). ``progress(k)`` is told of every k IMU samples consumed (increments, as
     :func:`nav_tune.replay.driver.replay` and the CLI's progress bar): every
     :data:`PROGRESS_EVERY` samples, then the rest; the calls sum to the number of IMU
-    samples. The inputs are not modified.
+    samples. The inputs are not modified. ``fusion_order``: ``"arrival"`` or ``"validity"``
+    (``[replay] fusion_order``: when each measurement is fused, replay.hpp).
     """
-    drv = _Driver(inputs, Params.of(config), init)
+    if fusion_order not in FUSION_ORDERS:
+        raise ValueError(f"fusion_order must be one of {FUSION_ORDERS}, not {fusion_order!r}")
+    validity = fusion_order == "validity"
+    shifts = [_row_latency(config, row) if validity else 0.0 for row in AID_SOURCES]
+    drv = _Driver(inputs, Params.of(config), init, shifts)
     t_imu = np.asarray(inputs.imu.t_s, dtype=np.float64)
     accel, gyro = _xyz(inputs.imu.accel), _xyz(inputs.imu.gyro)
     n = len(t_imu)
@@ -1193,7 +1213,10 @@ def oracle_replay(
             drv.try_initialise(t, accel[i], gyro[i])
         else:
             drv.step(t, accel[i], gyro[i], output_interval_s)
-        drv.process_until(t_list[i + 1] if i + 1 < n else math.inf)
+        if i + 1 >= n:
+            drv.process_until(math.inf)
+        else:
+            drv.process_until(t if validity else t_list[i + 1])
         if progress is not None and (i + 1) % PROGRESS_EVERY == 0:
             progress(PROGRESS_EVERY)
     if progress is not None and n % PROGRESS_EVERY:

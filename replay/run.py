@@ -115,7 +115,14 @@ def run_replay(
     if engine == "native":
         result = driver.replay(inputs, cfg, init, progress)
     else:
-        result = oracle_replay(inputs, cfg, init, cfg.replay.output_interval_s, progress)
+        result = oracle_replay(
+            inputs,
+            cfg,
+            init,
+            cfg.replay.output_interval_s,
+            progress,
+            fusion_order=cfg.replay.fusion_order,
+        )
     wall_s = time.perf_counter() - start
     summary = summarize(log, result, inputs, init, wall_s)
     summary["engine"] = engine

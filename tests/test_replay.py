@@ -34,7 +34,9 @@ def _both(log: Log, cfg: FilterConfig) -> tuple[ReplayResult, ReplayResult]:
     inputs = driver.replay_inputs(log, cfg)
     init = driver.initial_state(log, inputs, cfg)
     native = driver.replay(inputs, cfg, init)
-    oracle = oracle_replay(inputs, cfg, init, cfg.replay.output_interval_s)
+    oracle = oracle_replay(
+        inputs, cfg, init, cfg.replay.output_interval_s, fusion_order=cfg.replay.fusion_order
+    )
     return native, oracle
 
 
@@ -57,6 +59,26 @@ def test_cpp_agrees_with_the_numpy_oracle(
     assert native.imu_samples > 1500
     assert (native.innovations["gps_position"].status == 0).sum() > 50
     assert_replays_agree(native, oracle)
+
+
+def test_validity_order_agrees_with_the_oracle_and_fuses_after_the_validity_time(
+    simulated_log: SimLog,
+) -> None:
+    """[replay] fusion_order = "validity": both engines merge by arrival − latency and fuse
+    each measurement after the first IMU sample past its validity time (the oracle's event
+    loop is written independently of the C++'s), with a GPS latency longer than the GPS
+    period; the result differs from the arrival order's."""
+    log = simulated_log("aggressive", 25.0, seed=2)
+    cfg = resolve_config(None, log.vehicle, origin=log.origin).config.with_values(
+        {"gps.position_latency_s": 0.25, "gps.velocity_latency_s": 0.12, "mag.latency_s": 0.03}
+    )
+    arrival, _ = _both(log, cfg)
+    validity_cfg = cfg.with_values({"replay.fusion_order": "validity"})
+    native, oracle = _both(log, validity_cfg)
+    assert_replays_agree(native, oracle)
+    assert not np.array_equal(native.x, arrival.x)
+    gps = native.innovations["gps_position"]
+    np.testing.assert_allclose(gps.t_s - gps.valid_t_s, 0.25, atol=1e-12)
 
 
 def test_engine_names_and_the_oracles_former_name(caplog: pytest.LogCaptureFixture) -> None:

@@ -493,7 +493,7 @@ static void bind_ekf(nb::module_& m) {
           "__init__",
           [](BatchReplayer* self, const Config& config, const nb::dict& columns, bool static_mode,
              double static_duration_s, double init_t, const Vec17& init_x, const Mat17& init_p,
-             double output_interval_s) {
+             double output_interval_s, bool validity_order) {
             new (self) BatchReplayer();
             ekf::ReplayInputs in;
             in.imu = imu_series(columns, self->keep_alive);
@@ -507,12 +507,16 @@ static void bind_ekf(nb::module_& m) {
             init.t = init_t;
             init.x = init_x;
             init.p = init_p;
-            self->replayer = std::make_unique<ekf::Replayer>(config, in, init, output_interval_s);
+            self->replayer = std::make_unique<ekf::Replayer>(
+                config, in, init, output_interval_s,
+                validity_order ? ekf::FusionOrder::kValidity : ekf::FusionOrder::kArrival);
           },
           nb::arg("config"), nb::arg("columns"), nb::arg("static_mode"),
           nb::arg("static_duration_s"), nb::arg("init_t"), nb::arg("init_x"), nb::arg("init_p"),
-          nb::arg("output_interval_s"),
-          "columns: float64 C-contiguous 1-D arrays 'imu.t', 'imu.ax'..'imu.gz', "
+          nb::arg("output_interval_s"), nb::arg("validity_order") = false,
+          "validity_order: fuse each measurement right after the state passes its validity "
+          "time (offline; replay.hpp) instead of on arrival. columns: float64 C-contiguous 1-D "
+          "arrays 'imu.t', 'imu.ax'..'imu.gz', "
           "'<gps_position|gps_velocity|mag>.t/.v0-.v2/.sigma0-.sigma2' (sigma optional), "
           "'<sonar|radar>.t/.range' and bool '.valid', 'baro.t/.value' (Pa); times in seconds.")
       .def(

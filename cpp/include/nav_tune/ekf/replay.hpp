@@ -21,6 +21,19 @@
 //       joins the alignment as its aid source says (align(): magnetometer, GPS position
 //       and in-range valid sonar samples).
 //
+// That is the real-time order: a measurement is fused when it arrives, against the
+// state at its validity time (arrival − latency), and the correction goes to the
+// current state — the flight code's only choice. Offline there is a second one,
+// FusionOrder::kValidity: measurements merged by validity time, and each applied right
+// after the first IMU sample past its validity time (in 2c: every measurement valid
+// before t_i, after propagating to t_i; the rest after the last sample), so the state
+// it is compared with is interpolated between the two samples around its validity
+// time and its correction lands at most one IMU period later. That is the EKF with the
+// measurements in the order they were taken (what PX4's EKF2 approximates with its
+// delayed fusion horizon): tuning identifies latencies with it, because the real-time
+// order's approximate correction (gain from the current P, no re-propagation) biases
+// the innovation likelihood's latency optimum by several milliseconds at 100-200 ms.
+//
 // The driver allocates (its output columns, once, in its constructor); the filter it
 // drives does not.
 #pragma once
@@ -191,22 +204,30 @@ struct InnovationRows {
   }
 };
 
+/// When the replay fuses a measurement (file comment): on arrival, as in flight, or
+/// right after the state has passed its validity time.
+enum class FusionOrder : std::uint8_t { kArrival = 0, kValidity = 1 };
+
 /// Runs a whole log through a ReplayFilter, resumable in chunks (for progress display).
 class Replayer {
  public:
   Replayer(const Config& config, const ReplayInputs& inputs, const InitSpec& init,
-           double output_interval_s)
+           double output_interval_s, FusionOrder order = FusionOrder::kArrival)
       : in_(inputs),
         init_(init),
         output_interval_s_(output_interval_s),
+        order_(order),
         filter_(std::make_unique<ReplayFilter>(config)),
         estimate_(inputs.imu.n) {  // at most one row per IMU sample
-    AidSources::for_each([this](auto source) {
+    AidSources::for_each([this, &config](auto source) {
       using S = typename decltype(source)::type;
       constexpr int k = AidSources::index_of<S>();
       const typename S::Series& series = in_.series<S>();
       times_[k] = series.t;
       counts_[k] = series.n;
+      // Validity order keys each measurement by arrival − latency (one latency per
+      // source, so each source's keys stay sorted).
+      shift_[k] = order_ == FusionOrder::kValidity ? S::latency_s(S::config(config)) : 0.0;
       records_[k] = InnovationRows(S::kDim, series.n);
       next_t_[k] = next_time(k);
     });
@@ -222,7 +243,12 @@ class Replayer {
     for (; next_imu_ < end; ++next_imu_) {
       step_imu(next_imu_);
       const std::size_t after = next_imu_ + 1;
-      apply_measurements_before(after < in_.imu.n ? in_.imu.t[after] : kInf);
+      if (after >= in_.imu.n) {
+        apply_measurements_before(kInf);
+      } else {
+        apply_measurements_before(order_ == FusionOrder::kValidity ? in_.imu.t[next_imu_]
+                                                                   : in_.imu.t[after]);
+      }
     }
     return next_imu_ >= in_.imu.n;
   }
@@ -283,9 +309,13 @@ class Replayer {
   /// Arrival times and count of sensor k (the SensorId order).
   const double* times(int k) const { return times_[k]; }
   std::size_t count(int k) const { return counts_[k]; }
-  double next_time(int k) const { return cursor_[k] < count(k) ? times(k)[cursor_[k]] : kInf; }
+  /// The merge key of sensor k's next measurement: its arrival time, or in validity
+  /// order its validity time.
+  double next_time(int k) const {
+    return cursor_[k] < count(k) ? times(k)[cursor_[k]] - shift_[k] : kInf;
+  }
 
-  /// Apply, in time order, every measurement arriving strictly before `t_limit`.
+  /// Apply, in merge-key order, every measurement whose key is strictly before `t_limit`.
   void apply_measurements_before(double t_limit) {
     for (;;) {
       int best = -1;
@@ -327,8 +357,10 @@ class Replayer {
   ReplayInputs in_;
   std::array<const double*, kNumSensors> times_{};  ///< in_'s arrival-time columns, by sensor id
   std::array<std::size_t, kNumSensors> counts_{};
+  std::array<double, kNumSensors> shift_{};  ///< merge key = arrival − shift (latency or 0)
   InitSpec init_;
   double output_interval_s_;
+  FusionOrder order_;
   std::unique_ptr<ReplayFilter> filter_;
   StaticAlignment alignment_;
   std::size_t next_imu_ = 0;
@@ -338,7 +370,7 @@ class Replayer {
   double init_time_ = NAN;
   double last_row_t_ = 0.0;
   std::array<std::size_t, kNumSensors> cursor_{};
-  std::array<double, kNumSensors> next_t_{};  ///< arrival time at each cursor (inf: done)
+  std::array<double, kNumSensors> next_t_{};  ///< merge key at each cursor (inf: done)
   EstimateRows estimate_;
   std::array<InnovationRows, kNumSensors> records_;
 };

@@ -1,0 +1,439 @@
+"""The prediction-error method: θ that makes the EKF's innovations most likely, by C++ replays.
+
+For a configuration θ the replay gives every measurement's innovation ν and its covariance
+S = HPHᵀ + R (the filter's own, closed loop: a latency or a noise changes the trajectory the
+later innovations are measured from). The negative log-likelihood of the flight is
+
+    L(θ) = Σ_k ½ (log|2π S_k| + min(ν_kᵀ S_k⁻¹ ν_k, c))
+
+over every aid-source measurement the filter could fuse — a robust form: a measurement the
+gate rejects costs the gate ``c`` and not its NIS, so one GPS glitch does not drag a noise
+variance up by orders of magnitude (c is the χ² quantile :data:`GATE_PROBABILITY`, and the
+replays use it as their gate too, so the filter and the objective agree on what an outlier
+is). Adding the Gaussian prior of :mod:`nav_tune.tuning.space`, the fit maximises the
+posterior by **Fisher scoring**: one replay per knob at a small step gives the sensitivities
+∂ν/∂θ and ∂S/∂θ of every record (finite differences: the filter is C++ and fast; analytic
+sensitivities would mean a second, differentiated filter), from which
+
+    I_ij = Σ_k ∂ν_iᵀ S⁻¹ ∂ν_j + ½ tr(S⁻¹ ∂S_i S⁻¹ ∂S_j)
+
+is the expected information and the step is (I + P⁻¹)⁻¹ times the gradient — Gauss–Newton
+for a likelihood, which converges in a handful of iterations where a quasi-Newton method on
+L alone would need hundreds of replays. The same I, at the optimum, gives the 95 % intervals
+(the posterior covariance (I + P⁻¹)⁻¹), the parameter correlations and "excited": a knob
+whose posterior spread is not well inside its prior's carries no information from this flight
+and keeps its prior.
+
+The replays of one iteration are independent: they run on a thread pool (the C++ loop
+releases the GIL), both cores busy.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Final
+
+import numpy as np
+from scipy.stats import chi2
+
+from nav_tune.aiding import AID_SOURCES
+from nav_tune.estimation import F64, InitialState, ReplayInputs, ReplayResult
+from nav_tune.replay import driver
+from nav_tune.replay.config import FilterConfig
+from nav_tune.tuning.space import ParameterSpace
+
+# The gate of the tuning replays, as a χ² tail probability per measurement: 1e-4 lets a
+# correct model reject one measurement in ten thousand.
+GATE_PROBABILITY: Final = 1e-4
+# Estimate rows are not needed to score θ: one row per this interval keeps replays lean.
+SCORING_OUTPUT_INTERVAL_S: Final = 1e9
+# "Excited": the posterior 1σ is below this fraction of the prior's.
+EXCITED_FRACTION: Final = 0.5
+Z95: Final = 1.959963984540054
+_ACCEPTED: Final = 0
+_REJECTED_GATE: Final = 1
+
+Progress = Callable[[int], None]  # told of every n replays finished
+
+
+def gate_chi2(dim: int) -> float:
+    """The tuning gate of a ``dim``-dimensional innovation (χ² quantile 1 − GATE_PROBABILITY)."""
+    return float(chi2.ppf(1.0 - GATE_PROBABILITY, dim))
+
+
+def scoring_config(config: FilterConfig) -> FilterConfig:
+    """``config`` as the tuning replays run it: every aid source's gate at
+    :func:`gate_chi2` of its dimension, and (almost) no estimate rows."""
+    values: dict[str, float] = {row.gate_key: gate_chi2(row.dim) for row in AID_SOURCES}
+    values["replay.output_interval_s"] = SCORING_OUTPUT_INTERVAL_S
+    return config.with_values(values)
+
+
+@dataclass
+class SensorRecords:
+    """One sensor's innovations from one replay: ν (n×d), S (n×d×d) and which are usable
+    (``fused``: accepted; ``scored``: accepted or rejected by the gate)."""
+
+    innovation: F64
+    s: F64
+    fused: np.ndarray
+    scored: np.ndarray
+
+
+@dataclass
+class Evaluation:
+    """θ (internal coordinates), L(θ) without the prior, and the records it came from."""
+
+    u: F64
+    nll: float
+    records: dict[str, SensorRecords]
+    per_sensor_nll: dict[str, float] = field(default_factory=dict)
+
+
+def _sensor_nll(rec: SensorRecords, gate: float) -> float:
+    if not rec.scored.any():
+        return 0.0
+    nu = rec.innovation[rec.scored]
+    s = rec.s[rec.scored]
+    d = nu.shape[1]
+    _, logdet = np.linalg.slogdet(s)
+    nis = np.einsum("ni,ni->n", nu, np.linalg.solve(s, nu[..., None])[..., 0])
+    return float(0.5 * np.sum(logdet + d * math.log(2.0 * math.pi) + np.minimum(nis, gate)))
+
+
+def records_of(result: ReplayResult) -> dict[str, SensorRecords]:
+    """The usable innovation records of a replay, by sensor (sensors without any left out)."""
+    out = {}
+    for row in AID_SOURCES:
+        inn = result.innovations[row.name]
+        if len(inn) == 0:
+            continue
+        d = row.dim
+        status = inn.status
+        out[row.name] = SensorRecords(
+            innovation=np.asarray(inn.innovation, dtype=np.float64).reshape(-1, d),
+            s=np.asarray(inn.s, dtype=np.float64).reshape(-1, d, d),
+            fused=status == _ACCEPTED,
+            scored=(status == _ACCEPTED) | (status == _REJECTED_GATE),
+        )
+    return out
+
+
+class LikelihoodProblem:
+    """L(θ) of one log: its inputs, start and base configuration, and θ's space.
+
+    ``workers``: replays run at once (default: the CPUs this process may use).
+    ``progress(n)`` is told of every n replays finished.
+    """
+
+    def __init__(
+        self,
+        inputs: ReplayInputs,
+        init: InitialState,
+        config: FilterConfig,
+        space: ParameterSpace,
+        *,
+        workers: int | None = None,
+        progress: Progress | None = None,
+    ) -> None:
+        self.inputs = inputs
+        self.init = init
+        self.base = scoring_config(config)
+        self.space = space
+        self.workers = workers or max(1, len(os.sched_getaffinity(0)))
+        self.progress = progress
+        self.replays = 0
+        self._gates = {row.name: gate_chi2(row.dim) for row in AID_SOURCES}
+
+    def evaluate(self, u: Sequence[float] | F64) -> Evaluation:
+        """One replay at θ = ``u``."""
+        u = np.asarray(u, dtype=np.float64)
+        result = driver.replay(self.inputs, self.space.config(self.base, u), self.init)
+        records = records_of(result)
+        per_sensor = {name: _sensor_nll(rec, self._gates[name]) for name, rec in records.items()}
+        self.replays += 1
+        if self.progress is not None:
+            self.progress(1)
+        return Evaluation(u, float(sum(per_sensor.values())), records, per_sensor)
+
+    def evaluate_many(self, us: Sequence[F64]) -> list[Evaluation]:
+        """Replays at every θ of ``us``, on the thread pool."""
+        if self.workers == 1 or len(us) == 1:
+            return [self.evaluate(u) for u in us]
+        with ThreadPoolExecutor(self.workers) as pool:
+            return list(pool.map(self.evaluate, us))
+
+    def prior_penalty(self, u: F64) -> float:
+        z = (u - self.space.prior_u()) / self.space.prior_sigma()
+        return float(0.5 * np.sum(z * z))
+
+    def objective(self, ev: Evaluation) -> float:
+        """L(θ) plus the prior: what the fit minimises."""
+        return ev.nll + self.prior_penalty(ev.u)
+
+
+@dataclass
+class Sensitivity:
+    """The local picture of L at θ: its gradient and expected information (data only, in
+    internal coordinates) from one forward-difference replay per free knob."""
+
+    base: Evaluation
+    gradient: F64
+    information: F64
+
+
+def _sensor_information(
+    base: SensorRecords, shifted: Sequence[SensorRecords], steps: Sequence[float]
+) -> F64:
+    """I of one sensor's records from forward differences (records fused in every replay)."""
+    p = len(shifted)
+    ok = base.fused.copy()
+    for rec in shifted:
+        ok &= rec.fused
+    if not ok.any():
+        return np.zeros((p, p))
+    s = base.s[ok]
+    s_inv = np.linalg.inv(s)
+    dnu = np.stack(
+        [
+            (rec.innovation[ok] - base.innovation[ok]) / h
+            for rec, h in zip(shifted, steps, strict=True)
+        ],
+        axis=-1,
+    )  # n×d×p
+    ds = np.stack([(rec.s[ok] - s) / h for rec, h in zip(shifted, steps, strict=True)], axis=-1)
+    info = np.einsum("ndi,nde,nej->ij", dnu, s_inv, dnu)
+    m = np.einsum("nab,nbci->naci", s_inv, ds)  # S⁻¹ ∂S_i
+    info += 0.5 * np.einsum("nabi,nbaj->ij", m, m)
+    return np.asarray(info)
+
+
+def sensitivity(problem: LikelihoodProblem, u: F64, free: Sequence[int]) -> Sensitivity:
+    """Gradient and information of L at ``u`` over the ``free`` knobs (others: zero rows)."""
+    steps = problem.space.steps()
+    us = [u]
+    for i in free:
+        v = u.copy()
+        # Step away from a bound: forward differences must stay inside the knob's range.
+        hi = problem.space.knobs[i].bounds_u[1]
+        v[i] = u[i] + steps[i] if u[i] + steps[i] <= hi else u[i] - steps[i]
+        us.append(v)
+    evs = problem.evaluate_many(us)
+    base, shifted = evs[0], evs[1:]
+    n = len(problem.space)
+    grad = np.zeros(n)
+    info = np.zeros((n, n))
+    signed = [float(ev.u[i] - u[i]) for ev, i in zip(shifted, free, strict=True)]
+    idx = np.asarray(free, dtype=int)
+    for j, (ev, h) in enumerate(zip(shifted, signed, strict=True)):
+        grad[idx[j]] = (ev.nll - base.nll) / h
+    for name, rec in base.records.items():
+        sub = _sensor_information(rec, [ev.records[name] for ev in shifted], signed)
+        info[np.ix_(idx, idx)] += sub
+    return Sensitivity(base, grad, info)
+
+
+@dataclass
+class Fit:
+    """The maximum a-posteriori θ and what it rests on.
+
+    ``u`` the optimum (internal coordinates); ``covariance`` the posterior covariance
+    (I + P⁻¹)⁻¹ there; ``information`` the data's I; ``free`` the knobs fitted (the others
+    held at their prior); ``history`` the objective per iteration.
+    """
+
+    u: F64
+    objective: float
+    nll: float
+    covariance: F64
+    information: F64
+    free: tuple[int, ...]
+    iterations: int
+    converged: bool
+    history: list[float]
+    evaluation: Evaluation
+
+    def sigma(self) -> F64:
+        return np.sqrt(np.diag(self.covariance))
+
+    def correlation(self) -> F64:
+        s = self.sigma()
+        with np.errstate(invalid="ignore", divide="ignore"):
+            c = self.covariance / np.outer(s, s)
+        return np.asarray(np.nan_to_num(c))
+
+
+def _posterior(info: F64, prior_sigma: F64, free: Sequence[int]) -> F64:
+    """(I + P⁻¹)⁻¹ over the free knobs; a held knob keeps its prior variance, uncorrelated."""
+    n = len(prior_sigma)
+    cov = np.diag(prior_sigma**2)
+    idx = np.asarray(free, dtype=int)
+    if len(idx):
+        a = info[np.ix_(idx, idx)] + np.diag(1.0 / prior_sigma[idx] ** 2)
+        cov[np.ix_(idx, idx)] = np.linalg.inv(a)
+    return np.asarray(cov) if n else np.zeros((0, 0))
+
+
+def fisher_scoring(
+    problem: LikelihoodProblem,
+    u0: F64,
+    free: Sequence[int] | None = None,
+    *,
+    max_iterations: int = 12,
+    tolerance: float = 0.05,
+) -> Fit:
+    """Maximise the posterior from ``u0`` over the ``free`` knobs (default: all).
+
+    Each iteration: the sensitivities at θ (1 + len(free) replays), the scoring step
+    δ = −(I + P⁻¹)⁻¹ ∇(L + prior), a backtracking line search on the objective. Stops when
+    the step's predicted decrease is below ``tolerance`` (log-likelihood units) or after
+    ``max_iterations``; then the information at the optimum gives the covariance.
+    """
+    space = problem.space
+    free = tuple(range(len(space))) if free is None else tuple(free)
+    idx = np.asarray(free, dtype=int)
+    u0p, sig = space.prior_u(), space.prior_sigma()
+    u = space.clip(u0)
+    history: list[float] = []
+    converged = False
+    sens = sensitivity(problem, u, free)
+    iterations = 0
+    for iterations in range(1, max_iterations + 1):  # noqa: B007 - reported after the loop
+        current = problem.objective(sens.base)
+        history.append(current)
+        grad = sens.gradient[idx] + (u[idx] - u0p[idx]) / sig[idx] ** 2
+        a = sens.information[np.ix_(idx, idx)] + np.diag(1.0 / sig[idx] ** 2)
+        step = _trusted(-np.linalg.solve(a, grad), sig[idx])
+        predicted = -0.5 * float(grad @ step)
+        if predicted < tolerance:
+            converged = True
+            break
+        trial = _line_search(problem, u, idx, step, current)
+        if trial is None:
+            converged = True  # no step along the scoring direction improves: at the optimum
+            break
+        u = trial.u
+        sens = sensitivity(problem, u, free)
+    cov = _posterior(sens.information, sig, free)
+    return Fit(
+        u=u,
+        objective=problem.objective(sens.base),
+        nll=sens.base.nll,
+        covariance=cov,
+        information=sens.information,
+        free=free,
+        iterations=iterations,
+        converged=converged,
+        history=history,
+        evaluation=sens.base,
+    )
+
+
+# The largest scoring step, in prior σ of any knob: the expected information can
+# underestimate the curvature several-fold far from the optimum, and a knob the data
+# barely see takes its step from the prior alone.
+MAX_STEP_PRIOR_SIGMA: Final = 1.0
+
+
+def _trusted(step: F64, prior_sigma: F64) -> F64:
+    """``step`` scaled down so that no knob moves more than MAX_STEP_PRIOR_SIGMA of its prior σ."""
+    worst = float(np.max(np.abs(step) / prior_sigma)) if len(step) else 0.0
+    return step if worst <= MAX_STEP_PRIOR_SIGMA else step * (MAX_STEP_PRIOR_SIGMA / worst)
+
+
+def _line_search(
+    problem: LikelihoodProblem, u: F64, idx: np.ndarray, step: F64, current: float
+) -> Evaluation | None:
+    """The first of the steps 1, ½, ¼, ⅛ of ``step`` that lowers the objective (None: none).
+    The trial points are replayed together on the pool."""
+    trials = []
+    for alpha in (1.0, 0.5, 0.25, 0.125):
+        v = u.copy()
+        v[idx] = u[idx] + alpha * step
+        trials.append(problem.space.clip(v))
+    for ev in problem.evaluate_many(trials):
+        if problem.objective(ev) < current:
+            return ev
+    return None
+
+
+def excited(fit: Fit, prior_sigma: F64) -> np.ndarray:
+    """Per knob: fitted, and its posterior 1σ below :data:`EXCITED_FRACTION` of the prior's."""
+    mask = np.zeros(len(prior_sigma), dtype=bool)
+    free = np.asarray(fit.free, dtype=int)
+    mask[free] = fit.sigma()[free] < EXCITED_FRACTION * prior_sigma[free]
+    return mask
+
+
+def interval95(fit: Fit, i: int) -> tuple[float, float]:
+    """The 95 % interval of knob ``i`` in internal coordinates (posterior ±1.96σ)."""
+    s = float(math.sqrt(fit.covariance[i, i]))
+    return float(fit.u[i] - Z95 * s), float(fit.u[i] + Z95 * s)
+
+
+def grid_search(
+    problem: LikelihoodProblem, u: F64, i: int, grid: Sequence[float]
+) -> tuple[F64, list[float]]:
+    """Knob ``i`` over ``grid`` (internal coordinates) with the others at ``u``: the objective
+    at each point, and ``u`` with knob ``i`` at the best one (a global search: the scoring
+    that follows only refines locally)."""
+    us = []
+    for g in grid:
+        v = u.copy()
+        v[i] = g
+        us.append(v)
+    values = [problem.objective(ev) for ev in problem.evaluate_many(us)]
+    best = u.copy()
+    best[i] = grid[int(np.argmin(values))]
+    return best, values
+
+
+# The global latency search: every latency knob over this grid, s (coordinate-wise, twice,
+# the other knobs at their current values), before the scoring refines locally. It covers
+# what EKF2_GPS_DELAY allows (0–300 ms); the scoring's local refinement is what gives
+# sub-step resolution.
+LATENCY_GRID_S: Final = tuple(round(0.01 * i, 2) for i in range(31))
+LATENCY_GRID_PASSES: Final = 2
+
+
+@dataclass
+class LikelihoodFit:
+    """The whole prediction-error fit: the final :class:`Fit` and how it was reached.
+
+    ``excited`` per knob; ``grids`` the global latency search's objective per latency knob
+    (grid, values of its last pass); ``first`` the scoring over every knob, before the
+    unexcited ones were put back at their prior and the rest refitted."""
+
+    fit: Fit
+    excited: np.ndarray
+    grids: dict[str, tuple[tuple[float, ...], list[float]]]
+    first: Fit
+    replays: int
+
+
+def fit_likelihood(
+    problem: LikelihoodProblem, u0: F64 | None = None, *, max_iterations: int = 12
+) -> LikelihoodFit:
+    """The prediction-error fit of every knob of ``problem.space`` from ``u0`` (default: the
+    prior): the global latency search, the scoring over all knobs, then — the knobs found
+    unexcited back at their prior, where the flight cannot move them honestly — the scoring
+    again over the excited ones, whose information gives the intervals."""
+    space = problem.space
+    u = space.prior_u() if u0 is None else np.asarray(u0, dtype=np.float64)
+    grids: dict[str, tuple[tuple[float, ...], list[float]]] = {}
+    latency = [i for i, k in enumerate(space.knobs) if k.kind == "latency"]
+    for _ in range(LATENCY_GRID_PASSES):
+        for i in latency:
+            u, values = grid_search(problem, u, i, LATENCY_GRID_S)
+            grids[space.knobs[i].name] = (LATENCY_GRID_S, values)
+    first = fisher_scoring(problem, u, max_iterations=max_iterations)
+    mask = excited(first, space.prior_sigma())
+    restart = first.u.copy()
+    restart[~mask] = space.prior_u()[~mask]
+    free = tuple(int(i) for i in np.flatnonzero(mask))
+    fit = fisher_scoring(problem, restart, free, max_iterations=max_iterations)
+    return LikelihoodFit(fit, excited(fit, space.prior_sigma()), grids, first, problem.replays)
