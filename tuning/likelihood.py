@@ -30,18 +30,19 @@ releases the GIL), both cores busy.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Final
+from typing import Any, Final
 
 import numpy as np
 from scipy.stats import chi2
 
 from nav_tune.aiding import AID_SOURCES
-from nav_tune.estimation import F64, InitialState, ReplayInputs, ReplayResult
+from nav_tune.estimation import F64, AidColumns, InitialState, ReplayInputs, ReplayResult
 from nav_tune.replay import driver
 from nav_tune.replay.config import FilterConfig
 from nav_tune.tuning.space import ParameterSpace
@@ -65,19 +66,71 @@ def gate_chi2(dim: int) -> float:
     return float(chi2.ppf(1.0 - GATE_PROBABILITY, dim))
 
 
+# The gate of the scoring replays: none. Gating inside the filter makes the likelihood
+# jump wherever a measurement near the gate flips between fused and rejected (the whole
+# trajectory after it changes), and scoring needs a smooth L. The outliers the gate
+# would reject are instead found once per iteration (:meth:`LikelihoodProblem.screen`,
+# with :func:`gate_chi2`) and left out of the inputs the scoring replays see.
+OPEN_GATE: Final = 1e30
+
+
 def scoring_config(config: FilterConfig) -> FilterConfig:
-    """``config`` as the tuning replays run it: every aid source's gate at
-    :func:`gate_chi2` of its dimension, and (almost) no estimate rows."""
-    values: dict[str, float] = {row.gate_key: gate_chi2(row.dim) for row in AID_SOURCES}
+    """``config`` as the scoring replays run it: no gates (:data:`OPEN_GATE`) and (almost)
+    no estimate rows. The fusion order stays the real-time one (arrival): the filter
+    tuned is the filter that flies. (``[replay] fusion_order = "validity"`` moves the
+    fusion instant by one IMU sample whenever a validity time crosses a sample, a step
+    in L of several units; arrival order keeps L continuous in a latency.)"""
+    values: dict[str, Any] = {row.gate_key: OPEN_GATE for row in AID_SOURCES}
     values["replay.output_interval_s"] = SCORING_OUTPUT_INTERVAL_S
+    values["replay.fusion_order"] = "arrival"
     return config.with_values(values)
+
+
+def screening_config(config: FilterConfig) -> FilterConfig:
+    """``config`` as the screening replay runs it: :func:`scoring_config` with every aid
+    source's gate at :func:`gate_chi2` of its dimension."""
+    values = {row.gate_key: gate_chi2(row.dim) for row in AID_SOURCES}
+    return scoring_config(config).with_values(values)
+
+
+# Measurements arriving this soon after the filter starts are left out of tuning: their
+# validity time, at a latency anywhere in the search range, may fall before the first
+# state (status no_history), and a record that flips between fused and not makes L jump.
+START_MARGIN_S: Final = 0.5
+
+
+def _subset(columns: AidColumns, keep: np.ndarray) -> AidColumns:
+    """``columns`` with only the samples ``keep`` (a boolean mask over its samples)."""
+    n = len(columns.t_s)
+    changes: dict[str, Any] = {}
+    for f in dataclasses.fields(columns):
+        value = getattr(columns, f.name)
+        if isinstance(value, tuple):
+            changes[f.name] = tuple(
+                np.ascontiguousarray(v[keep]) if len(v) == n else v for v in value
+            )
+        else:
+            changes[f.name] = np.ascontiguousarray(value[keep])
+    return dataclasses.replace(columns, **changes)
+
+
+def without(inputs: ReplayInputs, drop: Mapping[str, np.ndarray]) -> ReplayInputs:
+    """``inputs`` without the measurements ``drop`` marks (a boolean mask per sensor)."""
+    aids = {}
+    for row in AID_SOURCES:
+        columns = inputs.aid(row.name)
+        mask = drop.get(row.name)
+        aids[row.name] = columns if mask is None or not mask.any() else _subset(columns, ~mask)
+    return ReplayInputs.of(inputs.t0_ns, inputs.imu, aids)
 
 
 @dataclass
 class SensorRecords:
     """One sensor's innovations from one replay: ν (n×d), S (n×d×d) and which are usable
-    (``fused``: accepted; ``scored``: accepted or rejected by the gate)."""
+    (``fused``: accepted; ``scored``: accepted or rejected by the gate); ``t_s`` their
+    arrival times."""
 
+    t_s: F64
     innovation: F64
     s: F64
     fused: np.ndarray
@@ -115,6 +168,7 @@ def records_of(result: ReplayResult) -> dict[str, SensorRecords]:
         d = row.dim
         status = inn.status
         out[row.name] = SensorRecords(
+            t_s=np.asarray(inn.t_s, dtype=np.float64),
             innovation=np.asarray(inn.innovation, dtype=np.float64).reshape(-1, d),
             s=np.asarray(inn.s, dtype=np.float64).reshape(-1, d, d),
             fused=status == _ACCEPTED,
@@ -140,10 +194,13 @@ class LikelihoodProblem:
         workers: int | None = None,
         progress: Progress | None = None,
     ) -> None:
-        self.inputs = inputs
+        self.all_inputs = inputs
+        self.inputs = inputs  # what the scoring replays see: screen() leaves outliers out
         self.init = init
         self.base = scoring_config(config)
+        self.screening = screening_config(config)
         self.space = space
+        self.screened: dict[str, int] = {}
         self.workers = workers or max(1, len(os.sched_getaffinity(0)))
         self.progress = progress
         self.replays = 0
@@ -159,6 +216,24 @@ class LikelihoodProblem:
         if self.progress is not None:
             self.progress(1)
         return Evaluation(u, float(sum(per_sensor.values())), records, per_sensor)
+
+    def screen(self, u: Sequence[float] | F64) -> dict[str, int]:
+        """Replay every measurement at θ = ``u`` with the tuning gates; leave the ones
+        the gates reject, and those arriving within :data:`START_MARGIN_S` of the
+        filter's start, out of the inputs of the scoring replays that follow. Returns
+        the count left out per sensor (also kept as ``screened``)."""
+        u = np.asarray(u, dtype=np.float64)
+        config = self.space.config(self.screening, u)
+        result = driver.replay(self.all_inputs, config, self.init)
+        self.replays += 1
+        start = result.init_t_s if math.isfinite(result.init_t_s) else -math.inf
+        drop = {}
+        for row in AID_SOURCES:
+            inn = result.innovations[row.name]
+            drop[row.name] = (inn.status == _REJECTED_GATE) | (inn.t_s < start + START_MARGIN_S)
+        self.inputs = without(self.all_inputs, drop)
+        self.screened = {name: int(mask.sum()) for name, mask in drop.items() if mask.any()}
+        return self.screened
 
     def evaluate_many(self, us: Sequence[F64]) -> list[Evaluation]:
         """Replays at every θ of ``us``, on the thread pool."""
@@ -184,32 +259,51 @@ class Sensitivity:
     base: Evaluation
     gradient: F64
     information: F64
+    score_outer: F64  # J = Σ_blocks g_b g_bᵀ of the block scores (the sandwich's meat)
+
+
+# The sandwich's blocks: innovations of one aid source are correlated over a few seconds
+# (a GPS error that wanders, a wind gust); scores summed over blocks this long are about
+# independent, so their scatter measures the information the flight really carries.
+SCORE_BLOCK_S: Final = 5.0
 
 
 def _sensor_information(
     base: SensorRecords, shifted: Sequence[SensorRecords], steps: Sequence[float]
-) -> F64:
-    """I of one sensor's records from forward differences (records fused in every replay)."""
+) -> tuple[F64, F64, F64]:
+    """One sensor's expected information I (p×p), the scores of its records summed per
+    :data:`SCORE_BLOCK_S` block (blocks×p) and the block start times, from forward
+    differences over the records fused in every replay.
+
+    A record's score is ∂/∂θ_i of ½(log|S| + νᵀS⁻¹ν):
+    ½ tr(S⁻¹∂S_i) + νᵀS⁻¹∂ν_i − ½ νᵀS⁻¹∂S_i S⁻¹ν."""
     p = len(shifted)
     ok = base.fused.copy()
     for rec in shifted:
         ok &= rec.fused
     if not ok.any():
-        return np.zeros((p, p))
+        return np.zeros((p, p)), np.zeros((0, p)), np.zeros(0)
     s = base.s[ok]
+    nu = base.innovation[ok]
     s_inv = np.linalg.inv(s)
     dnu = np.stack(
-        [
-            (rec.innovation[ok] - base.innovation[ok]) / h
-            for rec, h in zip(shifted, steps, strict=True)
-        ],
-        axis=-1,
+        [(rec.innovation[ok] - nu) / h for rec, h in zip(shifted, steps, strict=True)], axis=-1
     )  # n×d×p
     ds = np.stack([(rec.s[ok] - s) / h for rec, h in zip(shifted, steps, strict=True)], axis=-1)
     info = np.einsum("ndi,nde,nej->ij", dnu, s_inv, dnu)
     m = np.einsum("nab,nbci->naci", s_inv, ds)  # S⁻¹ ∂S_i
     info += 0.5 * np.einsum("nabi,nbaj->ij", m, m)
-    return np.asarray(info)
+    w = np.einsum("nab,nb->na", s_inv, nu)  # S⁻¹ν
+    score = (
+        0.5 * np.einsum("naai->ni", m)
+        + np.einsum("na,nai->ni", w, dnu)
+        - 0.5 * np.einsum("na,nabi,nb->ni", w, ds, w)
+    )
+    block = np.floor(base.t_s[ok] / SCORE_BLOCK_S).astype(np.int64)
+    starts, which = np.unique(block, return_inverse=True)
+    sums = np.zeros((len(starts), p))
+    np.add.at(sums, which, score)
+    return np.asarray(info), sums, starts.astype(np.float64) * SCORE_BLOCK_S
 
 
 def sensitivity(problem: LikelihoodProblem, u: F64, free: Sequence[int]) -> Sensitivity:
@@ -231,25 +325,38 @@ def sensitivity(problem: LikelihoodProblem, u: F64, free: Sequence[int]) -> Sens
     idx = np.asarray(free, dtype=int)
     for j, (ev, h) in enumerate(zip(shifted, signed, strict=True)):
         grad[idx[j]] = (ev.nll - base.nll) / h
+    blocks: dict[float, F64] = {}
     for name, rec in base.records.items():
-        sub = _sensor_information(rec, [ev.records[name] for ev in shifted], signed)
+        sub, sums, starts = _sensor_information(rec, [ev.records[name] for ev in shifted], signed)
         info[np.ix_(idx, idx)] += sub
-    return Sensitivity(base, grad, info)
+        for t0, g in zip(starts.tolist(), sums, strict=True):  # blocks shared by the sensors
+            blocks[t0] = blocks.get(t0, np.zeros(len(idx))) + g
+    meat = np.zeros((n, n))
+    if blocks:
+        g = np.stack(list(blocks.values()))
+        meat[np.ix_(idx, idx)] = g.T @ g
+    return Sensitivity(base, grad, info, meat)
 
 
 @dataclass
 class Fit:
     """The maximum a-posteriori θ and what it rests on.
 
-    ``u`` the optimum (internal coordinates); ``covariance`` the posterior covariance
-    (I + P⁻¹)⁻¹ there; ``information`` the data's I; ``free`` the knobs fitted (the others
-    held at their prior); ``history`` the objective per iteration.
+    ``u`` the optimum (internal coordinates); ``covariance`` the covariance the intervals
+    come from: the sandwich A⁻¹(J + P⁻¹)A⁻¹ with A = I + P⁻¹ and J the scatter of the
+    block scores — for a filter whose model is right J ≈ I and it is the posterior
+    covariance A⁻¹ (``model_covariance``); where the model is wrong (coloured noise, a
+    mismatched dynamic) the scores scatter more than I says and the intervals widen with
+    them, instead of excluding the truth by many σ. ``information`` the data's I; ``free``
+    the knobs fitted (the others held at their prior); ``history`` the objective per
+    iteration.
     """
 
     u: F64
     objective: float
     nll: float
     covariance: F64
+    model_covariance: F64
     information: F64
     free: tuple[int, ...]
     iterations: int
@@ -267,15 +374,18 @@ class Fit:
         return np.asarray(np.nan_to_num(c))
 
 
-def _posterior(info: F64, prior_sigma: F64, free: Sequence[int]) -> F64:
-    """(I + P⁻¹)⁻¹ over the free knobs; a held knob keeps its prior variance, uncorrelated."""
-    n = len(prior_sigma)
-    cov = np.diag(prior_sigma**2)
+def _posterior(info: F64, meat: F64, prior_sigma: F64, free: Sequence[int]) -> tuple[F64, F64]:
+    """The sandwich and the model covariance over the free knobs (:class:`Fit`); a held
+    knob keeps its prior variance, uncorrelated."""
+    model = np.diag(prior_sigma**2)
+    robust = model.copy()
     idx = np.asarray(free, dtype=int)
     if len(idx):
-        a = info[np.ix_(idx, idx)] + np.diag(1.0 / prior_sigma[idx] ** 2)
-        cov[np.ix_(idx, idx)] = np.linalg.inv(a)
-    return np.asarray(cov) if n else np.zeros((0, 0))
+        prior_info = np.diag(1.0 / prior_sigma[idx] ** 2)
+        a_inv = np.linalg.inv(info[np.ix_(idx, idx)] + prior_info)
+        model[np.ix_(idx, idx)] = a_inv
+        robust[np.ix_(idx, idx)] = a_inv @ (meat[np.ix_(idx, idx)] + prior_info) @ a_inv
+    return robust, model
 
 
 def fisher_scoring(
@@ -300,6 +410,7 @@ def fisher_scoring(
     u = space.clip(u0)
     history: list[float] = []
     converged = False
+    problem.screen(u)
     sens = sensitivity(problem, u, free)
     iterations = 0
     for iterations in range(1, max_iterations + 1):  # noqa: B007 - reported after the loop
@@ -317,13 +428,17 @@ def fisher_scoring(
             converged = True  # no step along the scoring direction improves: at the optimum
             break
         u = trial.u
+        # The outliers are judged again at the new θ: the set is fixed within an
+        # iteration (its replays and line search compare like with like).
+        problem.screen(u)
         sens = sensitivity(problem, u, free)
-    cov = _posterior(sens.information, sig, free)
+    robust, model = _posterior(sens.information, sens.score_outer, sig, free)
     return Fit(
         u=u,
         objective=problem.objective(sens.base),
         nll=sens.base.nll,
-        covariance=cov,
+        covariance=robust,
+        model_covariance=model,
         information=sens.information,
         free=free,
         iterations=iterations,
@@ -362,10 +477,12 @@ def _line_search(
 
 
 def excited(fit: Fit, prior_sigma: F64) -> np.ndarray:
-    """Per knob: fitted, and its posterior 1σ below :data:`EXCITED_FRACTION` of the prior's."""
+    """Per knob: fitted, and its posterior 1σ (the model's: what the flight's information
+    says, not how well the model fits) below :data:`EXCITED_FRACTION` of the prior's."""
     mask = np.zeros(len(prior_sigma), dtype=bool)
     free = np.asarray(fit.free, dtype=int)
-    mask[free] = fit.sigma()[free] < EXCITED_FRACTION * prior_sigma[free]
+    model_sigma = np.sqrt(np.diag(fit.model_covariance))
+    mask[free] = model_sigma[free] < EXCITED_FRACTION * prior_sigma[free]
     return mask
 
 
