@@ -69,12 +69,16 @@ def run_smoother(
     config_path: Path | None = None,
     *,
     progress: Progress | None = None,
+    resolved: ResolvedConfig | None = None,
+    smoother_config: ResolvedSmootherConfig | None = None,
 ) -> SmootherOutcome:
     """Smooth ``log`` (see the module doc); ``progress(description, done, total)`` follows
-    the stages and the solver's iterations."""
-    resolved_smoother = resolve_smoother_config(config_path)
+    the stages and the solver's iterations. ``resolved`` and ``smoother_config``, when
+    given, stand for the filter and ``[smoother]`` configuration ``config_path`` would
+    give (a stage that made its own configuration, as tuning does, passes it whole)."""
+    resolved_smoother = smoother_config or resolve_smoother_config(config_path)
     smoother = resolved_smoother.config
-    resolved = resolve_for_log(log, config_path)
+    resolved = resolved or resolve_for_log(log, config_path)
     cfg = resolved.config
     start = time.perf_counter()
     inputs = driver.replay_inputs(log, cfg)

@@ -31,6 +31,7 @@ releases the GIL), both cores busy.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 import os
 from collections.abc import Callable, Mapping, Sequence
@@ -46,6 +47,8 @@ from nav_tune.estimation import F64, AidColumns, InitialState, ReplayInputs, Rep
 from nav_tune.replay import driver
 from nav_tune.replay.config import FilterConfig
 from nav_tune.tuning.space import ParameterSpace
+
+logger = logging.getLogger(__name__)
 
 # The gate of the tuning replays, as a χ² tail probability per measurement: 1e-4 lets a
 # correct model reject one measurement in ten thousand.
@@ -388,6 +391,17 @@ def _posterior(info: F64, meat: F64, prior_sigma: F64, free: Sequence[int]) -> t
     return robust, model
 
 
+def _informed(sens: Sensitivity, candidates: np.ndarray, prior_sigma: F64) -> np.ndarray:
+    """The candidates the data inform: posterior 1σ (model) below EXCITED_FRACTION of the
+    prior's, in the joint posterior over all candidates (so a pair that only the prior
+    separates — a range sensor's offset along its axis and the terrain — counts as one)."""
+    a = sens.information[np.ix_(candidates, candidates)] + np.diag(
+        1.0 / prior_sigma[candidates] ** 2
+    )
+    post = np.sqrt(np.diag(np.linalg.inv(a)))
+    return np.asarray(candidates[post < EXCITED_FRACTION * prior_sigma[candidates]])
+
+
 def fisher_scoring(
     problem: LikelihoodProblem,
     u0: F64,
@@ -398,32 +412,48 @@ def fisher_scoring(
 ) -> Fit:
     """Maximise the posterior from ``u0`` over the ``free`` knobs (default: all).
 
-    Each iteration: the sensitivities at θ (1 + len(free) replays), the scoring step
-    δ = −(I + P⁻¹)⁻¹ ∇(L + prior), a backtracking line search on the objective. Stops when
-    the step's predicted decrease is below ``tolerance`` (log-likelihood units) or after
-    ``max_iterations``; then the information at the optimum gives the covariance.
+    Each iteration: the outliers screened at θ, the sensitivities (1 + len(free) replays),
+    the knobs the data inform (:func:`_informed`; the others go back to their prior and
+    stay out of the step — left in, a knob with no information takes its step from the
+    prior alone, hits the trust region first and throttles every other knob's step), the
+    scoring step δ = −(I + P⁻¹)⁻¹ ∇(L + prior) over the informed ones, and a backtracking
+    line search on the objective. Stops when the step's predicted decrease is below
+    ``tolerance`` (log-likelihood units) or after ``max_iterations``; the information at
+    the last θ gives the covariance. ``Fit.free`` holds the knobs informed at the end.
     """
     space = problem.space
-    free = tuple(range(len(space))) if free is None else tuple(free)
-    idx = np.asarray(free, dtype=int)
+    candidates = np.asarray(tuple(range(len(space))) if free is None else tuple(free), dtype=int)
     u0p, sig = space.prior_u(), space.prior_sigma()
     u = space.clip(u0)
     history: list[float] = []
     converged = False
     problem.screen(u)
-    sens = sensitivity(problem, u, free)
+    sens = sensitivity(problem, u, candidates.tolist())
+    idx = _informed(sens, candidates, sig)
     iterations = 0
-    for iterations in range(1, max_iterations + 1):  # noqa: B007 - reported after the loop
+    for iterations in range(1, max_iterations + 1):
         current = problem.objective(sens.base)
         history.append(current)
+        start = u.copy()
+        held = np.setdiff1d(candidates, idx)
+        start[held] = u0p[held]
+        if not len(idx):
+            converged = True
+            break
         grad = sens.gradient[idx] + (u[idx] - u0p[idx]) / sig[idx] ** 2
         a = sens.information[np.ix_(idx, idx)] + np.diag(1.0 / sig[idx] ** 2)
         step = _trusted(-np.linalg.solve(a, grad), sig[idx])
         predicted = -0.5 * float(grad @ step)
+        logger.debug(
+            "scoring %d: objective %.3f, predicted decrease %.3g, %d knobs informed, "
+            "largest step %s",
+            iterations, current, predicted, len(idx),
+            space.knobs[int(idx[np.argmax(np.abs(step) / sig[idx])])].name,
+        )  # fmt: skip
         if predicted < tolerance:
             converged = True
             break
-        trial = _line_search(problem, u, idx, step, current)
+        trial = _line_search(problem, start, idx, step, current)
         if trial is None:
             converged = True  # no step along the scoring direction improves: at the optimum
             break
@@ -431,8 +461,10 @@ def fisher_scoring(
         # The outliers are judged again at the new θ: the set is fixed within an
         # iteration (its replays and line search compare like with like).
         problem.screen(u)
-        sens = sensitivity(problem, u, free)
-    robust, model = _posterior(sens.information, sens.score_outer, sig, free)
+        sens = sensitivity(problem, u, candidates.tolist())
+        idx = _informed(sens, candidates, sig)
+    free_now = tuple(int(i) for i in idx)
+    robust, model = _posterior(sens.information, sens.score_outer, sig, free_now)
     return Fit(
         u=u,
         objective=problem.objective(sens.base),
@@ -440,7 +472,7 @@ def fisher_scoring(
         covariance=robust,
         model_covariance=model,
         information=sens.information,
-        free=free,
+        free=free_now,
         iterations=iterations,
         converged=converged,
         history=history,
@@ -454,10 +486,15 @@ def fisher_scoring(
 MAX_STEP_PRIOR_SIGMA: Final = 1.0
 
 
+LINE_SEARCH_STEPS: Final = (1.0, 0.5, 0.25, 0.125, 0.0625, 0.03125)
+
+
 def _trusted(step: F64, prior_sigma: F64) -> F64:
-    """``step`` scaled down so that no knob moves more than MAX_STEP_PRIOR_SIGMA of its prior σ."""
-    worst = float(np.max(np.abs(step) / prior_sigma)) if len(step) else 0.0
-    return step if worst <= MAX_STEP_PRIOR_SIGMA else step * (MAX_STEP_PRIOR_SIGMA / worst)
+    """``step`` with each knob's move clipped to MAX_STEP_PRIOR_SIGMA of its prior σ (per
+    knob, not by scaling the whole step: one knob the model pulls far must not stall
+    the others; the line search keeps the clipped step honest)."""
+    bound = MAX_STEP_PRIOR_SIGMA * prior_sigma
+    return np.asarray(np.clip(step, -bound, bound))
 
 
 def _line_search(
@@ -466,12 +503,13 @@ def _line_search(
     """The first of the steps 1, ½, ¼, ⅛ of ``step`` that lowers the objective (None: none).
     The trial points are replayed together on the pool."""
     trials = []
-    for alpha in (1.0, 0.5, 0.25, 0.125):
+    for alpha in LINE_SEARCH_STEPS:
         v = u.copy()
         v[idx] = u[idx] + alpha * step
         trials.append(problem.space.clip(v))
-    for ev in problem.evaluate_many(trials):
+    for alpha, ev in zip(LINE_SEARCH_STEPS, problem.evaluate_many(trials), strict=True):
         if problem.objective(ev) < current:
+            logger.debug("line search: step %g, objective %.3f", alpha, problem.objective(ev))
             return ev
     return None
 
@@ -515,6 +553,7 @@ def grid_search(
 # sub-step resolution.
 LATENCY_GRID_S: Final = tuple(round(0.01 * i, 2) for i in range(31))
 LATENCY_GRID_PASSES: Final = 2
+PRE_FIT_ITERATIONS: Final = 4  # scoring steps of the other knobs between the grid passes
 
 
 @dataclass
@@ -530,6 +569,7 @@ class LikelihoodFit:
     grids: dict[str, tuple[tuple[float, ...], list[float]]]
     first: Fit
     replays: int
+    screened: dict[str, int]  # measurements left out as outliers at the optimum, by sensor
 
 
 def fit_likelihood(
@@ -543,7 +583,15 @@ def fit_likelihood(
     u = space.prior_u() if u0 is None else np.asarray(u0, dtype=np.float64)
     grids: dict[str, tuple[tuple[float, ...], list[float]]] = {}
     latency = [i for i, k in enumerate(space.knobs) if k.kind == "latency"]
+    others = [i for i, k in enumerate(space.knobs) if k.kind != "latency"]
     for _ in range(LATENCY_GRID_PASSES):
+        if others:
+            # A latency and a lever arm both explain a moving antenna, and a lever-arm
+            # error (ω × r: 2 m/s in a 90 °/s pirouette with the antenna 1.2 m off) swamps
+            # a latency's (a·τ: 0.5 m/s for 0.1 s at 5 m/s²). So a few scoring steps of
+            # everything but the latencies come first, at the latencies as they are,
+            # then the global grid of each latency; twice.
+            u = fisher_scoring(problem, u, others, max_iterations=PRE_FIT_ITERATIONS).u
         for i in latency:
             u, values = grid_search(problem, u, i, LATENCY_GRID_S)
             grids[space.knobs[i].name] = (LATENCY_GRID_S, values)
@@ -553,4 +601,6 @@ def fit_likelihood(
     restart[~mask] = space.prior_u()[~mask]
     free = tuple(int(i) for i in np.flatnonzero(mask))
     fit = fisher_scoring(problem, restart, free, max_iterations=max_iterations)
-    return LikelihoodFit(fit, excited(fit, space.prior_sigma()), grids, first, problem.replays)
+    return LikelihoodFit(
+        fit, excited(fit, space.prior_sigma()), grids, first, problem.replays, problem.screened
+    )

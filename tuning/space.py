@@ -131,15 +131,21 @@ def _values(config: FilterConfig, key: str) -> tuple[float, ...]:
     return tuple(float(v) for v in value) if isinstance(value, tuple) else (float(value),)
 
 
-def _knobs_of_key(config: FilterConfig, key: str, source: str, kind: Kind) -> list[Knob]:
-    """The knobs of one key: one per axis of a vector (a matrix key is not fitted here)."""
+def _knobs_of_key(
+    config: FilterConfig, key: str, source: str, kind: Kind, skip_axes: Iterable[int] = ()
+) -> list[Knob]:
+    """The knobs of one key: one per axis of a vector but ``skip_axes`` (a matrix key is
+    not fitted here)."""
     spec = SPECS[key]
     if spec.kind not in ("float", "vec3"):
         return []
     transform: Transform = "log" if kind in ("noise", "process") else "linear"
     values = _values(config, key)
+    skip = set(skip_axes)
     knobs = []
     for i, v in enumerate(values):
+        if i in skip:
+            continue
         prior = v
         if transform == "log" and not v > 0.0:
             prior = 1e-12  # a zero variance has no logarithm: start just above it
@@ -152,15 +158,22 @@ def has_data(inputs: ReplayInputs, row: AidSource) -> bool:
     return len(inputs.aid(row.name).t_s) > 0
 
 
-def _row_keys(row: AidSource, config: FilterConfig) -> Iterable[tuple[str, Kind]]:
-    yield row.latency_key, "latency"
+# A range sensor's offset along its own axis (body z, down) is not fitted: it moves every
+# range by the same amount, exactly as the terrain height does, so the flight cannot tell
+# the two apart (a tilt changes it by (1 − cos tilt): centimetres at 20°), and a fit
+# would wander along that ridge after whatever the model gets wrong.
+RANGE_AXIAL_AXIS: Final = 2
+
+
+def _row_keys(row: AidSource, config: FilterConfig) -> Iterable[tuple[str, Kind, tuple[int, ...]]]:
+    yield row.latency_key, "latency", ()
     for key in row.noise_keys:
         # The baro offset's drift is a parameter only where the offset is a random walk.
         if key == "baro.offset_drift_var_m2ps" and not config.baro.offset_state:
             continue
-        yield key, "noise"
+        yield key, "noise", ()
     for key in row.mount_keys:
-        yield key, "mount"
+        yield key, "mount", (RANGE_AXIAL_AXIS,) if row.layout == "range" else ()
 
 
 def parameter_space(
@@ -178,16 +191,16 @@ def parameter_space(
     seen: set[str] = set()
     knobs: list[Knob] = []
 
-    def add(key: str, source: str, kind: Kind) -> None:
+    def add(key: str, source: str, kind: Kind, skip_axes: tuple[int, ...] = ()) -> None:
         if key in seen or key in skip or (keep is not None and key not in keep):
             return
         seen.add(key)
-        knobs.extend(_knobs_of_key(config, key, source, kind))
+        knobs.extend(_knobs_of_key(config, key, source, kind, skip_axes))
 
     for row in AID_SOURCES:
         if has_data(inputs, row) and config.get(f"{row.section}.enabled"):
-            for key, kind in _row_keys(row, config):
-                add(key, row.name, kind)
+            for key, kind, skip_axes in _row_keys(row, config):
+                add(key, row.name, kind, skip_axes)
     for key, kind in IMU_KEYS:
         add(key, IMU_SOURCE, kind)
     if keep is not None and IMU_POSITION_KEY in keep:
@@ -234,24 +247,24 @@ class ParameterSpace:
     def indices_of(self, key: str) -> list[int]:
         return [i for i, k in enumerate(self.knobs) if k.key == key]
 
-    def values(self, u: Sequence[float] | F64) -> dict[str, Any]:
-        """The configuration values θ = ``u`` sets, by dotted key (vectors whole: the axes
-        θ does not hold keep the prior's)."""
-        out: dict[str, list[float]] = {}
+    def values(self, base: FilterConfig, u: Sequence[float] | F64) -> dict[str, Any]:
+        """The configuration values θ = ``u`` sets, by dotted key: a vector whole, the axes
+        θ does not hold as ``base`` has them."""
+        out: dict[str, Any] = {}
+        vectors: dict[str, list[float]] = {}
         for knob, ui in zip(self.knobs, u, strict=True):
-            current = out.setdefault(knob.key, [])
+            value = knob.from_u(float(ui))
             if knob.index is None:
-                current.append(knob.from_u(float(ui)))
+                out[knob.key] = value
             else:
-                current.append(knob.from_u(float(ui)))
-        result: dict[str, Any] = {}
-        for key, vals in out.items():
-            result[key] = tuple(vals) if SPECS[key].kind == "vec3" else vals[0]
-        return result
+                vector = vectors.setdefault(knob.key, list(_values(base, knob.key)))
+                vector[knob.index] = value
+        out.update({key: tuple(v) for key, v in vectors.items()})
+        return out
 
     def config(self, base: FilterConfig, u: Sequence[float] | F64) -> FilterConfig:
         """``base`` with the keys of θ set to ``u``."""
-        return base.with_values(self.values(u))
+        return base.with_values(self.values(base, u))
 
     def subset(self, names: Iterable[str]) -> tuple[int, ...]:
         wanted = set(names)
