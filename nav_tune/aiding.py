@@ -16,7 +16,8 @@ string; the stages look them up and their tests check every name resolves.
 
 The order of the rows is the C++ ``SensorId`` order (cpp/include/nav_tune/ekf/
 innovation.hpp): a row's :attr:`AidSource.sensor_id` is its index, the id the
-innovation records carry and ``Replayer.take_records`` takes, and the order in which
+innovation records carry, the index of its series in the binding's ``ReplayInputs`` and
+the id ``Replayer.take_records`` takes, and the order in which
 the driver processes measurements that arrive at the same instant.
 """
 
@@ -25,7 +26,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Final, Literal
 
-# How a row's measurements are laid out, in the replay's columns and for the binding:
+# How a row's measurements are laid out, in the replay's columns (nav_tune.estimation) and
+# in the binding's series (native.cpp: Vector3Series, RangeSeries, ScalarSeries):
 # "vector3": a 3-vector per sample with an optional receiver-reported 1σ per axis;
 # "range": one range along the sensor axis, m, with a valid-echo flag;
 # "scalar": one value per sample (the barometer's static pressure, Pa).
@@ -39,8 +41,8 @@ class AidSource:
     Fields:
 
     * ``name`` — the sensor's name: the ``innovation.<name>`` stream, the
-      :class:`~nav_tune.estimation.ReplayInputs` attribute and the prefix of its
-      binding columns (``<name>.t`` …).
+      :class:`~nav_tune.estimation.ReplayInputs` attribute and the C++ source's
+      ``kName`` (the binding's messages name the source by it).
     * ``sensor_id`` — the C++ ``SensorId`` value; ``cpp_enumerator`` its enumerator.
     * ``dim`` — components of its innovation; ``unit`` their unit (S and R in unit²).
     * ``stream_kind`` — the normalized-log stream kind it reads (``[replay]

@@ -45,8 +45,7 @@ import re
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import ModuleType
-from typing import Any, Final, cast
+from typing import Any, Final
 
 import numpy as np
 
@@ -395,13 +394,13 @@ class FilterConfig:
         """The value under a dotted key of :data:`FIELDS` (``"gps.position_var_m2"``)."""
         return _get_path(self, path_of(SPECS[dotted]))
 
-    def to_native(self, module: ModuleType | None = None) -> _native.EkfConfig:
+    def to_native(self, module: kernel.NativeModule | None = None) -> _native.EkfConfig:
         """This configuration as an ``EkfConfig`` of ``module`` (default: the build the EKF
         runs in, :func:`nav_tune.replay.kernel.native`; replay-only fields dropped). The
         two builds' classes are distinct types: pass the module whose ``Ekf`` or
         ``Replayer`` will take it (``nav_tune._native`` for the baseline build)."""
         native = kernel.native() if module is None else module
-        target = cast("_native.EkfConfig", native.EkfConfig())  # same interface either build
+        target = native.EkfConfig()
         write_native(self, target)
         return target
 

@@ -2,7 +2,7 @@
 
 The whole log runs inside C++ (the ``Replayer`` of :func:`nav_tune.replay.kernel.native`,
 the extension build for this CPU): the columns are
-handed over once and read in place, the loop runs with the GIL released, in chunks
+handed over once as the binding's typed series (:func:`native_inputs`) and read in place, the loop runs with the GIL released, in chunks
 so that a progress bar can move. :func:`replay_inputs` chooses and converts the
 streams (the one place that knows which stream feeds which update);
 :func:`initial_state` decides how the filter starts.
@@ -18,6 +18,7 @@ from typing import Final
 import numpy as np
 import numpy.typing as npt
 
+from nav_tune import _native
 from nav_tune.aiding import AID_SOURCES, AidSource
 from nav_tune.clock import fit_clock
 from nav_tune.errors import NavTuneError
@@ -325,31 +326,24 @@ def initial_state(log_: Log, inputs: ReplayInputs, config: FilterConfig) -> Init
     return state
 
 
-def _aid_binding_columns(name: str, aid: AidColumns) -> dict[str, np.ndarray]:
-    """One aid source's columns as the binding reads them (native.cpp ``read_series``):
-    ``<name>.t``, then ``.v0``-``.v2`` with the optional ``.sigma0``-``.sigma2`` of a
-    3-vector, ``.range`` and ``.valid`` of a range sensor, or ``.value`` of a scalar."""
+def _aid_series(native: kernel.NativeModule, aid: AidColumns) -> _native.AidSeries:
+    """One aid source's columns as the binding's series of its layout (read in place)."""
     if isinstance(aid, RangeColumns):
-        return {f"{name}.t": aid.t_s, f"{name}.range": aid.range_m, f"{name}.valid": aid.valid}
+        return native.RangeSeries(aid.t_s, aid.range_m, aid.valid)
     if isinstance(aid, ScalarColumns):
-        return {f"{name}.t": aid.t_s, f"{name}.value": aid.value}
-    cols: dict[str, np.ndarray] = {f"{name}.t": aid.t_s}
-    for i in range(3):
-        cols[f"{name}.v{i}"] = aid.value[i]
-        if len(aid.sigma[i]) == len(aid.t_s):  # sigma is optional: the receiver may give none
-            cols[f"{name}.sigma{i}"] = aid.sigma[i]
-    return cols
+        return native.ScalarSeries(aid.t_s, aid.value)
+    n = len(aid.t_s)  # the receiver σ is optional: the receiver may give none
+    sigma = aid.sigma if all(len(s) == n for s in aid.sigma) else None
+    return native.Vector3Series(aid.t_s, aid.value, sigma)
 
 
-def native_columns(inputs: ReplayInputs) -> dict[str, np.ndarray]:
-    """The columns the C++ ``Replayer`` takes: the IMU's and every aid source's, by row name."""
-    cols: dict[str, np.ndarray] = {"imu.t": inputs.imu.t_s}
-    for i, axis in enumerate("xyz"):
-        cols[f"imu.a{axis}"] = inputs.imu.accel[i]
-        cols[f"imu.g{axis}"] = inputs.imu.gyro[i]
-    for row in AID_SOURCES:
-        cols.update(_aid_binding_columns(row.name, inputs.aid(row.name)))
-    return {k: np.ascontiguousarray(v) for k, v in cols.items()}
+def native_inputs(native: kernel.NativeModule, inputs: ReplayInputs) -> _native.ReplayInputs:
+    """The inputs the C++ ``Replayer`` of ``native`` takes: the IMU series and every aid
+    source's series, by sensor id (the rows of :data:`nav_tune.aiding.AID_SOURCES`). The
+    arrays are read in place where they are float64 (bool: flags) and contiguous."""
+    imu = native.ImuSeries(inputs.imu.t_s, inputs.imu.accel, inputs.imu.gyro)
+    aid = [_aid_series(native, inputs.aid(row.name)) for row in AID_SOURCES]
+    return native.ReplayInputs(imu, aid)
 
 
 def replay(
@@ -362,7 +356,7 @@ def replay(
     native = kernel.native()  # once: the config and the replayer must be of one build
     replayer = native.Replayer(
         config.to_native(native),
-        native_columns(inputs),
+        native_inputs(native, inputs),
         init.mode == "static",
         init.static_duration_s,
         init.t_s,
@@ -383,24 +377,31 @@ def replay(
         r = replayer.take_records(row.sensor_id)
         innovations[row.name] = InnovationColumns(
             sensor=row.name,
-            t_s=r["t"],
-            valid_t_s=r["valid_t"],
-            status=r["status"],
-            nis=r["nis"],
-            gate_ratio=r["gate_ratio"],
-            innovation=r["innovation"],
-            s=r["s"],
-            r=r["r"],
+            t_s=r.t,
+            valid_t_s=r.valid_t,
+            status=r.status,
+            nis=r.nis,
+            gate_ratio=r.gate_ratio,
+            innovation=r.innovation,
+            s=r.s,
+            r=r.r,
         )
+    baro = replayer.baro_offset
     return ReplayResult(
         t0_ns=inputs.t0_ns,
-        t_s=est["t"],
-        x=est["x"],
-        p_diag=est["p_diag"],
-        att_var=est["att_var"],
+        t_s=est.t,
+        x=est.x,
+        p_diag=est.p_diag,
+        att_var=est.att_var,
         innovations=innovations,
         init_t_s=float(replayer.init_time),
         imu_samples=int(replayer.imu_propagated),
         final_p=np.asarray(replayer.final_covariance),
-        source_states={"baro": {k: float(v) for k, v in replayer.baro_offset.items()}},
+        source_states={
+            "baro": {
+                "started": float(baro.started),
+                "offset_m": baro.offset_m,
+                "offset_var_m2": baro.offset_var_m2,
+            }
+        },
     )

@@ -21,7 +21,8 @@ kernel it ran on.
 
 Everything that makes EKF objects (:class:`FilterConfig.to_native`, the replay driver, the
 step-by-step ``Ekf``) takes them from :func:`native` so that they come from one build:
-the two builds' classes are distinct types.
+the two builds' classes are distinct types. :class:`NativeModule` types what it returns
+(the interface ``nav_tune/_native.pyi`` declares), so callers need no cast.
 """
 
 from __future__ import annotations
@@ -31,8 +32,7 @@ import functools
 import importlib
 import os
 from collections.abc import Iterator
-from types import ModuleType
-from typing import Final
+from typing import Final, Protocol
 
 from nav_tune import _native
 from nav_tune.errors import NavTuneError
@@ -44,7 +44,25 @@ CHOICES: Final = ("auto", BASELINE, X86_64_V3)
 _V3_MODULE: Final = "nav_tune._native_x86_64_v3"
 
 
-def _load_v3() -> ModuleType | str:
+class NativeModule(Protocol):
+    """The EKF part of an extension build's interface, as ``nav_tune/_native.pyi`` types it.
+
+    Both builds are modules of that interface (the x86-64-v3 one has no stub of its own:
+    it is the same source); mypy checks ``nav_tune._native`` against this protocol where
+    :func:`_selected` returns it. The members are the classes callers construct.
+    """
+
+    EkfConfig: type[_native.EkfConfig]
+    Ekf: type[_native.Ekf]
+    Replayer: type[_native.Replayer]
+    ReplayInputs: type[_native.ReplayInputs]
+    ImuSeries: type[_native.ImuSeries]
+    Vector3Series: type[_native.Vector3Series]
+    RangeSeries: type[_native.RangeSeries]
+    ScalarSeries: type[_native.ScalarSeries]
+
+
+def _load_v3() -> NativeModule | str:
     """The x86-64-v3 build, or why it cannot run here."""
     if not _native.cpu_has_x86_64_v3():
         return "this CPU lacks the x86-64-v3 instructions (AVX2, FMA, BMI2)"
@@ -55,21 +73,21 @@ def _load_v3() -> ModuleType | str:
 
 
 @functools.cache
-def _selected() -> tuple[str, ModuleType]:
+def _selected() -> tuple[str, NativeModule]:
     wanted = os.environ.get(ENV_VAR, "auto").strip().lower() or "auto"
     if wanted not in CHOICES:
         raise NavTuneError(f"{ENV_VAR}={wanted!r}: expected one of {', '.join(CHOICES)}")
     if wanted == BASELINE:
         return BASELINE, _native
     v3 = _load_v3()
-    if isinstance(v3, ModuleType):
+    if not isinstance(v3, str):
         return X86_64_V3, v3
     if wanted == X86_64_V3:
         raise NavTuneError(f"{ENV_VAR}={X86_64_V3}: {v3}")
     return BASELINE, _native
 
 
-def native() -> ModuleType:
+def native() -> NativeModule:
     """The extension module the EKF runs in (same interface as ``nav_tune._native``)."""
     return _selected()[1]
 
@@ -81,7 +99,7 @@ def name() -> str:
 
 def available() -> tuple[str, ...]:
     """The kernels that can run here: ``baseline``, and ``x86-64-v3`` where it loads."""
-    return (BASELINE, X86_64_V3) if isinstance(_load_v3(), ModuleType) else (BASELINE,)
+    return (BASELINE, X86_64_V3) if not isinstance(_load_v3(), str) else (BASELINE,)
 
 
 @contextlib.contextmanager

@@ -1,5 +1,5 @@
 """The aid-source table (nav_tune.aiding) against everything derived from it or mirroring it:
-the C++ SensorId enum, the streams and columns the replay reads, the binding's columns,
+the C++ SensorId enum, the streams and columns the replay reads, the binding's series,
 the innovation streams it writes, the configuration schema and the smoother's factors."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from nav_tune import aiding, schema
+from nav_tune import _native, aiding, schema
 from nav_tune.aiding import AID_SOURCES
 from nav_tune.estimatefile import result_streams
 from nav_tune.estimation import (
@@ -135,37 +135,69 @@ def test_each_rows_stream_key_feeds_that_row_only(simulated_log: SimLog) -> None
             assert n == (0 if other is row else len(full.aid(other.name).t_s)), (row, other)
 
 
-def _record_counts(cfg: FilterConfig, cols: dict[str, np.ndarray]) -> list[int]:
-    """Innovation records per sensor id of a C++ replay of the packed columns."""
+def _record_counts(cfg: FilterConfig, inputs: _native.ReplayInputs) -> list[int]:
+    """Innovation records per sensor id of a C++ replay of the binding's ``ReplayInputs``."""
     native = kernel.native()
     eye = np.eye(17)
-    replayer = native.Replayer(cfg.to_native(native), cols, True, 5.0, 0.0, eye[0], eye, 0.0)
+    replayer = native.Replayer(cfg.to_native(native), inputs, True, 5.0, 0.0, eye[0], eye, 0.0)
     while not replayer.run(100_000):
         pass
-    return [len(replayer.take_records(row.sensor_id)["t"]) for row in AID_SOURCES]
+    return [len(replayer.take_records(row.sensor_id)) for row in AID_SOURCES]
 
 
-def test_binding_reads_every_packed_column(simulated_log: SimLog) -> None:
-    """The binding reads each row's packed columns under the row's name and id: every
-    measurement gives one record of its row; without ``<name>.t`` the row's source is absent
-    (its records alone vanish); without another of its columns (the optional receiver σ
-    aside) the binding refuses."""
+def _empty_series(native: kernel.NativeModule, series: _native.AidSeries) -> _native.AidSeries:
+    """A series of the same type as ``series`` without samples."""
+    t = np.zeros(0)
+    if isinstance(series, native.RangeSeries):
+        return native.RangeSeries(t, t, np.zeros(0, dtype=bool))
+    if isinstance(series, native.ScalarSeries):
+        return native.ScalarSeries(t, t)
+    return native.Vector3Series(t, (t, t, t))
+
+
+def test_binding_takes_every_rows_series_at_its_id(simulated_log: SimLog) -> None:
+    """The binding reads each row's series at the row's id: every measurement gives one
+    record of its row; an empty series makes the row's source absent (its records alone
+    vanish); a series of another layout at a row's id, or a wrong count, is refused."""
     log = simulated_log("aggressive", 25.0, seed=2, baro__enabled=True)
     cfg = _config(log)
     inputs = driver.replay_inputs(log, cfg)
-    columns = driver.native_columns(inputs)
-    full = _record_counts(cfg, columns)
+    native = kernel.native()
+    packed = driver.native_inputs(native, inputs)
+    full = _record_counts(cfg, packed)
     assert full == [len(inputs.aid(row.name).t_s) for row in AID_SOURCES]
     assert min(full) > 0
+    aid = list(packed.aid)
+    assert [len(series) for series in aid] == full
     for row in AID_SOURCES:
-        without_t = {k: v for k, v in columns.items() if k != f"{row.name}.t"}
+        without = [_empty_series(native, s) if i == row.sensor_id else s for i, s in enumerate(aid)]
         expected = [0 if other is row else n for other, n in zip(AID_SOURCES, full, strict=True)]
-        assert _record_counts(cfg, without_t) == expected, row.name
-        for key in (k for k in columns if k.startswith(f"{row.name}.") and k != f"{row.name}.t"):
-            if ".sigma" in key:
-                continue
-            with pytest.raises((ValueError, KeyError), match=re.escape(key)):
-                _record_counts(cfg, {k: v for k, v in columns.items() if k != key})
+        assert _record_counts(cfg, native.ReplayInputs(packed.imu, without)) == expected, row.name
+        stranger = next(s for s in aid if type(s) is not type(aid[row.sensor_id]))
+        swapped = [stranger if i == row.sensor_id else s for i, s in enumerate(aid)]
+        with pytest.raises(TypeError, match=re.escape(f"aid[{row.sensor_id}] ({row.name})")):
+            native.ReplayInputs(packed.imu, swapped)
+    with pytest.raises(ValueError, match="one per aid source"):
+        native.ReplayInputs(packed.imu, aid[:-1])
+
+
+def test_series_read_the_callers_arrays_in_place_and_check_lengths() -> None:
+    """float64 C-contiguous columns are read in place (no copy), other columns converted
+    once; a column whose length is not the times' is refused, naming it."""
+    native = kernel.native()
+    t = np.arange(4.0)
+    values = (t + 1.0, t + 2.0, t + 3.0)
+    series = native.Vector3Series(t, values)
+    assert np.shares_memory(series.t, t) and np.shares_memory(series.value[2], values[2])
+    assert series.sigma is None
+    strided = np.arange(8.0)[::2]
+    converted = native.ScalarSeries(t, strided)
+    assert not np.shares_memory(converted.value, strided)
+    np.testing.assert_array_equal(converted.value, strided)
+    with pytest.raises(ValueError, match=re.escape("RangeSeries: valid has 3 samples, t has 4")):
+        native.RangeSeries(t, t, np.ones(3, dtype=bool))
+    with pytest.raises(ValueError, match=re.escape("ImuSeries: gyro[1] has 3 samples")):
+        native.ImuSeries(t, values, (t, t[:3], t))
 
 
 def test_replay_writes_the_tables_innovation_streams(simulated_log: SimLog) -> None:

@@ -127,7 +127,7 @@ def test_step_api_matches_batch(simulated_log: SimLog) -> None:
                     np.array([w[i] for w in inputs.imu.gyro]))  # fmt: skip
         while j < len(g.t_s) and g.t_s[j] < inputs.imu.t_s[i + 1]:
             rec = f.update_gps_position(g.t_s[j], np.array([v[j] for v in g.value]))
-            assert rec["dim"] == 3 and rec["S"].shape == (3, 3)
+            assert rec.dim == 3 and rec.s.shape == (3, 3) and rec.sensor == 0
             j += 1
     assert f.initialised and f.time == inputs.imu.t_s[k0 + 399]
     assert np.linalg.norm(f.state[6:10]) == pytest.approx(1.0, abs=1e-12)

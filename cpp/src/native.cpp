@@ -5,18 +5,24 @@
 // as NumPy int64 arrays that own their storage.
 //
 // The EKF: its configuration structs field by field (names as config.hpp), a
-// step-by-step filter for notebooks (Ekf), and the batch Replayer, which reads
-// the caller's NumPy columns in place and runs with the GIL released.
+// step-by-step filter for notebooks (Ekf), and the batch Replayer, which runs with the
+// GIL released. Its inputs are typed series (ImuSeries and one Vector3Series,
+// RangeSeries or ScalarSeries per aid source, in SensorId order: ReplayInputs) that hold
+// the caller's NumPy columns and are read in place; its results are typed rows
+// (EstimateRows, InnovationRows) whose columns are read-only NumPy views.
 #include <nanobind/eigen/dense.h>
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
+#include <nanobind/stl/array.h>
 #include <nanobind/stl/optional.h>
 #include <nanobind/stl/string.h>
 #include <nanobind/stl/tuple.h>
 
+#include <array>
 #include <cstdint>
 #include <cstring>
 #include <optional>
+#include <string>
 #include <utility>
 #include <vector>
 
@@ -174,30 +180,150 @@ namespace ekf = nav_tune::ekf;
 
 using DoubleColumn = nb::ndarray<const double, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
 using BoolColumn = nb::ndarray<const bool, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
-
-/// A NumPy array of the given shape owning a moved column (no copy).
+using Columns3 = std::array<DoubleColumn, 3>;
 template <typename T>
-nb::ndarray<nb::numpy, T> owned_array(ekf::Column<T>&& values,
-                                      std::initializer_list<size_t> shape) {
-  auto* owned = new ekf::Column<T>(std::move(values));
-  nb::capsule owner(owned, [](void* p) noexcept { delete static_cast<ekf::Column<T>*>(p); });
-  return nb::ndarray<nb::numpy, T>(owned->data(), shape, owner);
+using NumpyView = nb::ndarray<nb::numpy, const T>;
+
+/// A caller's column as a NumPy array again (the same memory, read-only).
+template <typename T>
+NumpyView<T> as_numpy(const nb::ndarray<const T, nb::ndim<1>, nb::c_contig, nb::device::cpu>& c) {
+  return NumpyView<T>(c);
 }
 
-nb::dict record_to_dict(const ekf::InnovationRecord& r) {
-  nb::dict d;
-  d["time"] = r.time;
-  d["valid_time"] = r.valid_time;
-  d["sensor"] = static_cast<int>(r.sensor);
-  d["dim"] = r.dim;
-  d["innovation"] = Eigen::VectorXd(r.innovation.head(r.dim));
-  d["S"] = Eigen::MatrixXd(r.S.topLeftCorner(r.dim, r.dim));
-  d["R"] = Eigen::MatrixXd(r.R.topLeftCorner(r.dim, r.dim));
-  d["nis"] = r.nis;
-  d["gate_ratio"] = r.gate_ratio;
-  d["accepted"] = r.accepted;
-  d["status"] = static_cast<int>(r.status);
-  return d;
+nb::tuple as_numpy(const Columns3& c) {
+  return nb::make_tuple(as_numpy(c[0]), as_numpy(c[1]), as_numpy(c[2]));
+}
+
+/// A read-only NumPy view of a C++ column, of the given shape, that keeps `owner` (the
+/// Python object holding the column) alive.
+template <typename T, typename Owner>
+NumpyView<T> view(const ekf::Column<T>& values, std::initializer_list<size_t> shape,
+                  const Owner& owner) {
+  return NumpyView<T>(values.data(), shape, nb::find(owner));
+}
+
+void check_length(const char* series, const char* column, size_t got, size_t n) {
+  if (got != n) {
+    throw nb::value_error((std::string(series) + ": " + column + " has " + std::to_string(got) +
+                           " samples, t has " + std::to_string(n))
+                              .c_str());
+  }
+}
+
+void check_lengths(const char* series, const char* column, const Columns3& c, size_t n) {
+  for (int i = 0; i < 3; ++i) {
+    check_length(series, (std::string(column) + "[" + std::to_string(i) + "]").c_str(),
+                 c[i].shape(0), n);
+  }
+}
+
+std::array<const double*, 3> pointers(const Columns3& c) {
+  return {c[0].data(), c[1].data(), c[2].data()};
+}
+
+/// The bound class of a series type of series.hpp or replay.hpp: the series (pointers into
+/// the caller's arrays) and the arrays themselves, held while the series lives. The arrays
+/// are read in place when they are float64 (bool for flags), 1-D and C-contiguous, else
+/// converted once, here.
+template <class Series>
+struct Held;
+
+template <>
+struct Held<ekf::ImuSeries> {
+  Held(DoubleColumn t_, Columns3 accel_, Columns3 gyro_)
+      : t(std::move(t_)), accel(std::move(accel_)), gyro(std::move(gyro_)) {
+    series.n = t.shape(0);
+    check_lengths("ImuSeries", "accel", accel, series.n);
+    check_lengths("ImuSeries", "gyro", gyro, series.n);
+    series.t = t.data();
+    series.accel = pointers(accel);
+    series.gyro = pointers(gyro);
+  }
+  DoubleColumn t;
+  Columns3 accel, gyro;
+  ekf::ImuSeries series;
+};
+
+template <>
+struct Held<ekf::Vector3Series> {
+  Held(DoubleColumn t_, Columns3 value_, std::optional<Columns3> sigma_)
+      : t(std::move(t_)), value(std::move(value_)), sigma(std::move(sigma_)) {
+    series.n = t.shape(0);
+    check_lengths("Vector3Series", "value", value, series.n);
+    series.t = t.data();
+    series.value = pointers(value);
+    if (sigma.has_value()) {
+      check_lengths("Vector3Series", "sigma", *sigma, series.n);
+      series.sigma = pointers(*sigma);
+    }
+  }
+  DoubleColumn t;
+  Columns3 value;
+  std::optional<Columns3> sigma;
+  ekf::Vector3Series series;
+};
+
+template <>
+struct Held<ekf::RangeSeries> {
+  Held(DoubleColumn t_, DoubleColumn range_m_, BoolColumn valid_)
+      : t(std::move(t_)), range_m(std::move(range_m_)), valid(std::move(valid_)) {
+    series.n = t.shape(0);
+    check_length("RangeSeries", "range_m", range_m.shape(0), series.n);
+    check_length("RangeSeries", "valid", valid.shape(0), series.n);
+    series.t = t.data();
+    series.range = range_m.data();
+    series.valid = valid.data();
+  }
+  DoubleColumn t, range_m;
+  BoolColumn valid;
+  ekf::RangeSeries series;
+};
+
+template <>
+struct Held<ekf::ScalarSeries> {
+  Held(DoubleColumn t_, DoubleColumn value_) : t(std::move(t_)), value(std::move(value_)) {
+    series.n = t.shape(0);
+    check_length("ScalarSeries", "value", value.shape(0), series.n);
+    series.t = t.data();
+    series.value = value.data();
+  }
+  DoubleColumn t, value;
+  ekf::ScalarSeries series;
+};
+
+/// The Replayer's inputs: the IMU series and one series per aid source, by SensorId, each
+/// of its source's Series type (the Python objects held: they hold the arrays).
+struct HeldInputs {
+  ekf::ReplayInputs in;
+  nb::object imu;
+  nb::list aid;
+};
+
+HeldInputs* make_inputs(HeldInputs* self, nb::handle imu, const nb::sequence& aid) {
+  if (nb::len(aid) != static_cast<size_t>(ekf::kNumSensors)) {
+    throw nb::value_error(("ReplayInputs: aid has " + std::to_string(nb::len(aid)) +
+                           " series, expected one per aid source (" +
+                           std::to_string(ekf::kNumSensors) + ")")
+                              .c_str());
+  }
+  ekf::ReplayInputs in;
+  in.imu = nb::cast<const Held<ekf::ImuSeries>&>(imu).series;
+  nb::list held;
+  ekf::AidSources::for_each([&](auto source) {
+    using S = typename decltype(source)::type;
+    using H = Held<typename S::Series>;
+    constexpr int k = ekf::AidSources::index_of<S>();
+    nb::object item = aid[k];
+    if (!nb::isinstance<H>(item)) {
+      throw nb::type_error(("ReplayInputs: aid[" + std::to_string(k) + "] (" + S::kName +
+                            ") must be a " + nb::type_name(nb::type<H>()).c_str() + ", got " +
+                            nb::inst_name(item).c_str())
+                               .c_str());
+    }
+    in.series<S>() = nb::cast<const H&>(item).series;
+    held.append(item);
+  });
+  return new (self) HeldInputs{in, nb::borrow(imu), held};
 }
 
 /// The step-by-step filter (notebooks, tests): one Python call per sample.
@@ -206,132 +332,11 @@ struct StepFilter {
   std::unique_ptr<ekf::ReplayFilter> filter;
 };
 
-/// The batch replayer and the arrays it reads (kept alive while it runs).
+/// The batch replayer and its inputs (held: the replayer reads their arrays while it runs).
 struct BatchReplayer {
-  std::vector<nb::object> keep_alive;
+  nb::object inputs;
   std::unique_ptr<ekf::Replayer> replayer;
 };
-
-const double* column(const nb::dict& cols, const char* key, size_t n, std::vector<nb::object>& keep,
-                     bool optional = false) {
-  if (!cols.contains(key)) {
-    if (optional) {
-      return nullptr;
-    }
-    throw nb::value_error((std::string("missing column ") + key).c_str());
-  }
-  nb::object obj = cols[key];
-  auto arr = nb::cast<DoubleColumn>(obj);
-  if (arr.shape(0) != n) {
-    throw nb::value_error((std::string("column ") + key + " has the wrong length").c_str());
-  }
-  keep.push_back(obj);
-  return arr.data();
-}
-
-size_t length_of(const nb::dict& cols, const std::string& prefix) {
-  const std::string key = prefix + ".t";
-  if (!cols.contains(key.c_str())) {
-    return 0;
-  }
-  return nb::cast<DoubleColumn>(cols[key.c_str()]).shape(0);
-}
-
-/// '<name>.t', '<name>.v0'..'.v2' and optional '<name>.sigma0'..'.sigma2' into s.
-void read_series(const nb::dict& cols, const std::string& name, std::vector<nb::object>& keep,
-                 ekf::Vector3Series& s) {
-  s.n = length_of(cols, name);
-  if (s.n == 0) {
-    return;
-  }
-  s.t = column(cols, (name + ".t").c_str(), s.n, keep);
-  const char* axes[3] = {"0", "1", "2"};
-  for (int i = 0; i < 3; ++i) {
-    s.value[i] = column(cols, (name + ".v" + axes[i]).c_str(), s.n, keep);
-    s.sigma[i] = column(cols, (name + ".sigma" + axes[i]).c_str(), s.n, keep, true);
-  }
-  if (s.sigma[0] == nullptr || s.sigma[1] == nullptr || s.sigma[2] == nullptr) {
-    s.sigma = {nullptr, nullptr, nullptr};
-  }
-}
-
-/// '<name>.t', '<name>.range' and bool '<name>.valid' into s.
-void read_series(const nb::dict& cols, const std::string& name, std::vector<nb::object>& keep,
-                 ekf::RangeSeries& s) {
-  s.n = length_of(cols, name);
-  if (s.n == 0) {
-    return;
-  }
-  s.t = column(cols, (name + ".t").c_str(), s.n, keep);
-  s.range = column(cols, (name + ".range").c_str(), s.n, keep);
-  const std::string key = name + ".valid";
-  nb::object obj = cols[key.c_str()];
-  auto arr = nb::cast<BoolColumn>(obj);
-  if (arr.shape(0) != s.n) {
-    throw nb::value_error(("column " + key + " has the wrong length").c_str());
-  }
-  keep.push_back(obj);
-  s.valid = arr.data();
-}
-
-/// '<name>.t' and '<name>.value' into s.
-void read_series(const nb::dict& cols, const std::string& name, std::vector<nb::object>& keep,
-                 ekf::ScalarSeries& s) {
-  s.n = length_of(cols, name);
-  if (s.n == 0) {
-    return;
-  }
-  s.t = column(cols, (name + ".t").c_str(), s.n, keep);
-  s.value = column(cols, (name + ".value").c_str(), s.n, keep);
-}
-
-/// The barometer's offset (aid/baro.hpp) as a dict: started, offset_m, offset_var_m2.
-nb::dict baro_offset_to_dict(const ekf::Baro::AuxState& b) {
-  nb::dict d;
-  d["started"] = b.started;
-  d["offset_m"] = b.offset_m;
-  d["offset_var_m2"] = b.offset_var;
-  return d;
-}
-
-ekf::ImuSeries imu_series(const nb::dict& cols, std::vector<nb::object>& keep) {
-  ekf::ImuSeries s;
-  s.n = length_of(cols, "imu");
-  s.t = column(cols, "imu.t", s.n, keep);
-  const char* a[3] = {"imu.ax", "imu.ay", "imu.az"};
-  const char* g[3] = {"imu.gx", "imu.gy", "imu.gz"};
-  for (int i = 0; i < 3; ++i) {
-    s.accel[i] = column(cols, a[i], s.n, keep);
-    s.gyro[i] = column(cols, g[i], s.n, keep);
-  }
-  return s;
-}
-
-nb::dict estimate_to_dict(ekf::EstimateRows&& rows) {
-  const size_t n = rows.t.size();
-  nb::dict d;
-  d["t"] = owned_array(std::move(rows.t), {n});
-  d["x"] = owned_array(std::move(rows.x), {n, static_cast<size_t>(ekf::kNumStates)});
-  d["p_diag"] = owned_array(std::move(rows.p_diag), {n, static_cast<size_t>(ekf::kNumStates)});
-  d["att_var"] = owned_array(std::move(rows.att_var), {n, size_t{3}});
-  return d;
-}
-
-nb::dict records_to_dict(ekf::InnovationRows&& rows) {
-  const size_t n = rows.t.size();
-  const size_t dim = static_cast<size_t>(rows.dim);
-  nb::dict d;
-  d["dim"] = rows.dim;
-  d["t"] = owned_array(std::move(rows.t), {n});
-  d["valid_t"] = owned_array(std::move(rows.valid_t), {n});
-  d["status"] = owned_array(std::move(rows.status), {n});
-  d["nis"] = owned_array(std::move(rows.nis), {n});
-  d["gate_ratio"] = owned_array(std::move(rows.gate_ratio), {n});
-  d["innovation"] = owned_array(std::move(rows.innovation), {n, dim});
-  d["s"] = owned_array(std::move(rows.s), {n, dim, dim});
-  d["r"] = owned_array(std::move(rows.r), {n, dim, dim});
-  return d;
-}
 
 }  // namespace
 }  // namespace nav_tune::python
@@ -416,6 +421,140 @@ static void bind_ekf(nb::module_& m) {
   using Vec17 = ekf::StateVector;
   using Mat17 = ekf::Covariance;
   const Vec3 no_sigma = Vec3::Constant(NAN);
+
+  // The measurement columns (series.hpp, replay.hpp) the Replayer reads in place.
+  using ImuHeld = Held<ekf::ImuSeries>;
+  nb::class_<ImuHeld>(m, "ImuSeries",
+                      "IMU samples: times (s), specific force (m/s^2) and rate (rad/s), body "
+                      "FRD, as float64 columns (read in place).")
+      .def(nb::init<DoubleColumn, Columns3, Columns3>(), nb::arg("t"), nb::arg("accel"),
+           nb::arg("gyro"), "accel, gyro: three columns each (x, y, z), of t's length.")
+      .def("__len__", [](const ImuHeld& s) { return s.series.n; })
+      .def_prop_ro("t", [](const ImuHeld& s) { return as_numpy(s.t); })
+      .def_prop_ro("accel", [](const ImuHeld& s) { return as_numpy(s.accel); })
+      .def_prop_ro("gyro", [](const ImuHeld& s) { return as_numpy(s.gyro); });
+  using Vector3Held = Held<ekf::Vector3Series>;
+  nb::class_<Vector3Held>(m, "Vector3Series",
+                          "A 3-vector measurement per arrival time (s) with an optional "
+                          "reported 1-sigma per axis (NaN: none): GPS position NED m, GPS "
+                          "velocity NED m/s, the magnetometer field in sensor axes, T.")
+      .def(nb::init<DoubleColumn, Columns3, std::optional<Columns3>>(), nb::arg("t"),
+           nb::arg("value"), nb::arg("sigma") = nb::none(),
+           "value, sigma: three columns each, of t's length; sigma None: none reported.")
+      .def("__len__", [](const Vector3Held& s) { return s.series.n; })
+      .def_prop_ro("t", [](const Vector3Held& s) { return as_numpy(s.t); })
+      .def_prop_ro("value", [](const Vector3Held& s) { return as_numpy(s.value); })
+      .def_prop_ro("sigma", [](const Vector3Held& s) -> std::optional<nb::tuple> {
+        if (!s.sigma.has_value()) {
+          return std::nullopt;
+        }
+        return as_numpy(*s.sigma);
+      });
+  using RangeHeld = Held<ekf::RangeSeries>;
+  nb::class_<RangeHeld>(m, "RangeSeries",
+                        "Range altimeter readings: arrival time (s), range along the sensor "
+                        "axis (m) and the valid-echo flag (bool).")
+      .def(nb::init<DoubleColumn, DoubleColumn, BoolColumn>(), nb::arg("t"), nb::arg("range_m"),
+           nb::arg("valid"))
+      .def("__len__", [](const RangeHeld& s) { return s.series.n; })
+      .def_prop_ro("t", [](const RangeHeld& s) { return as_numpy(s.t); })
+      .def_prop_ro("range_m", [](const RangeHeld& s) { return as_numpy(s.range_m); })
+      .def_prop_ro("valid", [](const RangeHeld& s) { return as_numpy(s.valid); });
+  using ScalarHeld = Held<ekf::ScalarSeries>;
+  nb::class_<ScalarHeld>(m, "ScalarSeries",
+                         "One value per arrival time (s): the barometer's static pressure, Pa.")
+      .def(nb::init<DoubleColumn, DoubleColumn>(), nb::arg("t"), nb::arg("value"))
+      .def("__len__", [](const ScalarHeld& s) { return s.series.n; })
+      .def_prop_ro("t", [](const ScalarHeld& s) { return as_numpy(s.t); })
+      .def_prop_ro("value", [](const ScalarHeld& s) { return as_numpy(s.value); });
+  nb::class_<HeldInputs>(m, "ReplayInputs",
+                         "Every measurement a replay consumes: the IMU series and one series "
+                         "per aid source, indexed by SensorId.")
+      .def("__init__", &make_inputs, nb::arg("imu"), nb::arg("aid"),
+           "aid[k]: the series of sensor id k, of that aid source's series type.")
+      .def_prop_ro("imu", [](const HeldInputs& in) { return in.imu; })
+      .def_prop_ro("aid", [](const HeldInputs& in) {
+        return nb::steal<nb::tuple>(PySequence_Tuple(in.aid.ptr()));
+      });
+
+  // What the filter gives back.
+  nb::class_<ekf::InnovationRecord>(m, "InnovationRecord",
+                                    "One update, accepted or not (innovation.hpp).")
+      .def_ro("time", &ekf::InnovationRecord::time)
+      .def_ro("valid_time", &ekf::InnovationRecord::valid_time)
+      .def_prop_ro("sensor",
+                   [](const ekf::InnovationRecord& r) { return static_cast<int>(r.sensor); })
+      .def_ro("dim", &ekf::InnovationRecord::dim)
+      .def_prop_ro(
+          "innovation",
+          [](const ekf::InnovationRecord& r) { return Eigen::VectorXd(r.innovation.head(r.dim)); })
+      .def_prop_ro("s",
+                   [](const ekf::InnovationRecord& r) {
+                     return Eigen::MatrixXd(r.S.topLeftCorner(r.dim, r.dim));
+                   })
+      .def_prop_ro("r",
+                   [](const ekf::InnovationRecord& r) {
+                     return Eigen::MatrixXd(r.R.topLeftCorner(r.dim, r.dim));
+                   })
+      .def_ro("nis", &ekf::InnovationRecord::nis)
+      .def_ro("gate_ratio", &ekf::InnovationRecord::gate_ratio)
+      .def_ro("accepted", &ekf::InnovationRecord::accepted)
+      .def_prop_ro("status",
+                   [](const ekf::InnovationRecord& r) { return static_cast<int>(r.status); });
+  nb::class_<ekf::Baro::AuxState>(m, "BaroOffset",
+                                  "The barometer's offset (aid/baro.hpp): pressure height - "
+                                  "height above the origin, m, and its variance, m^2.")
+      .def_ro("started", &ekf::Baro::AuxState::started)
+      .def_ro("offset_m", &ekf::Baro::AuxState::offset_m)
+      .def_ro("offset_var_m2", &ekf::Baro::AuxState::offset_var);
+  nb::class_<ekf::EstimateRows>(m, "EstimateRows",
+                                "The estimate rows of a replay (read-only views, row-major).")
+      .def("__len__", [](const ekf::EstimateRows& e) { return e.t.size(); })
+      .def_prop_ro(
+          "t", [](const ekf::EstimateRows& e) { return view(e.t, {e.t.size()}, e); }, "s")
+      .def_prop_ro(
+          "x",
+          [](const ekf::EstimateRows& e) {
+            return view(e.x, {e.t.size(), static_cast<size_t>(ekf::kNumStates)}, e);
+          },
+          "n x 17 states")
+      .def_prop_ro(
+          "p_diag",
+          [](const ekf::EstimateRows& e) {
+            return view(e.p_diag, {e.t.size(), static_cast<size_t>(ekf::kNumStates)}, e);
+          },
+          "n x 17 covariance diagonal")
+      .def_prop_ro(
+          "att_var",
+          [](const ekf::EstimateRows& e) { return view(e.att_var, {e.t.size(), size_t{3}}, e); },
+          "n x 3 attitude error variance about N, E, D, rad^2");
+  nb::class_<ekf::InnovationRows>(m, "InnovationRows",
+                                  "The innovation records of one sensor (read-only views, "
+                                  "row-major; innovation n x dim, s and r n x dim x dim).")
+      .def("__len__", [](const ekf::InnovationRows& r) { return r.t.size(); })
+      .def_ro("dim", &ekf::InnovationRows::dim)
+      .def_prop_ro("t", [](const ekf::InnovationRows& r) { return view(r.t, {r.t.size()}, r); })
+      .def_prop_ro("valid_t",
+                   [](const ekf::InnovationRows& r) { return view(r.valid_t, {r.t.size()}, r); })
+      .def_prop_ro("status",
+                   [](const ekf::InnovationRows& r) { return view(r.status, {r.t.size()}, r); })
+      .def_prop_ro("nis", [](const ekf::InnovationRows& r) { return view(r.nis, {r.t.size()}, r); })
+      .def_prop_ro("gate_ratio",
+                   [](const ekf::InnovationRows& r) { return view(r.gate_ratio, {r.t.size()}, r); })
+      .def_prop_ro("innovation",
+                   [](const ekf::InnovationRows& r) {
+                     return view(r.innovation, {r.t.size(), static_cast<size_t>(r.dim)}, r);
+                   })
+      .def_prop_ro("s",
+                   [](const ekf::InnovationRows& r) {
+                     const auto d = static_cast<size_t>(r.dim);
+                     return view(r.s, {r.t.size(), d, d}, r);
+                   })
+      .def_prop_ro("r", [](const ekf::InnovationRows& r) {
+        const auto d = static_cast<size_t>(r.dim);
+        return view(r.r, {r.t.size(), d, d}, r);
+      });
+
   nb::class_<StepFilter>(m, "Ekf",
                          "The filter, one call per sample (for notebooks; replays use Replayer).")
       .def(nb::init<const Config&>(), nb::arg("config"))
@@ -444,42 +583,42 @@ static void bind_ekf(nb::module_& m) {
       .def(
           "update_gps_position",
           [](StepFilter& f, double t, const Vec3& z, const Vec3& sigma) {
-            return record_to_dict(f.filter->update<ekf::GpsPosition>(t, {z, sigma}));
+            return f.filter->update<ekf::GpsPosition>(t, {z, sigma});
           },
           nb::arg("t"), nb::arg("position_ned"), nb::arg("sigma") = no_sigma)
       .def(
           "update_gps_velocity",
           [](StepFilter& f, double t, const Vec3& z, const Vec3& sigma) {
-            return record_to_dict(f.filter->update<ekf::GpsVelocity>(t, {z, sigma}));
+            return f.filter->update<ekf::GpsVelocity>(t, {z, sigma});
           },
           nb::arg("t"), nb::arg("velocity_ned"), nb::arg("sigma") = no_sigma)
       .def(
           "update_mag",
           [](StepFilter& f, double t, const Vec3& field) {
-            return record_to_dict(f.filter->update<ekf::MagHeading>(t, {field}));
+            return f.filter->update<ekf::MagHeading>(t, {field});
           },
           nb::arg("t"), nb::arg("field"))
       .def(
           "update_sonar",
           [](StepFilter& f, double t, double range, bool valid) {
-            return record_to_dict(f.filter->update<ekf::Sonar>(t, {range, valid}));
+            return f.filter->update<ekf::Sonar>(t, {range, valid});
           },
           nb::arg("t"), nb::arg("range_m"), nb::arg("valid") = true)
       .def(
           "update_radar",
           [](StepFilter& f, double t, double range, bool valid) {
-            return record_to_dict(f.filter->update<ekf::Radar>(t, {range, valid}));
+            return f.filter->update<ekf::Radar>(t, {range, valid});
           },
           nb::arg("t"), nb::arg("range_m"), nb::arg("valid") = true)
       .def(
           "update_baro",
           [](StepFilter& f, double t, double pressure) {
-            return record_to_dict(f.filter->update<ekf::Baro>(t, {pressure}));
+            return f.filter->update<ekf::Baro>(t, {pressure});
           },
           nb::arg("t"), nb::arg("pressure_pa"))
       .def_prop_ro(
           "baro_offset",
-          [](const StepFilter& f) { return baro_offset_to_dict(f.filter->aux_state<ekf::Baro>()); },
+          [](const StepFilter& f) { return ekf::Baro::AuxState(f.filter->aux_state<ekf::Baro>()); },
           "The barometer's offset: pressure height - height above the origin, m, and its "
           "variance.")
       .def_prop_ro("initialised", [](const StepFilter& f) { return f.filter->initialised(); })
@@ -491,30 +630,23 @@ static void bind_ekf(nb::module_& m) {
                             "A whole log through the filter in C++ (columns read in place).")
       .def(
           "__init__",
-          [](BatchReplayer* self, const Config& config, const nb::dict& columns, bool static_mode,
+          [](BatchReplayer* self, const Config& config, const HeldInputs& inputs, bool static_mode,
              double static_duration_s, double init_t, const Vec17& init_x, const Mat17& init_p,
              double output_interval_s) {
-            new (self) BatchReplayer();
-            ekf::ReplayInputs in;
-            in.imu = imu_series(columns, self->keep_alive);
-            ekf::AidSources::for_each([&](auto source) {
-              using S = typename decltype(source)::type;
-              read_series(columns, S::kName, self->keep_alive, in.series<S>());
-            });
             ekf::InitSpec init;
             init.static_mode = static_mode;
             init.static_duration_s = static_duration_s;
             init.t = init_t;
             init.x = init_x;
             init.p = init_p;
-            self->replayer = std::make_unique<ekf::Replayer>(config, in, init, output_interval_s);
+            new (self) BatchReplayer{
+                nb::find(inputs),
+                std::make_unique<ekf::Replayer>(config, inputs.in, init, output_interval_s)};
           },
-          nb::arg("config"), nb::arg("columns"), nb::arg("static_mode"),
+          nb::arg("config"), nb::arg("inputs"), nb::arg("static_mode"),
           nb::arg("static_duration_s"), nb::arg("init_t"), nb::arg("init_x"), nb::arg("init_p"),
           nb::arg("output_interval_s"),
-          "columns: float64 C-contiguous 1-D arrays 'imu.t', 'imu.ax'..'imu.gz', "
-          "'<gps_position|gps_velocity|mag>.t/.v0-.v2/.sigma0-.sigma2' (sigma optional), "
-          "'<sonar|radar>.t/.range' and bool '.valid', 'baro.t/.value' (Pa); times in seconds.")
+          "inputs: the IMU and aid series (held while the replayer lives); times in seconds.")
       .def(
           "run",
           [](BatchReplayer& r, size_t max_imu_samples) {
@@ -531,13 +663,13 @@ static void bind_ekf(nb::module_& m) {
       .def_prop_ro("init_time", [](const BatchReplayer& r) { return r.replayer->init_time(); })
       .def_prop_ro("baro_offset",
                    [](const BatchReplayer& r) {
-                     return baro_offset_to_dict(r.replayer->filter().aux_state<ekf::Baro>());
+                     return ekf::Baro::AuxState(r.replayer->filter().aux_state<ekf::Baro>());
                    })
       .def_prop_ro("final_covariance",
                    [](const BatchReplayer& r) { return Mat17(r.replayer->filter().covariance()); })
       .def(
           "take_estimate",
-          [](BatchReplayer& r) { return estimate_to_dict(std::move(r.replayer->estimate())); },
+          [](BatchReplayer& r) { return ekf::EstimateRows(std::move(r.replayer->estimate())); },
           "The estimate rows (moved out: call once, after run returned True).")
       .def(
           "take_records",
@@ -545,7 +677,7 @@ static void bind_ekf(nb::module_& m) {
             if (sensor < 0 || sensor >= ekf::kNumSensors) {
               throw nb::index_error("sensor id out of range");
             }
-            return records_to_dict(std::move(r.replayer->records(sensor)));
+            return ekf::InnovationRows(std::move(r.replayer->records(sensor)));
           },
           nb::arg("sensor"), "Innovation records of a sensor id (moved out: call once each).");
 }

@@ -3,7 +3,7 @@
 //
 // An aid source is a struct in its own header under aid/ (PX4 EKF2's one file per aid
 // source), with only static members:
-//   kName          its name: the replay's column prefix and the Python sensor name;
+//   kName          its name: the Python sensor name (the binding's messages use it);
 //   kDim           the measurement dimension M (1..3);
 //   SourceConfig   its configuration struct (a member of Config), and
 //                  config(const Config&) that picks it;
