@@ -400,6 +400,21 @@ class Schema:
         """Up to ``n`` known dotted keys close to ``dotted``."""
         return difflib.get_close_matches(dotted, list(self.by_key), n=n, cutoff=0.6)
 
+    def lookup(self, dotted: str) -> tuple[Field, Alias | None] | None:
+        """The field a dotted key names, itself or through an alias (None: neither)."""
+        if dotted in self.by_key:
+            return self.by_key[dotted], None
+        section, _, key = dotted.partition(".")
+        for a in self.aliases:
+            if a.section == section and a.key == key:
+                return self.by_key[f"{section}.{a.canonical}"], a
+        return None
+
+    def read_value(self, spec: Field, alias: Alias | None, raw: Any, label: str) -> Any:
+        """``raw`` given for ``spec`` (under ``alias``: None, its own key) checked, as reading a
+        file does: an alias's conversion applied, a deprecated alias warned about."""
+        return self._read(spec, alias, raw, label)
+
     def read_section(self, section: str, table: Mapping[str, Any], where: str) -> dict[str, Any]:
         """Checked values by dotted key from one parsed section (``where``: the ``"path: "``
         prefix of messages); an alias gives its canonical key's value, never both."""
@@ -528,7 +543,7 @@ UNIT_SUFFIXES: Final = {
     "_m2ps2": "(m/s)²", "_m2ps3": "(m/s)²/s", "_m2ps5": "(m/s²)²/s", "_rad": "rad",
     "_rad2": "rad²", "_radps": "rad/s", "_rad2ps3": "(rad/s)²/s", "_ps": "1/s", "_deg": "deg",
     "_t": "T", "_hz": "Hz", "baud": "bit/s", "_per_speed2_s": "s", "_pa": "Pa", "_c": "°C",
-    "_m_per_sqrt_s": "m/√s",
+    "_m_per_sqrt_s": "m/√s", "_mps2_per_sqrt_s": "(m/s²)/√s", "_radps_per_sqrt_s": "(rad/s)/√s",
 }  # fmt: skip
 
 

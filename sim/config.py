@@ -194,9 +194,9 @@ SETTINGS: tuple[Setting, ...] = (
        lo=-1.0, hi=1.0, nullable=True),
     _s("imu.gyro_bias_sigma_radps", "float", 0.005, "rad/s",
        "1σ of a drawn gyro turn-on bias", lo=0.0, hi=1.0),
-    _s("imu.accel_bias_walk_mps3", "float", 0.001, "(m/s²)/√s",
+    _s("imu.accel_bias_walk_mps2_per_sqrt_s", "float", 0.001, "(m/s²)/√s",
        "accelerometer bias random walk density", lo=0.0, hi=1.0),
-    _s("imu.gyro_bias_walk_radps2", "float", 0.0001, "(rad/s)/√s",
+    _s("imu.gyro_bias_walk_radps_per_sqrt_s", "float", 0.0001, "(rad/s)/√s",
        "gyro bias random walk density", lo=0.0, hi=0.1),
     _s("imu.bias_step_time_s", "float", None, "s",
        "time of a step in both biases (imu.*_bias_step_*); null: no step", lo=0.0, nullable=True),
@@ -364,7 +364,13 @@ SETTINGS: tuple[Setting, ...] = (
        lo=-60.0, hi=85.0),
 )  # fmt: skip
 
-SCHEMA = schema.Schema(SETTINGS)
+# Old names: the bias random-walk densities were named m/s³ and rad/s² after the autopilots'
+# parameters; their unit is (m/s²)/√s and (rad/s)/√s.
+ALIASES = (
+    schema.renamed("imu", "accel_bias_walk_mps3", "accel_bias_walk_mps2_per_sqrt_s"),
+    schema.renamed("imu", "gyro_bias_walk_radps2", "gyro_bias_walk_radps_per_sqrt_s"),
+)
+SCHEMA = schema.Schema(SETTINGS, ALIASES)
 BY_KEY: dict[str, Setting] = SCHEMA.by_key
 
 IDEAL: Mapping[str, Any] = {
@@ -372,8 +378,8 @@ IDEAL: Mapping[str, Any] = {
     "imu.gyro_noise_radps": 0.0,
     "imu.accel_bias_mps2": [0.0, 0.0, 0.0],
     "imu.gyro_bias_radps": [0.0, 0.0, 0.0],
-    "imu.accel_bias_walk_mps3": 0.0,
-    "imu.gyro_bias_walk_radps2": 0.0,
+    "imu.accel_bias_walk_mps2_per_sqrt_s": 0.0,
+    "imu.gyro_bias_walk_radps_per_sqrt_s": 0.0,
     "imu.bias_step_time_s": None,
     "imu.accel_scale_error": [0.0, 0.0, 0.0],
     "imu.gyro_scale_error": [0.0, 0.0, 0.0],
@@ -434,13 +440,21 @@ def parse_assignment(text: str) -> tuple[str, Any]:
     return key, parse_value(value)
 
 
+def _lookup(key: str) -> tuple[Setting, schema.Alias | None]:
+    found = SCHEMA.lookup(key)
+    if found is None:
+        close = SCHEMA.closest(key)
+        hint = f" (did you mean {', '.join(close)}?)" if close else ""
+        raise NavTuneError(
+            f"unknown setting {key!r}{hint}; `nav-tune simulate --list` shows them all"
+        )
+    return found
+
+
 def setting_of(key: str) -> Setting:
-    """The :class:`Setting` of ``key``; an unknown key raises with the closest names."""
-    if key in BY_KEY:
-        return BY_KEY[key]
-    close = SCHEMA.closest(key)
-    hint = f" (did you mean {', '.join(close)}?)" if close else ""
-    raise NavTuneError(f"unknown setting {key!r}{hint}; `nav-tune simulate --list` shows them all")
+    """The :class:`Setting` of ``key`` (or of the key an old name of :data:`ALIASES` stands
+    for); an unknown key raises with the closest names."""
+    return _lookup(key)[0]
 
 
 def _jsonable(value: Any) -> Any:
@@ -452,8 +466,10 @@ def _jsonable(value: Any) -> Any:
 
 def validate(key: str, value: Any) -> Any:
     """``value`` checked against ``key``'s setting and normalized (ints → floats where a
-    float is due, intervals sorted)."""
-    return _jsonable(setting_of(key).parse(value, f"setting {key}"))
+    float is due, intervals sorted); an old name of :data:`ALIASES` logs a deprecation
+    warning naming the key to use."""
+    spec, alias = _lookup(key)
+    return _jsonable(SCHEMA.read_value(spec, alias, value, f"setting {key}"))
 
 
 # ------------------------------------------------------------------ the configuration
@@ -521,8 +537,15 @@ def build_config(layers: Iterable[Mapping[str, Any]] = ()) -> SimConfig:
     ``--set``), every value validated, then the checks that involve several keys."""
     values = {s.dotted: validate(s.dotted, s.default) for s in SETTINGS}
     for layer in layers:
+        given: dict[str, str] = {}  # dotted key → the spelling this layer used
         for key, value in layer.items():
-            values[key] = validate(key, value)
+            dotted = setting_of(key).dotted
+            if dotted in given:
+                raise NavTuneError(
+                    f"setting {key}: the same value as {given[dotted]}; give only one of them"
+                )
+            given[dotted] = key
+            values[dotted] = validate(key, value)
     _check_together(values)
     return SimConfig(values)
 

@@ -299,11 +299,11 @@ def imu_measurements(
     step_time = cfg.optional_number("imu.bias_step_time_s")
     step_mask = t >= step_time if step_time is not None else np.zeros(n, dtype=bool)
     accel_bias = _bias_path(
-        biases["accel"], z_walk_a, dt, walk=cfg.number("imu.accel_bias_walk_mps3"),
+        biases["accel"], z_walk_a, dt, walk=cfg.number("imu.accel_bias_walk_mps2_per_sqrt_s"),
         step=cfg.vector("imu.accel_bias_step_mps2"), at=step_mask,
     )  # fmt: skip
     gyro_bias = _bias_path(
-        biases["gyro"], z_walk_g, dt, walk=cfg.number("imu.gyro_bias_walk_radps2"),
+        biases["gyro"], z_walk_g, dt, walk=cfg.number("imu.gyro_bias_walk_radps_per_sqrt_s"),
         step=cfg.vector("imu.gyro_bias_step_radps"), at=step_mask,
     )  # fmt: skip
     engine = 1.0 if cfg.flag("engine.running") else 0.0

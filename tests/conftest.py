@@ -26,8 +26,8 @@ SIMULATOR_LATENCIES = REPO / "examples" / "simulator_latencies.toml"
 # Simulator settings that switch every sensor error off (a noise-free flight).
 NOISE_FREE = {
     "imu.accel_noise_mps2": 0, "imu.gyro_noise_radps": 0, "imu.accel_bias_mps2": [0, 0, 0],
-    "imu.gyro_bias_radps": [0, 0, 0], "imu.accel_bias_walk_mps3": 0,
-    "imu.gyro_bias_walk_radps2": 0, "imu.accel_scale_error": [0, 0, 0],
+    "imu.gyro_bias_radps": [0, 0, 0], "imu.accel_bias_walk_mps2_per_sqrt_s": 0,
+    "imu.gyro_bias_walk_radps_per_sqrt_s": 0, "imu.accel_scale_error": [0, 0, 0],
     "imu.gyro_scale_error": [0, 0, 0], "imu.accel_resolution_mps2": 0,
     "imu.gyro_resolution_radps": 0, "imu.vibration_amplitude_mps2": 0,
     "imu.vibration_amplitude_radps": 0, "gps.position_noise_m": [0, 0, 0],

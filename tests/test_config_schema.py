@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from nav_tune import _native, schema
-from nav_tune.errors import ConfigError
+from nav_tune.errors import ConfigError, NavTuneError
 from nav_tune.replay import config as replay_config
 from nav_tune.sim import config as sim_config
 from nav_tune.smoother import config as smoother_config
@@ -103,16 +103,12 @@ def test_native_values_round_trip_through_the_binding() -> None:
 
 # Units that need no name: pure numbers, ratios, counts, probabilities, σ multiples.
 DIMENSIONLESS = {"", "1", "m/m", "σ", "1/sample", "1/epoch"}
-# The simulator's bias random-walk densities are (m/s²)/√s and (rad/s)/√s, named m/s³ and
-# rad/s² after the autopilots' parameters; renaming them changes every recorded capture's
-# settings record (and the bundled sample capture), so it waits for the simulator's move.
-KNOWN_MISNAMED = {"imu.accel_bias_walk_mps3", "imu.gyro_bias_walk_radps2"}
 
 
 @pytest.mark.parametrize("stage", SCHEMAS)
 def test_every_key_names_its_unit_or_is_dimensionless(stage: str) -> None:
     for spec in SCHEMAS[stage].fields:
-        if spec.kind in ("bool", "choice", "str") or spec.dotted in KNOWN_MISNAMED:
+        if spec.kind in ("bool", "choice", "str"):
             continue
         if spec.unit in DIMENSIONLESS:
             continue
@@ -139,6 +135,25 @@ def test_the_old_bias_variance_keys_still_read_with_a_warning(
     path.write_text(f"[process]\n{old} = 2e-5\n{new} = 2e-5\n", encoding="utf-8")
     with pytest.raises(ConfigError, match=f"the same value as {old}; give only one of them"):
         replay_config.resolve_config(path, {})
+
+
+@pytest.mark.parametrize(
+    ("old", "new"),
+    [
+        ("imu.accel_bias_walk_mps3", "imu.accel_bias_walk_mps2_per_sqrt_s"),
+        ("imu.gyro_bias_walk_radps2", "imu.gyro_bias_walk_radps_per_sqrt_s"),
+    ],
+)
+def test_the_old_simulator_bias_walk_keys_still_read_with_a_warning(
+    caplog: pytest.LogCaptureFixture, old: str, new: str
+) -> None:
+    with caplog.at_level(logging.WARNING, logger="nav_tune.schema"):
+        cfg = sim_config.build_config([sim_config.apply_assignments([f"{old}=0.002"])])
+    assert cfg.number(new) == 0.002 and old not in cfg.as_dict()
+    assert f"setting {old}: deprecated key, use {new.split('.')[1]} instead" in caplog.text
+    with pytest.raises(NavTuneError, match=f"the same value as {old}; give only one of them"):
+        sim_config.build_config([{old: 0.002, new: 0.002}])
+    assert sim_config.build_config([{old: 0.001}, {new: 0.003}]).number(new) == 0.003
 
 
 def test_written_toml_uses_the_new_names() -> None:

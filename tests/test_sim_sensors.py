@@ -507,7 +507,7 @@ IMU_ERRORS: dict[str, Any] = {
     "gps.enabled": False, "sonar.enabled": False, "radar.enabled": False,
     "imu.accel_noise_mps2": 0.08, "imu.gyro_noise_radps": 0.006,
     "imu.accel_bias_mps2": [0.12, -0.08, 0.06], "imu.gyro_bias_radps": [0.006, -0.005, 0.004],
-    "imu.accel_bias_walk_mps3": 0.0, "imu.gyro_bias_walk_radps2": 0.0,
+    "imu.accel_bias_walk_mps2_per_sqrt_s": 0.0, "imu.gyro_bias_walk_radps_per_sqrt_s": 0.0,
     "imu.bias_step_time_s": 150.0, "imu.accel_bias_step_mps2": [0.15, 0.0, -0.12],
     "imu.gyro_bias_step_radps": [0.0, 0.008, 0.0],
     "imu.accel_scale_error": [0.03, -0.025, 0.03], "imu.gyro_scale_error": [0.01, -0.02, 0.015],
@@ -657,7 +657,13 @@ def test_gauss_markov_sigma_and_correlation_time() -> None:
 
 def test_bias_random_walk_density() -> None:
     cfg = config.build_config(
-        [config.IDEAL, {"imu.accel_bias_walk_mps3": 0.002, "imu.gyro_bias_walk_radps2": 3e-4}]
+        [
+            config.IDEAL,
+            {
+                "imu.accel_bias_walk_mps2_per_sqrt_s": 0.002,
+                "imu.gyro_bias_walk_radps_per_sqrt_s": 3e-4,
+            },
+        ]
     )
     truth = Still(duration_s=2000.0).sample(np.arange(200_000) / 100.0)
     m = sensors.imu_measurements(truth, cfg, np.random.default_rng(8))

@@ -89,7 +89,7 @@ def test_list(main: Callable[..., int], capsys: pytest.CaptureFixture[str]) -> N
     assert keys["sonar.max_range_m"]["default"] == pytest.approx(35 * 0.3048, abs=1e-4)
     assert main("simulate", "--list") == 0
     text = capsys.readouterr().out
-    assert "imu.gyro_bias_walk_radps2" in text and "hover at 3 m" in text
+    assert "imu.gyro_bias_walk_radps_per_sqrt_s" in text and "hover at 3 m" in text
 
 
 def test_simulate_writes_a_capture(
