@@ -1,9 +1,9 @@
 """Replay a normalized log through the C++ EKF: the log's streams in, a ReplayResult out.
 
 The whole log runs inside C++ (the ``Replayer`` of :func:`nav_tune.replay.kernel.native`,
-the extension build for this CPU): the columns are
-handed over once as the binding's typed series (:func:`native_inputs`) and read in place, the loop runs with the GIL released, in chunks
-so that a progress bar can move. :func:`replay_inputs` chooses and converts the
+the extension build for this CPU): the columns are handed over once, as the binding's
+typed series (:func:`native_inputs`), and read in place; the loop runs with the GIL
+released, in chunks so that a progress bar can move. :func:`replay_inputs` chooses and converts the
 streams (the one place that knows which stream feeds which update);
 :func:`initial_state` decides how the filter starts.
 """
