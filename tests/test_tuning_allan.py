@@ -115,6 +115,16 @@ def test_per_sample_sigma_and_config_mapping(two_hours: AllanResult) -> None:
     assert all(p.key == key and p.method == "allan" for key, p in params.items())
 
 
+def test_minimum_of_white_plus_walk_is_no_bias_instability(two_hours: AllanResult) -> None:
+    """The series have no flicker noise: each curve's minimum is where the −½ and +½ lines
+    cross, so the bias instability is only bounded, not claimed."""
+    for sensor, unit in (("accel", "mps2"), ("gyro", "radps")):
+        b = two_hours.parameters[f"{sensor}_bias_instability_{unit}"]
+        assert b.excited == (False, False, False) and b.value == (0.0, 0.0, 0.0)
+        assert all(lo == 0.0 and hi > 0.0 for lo, hi in b.ci95)
+        assert "no flicker floor" in b.note
+
+
 def test_vibration_kept_out_of_the_white_fit(two_hours: AllanResult) -> None:
     """The 22 Hz sinusoid lifts the accelerometers' short-τ end above the −½ line; the fit
     range starts above it, the gyro's (no vibration) at the first τ."""
@@ -178,6 +188,34 @@ def test_simulated_ground_run_recovers_per_sample_sigma(
         print(f"{sensor}: injected σ {expected:.5g}, recovered {p.value}, ci {p.ci95}")
         np.testing.assert_allclose(p.value, expected, rtol=0.10)
         assert all(p.excited)
+
+
+def test_simulated_vibration_is_not_taken_for_white_noise(
+    simulated_log: Callable[..., Log],
+) -> None:
+    """The ground run as the scenario has it: a 0.8 m/s² (and 0.01 rad/s) 22 Hz vibration,
+    which dominates the accelerometers' curve out to seconds. An axis either finds a −½
+    range beyond it, and then its interval covers the injected σ, or says it found none."""
+    log_ = simulated_log("ground-run", 200.0, 6)
+    settings = build_config([SCENARIOS["ground-run"].settings])
+    result = analyse_log(log_)
+    assert result.ok, result.reason
+    for sensor, noise, resolution in (
+        ("accel", "imu.accel_noise_mps2", "imu.accel_resolution_mps2"),
+        ("gyro", "imu.gyro_noise_radps", "imu.gyro_resolution_radps"),
+    ):
+        expected = math.sqrt(settings.number(noise) ** 2 + settings.number(resolution) ** 2 / 12)
+        p = result.parameters[f"{sensor}_sigma_{'mps2' if sensor == 'accel' else 'radps'}"]
+        print(f"{sensor} with vibration: injected σ {expected:.5g}, got {p.value} {p.excited}")
+        for axis, excited, covered in zip("xyz", p.excited, p.covers(expected), strict=True):
+            curve = result.curve(sensor, axis)
+            if excited:
+                assert covered, (sensor, axis, p.value, p.ci95)
+                assert curve.white_fit_s is not None and curve.white_fit_s[0] > 0.1
+            else:
+                density = result.parameters[f"{sensor}_noise_density"]
+                assert curve.white_fit_s is None and f"{axis}: no range of slope" in density.note
+    assert any(result.parameters["gyro_sigma_radps"].excited)
 
 
 def _splice(first: ImuColumns, second: ImuColumns) -> ImuColumns:

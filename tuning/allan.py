@@ -206,8 +206,8 @@ class AllanCurve:
     ``tau_s`` (s), ``adev`` and its 95 % interval ``lo``/``hi`` in the sensor's unit
     (``unit``: m/s² or rad/s), ``edf`` the equivalent degrees of freedom of each point
     (Greenhall), ``alpha`` the power-law noise type assumed at each point (the exponent of
-    the rate's power spectral density: 0 white, −1 flicker, −2 random walk, +1 a slope
-    steeper than −½, e.g. vibration). ``white_fit_s`` and ``walk_fit_s`` are the τ ranges
+    the rate's power spectral density: 0 white, −1 flicker, −2 random walk; identified from
+    the local slope, see :func:`allan_curve`). ``white_fit_s`` and ``walk_fit_s`` are the τ ranges
     the −½ and +½ lines were fitted on (None: no such range); ``minimum_tau_s`` is where the
     curve is lowest."""
 
@@ -289,12 +289,17 @@ def allan_curve(
     ok = np.isfinite(dev) & (dev > 0)
     tau, dev = tau[ok], dev[ok]
     slope = _local_slope(np.log(tau), np.log(dev), 2)
-    # Noise type from the local slope μ of σ(τ) ∝ τ^μ: α = −2μ − 1 for −2 ≤ α ≤ 1. In a sum
-    # of power-law noises the dominant type can only get redder as τ grows, so α is kept
-    # non-increasing: a noisy slope at long τ cannot claim white noise's many degrees of
-    # freedom there.
-    alpha_slope = np.clip(np.round(-2.0 * np.nan_to_num(slope, nan=-0.5) - 1.0), -2, 1)
-    alpha = np.minimum.accumulate(alpha_slope).astype(np.int64)
+    # Noise type from the local slope μ of σ(τ) ∝ τ^μ: α = −2μ − 1. Before the curve's
+    # minimum it falls: white or flicker noise (a vibration's bumps, however they tilt the
+    # local slope, are neither a random walk nor worth the many degrees of freedom of white
+    # phase noise, α = +1, so they are taken as white); after
+    # it the curve rises, flicker or random walk, and the dominant type can only get redder
+    # as τ grows: a noisy slope at long τ cannot claim many degrees of freedom there.
+    raw = np.round(-2.0 * np.nan_to_num(slope, nan=-0.5) - 1.0)
+    k_min = int(np.argmin(dev))
+    alpha = np.concatenate(
+        [np.clip(raw[: k_min + 1], -1, 0), np.minimum.accumulate(np.clip(raw[k_min + 1 :], -2, -1))]
+    ).astype(np.int64)
     n_phase = len(y) + 1
     mj = np.round(tau * rate_hz).astype(np.int64)
     edf = np.array([_edf(int(a), int(k), n_phase) for a, k in zip(alpha, mj, strict=True)])
@@ -549,11 +554,15 @@ def _sensor_parameters(
             k_exc.append(False)
             guess = prior if 0 < prior < f.walk_upper else f.walk_upper
             need = _record_needed_s(nv, guess, f.minimum[1])
-            at_least = "at least " if guess == f.walk_upper else "about "
+            if need <= duration_s:  # the bound is loose: K may be far below it
+                longer = f"longer than this one ({duration_s:.0f} s)"
+            else:
+                longer = f"of {'at least' if guess == f.walk_upper else 'about'} {need:.0f} s"
+            beyond = ", above that bound," if prior > f.walk_upper else ""
             k_notes.append(
                 f"{axis}: no +½ slope in the {duration_s:.0f} s static record: K ≤ "
-                f"{f.walk_upper:.3g} {_WALK_UNIT[sensor]} (the prior is kept); a static record "
-                f"of {at_least}{need:.0f} s would show it"
+                f"{f.walk_upper:.3g} {_WALK_UNIT[sensor]} (the prior{beyond} is kept); a "
+                f"static record {longer} would show it"
             )
     out.append(
         Parameter(
@@ -565,10 +574,21 @@ def _sensor_parameters(
     b_ci: list[tuple[float, float]] = []
     b_exc: list[bool] = []
     b_notes: list[str] = []
-    for axis, f in zip(AXES, fits, strict=True):
+    for axis, f, nv in zip(AXES, fits, n_val, strict=True):
         tau_min, s_min, edf_min, interior = f.minimum
         lo, hi = _interval(s_min, edf_min)
-        if interior:
+        crossing = math.nan
+        if f.white is not None and f.walk is not None:
+            crossing = math.sqrt(nv**2 / tau_min + f.walk.coefficient**2 * tau_min / 3.0)
+        if lo <= crossing <= hi:
+            b_val.append(0.0)
+            b_ci.append((0.0, hi / BIAS_INSTABILITY_FACTOR))
+            b_exc.append(False)
+            b_notes.append(
+                f"{axis}: the minimum (σ = {s_min:.3g} at τ = {tau_min:.3g} s) is where the "
+                "white-noise and random-walk lines cross: no flicker floor resolved (upper bound)"
+            )
+        elif interior:
             b_val.append(s_min / BIAS_INSTABILITY_FACTOR)
             b_ci.append((lo / BIAS_INSTABILITY_FACTOR, hi / BIAS_INSTABILITY_FACTOR))
             b_exc.append(True)
