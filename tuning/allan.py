@@ -59,7 +59,6 @@ logger = logging.getLogger(__name__)
 F64 = npt.NDArray[np.float64]
 
 AXES: Final = ("x", "y", "z")
-SENSORS: Final = ("accel", "gyro")
 CI_LEVEL: Final = 0.95
 BIAS_INSTABILITY_FACTOR: Final = 0.664  # σ_min = 0.664·B for flicker frequency noise
 WHITE_READ_TAU_S: Final = 1.0
@@ -120,10 +119,10 @@ def find_static_segments(
     The record is cut into windows of ``window_s``. A window is *quiet* when the scatter
     (standard deviation) of every gyro axis is below ``gyro_std_radps`` and that of the
     specific-force magnitude |f| below ``accel_norm_std_mps2`` (defaults loose enough for a
-    rotor's vibration), and its mean |f| is within ``gravity_tol_mps2`` of one g as the IMU
-    reads it (the median over the quiet windows) and its mean rate within
-    ``gyro_mean_tol_radps`` of the gyro bias (the median mean rate of the quiet windows). Consecutive quiet windows form one segment as long as each window's
-    mean specific force (vector, body FRD) stays within ``accel_mean_tol_mps2`` of the
+    rotor's vibration), its mean |f| is within ``gravity_tol_mps2`` of one g as the IMU
+    reads it and its mean rate within ``gyro_mean_tol_radps`` of the gyro bias (both the
+    medians over the windows quiet by scatter: a steady acceleration or turn is quiet too).
+    Consecutive quiet windows form one segment as long as each window's mean specific force (vector, body FRD) stays within ``accel_mean_tol_mps2`` of the
     segment's mean so far and its mean rate within ``gyro_mean_tol_radps``: a smooth
     take-off or acceleration, quiet within each window, ends the segment. A gap in the
     samples ends it too. Segments shorter than ``min_duration_s`` are dropped.
@@ -151,10 +150,10 @@ def find_static_segments(
     g_std = np.stack([s for _, s in g_stats], axis=1).max(axis=1)
     _, f_std = stats(np.sqrt(accel[0] ** 2 + accel[1] ** 2 + accel[2] ** 2))
     quiet = (count >= 10) & (g_std < gyro_std_radps) & (f_std < accel_norm_std_mps2)
-    # At rest |f| is one g as this IMU reads it (its biases included): the median over the
-    # quiet windows. A steady acceleration at constant attitude is quiet but off by a²/2g.
+    # At rest |f| is one g as this IMU reads it (its biases included) and the mean rate is
+    # the gyro bias: the medians over the quiet windows. A steady acceleration at constant
+    # attitude is quiet but off by about a²/2g, a steady turn by its rate.
     f_mean = np.linalg.norm(a_mean, axis=1)
-    # Likewise the mean rate at rest is the gyro bias: a steady turn is quiet but off it.
     if quiet.any():
         g_ref = np.median(g_mean[quiet], axis=0)
         quiet &= np.abs(f_mean - float(np.median(f_mean[quiet]))) <= gravity_tol_mps2
@@ -207,9 +206,9 @@ class AllanCurve:
     (``unit``: m/s² or rad/s), ``edf`` the equivalent degrees of freedom of each point
     (Greenhall), ``alpha`` the power-law noise type assumed at each point (the exponent of
     the rate's power spectral density: 0 white, −1 flicker, −2 random walk; identified from
-    the local slope, see :func:`allan_curve`). ``white_fit_s`` and ``walk_fit_s`` are the τ ranges
-    the −½ and +½ lines were fitted on (None: no such range); ``minimum_tau_s`` is where the
-    curve is lowest."""
+    the local slope, see :func:`allan_curve`). ``white_fit_s`` and ``walk_fit_s`` are the τ
+    ranges the −½ and +½ lines were fitted on (None: no such range); ``minimum_tau_s`` is
+    where the curve is lowest."""
 
     sensor: str
     axis: str
@@ -280,7 +279,11 @@ def allan_curve(
 
     The samples are handed to ``allantools.oadev`` as ``data_type="freq"`` (the quantity
     whose stability is measured; allantools integrates it to "phase", here angle or
-    velocity), so σ(τ) comes out in the samples' own unit."""
+    velocity), so σ(τ) comes out in the samples' own unit. τ runs from one sample to a
+    fifth of the record, ``per_decade`` values per decade; the noise type at each τ, which
+    Greenhall's edf needs, comes from the curve's local slope (allantools' lag-1
+    autocorrelation identification is a Python loop over the samples, too slow for hours
+    of data, and has nothing to work on beyond a thirtieth of the record)."""
     y = np.asarray(samples, dtype=np.float64)
     m = _averaging_factors(len(y), per_decade)
     tau, dev, _, _ = allantools.oadev(y, rate=rate_hz, data_type="freq", taus=m / rate_hz)
@@ -292,9 +295,9 @@ def allan_curve(
     # Noise type from the local slope μ of σ(τ) ∝ τ^μ: α = −2μ − 1. Before the curve's
     # minimum it falls: white or flicker noise (a vibration's bumps, however they tilt the
     # local slope, are neither a random walk nor worth the many degrees of freedom of white
-    # phase noise, α = +1, so they are taken as white); after
-    # it the curve rises, flicker or random walk, and the dominant type can only get redder
-    # as τ grows: a noisy slope at long τ cannot claim many degrees of freedom there.
+    # phase noise, α = +1, so they count as white). After it the curve rises: flicker or
+    # random walk, and the dominant type can only get redder as τ grows, so that a noisy
+    # slope at long τ cannot claim many degrees of freedom there.
     raw = np.round(-2.0 * np.nan_to_num(slope, nan=-0.5) - 1.0)
     k_min = int(np.argmin(dev))
     alpha = np.concatenate(
@@ -419,7 +422,7 @@ class AllanResult:
 class _AxisFit:
     white: _LineFit | None
     walk: _LineFit | None
-    walk_upper: float  # the +½ line lies below every point's upper bound
+    walk_upper: float  # K bound: the +½ line below the longest τ point's upper bound
     minimum: tuple[float, float, float, bool]  # τ, σ, edf, interior (a real minimum)
 
 
