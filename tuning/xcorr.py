@@ -70,8 +70,8 @@ from dataclasses import dataclass, field
 from typing import Final
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 from scipy.ndimage import uniform_filter1d
+from scipy.optimize import minimize_scalar
 from scipy.signal import butter, sosfiltfilt
 from scipy.spatial.transform import Rotation
 
@@ -135,52 +135,52 @@ class _Problem:
     ``y`` (k×2, north and east) the GPS side; ``model(tau)`` (k×G×2 for G latencies) the IMU
     side at those latencies; ``window`` (k) the window of each term; ``design`` (k×d) the
     nuisance regressors removed per window and axis; ``keep`` (k) terms in use (outliers
-    dropped). Besides ``design``, each window fits a heading error ψ of the attitude: a small
-    rotation about the vertical turns the IMU side by ψ·(−east, north), which a steady turn
-    cannot tell from a time shift (the acceleration rotates with the turn), so an attitude whose
-    heading is a few degrees off would otherwise move τ by tens of milliseconds."""
+    dropped).
+
+    A heading error of the attitude is not fitted: in a steady turn it cannot be told from a
+    time shift (the acceleration turns with the vehicle), so a per-window heading nuisance
+    throws away the turns' information, and on the simulator's flights it moved τ further from
+    the truth than the heading error it absorbed; an estimate with a good heading (one
+    replayed with near-true latencies: :func:`gps_latency_xcorr_replayed`) is the remedy."""
 
     y: F64
     model: Callable[[F64], F64]
     window: np.ndarray
     design: F64
+    noise_floor: float = 0.0  # the least robust σ an outlier is measured against (y's unit)
     keep: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
-    heading: bool = False
 
     def __post_init__(self) -> None:
         if len(self.keep) == 0:
             self.keep = np.ones(len(self.y), dtype=bool)
+        self._bases: list[tuple[np.ndarray, F64]] | None = None
 
     @property
     def params_per_window(self) -> int:
-        return _HORIZONTAL * self.design.shape[1] + int(self.heading)
+        return _HORIZONTAL * int(self.design.shape[1])
 
-    def _windows(self) -> list[np.ndarray]:
-        """The kept terms of each window with enough of them to fit its nuisances."""
-        out = []
-        for w in np.unique(self.window[self.keep]):
-            idx = np.flatnonzero(self.keep & (self.window == w))
-            if _HORIZONTAL * len(idx) >= self.params_per_window + 4:
-                out.append(idx)
-        return out
+    def drop(self, bad: np.ndarray) -> None:
+        """Stop using the terms flagged in ``bad`` (k)."""
+        self.keep = self.keep & ~bad
+        self._bases = None
 
-    def _residual(self, idx: np.ndarray, model: F64) -> F64:
-        """Residuals (m×G×2) of the terms ``idx`` against ``model`` (m×G×2) after the
-        window's nuisances: ``design`` per axis, then the heading error."""
-        q, _ = np.linalg.qr(self.design[idx])
+    def _windows(self) -> list[tuple[np.ndarray, F64]]:
+        """The kept terms of each window with enough of them to fit its nuisances, and an
+        orthonormal basis of the window's nuisance regressors."""
+        if self._bases is None:
+            self._bases = []
+            for w in np.unique(self.window[self.keep]):
+                idx = np.flatnonzero(self.keep & (self.window == w))
+                if _HORIZONTAL * len(idx) >= self.params_per_window + 4:
+                    self._bases.append((idx, np.linalg.qr(self.design[idx])[0]))
+        return self._bases
 
-        def project(u: F64) -> F64:
-            out: F64 = u - np.einsum("mp,pga->mga", q, np.einsum("mp,mga->pga", q, u))
-            return out
-
-        e = project(self.y[idx][:, None, :] - model)
-        if not self.heading:
-            return e
-        z = project(np.stack([-model[..., 1], model[..., 0]], axis=-1))
-        zz = np.einsum("mga,mga->g", z, z)
-        ze = np.einsum("mga,mga->g", z, e)
-        psi = np.where(zz > 0, ze / np.where(zz > 0, zz, 1.0), 0.0)
-        r: F64 = e - psi[None, :, None] * z
+    @staticmethod
+    def _residual(y: F64, q: F64, model: F64) -> F64:
+        """Residuals (m×G×2) of ``y`` (m×2) against ``model`` (m×G×2) after the window's
+        nuisances (the basis ``q``, fitted per axis and τ)."""
+        e = y[:, None, :] - model
+        r: F64 = e - np.einsum("mp,pga->mga", q, np.einsum("mp,mga->pga", q, e))
         return r
 
     def window_sse(self, tau: F64) -> tuple[F64, int, int]:
@@ -190,17 +190,19 @@ class _Problem:
         windows = self._windows()
         if not windows:
             return np.zeros((0, len(tau))), 0, 0
-        rows = [np.einsum("mga,mga->g", r, r) for r in
-                (self._residual(idx, model[idx]) for idx in windows)]  # fmt: skip
-        used = sum(len(idx) for idx in windows)
+        rows = []
+        for idx, q in windows:
+            r = self._residual(self.y[idx], q, model[idx])
+            rows.append(np.einsum("mga,mga->g", r, r))
+        used = sum(len(idx) for idx, _ in windows)
         return np.asarray(rows), used, len(windows) * self.params_per_window
 
     def residuals(self, tau: float) -> F64:
         """Residual terms (k×2) at one τ after the window's nuisances (0 where unused)."""
         model = self.model(np.array([tau]))
         out = np.zeros_like(self.y)
-        for idx in self._windows():
-            out[idx] = self._residual(idx, model[idx])[:, 0, :]
+        for idx, q in self._windows():
+            out[idx] = self._residual(self.y[idx], q, model[idx])[:, 0, :]
         return out
 
 
@@ -217,7 +219,23 @@ def _low_pass(x: F64, t: F64) -> F64:
 
 def _samples(t: F64, duration_s: float) -> int:
     """How many samples of the series timed ``t`` (s) span ``duration_s``, at least 1."""
-    return max(1, min(len(t), int(round(duration_s / max(float(np.median(np.diff(t))), 1e-9)))))
+    return max(1, min(len(t), round(duration_s / max(float(np.median(np.diff(t))), 1e-9))))
+
+
+def _quat_multiply(p: F64, q: F64) -> F64:
+    """Hamilton products p ⊗ q of quaternions (n×4, scalar first)."""
+    pw, px, py, pz = p.T
+    qw, qx, qy, qz = q.T
+    out: F64 = np.stack(
+        [
+            pw * qw - px * qx - py * qy - pz * qz,
+            pw * qx + px * qw + py * qz - pz * qy,
+            pw * qy - px * qz + py * qw + pz * qx,
+            pw * qz + px * qy - py * qx + pz * qw,
+        ],
+        axis=1,
+    )
+    return out
 
 
 def _attitude(t: F64, gyro: F64, quat: F64, n_smooth: int, *, instantaneous: bool) -> F64:
@@ -229,17 +247,16 @@ def _attitude(t: F64, gyro: F64, quat: F64, n_smooth: int, *, instantaneous: boo
     moving mean (as a rotation vector) of the estimate's attitude against it, R_est·Gᵀ: the
     gyros' drift and the estimate's slow attitude remain, its fast errors go."""
     rate = 0.5 * (gyro[1:] + gyro[:-1]) if instantaneous else gyro[1:]
-    steps = Rotation.from_rotvec(rate * np.diff(t)[:, None])
+    steps = Rotation.from_rotvec(rate * np.diff(t)[:, None]).as_quat(scalar_first=True)
     estimate = Rotation.from_quat(quat, scalar_first=True)
     # Prefix product of the body-frame steps (a Hillis–Steele scan: log₂ n vectorised passes).
-    prefix = Rotation.concatenate([Rotation.identity(), steps])
+    prefix = np.vstack([[1.0, 0.0, 0.0, 0.0], steps])
     shift = 1
     while shift < len(prefix):
-        head = prefix[:shift]
-        tail = prefix[:-shift] * prefix[shift:]
-        prefix = Rotation.concatenate([head, tail])
+        prefix = np.vstack([prefix[:shift], _quat_multiply(prefix[:-shift], prefix[shift:])])
         shift *= 2
-    gyro_att = estimate[0] * prefix
+    start = np.broadcast_to(quat[0] / np.linalg.norm(quat[0]), prefix.shape)
+    gyro_att = Rotation.from_quat(_quat_multiply(start, prefix), scalar_first=True)
     offset = (estimate * gyro_att.inv()).as_rotvec()
     offset = uniform_filter1d(offset, n_smooth, axis=0, mode="nearest")
     matrices: F64 = (Rotation.from_rotvec(offset) * gyro_att).as_matrix()
@@ -309,10 +326,9 @@ def imu_kinematics(
     a = np.einsum("nij,nj->ni", rot, f)
     a[:, 2] += config.gravity_mps2
     dt = np.diff(t)[:, None]
-    if config.imu_samples_instantaneous:
-        dv = 0.5 * (a[1:] + a[:-1]) * dt
-    else:  # a sample is the mean over the interval ending at its stamp
-        dv = a[1:] * dt
+    # An instantaneous sample: trapezoids; else a sample is the mean over the interval ending
+    # at its stamp.
+    dv = 0.5 * (a[1:] + a[:-1]) * dt if config.imu_samples_instantaneous else a[1:] * dt
     v = np.vstack([np.zeros((1, 3)), np.cumsum(dv, axis=0)])
     p = np.vstack([np.zeros((1, 3)), np.cumsum(0.5 * (v[1:] + v[:-1]) * dt, axis=0)])
     r_ant = np.asarray(config.gps.antenna_position_m, dtype=np.float64)
@@ -323,7 +339,7 @@ def imu_kinematics(
 
 def _grid(max_latency_s: float, step_s: float) -> F64:
     lo, hi = -_MARGIN_S, max_latency_s + _MARGIN_S
-    n = int(round((hi - lo) / step_s)) + 1
+    n = round((hi - lo) / step_s) + 1
     return np.linspace(lo, hi, n)
 
 
@@ -331,20 +347,31 @@ def _in_span(t_s: F64, kin: _ImuKinematics, grid: F64) -> np.ndarray:
     return np.asarray((t_s - grid[-1] >= kin.t[0]) & (t_s - grid[0] <= kin.t[-1]))
 
 
-def _velocity_problem(
+def _empty_problem() -> _Problem:
+    return _Problem(
+        np.zeros((0, 2)), lambda tau: np.zeros((0, len(tau), 2)), np.zeros(0, int), np.zeros((0, 1))
+    )
+
+
+def _window_design(t: F64, t_start: float, window_s: float, order: int) -> tuple[np.ndarray, F64]:
+    """The window of each time ``t`` (s) and the polynomial in time, up to ``order``, fitted
+    per window (time centred on the window and scaled by its length)."""
+    window = np.floor((t - t_start) / window_s).astype(np.int64)
+    u = (t - (t_start + (window + 0.5) * window_s)) / window_s
+    return window, np.stack([u**k for k in range(order + 1)], axis=1)
+
+
+def _velocity_differences_problem(
     inputs: ReplayInputs, kin: _ImuKinematics, grid: F64, window_s: float
 ) -> _Problem:
+    """Velocity changes between consecutive fixes over their interval (m/s²) against the IMU's
+    mean acceleration over the shifted interval; a constant acceleration error per window."""
     gv = inputs.gps_velocity
     ok = _in_span(gv.t_s, kin, grid)
     t = gv.t_s[ok]
     v = np.stack(gv.value, axis=1)[ok][:, :_HORIZONTAL]
     if len(t) < 3:
-        return _Problem(
-            np.zeros((0, 2)),
-            lambda tau: np.zeros((0, len(tau), 2)),
-            np.zeros(0, int),
-            np.zeros((0, 1)),
-        )
+        return _empty_problem()
     dt = np.diff(t)
     consecutive = (dt > 0) & (dt <= 1.5 * float(np.median(dt)))
     t0, t1, h = t[:-1][consecutive], t[1:][consecutive], dt[consecutive]
@@ -356,8 +383,33 @@ def _velocity_problem(
         out: F64 = (kin.velocity(s1) - kin.velocity(s0)) / h[:, None, None]
         return out
 
-    window = np.floor((0.5 * (t0 + t1) - kin.t[0]) / window_s).astype(np.int64)
-    return _Problem(y, model, window, np.ones((len(y), 1)))
+    window, design = _window_design(0.5 * (t0 + t1), kin.t[0], window_s, 0)
+    return _Problem(y, model, window, design, noise_floor=0.02)
+
+
+def _velocity_problem(
+    inputs: ReplayInputs, kin: _ImuKinematics, grid: F64, window_s: float
+) -> _Problem:
+    """The fixes' velocities (m/s) against the IMU's integrated velocity at the shifted
+    instants; per window an unknown velocity and a constant acceleration error (a line)."""
+    gv = inputs.gps_velocity
+    ok = _in_span(gv.t_s, kin, grid)
+    t = gv.t_s[ok]
+    y = np.stack(gv.value, axis=1)[ok][:, :_HORIZONTAL]
+    if len(t) < 3:
+        return _empty_problem()
+
+    def model(tau: F64) -> F64:
+        return kin.velocity(t[:, None] - tau[None, :])
+
+    window, design = _window_design(t, kin.t[0], window_s, 1)
+    return _Problem(y, model, window, design, noise_floor=0.005)
+
+
+_VELOCITY_FORMS: Final = {
+    "levels": _velocity_problem,
+    "differences": _velocity_differences_problem,
+}
 
 
 def _position_problem(
@@ -371,12 +423,9 @@ def _position_problem(
     def model(tau: F64) -> F64:
         return kin.position(t[:, None] - tau[None, :])
 
-    window = np.floor((t - kin.t[0]) / window_s).astype(np.int64)
-    # Per window: position, velocity and a constant acceleration error (centred time, s).
-    centre = kin.t[0] + (window + 0.5) * window_s
-    u = (t - centre) / window_s
-    design = np.stack([np.ones_like(u), u, u * u], axis=1)
-    return _Problem(y, model, window, design)
+    # Per window: position, velocity and a constant acceleration error.
+    window, design = _window_design(t, kin.t[0], window_s, 2)
+    return _Problem(y, model, window, design, noise_floor=0.002)
 
 
 def _parabola_vertex(grid: F64, curve: F64, j: np.ndarray) -> F64:
@@ -422,10 +471,12 @@ def _fit(problem: _Problem, grid: F64, *, bootstrap: int, rng: np.random.Generat
         dev = np.abs(r - np.median(r, axis=0))
         robust = 1.4826 * np.median(dev, axis=0)
         bad = np.zeros(len(problem.y), dtype=bool)
-        bad[problem.keep] = np.any(dev > _OUTLIER_SIGMAS * np.maximum(robust, 1e-12), axis=1)
+        bad[problem.keep] = np.any(
+            dev > _OUTLIER_SIGMAS * np.maximum(robust, problem.noise_floor), axis=1
+        )
         if not bad.any():
             break
-        problem.keep &= ~bad
+        problem.drop(bad)
         outliers += int(bad.sum())
     dof = _HORIZONTAL * used - params - 1
     step = float(grid[1] - grid[0])
@@ -527,6 +578,7 @@ def gps_latency_xcorr(
     seed: int = 0,
     max_sigma_s: float = 0.01,
     max_ci_width_s: float = 0.06,
+    velocity_form: str = "levels",
 ) -> XcorrLatency:
     """GPS position and velocity latencies (s, arrival − validity) by least squares of the
     GPS against the IMU (module docstring), each with its own 95 % interval.
@@ -543,12 +595,14 @@ def gps_latency_xcorr(
     model-based standard error is at most ``max_sigma_s`` (s), its interval at most
     ``max_ci_width_s`` (s) wide and its minimum inside the grid.
     """
+    if velocity_form not in _VELOCITY_FORMS:
+        raise ValueError(f"velocity_form {velocity_form!r}: one of {sorted(_VELOCITY_FORMS)}")
     if not (max_latency_s > 0 and grid_step_s > 0 and window_s > 0 and bootstrap > 0):
         raise ValueError("max_latency_s, grid_step_s, window_s and bootstrap must be positive")
     kin = imu_kinematics(inputs, estimate, config)
     grid = _grid(max_latency_s, grid_step_s)
     rng = np.random.default_rng(seed)
-    smooth = max(1, int(round(1.0 / max(float(np.median(np.diff(kin.t))), 1e-6))))
+    smooth = max(1, round(1.0 / max(float(np.median(np.diff(kin.t))), 1e-6)))
     a_h = np.convolve(kin.a_h, np.ones(smooth) / smooth, mode="same")  # 1 s mean
     accel_time = float(np.sum(np.diff(kin.t)[a_h[1:] >= 2.0]))
     limits = {"max_sigma_s": max_sigma_s, "max_ci_width_s": max_ci_width_s}
@@ -556,7 +610,7 @@ def gps_latency_xcorr(
     for name, problem, prior in (
         ("position_latency_s", _position_problem(inputs, kin, grid, window_s),
          config.gps.position_latency_s),
-        ("velocity_latency_s", _velocity_problem(inputs, kin, grid, window_s),
+        ("velocity_latency_s", _VELOCITY_FORMS[velocity_form](inputs, kin, grid, window_s),
          config.gps.velocity_latency_s),
     ):  # fmt: skip
         fit = _fit(problem, grid, bootstrap=bootstrap, rng=rng) if len(problem.y) else None
@@ -579,12 +633,14 @@ def gps_latency_xcorr_replayed(
     *,
     iterations: int = 3,
     max_latency_s: float = 0.3,
-    **options: float,
+    bootstrap: int = 2000,
+    seed: int = 0,
 ) -> XcorrLatency:
     """:func:`gps_latency_xcorr` made independent of the configured latencies: replay the EKF
     (``init`` as :func:`~nav_tune.replay.driver.initial_state` gives it), estimate, replay
     again with the estimated latencies (clipped to [0, ``max_latency_s``]), estimate again —
-    ``iterations`` estimates in all (it settles in two or three).
+    ``iterations`` estimates in all (it settles in two or three). ``bootstrap`` and ``seed``
+    as :func:`gps_latency_xcorr`; its other options keep their defaults.
 
     Why: the estimate's attitude enters the IMU side, and a filter replayed with latencies
     tens of milliseconds off tilts and turns its attitude in step with every manoeuvre (it
@@ -594,7 +650,9 @@ def gps_latency_xcorr_replayed(
     result: XcorrLatency | None = None
     for _ in range(max(1, iterations)):
         estimate = replay(inputs, current, init)
-        result = gps_latency_xcorr(inputs, estimate, config, max_latency_s=max_latency_s, **options)
+        result = gps_latency_xcorr(
+            inputs, estimate, config, max_latency_s=max_latency_s, bootstrap=bootstrap, seed=seed
+        )
         found = {}
         for p in (result.position, result.velocity):
             tau = float(p.extra.get("xcorr_estimate_s", p.value[0]))
