@@ -1,61 +1,75 @@
 """GPS position and velocity latencies from the GPS against the IMU, by least squares on a grid.
 
 The third way of the tuning issue's item 5, independent of the latencies the filter was
-configured with: the only thing taken from an EKF estimate is the attitude (and the IMU bias
-estimates), which turns the IMU's specific force into a kinematic acceleration in NED,
+configured with. The IMU's specific force becomes a kinematic acceleration in NED,
 
-    a(t) = R(q(t)) · (f(t) − b_a(t) − ω̇×r_IMU − ω×(ω×r_IMU)) + (0, 0, g)      [m/s², NED]
+    a(t) = R(t) · (f(t) − b_a − ω̇×r_IMU − ω×(ω×r_IMU)) + (0, 0, g)      [m/s², NED]
 
-(``f`` specific force body FRD, ``ω = gyro − b_g`` body FRD, ``r_IMU`` =
-``filter.imu_position_m``). Integrated once and twice over the IMU samples it gives the
+(``f`` specific force body FRD, ``ω = gyro − b_g`` rad/s body FRD, ``r_IMU`` =
+``filter.imu_position_m``, m). Integrated once and twice over the IMU samples it gives the
 IMU's velocity ``V(t)`` and position ``P(t)`` up to unknown constants; the GPS antenna sits at
 ``r = gps.antenna_position_m`` (body FRD), so the antenna moves as ``P + R·r`` and
-``V + R·(ω×r)`` (the lever arm is not negligible on the simulator's tail-boom antenna: a
-pirouette at 90 °/s swings a 1.2 m arm at 1.9 m/s). Each GPS sample's time is its arrival
-time ``t``; it is the antenna's state at ``t − τ``. For a candidate latency τ the GPS is
-compared with the IMU signal at exactly the shifted instants:
+``V + R·(ω×r)`` — not negligible on the simulator's tail-boom antenna: a pirouette at 90 °/s
+swings its 1.2 m arm at 1.9 m/s. (ω in the lever-arm terms is low-passed at 4 Hz, zero phase:
+the rotor's 22 Hz vibration on the gyros times 1.2 m is not a motion of the antenna.)
 
-* **velocity** (τ_v): the velocity change between consecutive fixes over their interval,
-  ``(v_{i+1} − v_i)/(t_{i+1} − t_i)``, against the mean IMU acceleration over the shifted
-  interval, ``(V(t_{i+1} − τ) − V(t_i − τ))/(t_{i+1} − t_i)`` plus the lever arm's change —
-  the cross-correlation of GPS velocity changes with IMU-derived acceleration the issue names;
-* **position** (τ_p): the fixes ``p_i`` against ``P(t_i − τ) + R·r`` inside windows of
-  ``window_s`` with a quadratic in time removed per window and axis (an unknown position and
-  velocity, and a constant acceleration error, per window). Why not second differences of the
-  5 Hz fixes: a second difference of white position noise σ is √6·σ/Δt² (0.6 m/s² for 1 cm
-  at 5 Hz) against a latency signal of jerk × τ, so they carry about a tenth of the
-  velocity's information; over a window the position itself responds to τ by the velocity
-  change across the window (metres per second), against centimetres of noise.
+Attitude. R comes from the gyros on the IMU's own clock for everything faster than 20 s, and
+from the EKF estimate passed in (its quaternion, and its bias estimates, as 20 s moving
+means) for the rest. The estimate alone would not do: a filter replayed with GPS latencies
+tens of milliseconds off tilts and turns its attitude by degrees in step with each manoeuvre
+(it explains the GPS's lag by attitude), and a heading error in a steady turn is
+indistinguishable from a time shift. Even the slow part of such an estimate moves τ by about
+10 ms on the simulator's aggressive flight from a configured 0, so
+:func:`gps_latency_xcorr_replayed` replays the EKF with the latencies found and estimates
+again (two or three rounds); what is left (≈ 3 ms, measured against the truth attitude) is
+added to the interval as a systematic term.
 
-Both criteria remove a constant acceleration error per window (velocity: the window's mean
-residual; position: the quadratic), so a residual accelerometer bias or a slowly varying tilt
-error of the estimate (a degree of tilt is 0.17 m/s²) does not pull τ.
+Each GPS sample's time is its arrival time ``t``; it is the antenna's state at ``t − τ``. For
+a candidate τ the GPS is compared with the IMU signal at exactly the shifted instants, inside
+windows of ``window_s`` (4 s), per window removing what the IMU integration does not know:
+
+* **velocity** (τ_v): the fixes' velocities ``v_i`` against ``V(t_i − τ) + R·(ω×r)``, less a
+  line in time per window and axis (an unknown velocity, and a constant acceleration error).
+  That is the GPS's velocity changes within the window against the IMU acceleration
+  integrated over the same shifted spans. ``velocity_form="differences"`` gives the issue's
+  literal form instead — consecutive changes ``(v_{i+1} − v_i)/Δt`` against the mean IMU
+  acceleration over the shifted interval, less a constant per window — but differencing
+  doubles the white velocity noise and keeps only the jerk × τ part of the signal: on the
+  simulator it scattered by ≈ 6 ms where the levels scatter by ≈ 1 ms.
+* **position** (τ_p): the fixes ``p_i`` against ``P(t_i − τ) + R·r``, less a quadratic per
+  window and axis (an unknown position and velocity, and a constant acceleration error).
+  Not second differences of the 5 Hz fixes: a second difference of white position noise σ is
+  √6·σ/Δt² (0.6 m/s² for 1 cm at 5 Hz) against a latency signal of jerk × τ; over a window the
+  position responds to τ by the velocity change across it, against centimetres of noise.
+
+The constant acceleration error per window absorbs a residual accelerometer bias and a slowly
+varying tilt of the attitude (a degree of tilt is 0.17 m/s²). Only north and east are used:
+the vertical GPS is noisier, and the vertical accelerometer carries gravity, its bias and the
+vibration.
 
 Criterion: the residual sum of squares (least squares), not a normalised cross-correlation.
 The model has no free gain — the GPS and the IMU measure the same motion in the same units —
-so the residual variance is the (Gaussian) likelihood of τ, it uses the absolute agreement
-rather than only the shape, and it yields the residual variance a model-based interval needs;
-a normalised correlation would also reward a τ at which both signals are merely proportional.
+so the residual variance is the (Gaussian) likelihood of τ, uses the absolute agreement
+rather than only the shape, and gives the residual variance a model-based interval needs; a
+normalised correlation would also reward a τ at which the signals are merely proportional.
 
-τ is searched on a grid over the whole range, from a little below 0 (so that a true 0 is not
-at the edge) to ``max_latency_s`` plus a margin, globally; then refined sub-sample on the
-continuous criterion (the IMU signal linearly interpolated between its samples; its integral
-is smooth, so the criterion is too). GPS outliers (a position jump) are dropped after a first
-pass (residual beyond 6 robust σ) and the search repeated.
+Search: a grid of ``grid_step_s`` over the whole range, from 40 ms below 0 (so that a true 0
+is not at the edge) to ``max_latency_s`` + 40 ms, globally; then refined on the continuous
+criterion (the integrated IMU signal linearly interpolated between samples) between the grid
+neighbours of the best point. GPS outliers (a position jump) are dropped after a first pass
+(beyond 6 robust σ of the residuals) and the search repeated.
 
-Interval (95 %): a bootstrap over the windows (each window's residual curve is added with the
-count the resample gives it: a moving-block bootstrap whose blocks are the windows, which
-keeps the correlation of the residuals inside a window), each replicate's minimum refined by
-the parabola through its three best grid points; the percentile interval of the replicates,
-re-centred on the estimate, joined with the model-based interval
-``τ ± 1.96·σ̂ / √(½ ∂²SSE/∂τ²)``, whichever reaches further on each side.
+Interval (95 %): a bootstrap over the windows (each replicate adds each window's residual
+curve with the count the resample gives it: a block bootstrap whose blocks are the windows,
+so the residuals' correlation within a window is kept), each replicate's minimum refined by
+the parabola through its three best grid points; its percentile interval, re-centred on the
+estimate, joined with the model-based ``τ ± 1.96·σ̂/√(½ ∂²SSE/∂τ²)`` (whichever reaches further
+on each side), widened by the systematic term above.
 
-Excitation: the estimate is trusted (``excited``) only when the flight's horizontal
-acceleration carries the information: the model-based standard error at most
-``max_sigma_s``, the interval narrower than ``max_ci_width_s`` and the minimum inside the
-grid. Otherwise ``value`` is the prior (the configured latency) and the note names the
-manoeuvre that would excite it. Only the horizontal axes are used: the vertical GPS is
-noisier, and the vertical accelerometer channel carries gravity, its bias and the vibration.
+Excitation: ``excited`` only when the flight carried the information — the model-based
+standard error at most ``max_sigma_s``, the interval at most ``max_ci_width_s`` wide and the
+minimum inside the grid. Otherwise ``value`` is the prior (the configured latency), the
+interval NaN, and the note names the manoeuvre that would excite it.
 
 Times are float seconds of the replay clock (:mod:`nav_tune.estimation`); latencies are
 arrival − validity, s, relative to the IMU's timeline (``filter.imu_latency_s`` already
@@ -585,15 +599,20 @@ def gps_latency_xcorr(
 
     ``inputs``: the replay's columns (IMU body FRD, GPS antenna position and velocity NED,
     arrival times in s); ``estimate``: an EKF replay of the same inputs, of which only the
-    attitude quaternion (body→NED) and the IMU bias estimates are used — the filter's own
-    GPS latencies do not enter; ``config``: the lever arms (``gps.antenna_position_m``,
+    slow part (20 s means) of the attitude quaternion (body→NED) and of the IMU bias
+    estimates is used — the fast part of the attitude comes from the gyros. The estimate's
+    GPS latencies enter only through that slow attitude, which they still tilt and turn when
+    tens of milliseconds off: :func:`gps_latency_xcorr_replayed` removes that dependence by
+    replaying with the latencies found. ``config``: the lever arms (``gps.antenna_position_m``,
     ``filter.imu_position_m``, m, body FRD), gravity, the IMU sample convention, and the
     priors (``gps.position_latency_s``, ``gps.velocity_latency_s``) kept when the flight does
     not excite a latency. τ is searched over [−40 ms, ``max_latency_s`` + 40 ms] on a grid
     of ``grid_step_s``; ``window_s`` (s) is the length of the nuisance and bootstrap windows;
     ``bootstrap`` replicates drawn with ``seed``. A latency is ``excited`` when its
     model-based standard error is at most ``max_sigma_s`` (s), its interval at most
-    ``max_ci_width_s`` (s) wide and its minimum inside the grid.
+    ``max_ci_width_s`` (s) wide and its minimum inside the grid. ``velocity_form``:
+    ``"levels"`` (velocities against the integrated IMU velocity) or ``"differences"``
+    (consecutive changes against the mean IMU acceleration).
     """
     if velocity_form not in _VELOCITY_FORMS:
         raise ValueError(f"velocity_form {velocity_form!r}: one of {sorted(_VELOCITY_FORMS)}")
