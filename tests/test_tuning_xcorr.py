@@ -111,6 +111,12 @@ def test_hover_is_not_excited_and_keeps_the_prior(simulated_log: SimLog) -> None
         assert EXCITE_NOTE in p.note
         assert all(math.isnan(x) for x in p.ci95[0])
     assert result.position.extra["horizontal_accel_2mps2_s"] < 1.0
+    # Without the acceleration gate the bootstrap's spread still refuses the claim.
+    ungated = gps_latency_xcorr(inputs, estimate, config, min_accel_s=0.0)
+    for p in (ungated.position, ungated.velocity):
+        assert p.excited == (False,) and "wide" in p.note, p
+        lo, hi = p.extra["ci95_bootstrap"]
+        assert hi - lo > 0.1
 
 
 @pytest.mark.parametrize("seed", [11, 12, 13])

@@ -67,8 +67,10 @@ estimate, joined with the model-based ``τ ± 1.96·σ̂/√(½ ∂²SSE/∂τ²
 on each side), widened by the systematic term above.
 
 Excitation: ``excited`` only when the flight carried the information — the model-based
-standard error at most ``max_sigma_s``, the interval at most ``max_ci_width_s`` wide and the
-minimum inside the grid. Otherwise ``value`` is the prior (the configured latency), the
+standard error at most ``max_sigma_s``, the interval at most ``max_ci_width_s`` wide, the
+minimum inside the grid and at least ``min_accel_s`` of ≥ 2 m/s² horizontal acceleration
+(the model-based error alone is not enough: fitted to noise in a hover it still claims a few
+ms; the bootstrap's spread is what shows that nothing was measured). Otherwise ``value`` is the prior (the configured latency), the
 interval NaN, and the note names the manoeuvre that would excite it.
 
 Times are float seconds of the replay clock (:mod:`nav_tune.estimation`); latencies are
@@ -538,6 +540,7 @@ def _parameter(
     *,
     max_sigma_s: float,
     max_ci_width_s: float,
+    min_accel_s: float,
     accel_time_s: float,
 ) -> Parameter:
     nan = (math.nan, math.nan)
@@ -550,7 +553,12 @@ def _parameter(
         min(fit.ci_boot[0], fit.ci_model[0]) - _SYSTEMATIC_S,
         max(fit.ci_boot[1], fit.ci_model[1]) + _SYSTEMATIC_S,
     )
-    excited = fit.interior and fit.sigma_model <= max_sigma_s and ci[1] - ci[0] <= max_ci_width_s
+    excited = (
+        fit.interior
+        and fit.sigma_model <= max_sigma_s
+        and ci[1] - ci[0] <= max_ci_width_s
+        and accel_time_s >= min_accel_s
+    )
     extra = {
         "xcorr_estimate_s": fit.tau_hat,
         "sigma_model_s": fit.sigma_model if math.isfinite(fit.sigma_model) else None,
@@ -567,11 +575,12 @@ def _parameter(
             name, key, "s", fit.tau_hat, ci, excited=True, method=METHOD, prior=prior
         )
     else:
-        why = (
-            "minimum at the edge of the search range"
-            if not fit.interior
-            else (f"interval {ci[1] - ci[0]:.3f} s wide, standard error {fit.sigma_model:.3g} s")
-        )
+        if accel_time_s < min_accel_s:
+            why = f"{accel_time_s:.1f} s of ≥ 2 m/s² horizontal acceleration"
+        elif not fit.interior:
+            why = "minimum at the edge of the search range"
+        else:
+            why = f"interval {ci[1] - ci[0]:.3f} s wide, standard error {fit.sigma_model:.3g} s"
         p = Parameter.scalar(
             name, key, "s", prior, nan, excited=False, method=METHOD, prior=prior,
             note=f"not observable in this flight ({why}); {EXCITE_NOTE}",
@@ -592,6 +601,7 @@ def gps_latency_xcorr(
     seed: int = 0,
     max_sigma_s: float = 0.01,
     max_ci_width_s: float = 0.06,
+    min_accel_s: float = 2.0,
     velocity_form: str = "levels",
 ) -> XcorrLatency:
     """GPS position and velocity latencies (s, arrival − validity) by least squares of the
@@ -610,7 +620,9 @@ def gps_latency_xcorr(
     of ``grid_step_s``; ``window_s`` (s) is the length of the nuisance and bootstrap windows;
     ``bootstrap`` replicates drawn with ``seed``. A latency is ``excited`` when its
     model-based standard error is at most ``max_sigma_s`` (s), its interval at most
-    ``max_ci_width_s`` (s) wide and its minimum inside the grid. ``velocity_form``:
+    ``max_ci_width_s`` (s) wide, its minimum inside the grid and the flight's horizontal
+    acceleration (1 s means) at least 2 m/s² for ``min_accel_s`` (s) in all.
+    ``velocity_form``:
     ``"levels"`` (velocities against the integrated IMU velocity) or ``"differences"``
     (consecutive changes against the mean IMU acceleration).
     """
@@ -624,7 +636,11 @@ def gps_latency_xcorr(
     smooth = max(1, round(1.0 / max(float(np.median(np.diff(kin.t))), 1e-6)))
     a_h = np.convolve(kin.a_h, np.ones(smooth) / smooth, mode="same")  # 1 s mean
     accel_time = float(np.sum(np.diff(kin.t)[a_h[1:] >= 2.0]))
-    limits = {"max_sigma_s": max_sigma_s, "max_ci_width_s": max_ci_width_s}
+    limits = {
+        "max_sigma_s": max_sigma_s,
+        "max_ci_width_s": max_ci_width_s,
+        "min_accel_s": min_accel_s,
+    }
     results = []
     for name, problem, prior in (
         ("position_latency_s", _position_problem(inputs, kin, grid, window_s),
