@@ -197,6 +197,7 @@ class LikelihoodProblem:
         workers: int | None = None,
         progress: Progress | None = None,
     ) -> None:
+        self.base_config = config  # as given: the user's gates and fusion order
         self.all_inputs = inputs
         self.inputs = inputs  # what the scoring replays see: screen() leaves outliers out
         self.init = init
@@ -573,16 +574,22 @@ class LikelihoodFit:
 
 
 def fit_likelihood(
-    problem: LikelihoodProblem, u0: F64 | None = None, *, max_iterations: int = 12
+    problem: LikelihoodProblem,
+    u0: F64 | None = None,
+    *,
+    max_iterations: int = 12,
+    searched: Sequence[int] = (),
 ) -> LikelihoodFit:
     """The prediction-error fit of every knob of ``problem.space`` from ``u0`` (default: the
     prior): the global latency search, the scoring over all knobs, then — the knobs found
     unexcited back at their prior, where the flight cannot move them honestly — the scoring
-    again over the excited ones, whose information gives the intervals."""
+    again over the excited ones, whose information gives the intervals. ``searched``: latency
+    knobs another global method already placed in ``u0`` (the cross-correlation), left out
+    of the grid."""
     space = problem.space
     u = space.prior_u() if u0 is None else np.asarray(u0, dtype=np.float64)
     grids: dict[str, tuple[tuple[float, ...], list[float]]] = {}
-    latency = [i for i, k in enumerate(space.knobs) if k.kind == "latency"]
+    latency = [i for i, k in enumerate(space.knobs) if k.kind == "latency" and i not in searched]
     others = [i for i, k in enumerate(space.knobs) if k.kind != "latency"]
     for _ in range(LATENCY_GRID_PASSES):
         if others:

@@ -13,26 +13,31 @@ they agree.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 
-from nav_tune.estimation import InitialState, ReplayInputs
+from nav_tune.estimation import F64, InitialState, ReplayInputs
 from nav_tune.log import Log
 from nav_tune.replay import driver
 from nav_tune.replay.config import ResolvedConfig, config_to_toml
 from nav_tune.replay.run import resolve_for_log
 from nav_tune.smoother.config import resolve_smoother_config, smoother_toml_lines
 from nav_tune.tuning import likelihood as lk
+from nav_tune.tuning.latency import LatencyResult, latency_result, smoother_latencies
 from nav_tune.tuning.parameter import Parameter
 from nav_tune.tuning.parameters import correlations, fitted_parameters, tune_json
 from nav_tune.tuning.space import ParameterSpace, parameter_space
 from nav_tune.tuning.validation import validate, validate_log
+from nav_tune.tuning.xcorr import XcorrLatency, gps_latency_xcorr_replayed
+
+GPS_LATENCY_KEYS: Final = ("gps.position_latency_s", "gps.velocity_latency_s")
 
 Progress = Callable[[int], None]  # told of every n replays
 
@@ -53,6 +58,8 @@ class TuneOutcome:
     init: InitialState
     wall_s: float
     smoother_lines: list[str]
+    problem: lk.LikelihoodProblem
+    xcorr: XcorrLatency | None
 
     def toml(self) -> str:
         """The tuned configuration as TOML (every key; the fitted ones commented with method,
@@ -114,6 +121,36 @@ def _warnings(parameters: Mapping[str, Parameter], fit: lk.LikelihoodFit) -> lis
     return out
 
 
+PRE_FIT_ITERATIONS: Final = 4
+
+
+def global_start(problem: lk.LikelihoodProblem) -> tuple[F64, list[int], XcorrLatency | None]:
+    """Where the likelihood fit starts: every knob but the latencies fitted a few steps at
+    the configured latencies (the lever arms above all: an antenna 1 m off hides any
+    latency), then the GPS latencies from the cross-correlation of GPS and IMU at that
+    configuration (:mod:`nav_tune.tuning.xcorr`: a global search over 0–300 ms that does
+    not depend on the configured latencies). Returns the start, the latency knobs the
+    cross-correlation placed (the likelihood's own grid searches the rest), and its result
+    (None when θ has no GPS latency)."""
+    space = problem.space
+    u = space.prior_u()
+    others = [i for i, k in enumerate(space.knobs) if k.kind != "latency"]
+    if others:
+        u = lk.fisher_scoring(problem, u, others, max_iterations=PRE_FIT_ITERATIONS).u
+    keys = {k.key: i for i, k in enumerate(space.knobs) if k.kind == "latency"}
+    if not any(key in keys for key in GPS_LATENCY_KEYS):
+        return u, [], None
+    config = space.config(problem.base_config, u)
+    xcorr = gps_latency_xcorr_replayed(problem.all_inputs, config, problem.init)
+    searched = []
+    for p in (xcorr.position, xcorr.velocity):
+        i = keys.get(p.key)
+        if i is not None and p.excited[0]:
+            u[i] = space.knobs[i].to_u(p.value[0])
+            searched.append(i)
+    return u, searched, xcorr
+
+
 def run_tune(
     log: Log,
     config_path: Path | None = None,
@@ -122,6 +159,7 @@ def run_tune(
     progress: Progress | None = None,
     workers: int | None = None,
     exclude: Sequence[str] = (),
+    validation_enabled: bool = True,
 ) -> TuneOutcome:
     """Tune ``log`` (see the module doc); ``progress(n)`` is told of every n replays."""
     start = time.perf_counter()
@@ -131,15 +169,16 @@ def run_tune(
     init = driver.initial_state(log, inputs, cfg)
     space = parameter_space(cfg, inputs, exclude=exclude)
     problem = lk.LikelihoodProblem(inputs, init, cfg, space, workers=workers, progress=progress)
-    fit = lk.fit_likelihood(problem)
+    u0, searched, xcorr = global_start(problem)
+    fit = lk.fit_likelihood(problem, u0, searched=searched)
     parameters = fitted_parameters(space, fit, cfg)
     tuned = _tuned_resolved(resolved, space, fit, parameters)
-    validation: dict[str, Any] = {
-        "log": {
+    validation: dict[str, Any] = {}
+    if validation_enabled:
+        validation["log"] = {
             "before": validate(log, inputs, init, cfg),
             "after": validate(log, inputs, init, tuned.config),
         }
-    }
     for name, other in validate_logs:
         validation[name] = {
             "before": validate_log(other, cfg),
@@ -158,6 +197,8 @@ def run_tune(
         init=init,
         wall_s=time.perf_counter() - start,
         smoother_lines=smoother_lines,
+        problem=problem,
+        xcorr=xcorr,
     )
 
 
@@ -181,3 +222,42 @@ def tune_summary(outcome: TuneOutcome) -> dict[str, Any]:
             "wall_s": outcome.wall_s,
         },
     }
+
+
+def run_latency(
+    log: Log,
+    config_path: Path | None = None,
+    *,
+    progress: Progress | None = None,
+    workers: int | None = None,
+    smoother: bool = True,
+) -> tuple[TuneOutcome, LatencyResult]:
+    """The GPS latencies three ways (:mod:`nav_tune.tuning.latency`): the likelihood fit of
+    θ (as :func:`run_tune`, without the validation), the cross-correlation at the tuned
+    configuration, and (``smoother``) the smoother's time offsets started from the
+    likelihood's latencies."""
+    outcome = run_tune(
+        log, config_path, progress=progress, workers=workers, validation_enabled=False
+    )
+    tuned = outcome.tuned.config
+    xcorr = gps_latency_xcorr_replayed(outcome.inputs, tuned, outcome.init, iterations=1)
+    xcorr = _with_input_priors(xcorr, outcome.resolved)
+    smoothed = (
+        smoother_latencies(log, outcome.tuned, resolve_smoother_config(config_path).config)
+        if smoother
+        else None
+    )
+    result = latency_result(
+        outcome.parameters, outcome.problem, outcome.fit.fit, xcorr=xcorr, smoother=smoothed
+    )
+    return outcome, result
+
+
+def _with_input_priors(xcorr: XcorrLatency, resolved: ResolvedConfig) -> XcorrLatency:
+    """The cross-correlation's parameters with the input configuration's latencies as their
+    priors (it ran at the tuned configuration, whose latencies it would report)."""
+
+    def fix(p: Parameter) -> Parameter:
+        return dataclasses.replace(p, prior=(float(resolved.config.get(p.key)),))
+
+    return dataclasses.replace(xcorr, position=fix(xcorr.position), velocity=fix(xcorr.velocity))
