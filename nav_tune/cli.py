@@ -39,9 +39,11 @@ from nav_tune.errors import NavTuneError
 COMMANDS: Final = {
     "ingest": "decode raw captures and logs into a normalized-log MCAP",
     "info": "list the streams, rates, ports and vehicle facts of a log or capture",
+    "latency": "GPS position and velocity latency three ways (likelihood, smoother, xcorr)",
     "replay": "replay a log through the EKF: estimate, innovations, errors against truth/onboard",
     "simulate": "simulate a flight and its sensors into a raw-capture MCAP",
     "smooth": "smooth a log with the GTSAM factor graph: reference trajectory, σ, residuals, errors",
+    "tune": "fit noise, latencies and lever arms to a log with 95 % intervals; write tuned TOML",
 }
 
 EXIT_OK, EXIT_INTERNAL, EXIT_USER = 0, 1, 2

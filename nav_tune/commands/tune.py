@@ -1,0 +1,146 @@
+"""``nav-tune tune``: fit the filter's noise, latencies and mounting to a log; write the tuned TOML."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.table import Table
+from rich.text import Text
+
+from nav_tune.atomic import atomic_output
+from nav_tune.commands._inputs import add_log_arguments, load_inputs
+from nav_tune.commands._text import say
+from nav_tune.commands.replay import CONFIG_HELP
+from nav_tune.logfile import load_log
+from nav_tune.progress import progress_bar
+from nav_tune.tuning.run import run_tune, tune_summary
+
+INPUTS = ("log", "config", "validate")
+OUTPUTS = ("output",)
+# The --json groups that are not parameters.
+NOT_PARAMETERS = ("validation", "warnings", "changed", "fit", "log", "output")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_log_arguments(parser, many=False)
+    parser.add_argument("--config", type=Path, help=CONFIG_HELP + "; the fit starts from it")
+    parser.add_argument(
+        "-o",
+        "--output",
+        type=Path,
+        metavar="TOML",
+        help="tuned configuration to write (the --config format; each fitted key commented "
+        "with its method, 95 %% interval and excitation)",
+    )
+    parser.add_argument(
+        "--validate",
+        type=Path,
+        nargs="+",
+        default=[],
+        metavar="LOG",
+        help="other logs of the same vehicle (normalized-log MCAP) to replay with the input "
+        "and the tuned configuration side by side",
+    )
+    parser.add_argument(
+        "--hold",
+        action="append",
+        default=[],
+        metavar="KEY",
+        help="a configuration key not to fit (e.g. gps.antenna_position_m); repeatable",
+    )
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    log = load_inputs(args)
+    others = [(str(path), load_log(path)) for path in args.validate]
+    with progress_bar("tune (replays)", None, args.progress) as bar:
+        outcome = run_tune(log, args.config, validate_logs=others, progress=bar, exclude=args.hold)
+    result: dict[str, Any] = {"log": str(args.log), **tune_summary(outcome)}
+    if args.output is not None:
+        with atomic_output(args.output) as f:
+            f.write(outcome.toml().encode("utf-8"))
+        result["output"] = str(args.output)
+    return result
+
+
+def _num(x: Any) -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "–"
+    if isinstance(x, bool):
+        return "yes" if x else "no"
+    return f"{x:.4g}"
+
+
+def _cell(value: Any) -> str:
+    if isinstance(value, list):
+        return ", ".join(_cell(v) for v in value)
+    return _num(value)
+
+
+def _interval(ci: Any) -> str:
+    if ci and isinstance(ci[0], list):
+        return "; ".join(_interval(c) for c in ci)
+    return f"[{_num(ci[0])}, {_num(ci[1])}]"
+
+
+def _parameter_table(result: dict[str, Any]) -> Table:
+    table = Table(title="tuned parameters", title_justify="left")
+    for col in ("parameter", "unit", "value", "95 % interval", "excited", "prior"):
+        table.add_column(col, justify="left" if col in ("parameter", "unit") else "right")
+    for group, params in result.items():
+        if group in NOT_PARAMETERS or not isinstance(params, dict):
+            continue
+        for name, p in params.items():
+            table.add_row(
+                f"{group}.{name}", p["unit"], _cell(p["value"]), _interval(p["ci95"]),
+                _cell(p["excited"]), _cell(p["prior"]),
+            )  # fmt: skip
+    return table
+
+
+def _validation_table(name: str, v: dict[str, Any]) -> Table:
+    table = Table(title=f"validation: {name} (input → tuned)", title_justify="left")
+    for col in ("sensor", "mean NIS (expected)", "NIS in χ² 95 %", "rejected", "whiteness p"):
+        table.add_column(col, justify="left" if col == "sensor" else "right")
+    before, after = v["before"]["sensors"], v["after"]["sensors"]
+    for sensor, a in after.items():
+        b = before.get(sensor, {})
+        table.add_row(
+            sensor,
+            f"{_num(b.get('mean_nis'))} → {_num(a.get('mean_nis'))} ({a['nis_expected']})",
+            f"{_num(b.get('nis_in_95'))} → {_num(a.get('nis_in_95'))}",
+            f"{b.get('rejected', '–')} → {a['rejected']}",
+            f"{_num(b.get('whiteness_p'))} → {_num(a.get('whiteness_p'))}",
+        )
+    for against in ("truth", "vs_onboard"):
+        if against in v["after"]:
+            b, a = v["before"].get(against, {}), v["after"][against]
+            table.add_row(
+                f"error vs {against.replace('vs_', '')}",
+                f"pos {_num(b.get('position_rms_m'))} → {_num(a.get('position_rms_m'))} m",
+                f"vel {_num(b.get('velocity_rms_mps'))} → {_num(a.get('velocity_rms_mps'))} m/s",
+                f"att {_num(b.get('attitude_rms_deg'))} → {_num(a.get('attitude_rms_deg'))}°",
+                "",
+            )
+    return table
+
+
+def render(result: dict[str, Any], console: Console) -> None:
+    fit = result["fit"]
+    say(
+        console,
+        f"{result['log']}: {fit['knobs']} parameters fitted by the innovation likelihood, "
+        f"{fit['replays']:,} replays, {fit['iterations']} scoring iterations "
+        f"({'converged' if fit['converged'] else 'not converged'}), {fit['wall_s']:.1f} s",
+    )
+    console.print(_parameter_table(result))
+    for name, v in result["validation"].items():
+        console.print(_validation_table(name, v))
+    for warning in result.get("warnings", []):
+        say(console, Text.assemble(("warning:", "yellow"), f" {warning}"))
+    if "output" in result:
+        say(console, f"wrote {result['output']} ({len(result['changed'])} keys changed)")
