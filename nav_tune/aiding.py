@@ -32,6 +32,10 @@ from typing import Final, Literal
 # "range": one range along the sensor axis, m, with a valid-echo flag;
 # "scalar": one value per sample (the barometer's static pressure, Pa).
 Layout = Literal["vector3", "range", "scalar"]
+# The motion that makes a source's latency observable (what tuning checks the flight for
+# before it fits the latency: nav_tune.tuning.excitation): horizontal acceleration for the
+# GPS (a latency τ shows as a·τ), yaw rate for a heading, vertical acceleration for a height.
+LatencyExcitation = Literal["horizontal_acceleration", "yaw_rate", "vertical_acceleration"]
 
 
 @dataclass(frozen=True)
@@ -60,6 +64,8 @@ class AidSource:
       tuning fits; every one carries its unit in its name.
     * ``smoother_factor`` — the smoother's factor builder for it
       (``nav_tune.smoother.graph`` looks the name up).
+    * ``latency_excitation`` — the motion that makes its latency observable
+      (:data:`LatencyExcitation`).
     """
 
     name: str
@@ -78,6 +84,7 @@ class AidSource:
     mount_keys: tuple[str, ...]
     gate_key: str
     smoother_factor: str
+    latency_excitation: LatencyExcitation
 
     @property
     def stream_key(self) -> str:
@@ -109,6 +116,7 @@ def _range_sensor(name: str, sensor_id: int, enumerator: str) -> AidSource:
         mount_keys=(f"{name}.position_m",),
         gate_key=f"{name}.gate_chi2",
         smoother_factor="range",
+        latency_excitation="vertical_acceleration",
     )
 
 
@@ -130,6 +138,7 @@ AID_SOURCES: Final[tuple[AidSource, ...]] = (
         mount_keys=("gps.antenna_position_m",),
         gate_key="gps.position_gate_chi2",
         smoother_factor="gps_position",
+        latency_excitation="horizontal_acceleration",
     ),
     AidSource(
         name="gps_velocity",
@@ -148,6 +157,7 @@ AID_SOURCES: Final[tuple[AidSource, ...]] = (
         mount_keys=("gps.antenna_position_m",),
         gate_key="gps.velocity_gate_chi2",
         smoother_factor="gps_velocity",
+        latency_excitation="horizontal_acceleration",
     ),
     AidSource(
         name="mag",
@@ -166,6 +176,7 @@ AID_SOURCES: Final[tuple[AidSource, ...]] = (
         mount_keys=("mag.rotation",),
         gate_key="mag.gate_chi2",
         smoother_factor="heading",
+        latency_excitation="yaw_rate",
     ),
     _range_sensor("sonar", 3, "kSonar"),
     _range_sensor("radar", 4, "kRadar"),
@@ -186,6 +197,7 @@ AID_SOURCES: Final[tuple[AidSource, ...]] = (
         mount_keys=(),  # a pressure port's lever arm is below what the offset absorbs
         gate_key="baro.gate_chi2",
         smoother_factor="baro",
+        latency_excitation="vertical_acceleration",
     ),
 )
 

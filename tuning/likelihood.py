@@ -571,6 +571,7 @@ class LikelihoodFit:
     first: Fit
     replays: int
     screened: dict[str, int]  # measurements left out as outliers at the optimum, by sensor
+    held: dict[int, str]  # knobs the flight did not excite: the manoeuvre that would
 
 
 def fit_likelihood(
@@ -579,18 +580,23 @@ def fit_likelihood(
     *,
     max_iterations: int = 12,
     searched: Sequence[int] = (),
+    held: Mapping[int, str] | None = None,
 ) -> LikelihoodFit:
     """The prediction-error fit of every knob of ``problem.space`` from ``u0`` (default: the
     prior): the global latency search, the scoring over all knobs, then — the knobs found
     unexcited back at their prior, where the flight cannot move them honestly — the scoring
     again over the excited ones, whose information gives the intervals. ``searched``: latency
     knobs another global method already placed in ``u0`` (the cross-correlation), left out
-    of the grid."""
+    of the grid. ``held``: knobs the flight did not excite (:mod:`nav_tune.tuning.excitation`,
+    with the manoeuvre that would), kept at their prior throughout."""
     space = problem.space
+    held = dict(held or {})
     u = space.prior_u() if u0 is None else np.asarray(u0, dtype=np.float64)
+    u[list(held)] = space.prior_u()[list(held)]
     grids: dict[str, tuple[tuple[float, ...], list[float]]] = {}
-    latency = [i for i, k in enumerate(space.knobs) if k.kind == "latency" and i not in searched]
-    others = [i for i, k in enumerate(space.knobs) if k.kind != "latency"]
+    fitted = [i for i in range(len(space)) if i not in held]
+    latency = [i for i in fitted if space.knobs[i].kind == "latency" and i not in searched]
+    others = [i for i in fitted if space.knobs[i].kind != "latency"]
     for _ in range(LATENCY_GRID_PASSES):
         if others:
             # A latency and a lever arm both explain a moving antenna, and a lever-arm
@@ -602,12 +608,13 @@ def fit_likelihood(
         for i in latency:
             u, values = grid_search(problem, u, i, LATENCY_GRID_S)
             grids[space.knobs[i].name] = (LATENCY_GRID_S, values)
-    first = fisher_scoring(problem, u, max_iterations=max_iterations)
+    first = fisher_scoring(problem, u, fitted, max_iterations=max_iterations)
     mask = excited(first, space.prior_sigma())
     restart = first.u.copy()
     restart[~mask] = space.prior_u()[~mask]
     free = tuple(int(i) for i in np.flatnonzero(mask))
     fit = fisher_scoring(problem, restart, free, max_iterations=max_iterations)
     return LikelihoodFit(
-        fit, excited(fit, space.prior_sigma()), grids, first, problem.replays, problem.screened
-    )
+        fit, excited(fit, space.prior_sigma()), grids, first, problem.replays,
+        problem.screened, held,
+    )  # fmt: skip

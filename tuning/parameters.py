@@ -26,15 +26,17 @@ from nav_tune.tuning.space import IMU_SOURCE, ParameterSpace, knobs_by_key
 
 # What would excite a parameter the flight did not, by kind of key (the note of an
 # unexcited parameter; the report shows it).
+# (The latency and mounting knobs the flight's motion did not excite carry the manoeuvre
+# nav_tune.tuning.excitation names; these are for knobs whose information fell short.)
 EXCITATION_HINT: Final = {
-    "latency": "dashes or figure-eights with ≥ 2 m/s² horizontal acceleration for 60 s make "
-    "the latency observable",
-    "mount": "rotations of ≥ 60 °/s about each axis (pirouettes, rolls and pitches) make a "
-    "mounting position observable; a range sensor's offset along its axis is never "
-    "separable from the terrain height",
+    "latency": "the flight's innovations carry too little information on this latency",
+    "mount": "the flight's innovations carry too little information on this mounting axis",
     "noise": "more updates of the sensor (a longer flight) pin its noise down",
     "process": "a longer flight with manoeuvres pins the process noise down",
 }
+NOT_FITTED_AXIS: Final = (
+    "a range sensor's offset along its own axis is not fitted: the terrain height absorbs it"
+)
 
 
 def fitted_parameters(
@@ -52,7 +54,7 @@ def fitted_parameters(
         axes = {k.index: i for k, i in zip(knobs, idx, strict=True)}
         given = config.get(key)
         n = len(given) if isinstance(given, tuple) else 1
-        values, cis, excited, priors = [], [], [], []
+        values, cis, excited, priors, notes = [], [], [], [], []
         for axis in range(n):
             i = axes.get(axis if isinstance(given, tuple) else None)
             if i is None:  # an axis θ leaves alone
@@ -61,6 +63,7 @@ def fitted_parameters(
                 cis.append((math.nan, math.nan))
                 excited.append(False)
                 priors.append(v)
+                notes.append(NOT_FITTED_AXIS)
                 continue
             knob = space.knobs[i]
             u = float(f.u[i])
@@ -69,7 +72,10 @@ def fitted_parameters(
             cis.append(_natural_interval(knob.transform, knob.from_u, lo, hi, knob.kind))
             excited.append(bool(fit.excited[i]))
             priors.append(knob.prior)
-        kind = knobs[0].kind
+            if i in fit.held:
+                notes.append(fit.held[i])
+            elif not fit.excited[i]:
+                notes.append(EXCITATION_HINT[knob.kind])
         out[key] = Parameter(
             name=key.split(".", 1)[1],
             key=key,
@@ -79,7 +85,7 @@ def fitted_parameters(
             excited=tuple(excited),
             method="likelihood",
             prior=tuple(priors),
-            note="" if all(excited) else EXCITATION_HINT[kind],
+            note="; ".join(dict.fromkeys(notes)),
         )
     return out
 

@@ -30,6 +30,7 @@ from nav_tune.replay.config import ResolvedConfig, config_to_toml
 from nav_tune.replay.run import resolve_for_log
 from nav_tune.smoother.config import resolve_smoother_config, smoother_toml_lines
 from nav_tune.tuning import likelihood as lk
+from nav_tune.tuning.excitation import flight_excitation, unexcited_knobs
 from nav_tune.tuning.latency import LatencyResult, latency_result, smoother_latencies
 from nav_tune.tuning.parameter import Parameter
 from nav_tune.tuning.parameters import correlations, fitted_parameters, tune_json
@@ -124,7 +125,9 @@ def _warnings(parameters: Mapping[str, Parameter], fit: lk.LikelihoodFit) -> lis
 PRE_FIT_ITERATIONS: Final = 4
 
 
-def global_start(problem: lk.LikelihoodProblem) -> tuple[F64, list[int], XcorrLatency | None]:
+def global_start(
+    problem: lk.LikelihoodProblem, held: Mapping[int, str]
+) -> tuple[F64, list[int], XcorrLatency | None]:
     """Where the likelihood fit starts: every knob but the latencies fitted a few steps at
     the configured latencies (the lever arms above all: an antenna 1 m off hides any
     latency), then the GPS latencies from the cross-correlation of GPS and IMU at that
@@ -134,10 +137,10 @@ def global_start(problem: lk.LikelihoodProblem) -> tuple[F64, list[int], XcorrLa
     (None when θ has no GPS latency)."""
     space = problem.space
     u = space.prior_u()
-    others = [i for i, k in enumerate(space.knobs) if k.kind != "latency"]
+    others = [i for i, k in enumerate(space.knobs) if k.kind != "latency" and i not in held]
     if others:
         u = lk.fisher_scoring(problem, u, others, max_iterations=PRE_FIT_ITERATIONS).u
-    keys = {k.key: i for i, k in enumerate(space.knobs) if k.kind == "latency"}
+    keys = {k.key: i for i, k in enumerate(space.knobs) if k.kind == "latency" and i not in held}
     if not any(key in keys for key in GPS_LATENCY_KEYS):
         return u, [], None
     config = space.config(problem.base_config, u)
@@ -169,8 +172,9 @@ def run_tune(
     init = driver.initial_state(log, inputs, cfg)
     space = parameter_space(cfg, inputs, exclude=exclude)
     problem = lk.LikelihoodProblem(inputs, init, cfg, space, workers=workers, progress=progress)
-    u0, searched, xcorr = global_start(problem)
-    fit = lk.fit_likelihood(problem, u0, searched=searched)
+    held = unexcited_knobs(space, flight_excitation(inputs))
+    u0, searched, xcorr = global_start(problem, held)
+    fit = lk.fit_likelihood(problem, u0, searched=searched, held=held)
     parameters = fitted_parameters(space, fit, cfg)
     tuned = _tuned_resolved(resolved, space, fit, parameters)
     validation: dict[str, Any] = {}
