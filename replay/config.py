@@ -411,6 +411,9 @@ class FilterConfig:
         its field: a bad value raises :class:`~nav_tune.schema.InvalidValueError`)."""
         current = {spec.dotted: self.get(spec.dotted) for spec in FIELDS}
         for dotted, value in values.items():
+            if dotted not in SPECS:
+                hint = ", ".join(SCHEMA.closest(dotted)) or "none close"
+                raise KeyError(f"no configuration key {dotted!r} (closest: {hint})")
             current[dotted] = SPECS[dotted].validate(value)
         return _build(current)
 
