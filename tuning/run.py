@@ -30,6 +30,7 @@ from nav_tune.replay.config import ResolvedConfig, config_to_toml
 from nav_tune.replay.run import resolve_for_log
 from nav_tune.smoother.config import resolve_smoother_config, smoother_toml_lines
 from nav_tune.tuning import likelihood as lk
+from nav_tune.tuning.allan import AllanResult, analyse_imu
 from nav_tune.tuning.excitation import flight_excitation, unexcited_knobs
 from nav_tune.tuning.latency import LatencyResult, latency_result, smoother_latencies
 from nav_tune.tuning.parameter import Parameter
@@ -61,6 +62,7 @@ class TuneOutcome:
     smoother_lines: list[str]
     problem: lk.LikelihoodProblem
     xcorr: XcorrLatency | None
+    allan: AllanResult
 
     def toml(self) -> str:
         """The tuned configuration as TOML (every key; the fitted ones commented with method,
@@ -203,6 +205,7 @@ def run_tune(
         smoother_lines=smoother_lines,
         problem=problem,
         xcorr=xcorr,
+        allan=analyse_imu(inputs.imu, process=cfg.process),
     )
 
 
@@ -210,8 +213,17 @@ def tune_summary(outcome: TuneOutcome) -> dict[str, Any]:
     """``nav-tune tune --json``: the parameters under their interface names, the validation,
     the warnings, the changed keys and how the fit went."""
     f = outcome.fit
+    allan = outcome.allan
     return {
         **tune_json(outcome.parameters, imu_interval_s(outcome.inputs)),
+        # The IMU's own noise from the Allan deviation of its longest static stretch, beside
+        # the likelihood's process noise (which also absorbs what the filter's model gets
+        # wrong, so it is the larger on an agile flight).
+        "allan": (
+            {name: p.to_json() for name, p in allan.parameters.items()}
+            if allan.ok
+            else {"reason": allan.reason}
+        ),
         "validation": outcome.validation,
         "warnings": outcome.warnings,
         "changed": outcome.diff(),

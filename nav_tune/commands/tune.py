@@ -22,7 +22,7 @@ from nav_tune.tuning.run import run_tune, tune_summary
 INPUTS = ("log", "config", "validate")
 OUTPUTS = ("output",)
 # The --json groups that are not parameters.
-NOT_PARAMETERS = ("validation", "warnings", "changed", "fit", "log", "output")
+NOT_PARAMETERS = ("validation", "warnings", "changed", "fit", "log", "output", "allan")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -138,9 +138,32 @@ def render(result: dict[str, Any], console: Console) -> None:
         f"({'converged' if fit['converged'] else 'not converged'}), {fit['wall_s']:.1f} s",
     )
     console.print(_parameter_table(result))
+    allan = result.get("allan", {})
+    if "reason" in allan:
+        say(console, f"Allan deviation: {allan['reason']}")
+    elif allan:
+        table = _parameter_table({"allan": allan})
+        table.title = "IMU noise from the Allan deviation of the longest static stretch"
+        console.print(table)
     for name, v in result["validation"].items():
         console.print(_validation_table(name, v))
     for warning in result.get("warnings", []):
         say(console, Text.assemble(("warning:", "yellow"), f" {warning}"))
+    if result["changed"]:
+        console.print(_diff_table(result["changed"]))
     if "output" in result:
         say(console, f"wrote {result['output']} ({len(result['changed'])} keys changed)")
+
+
+def _diff_table(changed: list[dict[str, Any]]) -> Table:
+    """The keys tuning changed, input → tuned (the diff against the input configuration)."""
+    table = Table(title="changed keys (input → tuned)", title_justify="left")
+    for col in ("key", "unit", "input", "tuned"):
+        table.add_column(col, justify="left" if col in ("key", "unit") else "right")
+    for c in changed:
+        table.add_row(c["key"], c["unit"], _cell(_listed(c["before"])), _cell(_listed(c["after"])))
+    return table
+
+
+def _listed(value: Any) -> Any:
+    return list(value) if isinstance(value, (tuple, list)) else value
