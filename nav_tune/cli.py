@@ -43,7 +43,7 @@ COMMANDS: Final = {
     "replay": "replay a log through the EKF: estimate, innovations, errors against truth/onboard",
     "simulate": "simulate a flight and its sensors into a raw-capture MCAP",
     "smooth": "smooth a log with the GTSAM factor graph: reference trajectory, σ, residuals, errors",
-    "tune": "fit noise, latencies and lever arms to a log with 95 % intervals; write tuned TOML",
+    "tune": "fit noise, latencies and lever arms to a log, with intervals; write the tuned TOML",
 }
 
 EXIT_OK, EXIT_INTERNAL, EXIT_USER = 0, 1, 2

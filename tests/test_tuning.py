@@ -116,6 +116,19 @@ def test_the_tuned_configuration_beats_the_start_against_truth(
         assert s["nis_in_95"] > 0.9, name
 
 
+def test_the_receivers_own_sigma_is_scored_against_fixed_variances(
+    aggressive: tuple[Log, TuneOutcome, dict[str, Any]],
+) -> None:
+    """The simulated receiver reports 5× its real σ: the fitted scale on it is 1/5 (within
+    10 %, its interval holding 0.2), and the choice between the models is the lower AIC."""
+    _, _, summary = aggressive
+    model = summary["gps_noise_model"]
+    assert model["scale"]["value"] == pytest.approx(0.2, rel=0.1)
+    lo, hi = model["scale"]["ci95"]
+    assert lo <= 0.2 <= hi
+    assert model["chosen"] == min(model["aic"], key=lambda k: model["aic"][k])
+
+
 def test_the_tuned_toml_reads_back_to_the_tuned_configuration(
     aggressive: tuple[Log, TuneOutcome, dict[str, Any]], tmp_path: Path
 ) -> None:

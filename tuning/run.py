@@ -26,12 +26,18 @@ import numpy as np
 from nav_tune.estimation import F64, InitialState, ReplayInputs
 from nav_tune.log import Log
 from nav_tune.replay import driver
-from nav_tune.replay.config import ResolvedConfig, config_to_toml
+from nav_tune.replay.config import FIELDS, ResolvedConfig, config_to_toml
 from nav_tune.replay.run import resolve_for_log
 from nav_tune.smoother.config import resolve_smoother_config, smoother_toml_lines
 from nav_tune.tuning import likelihood as lk
 from nav_tune.tuning.allan import AllanResult, analyse_imu
 from nav_tune.tuning.excitation import flight_excitation, unexcited_knobs
+from nav_tune.tuning.gps_noise import (
+    SCALE_KEY,
+    NoiseModelChoice,
+    apply_choice,
+    compare_gps_noise_models,
+)
 from nav_tune.tuning.latency import LatencyResult, latency_result, smoother_latencies
 from nav_tune.tuning.parameter import Parameter
 from nav_tune.tuning.parameters import correlations, fitted_parameters, tune_json
@@ -63,6 +69,7 @@ class TuneOutcome:
     problem: lk.LikelihoodProblem
     xcorr: XcorrLatency | None
     allan: AllanResult
+    gps_noise: NoiseModelChoice | None
 
     def toml(self) -> str:
         """The tuned configuration as TOML (every key; the fitted ones commented with method,
@@ -70,13 +77,15 @@ class TuneOutcome:
         return config_to_toml(self.tuned, self.smoother_lines)
 
     def diff(self) -> list[dict[str, Any]]:
-        """The keys the tuning changed: ``{"key", "before", "after", "unit"}``."""
+        """Every key the tuning changed: ``{"key", "before", "after", "unit"}``."""
         out = []
-        for key, p in self.parameters.items():
-            before = self.resolved.config.get(key)
-            after = self.tuned.config.get(key)
+        for spec in FIELDS:
+            before = self.resolved.config.get(spec.dotted)
+            after = self.tuned.config.get(spec.dotted)
             if before != after:
-                out.append({"key": key, "before": before, "after": after, "unit": p.unit})
+                out.append(
+                    {"key": spec.dotted, "before": before, "after": after, "unit": spec.unit}
+                )
         return out
 
 
@@ -107,6 +116,30 @@ def _tuned_resolved(
             else "; ".join(f"[{i}] {n}" for i, n in enumerate(notes))
         )
     return ResolvedConfig(config, sources, resolved.path)
+
+
+def _with_noise_model(tuned: ResolvedConfig, choice: NoiseModelChoice | None) -> ResolvedConfig:
+    config = apply_choice(tuned.config, choice)
+    if config is tuned.config or choice is None:
+        return tuned
+    sources = dict(tuned.sources)
+    note = (
+        f"tuned: the receiver's σ scaled fits better (AIC {choice.aic['receiver_sigma']:.1f} "
+        f"against {choice.aic['per_axis']:.1f} for fixed variances)"
+    )
+    sources["gps.use_receiver_sigma"] = note
+    lo, hi = choice.scale.ci95[0]
+    sources[SCALE_KEY] = f"tuned: likelihood, 95 % [{lo:.6g}, {hi:.6g}]"
+    return ResolvedConfig(config, sources, tuned.path)
+
+
+def _noise_model_warnings(choice: NoiseModelChoice | None) -> list[str]:
+    if choice is None or choice.chosen != "receiver_sigma":
+        return []
+    return [
+        f"GPS noise: the receiver's own σ scaled by {choice.scale.value[0]:.3g} fits the log "
+        "better than fixed variances; the tuned configuration uses it (gps.use_receiver_sigma)"
+    ]
 
 
 def _warnings(parameters: Mapping[str, Parameter], fit: lk.LikelihoodFit) -> list[str]:
@@ -179,6 +212,8 @@ def run_tune(
     fit = lk.fit_likelihood(problem, u0, searched=searched, held=held)
     parameters = fitted_parameters(space, fit, cfg)
     tuned = _tuned_resolved(resolved, space, fit, parameters)
+    gps_noise = compare_gps_noise_models(inputs, init, tuned.config, workers=workers)
+    tuned = _with_noise_model(tuned, gps_noise)
     validation: dict[str, Any] = {}
     if validation_enabled:
         validation["log"] = {
@@ -198,7 +233,7 @@ def run_tune(
         fit=fit,
         parameters=parameters,
         validation=validation,
-        warnings=_warnings(parameters, fit),
+        warnings=_warnings(parameters, fit) + _noise_model_warnings(gps_noise),
         inputs=inputs,
         init=init,
         wall_s=time.perf_counter() - start,
@@ -206,6 +241,7 @@ def run_tune(
         problem=problem,
         xcorr=xcorr,
         allan=analyse_imu(inputs.imu, process=cfg.process),
+        gps_noise=gps_noise,
     )
 
 
@@ -224,6 +260,7 @@ def tune_summary(outcome: TuneOutcome) -> dict[str, Any]:
             if allan.ok
             else {"reason": allan.reason}
         ),
+        "gps_noise_model": outcome.gps_noise.to_json() if outcome.gps_noise else None,
         "validation": outcome.validation,
         "warnings": outcome.warnings,
         "changed": outcome.diff(),
