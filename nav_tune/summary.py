@@ -72,8 +72,9 @@ def _against(log: Log, result: ReplayResult, estimate: Stream, name: str) -> dic
     return {**rms_summary(err), **consistency(err, result.p_diag, result.att_var)}
 
 
-def _warnings(inputs: ReplayInputs) -> list[str]:
-    """What makes this estimate weaker than the filter can do (logged, and in the summary)."""
+def input_warnings(inputs: ReplayInputs, *, log: bool = True) -> list[str]:
+    """What makes this estimate weaker than the filter can do (``log``: logged; in the
+    summary, and in ``nav-tune tune``'s warnings: a tuning of such inputs is as weak)."""
     out = []
     t = inputs.imu.t_s
     rate = (len(t) - 1) / (t[-1] - t[0]) if len(t) > 1 and t[-1] > t[0] else 0.0
@@ -84,7 +85,7 @@ def _warnings(inputs: ReplayInputs) -> list[str]:
         )
     if len(inputs.gps_position.t_s) == 0:
         out.append("no usable GPS position: the estimate is dead reckoning")
-    for w in out:
+    for w in out if log else ():
         logger.warning("%s", w)
     return out
 
@@ -98,7 +99,7 @@ def summarize(
     t = inputs.imu.t_s
     duration_s = float(t[-1] - t[0]) if len(t) > 1 else 0.0
     summary: dict[str, Any] = {
-        "warnings": _warnings(inputs),
+        "warnings": input_warnings(inputs),
         "duration_s": duration_s,
         # The IMU samples of the log from the initialisation on: the same count for the
         # EKF and the smoother of one log (their outputs end differently: the smoother's

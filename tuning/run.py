@@ -29,6 +29,7 @@ from nav_tune.replay import driver
 from nav_tune.replay.config import ResolvedConfig, config_to_toml
 from nav_tune.replay.run import resolve_for_log
 from nav_tune.smoother.config import resolve_smoother_config, smoother_toml_lines
+from nav_tune.summary import input_warnings
 from nav_tune.tuning import likelihood as lk
 from nav_tune.tuning.latency import LatencyResult, latency_result, smoother_latencies
 from nav_tune.tuning.parameter import Parameter
@@ -121,6 +122,44 @@ def _warnings(parameters: Mapping[str, Parameter], fit: lk.LikelihoodFit) -> lis
     return out
 
 
+# The validation's warnings. A tuned configuration whose replay (gated as the user's
+# filter gates) rejects a far larger share of a sensor's measurements than the input's did
+# was fitted to the measurements the fit kept, not to the flight: on the real logs of
+# ../shared/data the GPS position σ comes out at 4–8 mm and the tuned replay rejects 25 %
+# (PX4 SITL) to 54 % (ArduCopter forum log) of the GPS positions, with the error against
+# the onboard estimate 0.03 → 1.3 m. Said, not hidden: the values are still reported.
+REJECTION_WARN_FRACTION: Final = 0.05  # rejected share of a sensor's scored updates
+REJECTION_WARN_RATIO: Final = 2.0  # … and this many times the input configuration's
+ONBOARD_WARN_RATIO: Final = 2.0  # position error against the onboard estimate, tuned/input
+ONBOARD_WARN_MIN_M: Final = 0.1  # … and at least this far from it
+
+
+def _validation_warnings(validation: Mapping[str, Any]) -> list[str]:
+    """What the side-by-side replays say the tuned configuration does worse (see above)."""
+    out = []
+    for name, v in validation.items():
+        where = "this log" if name == "log" else name
+        before, after = v["before"], v["after"]
+        for sensor, a in after["sensors"].items():
+            fa = float(a["rejected_fraction"])
+            fb = float(before["sensors"].get(sensor, {}).get("rejected_fraction", 0.0))
+            if fa > REJECTION_WARN_FRACTION and fa > REJECTION_WARN_RATIO * fb:
+                out.append(
+                    f"{where}: the tuned configuration's gates reject {a['rejected']} "
+                    f"{sensor} measurements ({fa:.0%}; the input configuration's {fb:.0%}): "
+                    "its noise is tighter than this flight's errors — replay it before use"
+                )
+        b_err = before.get("vs_onboard", {}).get("position_rms_m")
+        a_err = after.get("vs_onboard", {}).get("position_rms_m")
+        worse = b_err is not None and a_err is not None and a_err > ONBOARD_WARN_RATIO * b_err
+        if worse and a_err > ONBOARD_WARN_MIN_M:
+            out.append(
+                f"{where}: the tuned replay is {a_err:.3g} m RMS from the onboard "
+                f"estimate, the input configuration's {b_err:.3g} m"
+            )
+    return out
+
+
 PRE_FIT_ITERATIONS: Final = 4
 
 
@@ -192,7 +231,14 @@ def run_tune(
         fit=fit,
         parameters=parameters,
         validation=validation,
-        warnings=_warnings(parameters, fit),
+        # What the inputs lack (an IMU too slow to integrate, no GPS) weakens a tuning as
+        # much as a replay: the replay's warnings, said here too (they were not: a 2.6 Hz
+        # IMU log tuned to a 0.12 s magnetometer latency with a ±0.1 ms interval).
+        warnings=[
+            *input_warnings(inputs, log=False),
+            *_warnings(parameters, fit),
+            *_validation_warnings(validation),
+        ],
         inputs=inputs,
         init=init,
         wall_s=time.perf_counter() - start,

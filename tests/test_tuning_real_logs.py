@@ -1,0 +1,153 @@
+"""``nav-tune tune`` on the real autopilot logs in ../shared/data (issue 14's last Tests bullet).
+
+Each log is the one the replay tests use (tests/test_replay_real_logs.py), tuned once per
+session from its default configuration (vehicle facts, then thesis Table 2). None of them
+has a ground truth, so what is asserted is plausibility — the bounds a real vehicle's
+values lie in — and consistency: the tuned replay's NIS is nearer its χ² expectation than
+the default's. The whole file runs in about a minute on two cores (the longest log,
+150 s of flight, tunes in ≈ 20 s).
+
+What the tunings show and these tests do not hide (the report of the ``reallogs`` branch):
+the GPS position σ comes out at millimetres (the white part of a GPS error that is mostly
+slow), and the tuned replay, gated as the user's filter gates, then rejects 10–54 % of the
+GPS positions and ends farther from the onboard estimate than the default; ``tune`` warns
+of it (asserted below), the strict xfail marks the defect until the fit is fixed.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import pytest
+
+from nav_tune.parsers.ingest import ingest
+from nav_tune.tuning.run import TuneOutcome, run_tune, tune_summary
+
+from .conftest import shared_data
+
+pytestmark = pytest.mark.shared_data
+
+COPTER43 = ("ardupilot-copter43", "2023-07-06_10-12-18.bin")  # 98 s, 25 Hz IMU, 5 Hz GPS
+FORUM_0036 = ("ardupilot-forum", "log_0036_mechanical_failure.bin")  # 150 s, 25 Hz IMU
+PX4_EVENTS = ("px4-ulog", "sample_px4_events.ulg")  # 31 s SITL, 250 Hz IMU, 19 Hz GPS
+PX4_TAGGED = ("px4-ulog", "sample_logging_tagged_and_default_params.ulg")  # short SITL
+PX4_NO_GPS = ("px4-ulog", "sample.ulg")  # no GPS at all
+FORUM_SLOW_IMU = ("ardupilot-forum", "sample.bin")  # IMU logged at 2.6 Hz
+
+# The logs that tune to a configuration worth checking value by value.
+TUNED = [COPTER43, FORUM_0036, PX4_EVENTS, PX4_TAGGED]
+# The logs whose tuned replay rejects far more GPS positions than the default's (a defect).
+OVER_TIGHT = [COPTER43, FORUM_0036, PX4_EVENTS]
+
+# A sensor's NIS is judged where it has this many fused updates in both replays: fewer
+# (the tagged log's 27 GPS fixes) and a mean NIS scatters by more than the test's margin.
+MIN_FUSED = 50
+# |mean NIS / dim − 1| within this is consistent enough, whether or not it improved.
+NIS_MARGIN = 0.5
+
+_cache: dict[tuple[str, str], tuple[TuneOutcome, dict[str, Any]]] = {}
+
+
+def _tuned(parts: tuple[str, str]) -> tuple[TuneOutcome, dict[str, Any]]:
+    """The log tuned from its default configuration, and its ``--json`` summary (cached:
+    several tests read one tuning)."""
+    if parts not in _cache:
+        log = ingest([shared_data(*parts)], progress=False)
+        outcome = run_tune(log)
+        _cache[parts] = (outcome, tune_summary(outcome))
+    return _cache[parts]
+
+
+def _id(parts: tuple[str, str]) -> str:
+    return parts[1]
+
+
+@pytest.mark.parametrize("parts", TUNED, ids=_id)
+def test_every_fitted_value_is_finite(parts: tuple[str, str]) -> None:
+    """Guards a NaN or an infinity reaching the tuned TOML (a sensor whose innovations are
+    all screened out, a singular information matrix, a log-variance run to its bound)."""
+    outcome, summary = _tuned(parts)
+    assert outcome.parameters
+    for key, p in outcome.parameters.items():
+        assert all(math.isfinite(v) for v in p.value), key
+        for excited, (lo, hi) in zip(p.excited, p.ci95, strict=True):
+            if excited:  # an axis θ does not hold has no interval (NaN by design)
+                assert math.isfinite(lo) and math.isfinite(hi) and lo <= hi, key
+    assert math.isfinite(summary["fit"]["neg_log_likelihood"])
+
+
+@pytest.mark.parametrize("parts", TUNED, ids=_id)
+def test_gps_values_are_plausible(parts: tuple[str, str]) -> None:
+    """Guards values no receiver or airframe has: a latency outside what EKF2_GPS_DELAY
+    allows (0–300 ms; the search range goes to 500 ms, so a knob running away is caught),
+    a position σ below a millimetre (a σ collapsing to its log bound) or above 10 m, an
+    antenna more than a metre from the IMU on a small multirotor."""
+    _, summary = _tuned(parts)
+    gps = summary["gps"]
+    for name in ("position_latency_s", "velocity_latency_s"):
+        assert 0.0 <= gps[name]["value"] <= 0.3, (name, gps[name]["value"])
+    for sigma in gps["position_sigma_m"]["value"]:
+        assert 1e-3 <= sigma <= 10.0, gps["position_sigma_m"]["value"]
+    for axis in gps["lever_arm_m"]["value"]:
+        assert abs(axis) <= 1.0, gps["lever_arm_m"]["value"]
+
+
+@pytest.mark.parametrize("parts", TUNED, ids=_id)
+def test_tuned_nis_is_nearer_its_expectation(parts: tuple[str, str]) -> None:
+    """The issue's criterion, per sensor with ≥ MIN_FUSED fused updates in both replays:
+    the tuned |mean NIS / dim − 1| is below the default's, or within NIS_MARGIN of 1.
+    Guards a fit that makes the filter less consistent than it started (a noise driven
+    the wrong way, a latency at the wrong end of its range)."""
+    _, summary = _tuned(parts)
+    v = summary["validation"]["log"]
+    judged = 0
+    for sensor, after in v["after"]["sensors"].items():
+        before = v["before"]["sensors"].get(sensor, {})
+        if min(after["fused"], before.get("fused", 0)) < MIN_FUSED:
+            continue
+        dim = after["nis_expected"]
+        off_before = abs(before["mean_nis"] / dim - 1.0)
+        off_after = abs(after["mean_nis"] / dim - 1.0)
+        assert off_after < off_before or off_after <= NIS_MARGIN, (sensor, before, after)
+        judged += 1
+    if parts != PX4_TAGGED:  # the tagged log is too short for any sensor to be judged
+        assert judged >= 3, v["after"]["sensors"]
+
+
+@pytest.mark.parametrize("parts", OVER_TIGHT, ids=_id)
+def test_an_over_tight_tuning_is_warned_of(parts: tuple[str, str]) -> None:
+    """Guards the warning that the tuned configuration's own replay rejects many more GPS
+    positions than the default's (the fit's millimetre σ; see the module doc)."""
+    _, summary = _tuned(parts)
+    assert any("gps_position measurements" in w for w in summary["warnings"]), summary["warnings"]
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="the likelihood fit gives the GPS position a σ of millimetres, and the tuned "
+    "replay's gates then reject 25 % (PX4 SITL) to 54 % (forum log) of the GPS positions",
+)
+@pytest.mark.parametrize("parts", OVER_TIGHT, ids=_id)
+def test_the_tuned_replay_keeps_its_gps(parts: tuple[str, str]) -> None:
+    """The tuned replay rejects at most 5 % of the GPS positions (the default rejects none)."""
+    _, summary = _tuned(parts)
+    after = summary["validation"]["log"]["after"]["sensors"]["gps_position"]
+    assert after["rejected_fraction"] <= 0.05
+
+
+def test_a_log_with_a_2_hz_imu_warns_that_its_tuning_is_weak() -> None:
+    """Guards the replay's "too slow" warning reaching the tuning: a 2.6 Hz IMU fits
+    intervals of a tenth of a millisecond that mean nothing."""
+    _, summary = _tuned(FORUM_SLOW_IMU)
+    assert any("too slow" in w for w in summary["warnings"]), summary["warnings"]
+
+
+def test_a_log_without_gps_tunes_without_gps_parameters() -> None:
+    """Guards a sensor with no data: no GPS knobs, the dead-reckoning warning, and the
+    sensors it has (magnetometer, IMU) still tuned to finite values."""
+    outcome, summary = _tuned(PX4_NO_GPS)
+    assert "gps" not in summary
+    assert any("dead reckoning" in w for w in summary["warnings"]), summary["warnings"]
+    assert "mag.heading_var_rad2" in outcome.parameters
+    assert all(math.isfinite(v) for p in outcome.parameters.values() for v in p.value)
