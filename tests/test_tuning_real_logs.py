@@ -7,11 +7,12 @@ values lie in — and consistency: the tuned replay's NIS is nearer its χ² exp
 the default's. The whole file runs in about a minute on two cores (the longest log,
 150 s of flight, tunes in ≈ 20 s).
 
-What the tunings show and these tests do not hide (the report of the ``reallogs`` branch):
-the GPS position σ comes out at millimetres (the white part of a GPS error that is mostly
-slow), and the tuned replay, gated as the user's filter gates, then rejects 10–54 % of the
-GPS positions and ends farther from the onboard estimate than the default; ``tune`` warns
-of it (asserted below), the strict xfail marks the defect until the fit is fixed.
+What the tunings showed before the gate floor (tuning/floor.py): the GPS position σ came
+out at millimetres (the white part of a GPS error that is mostly slow), and the tuned
+replay, gated as the user's filter gates, rejected 10–54 % of the GPS positions and ended
+farther from the onboard estimate than the default. Now each such source's noise is
+floored until its gate keeps the measurements; asserted below, with the note each floored
+key carries.
 """
 
 from __future__ import annotations
@@ -116,18 +117,15 @@ def test_tuned_nis_is_nearer_its_expectation(parts: tuple[str, str]) -> None:
 
 
 @pytest.mark.parametrize("parts", OVER_TIGHT, ids=_id)
-def test_an_over_tight_tuning_is_warned_of(parts: tuple[str, str]) -> None:
-    """Guards the warning that the tuned configuration's own replay rejects many more GPS
-    positions than the default's (the fit's millimetre σ; see the module doc)."""
+def test_an_over_tight_fit_is_floored_and_says_so(parts: tuple[str, str]) -> None:
+    """At the likelihood's optimum the GPS position gate rejected 10–54 % of these logs'
+    fixes; the floor raised the σ until it does not, and the key says by how much."""
     _, summary = _tuned(parts)
-    assert any("gps_position measurements" in w for w in summary["warnings"]), summary["warnings"]
+    floor = summary["noise_floors"]["gps_position"]
+    assert floor["rejected"]["fitted"] > 0.05 and floor["variance_factor"] >= 2.0
+    assert "floored" in summary["gps"]["position_sigma_m"]["note"]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="the likelihood fit gives the GPS position a σ of millimetres, and the tuned "
-    "replay's gates then reject 25 % (PX4 SITL) to 54 % (forum log) of the GPS positions",
-)
 @pytest.mark.parametrize("parts", OVER_TIGHT, ids=_id)
 def test_the_tuned_replay_keeps_its_gps(parts: tuple[str, str]) -> None:
     """The tuned replay rejects at most 5 % of the GPS positions (the default rejects none)."""

@@ -26,13 +26,14 @@ import numpy as np
 from nav_tune.estimation import F64, InitialState, ReplayInputs
 from nav_tune.log import Log
 from nav_tune.replay import driver
-from nav_tune.replay.config import FIELDS, ResolvedConfig, config_to_toml
+from nav_tune.replay.config import FIELDS, FilterConfig, ResolvedConfig, config_to_toml
 from nav_tune.replay.run import resolve_for_log
 from nav_tune.smoother.config import resolve_smoother_config, smoother_toml_lines
 from nav_tune.summary import input_warnings
 from nav_tune.tuning import likelihood as lk
 from nav_tune.tuning.allan import AllanResult, analyse_imu
 from nav_tune.tuning.excitation import flight_excitation, unexcited_knobs
+from nav_tune.tuning.floor import Floors, floored_parameters, gate_floor
 from nav_tune.tuning.gps_noise import (
     SCALE_KEY,
     NoiseModelChoice,
@@ -71,6 +72,7 @@ class TuneOutcome:
     xcorr: XcorrLatency | None
     allan: AllanResult
     gps_noise: NoiseModelChoice | None
+    floors: Floors
 
     def toml(self) -> str:
         """The tuned configuration as TOML (every key; the fitted ones commented with method,
@@ -132,6 +134,16 @@ def _with_noise_model(tuned: ResolvedConfig, choice: NoiseModelChoice | None) ->
     lo, hi = choice.scale.ci95[0]
     sources[SCALE_KEY] = f"tuned: likelihood, 95 % [{lo:.6g}, {hi:.6g}]"
     return ResolvedConfig(config, sources, tuned.path)
+
+
+def _floored_resolved(
+    tuned: ResolvedConfig, floored: FilterConfig, parameters: Mapping[str, Parameter]
+) -> ResolvedConfig:
+    sources = dict(tuned.sources)
+    for key, p in parameters.items():
+        if "floor_factor" in p.extra:
+            sources[key] = f"tuned: likelihood, floored ×{p.extra['floor_factor']:g} for the gate"
+    return ResolvedConfig(floored, sources, tuned.path)
 
 
 def _noise_model_warnings(choice: NoiseModelChoice | None) -> list[str]:
@@ -253,6 +265,9 @@ def run_tune(
     tuned = _tuned_resolved(resolved, space, fit, parameters)
     gps_noise = compare_gps_noise_models(inputs, init, tuned.config, workers=workers)
     tuned = _with_noise_model(tuned, gps_noise)
+    floored, floors = gate_floor(inputs, init, cfg, tuned.config)
+    parameters = floored_parameters(parameters, floored, floors)
+    tuned = _floored_resolved(tuned, floored, parameters)
     validation: dict[str, Any] = {}
     if validation_enabled:
         validation["log"] = {
@@ -289,6 +304,7 @@ def run_tune(
         xcorr=xcorr,
         allan=analyse_imu(inputs.imu, process=cfg.process),
         gps_noise=gps_noise,
+        floors=floors,
     )
 
 
@@ -308,6 +324,10 @@ def tune_summary(outcome: TuneOutcome) -> dict[str, Any]:
             else {"reason": allan.reason}
         ),
         "gps_noise_model": outcome.gps_noise.to_json() if outcome.gps_noise else None,
+        "noise_floors": {
+            name: {"variance_factor": f, "rejected": outcome.floors.shares[name]}
+            for name, f in outcome.floors.factors.items()
+        },
         "validation": outcome.validation,
         "warnings": outcome.warnings,
         "changed": outcome.diff(),
