@@ -264,6 +264,7 @@ class Sensitivity:
     gradient: F64
     information: F64
     score_outer: F64  # J = Σ_blocks g_b g_bᵀ of the block scores (the sandwich's meat)
+    sensor_information: dict[str, F64]  # the diagonal of each sensor's share of I
 
 
 # The sandwich's blocks: innovations of one aid source are correlated over a few seconds
@@ -330,16 +331,19 @@ def sensitivity(problem: LikelihoodProblem, u: F64, free: Sequence[int]) -> Sens
     for j, (ev, h) in enumerate(zip(shifted, signed, strict=True)):
         grad[idx[j]] = (ev.nll - base.nll) / h
     blocks: dict[float, F64] = {}
+    per_sensor: dict[str, F64] = {}
     for name, rec in base.records.items():
         sub, sums, starts = _sensor_information(rec, [ev.records[name] for ev in shifted], signed)
         info[np.ix_(idx, idx)] += sub
+        per_sensor[name] = np.zeros(n)
+        per_sensor[name][idx] = np.diag(sub)
         for t0, g in zip(starts.tolist(), sums, strict=True):  # blocks shared by the sensors
             blocks[t0] = blocks.get(t0, np.zeros(len(idx))) + g
     meat = np.zeros((n, n))
     if blocks:
         g = np.stack(list(blocks.values()))
         meat[np.ix_(idx, idx)] = g.T @ g
-    return Sensitivity(base, grad, info, meat)
+    return Sensitivity(base, grad, info, meat, per_sensor)
 
 
 @dataclass
@@ -376,6 +380,55 @@ class Fit:
         with np.errstate(invalid="ignore", divide="ignore"):
             c = self.covariance / np.outer(s, s)
         return np.asarray(np.nan_to_num(c))
+
+
+# The integrated autocorrelation time of a sensor's standardised innovations, summed over
+# lags while the autocorrelation stays above this (Sokal's window; at most MAX_LAG lags).
+AUTOCORRELATION_CUTOFF: Final = 0.05
+MAX_LAG: Final = 200
+
+
+def autocorrelation_time(records: SensorRecords) -> float:
+    """τ = 1 + 2 Σ_k ρ_k of the sensor's standardised innovations (each component, the
+    largest): how many consecutive updates carry the information of one. A filter whose
+    model is right has white innovations, τ = 1; a GPS whose slow error the white R cannot
+    describe has τ of 10 or more, and its updates then say τ times less than the
+    likelihood counts."""
+    if not records.fused.any():
+        return 1.0
+    nu = records.innovation[records.fused]
+    s = records.s[records.fused]
+    z = nu / np.sqrt(np.einsum("nii->ni", s))
+    worst = 1.0
+    for component in z.T:
+        e = component - component.mean()
+        var = float(e @ e)
+        if len(e) < 10 or var <= 0.0:
+            continue
+        tau = 1.0
+        for k in range(1, min(MAX_LAG, len(e) // 4)):
+            rho = float(e[k:] @ e[:-k]) / var
+            if rho < AUTOCORRELATION_CUTOFF:
+                break
+            tau += 2.0 * rho
+        worst = max(worst, tau)
+    return worst
+
+
+def _inflated(covariance: F64, sens: Sensitivity) -> F64:
+    """The sandwich widened for the innovations' correlation beyond the 5 s blocks: each
+    knob's variance times the autocorrelation time of the sensors that inform it, weighted
+    by their share of its information (the off-diagonals by the geometric mean)."""
+    taus = {name: autocorrelation_time(rec) for name, rec in sens.base.records.items()}
+    n = covariance.shape[0]
+    total = np.zeros(n)
+    weighted = np.zeros(n)
+    for name, diag in sens.sensor_information.items():
+        total += diag
+        weighted += diag * taus.get(name, 1.0)
+    factor = np.where(total > 0, weighted / np.where(total > 0, total, 1.0), 1.0)
+    root = np.sqrt(np.maximum(factor, 1.0))
+    return np.asarray(covariance * np.outer(root, root))
 
 
 def _posterior(info: F64, meat: F64, prior_sigma: F64, free: Sequence[int]) -> tuple[F64, F64]:
@@ -466,6 +519,7 @@ def fisher_scoring(
         idx = _informed(sens, candidates, sig)
     free_now = tuple(int(i) for i in idx)
     robust, model = _posterior(sens.information, sens.score_outer, sig, free_now)
+    robust = _inflated(robust, sens)
     return Fit(
         u=u,
         objective=problem.objective(sens.base),
