@@ -60,6 +60,24 @@ def test_tune_writes_a_configuration_replay_reads(log_file: Path) -> None:
     )
 
 
+def test_validate_replays_another_flight_with_both_configurations(
+    log_file: Path, simulated_log: SimLog
+) -> None:
+    """`--validate OTHER`: the other flight of the vehicle replayed with the input and the
+    tuned configuration, side by side; the tuned one is the better there too."""
+    other = log_file.parent / "other.mcap"
+    save_log(simulated_log("aggressive", 40.0, seed=6, **CLEAN), other)
+    run = _cli(
+        "tune", log_file, "--config", log_file.parent / "start.toml", "--validate", other,
+        "--json",
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    validation = json.loads(run.stdout)["validation"]
+    assert set(validation) == {"log", str(other)}
+    before, after = validation[str(other)]["before"], validation[str(other)]["after"]
+    assert after["truth"]["position_rms_m"] < 0.2 * before["truth"]["position_rms_m"]
+
+
 def test_tune_text_output_shows_the_tables(log_file: Path) -> None:
     run = _cli(
         "tune", log_file, "--config", log_file.parent / "start.toml", "--hold", "sonar.position_m"

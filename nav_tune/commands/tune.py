@@ -22,7 +22,17 @@ from nav_tune.tuning.run import run_tune, tune_summary
 INPUTS = ("log", "config", "validate")
 OUTPUTS = ("output",)
 # The --json groups that are not parameters.
-NOT_PARAMETERS = ("validation", "warnings", "changed", "fit", "log", "output", "allan")
+NOT_PARAMETERS = (
+    "validation",
+    "warnings",
+    "changed",
+    "fit",
+    "log",
+    "output",
+    "allan",
+    "gps_noise_model",
+    "noise_floors",
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
