@@ -579,12 +579,6 @@ def excited(fit: Fit, prior_sigma: F64) -> np.ndarray:
     return mask
 
 
-def interval95(fit: Fit, i: int) -> tuple[float, float]:
-    """The 95 % interval of knob ``i`` in internal coordinates (posterior ±1.96σ)."""
-    s = float(math.sqrt(fit.covariance[i, i]))
-    return float(fit.u[i] - Z95 * s), float(fit.u[i] + Z95 * s)
-
-
 def grid_search(
     problem: LikelihoodProblem, u: F64, i: int, grid: Sequence[float]
 ) -> tuple[F64, list[float]]:

@@ -75,8 +75,6 @@ FD_STEP: Final[dict[Kind, float]] = {
 LATENCY_RANGE_S: Final = (0.0, 0.5)
 MOUNT_RANGE_M: Final = (-5.0, 5.0)
 LOG_RANGE: Final = (math.log(1e-16), math.log(1e6))
-_AXES: Final = ("x", "y", "z")
-_NED: Final = ("n", "e", "d")
 
 
 @dataclass(frozen=True)
@@ -244,9 +242,6 @@ class ParameterSpace:
         """The position of knob ``name`` (``key`` or ``key[axis]``)."""
         return self.names.index(name)
 
-    def indices_of(self, key: str) -> list[int]:
-        return [i for i, k in enumerate(self.knobs) if k.key == key]
-
     def values(self, base: FilterConfig, u: Sequence[float] | F64) -> dict[str, Any]:
         """The configuration values θ = ``u`` sets, by dotted key: a vector whole, the axes
         θ does not hold as ``base`` has them."""
@@ -265,22 +260,6 @@ class ParameterSpace:
     def config(self, base: FilterConfig, u: Sequence[float] | F64) -> FilterConfig:
         """``base`` with the keys of θ set to ``u``."""
         return base.with_values(self.values(base, u))
-
-    def subset(self, names: Iterable[str]) -> tuple[int, ...]:
-        wanted = set(names)
-        return tuple(i for i, k in enumerate(self.knobs) if k.name in wanted)
-
-
-def axis_label(key: str, index: int | None) -> str:
-    """A readable axis name: NED for GPS noise, xyz for body vectors and process noise."""
-    if index is None:
-        return ""
-    frame = (
-        _NED
-        if key.startswith(("gps.position_var", "gps.velocity_var", "process.accel_var"))
-        else _AXES
-    )
-    return frame[index]
 
 
 def knobs_by_key(space: ParameterSpace) -> Mapping[str, list[int]]:
