@@ -9,7 +9,9 @@ repo="$(cd "$(dirname "$0")/.." && pwd)"
 tree="$repo/build/typecheck"
 rm -rf "$tree" && mkdir -p "$tree/nav_tune"
 for entry in "$repo"/nav_tune/*; do ln -s "$entry" "$tree/nav_tune/$(basename "$entry")"; done
-stages="$("$repo/.venv/bin/python" - "$repo/pyproject.toml" <<'PY'
+mypy="${MYPY:-$repo/.venv/bin/mypy}"
+# The Python of the environment whose mypy runs (make test-latest passes another one).
+stages="$("$(dirname "$mypy")/python" - "$repo/pyproject.toml" <<'PY'
 import sys
 try:
     import tomllib
@@ -22,4 +24,4 @@ PY
 )"
 for stage in $stages; do ln -s "$repo/$stage" "$tree/nav_tune/$stage"; done
 cd "$repo"
-exec "${MYPY:-$repo/.venv/bin/mypy}" --config-file "$repo/pyproject.toml" "$tree/nav_tune" "$@"
+exec "$mypy" --config-file "$repo/pyproject.toml" "$tree/nav_tune" "$@"
