@@ -60,6 +60,8 @@ STATUS_NAMES: Final = (
     "disabled",
     "started_offset",
 )
+ACCEPTED: Final = STATUS_NAMES.index("accepted")
+REJECTED_GATE: Final = STATUS_NAMES.index("rejected_gate")
 
 
 def _empty(n: int = 0) -> F64:

@@ -37,6 +37,15 @@ NOISE_FREE = {
     "radar.noise_fraction": 0, "radar.resolution_m": 0, "recorder.read_jitter_s": 0,
 }  # fmt: skip
 
+# simulated_log settings that leave only white sensor noise (no vibration, no wandering GPS
+# error, no outliers), so that "the noise" has one true value: the tuning tests' flights.
+WHITE_NOISE = {
+    "imu__vibration_amplitude_mps2": 0.0,
+    "imu__vibration_amplitude_radps": 0.0,
+    "gps__gauss_markov_sigma_m": [0.0, 0.0, 0.0],
+    "gps__outlier_rate": 0.0,
+}
+
 # CI runs derandomized so a run is reproducible; locally hypothesis explores.
 settings.register_profile(
     "ci",

@@ -28,18 +28,15 @@ from nav_tune.tuning.parameter import Parameter
 from nav_tune.tuning.run import TuneOutcome, run_tune, tune_summary
 from nav_tune.tuning.space import RANGE_AXIAL_AXIS, parameter_space
 
+from .conftest import WHITE_NOISE
 from .sim_truth import effective_latencies
 
 SimLog = Callable[..., Log]
 
-# White sensor noise only, so that "the noise" has one true value: no vibration, no
-# wandering GPS error, no outliers; a receiver that over-reports its σ fivefold (the
-# filter's R must come from the fit, not from the receiver).
+# White sensor noise only, and a receiver that over-reports its σ fivefold (the filter's R
+# must come from the fit, not from the receiver).
 CLEAN = {
-    "imu__vibration_amplitude_mps2": 0.0,
-    "imu__vibration_amplitude_radps": 0.0,
-    "gps__gauss_markov_sigma_m": [0.0, 0.0, 0.0],
-    "gps__outlier_rate": 0.0,
+    **WHITE_NOISE,
     "gps__reported_position_sigma_m": [0.05, 0.05, 0.1],
     "gps__reported_velocity_sigma_mps": [0.1, 0.1, 0.15],
 }

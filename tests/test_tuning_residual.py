@@ -15,17 +15,12 @@ from nav_tune.replay.run import resolve_for_log
 from nav_tune.tuning.parameter import Parameter
 from nav_tune.tuning.residual import fit_covariance, fit_range_sigma, residual_noise_of_log
 
-from .conftest import SIMULATOR_LATENCIES
+from .conftest import SIMULATOR_LATENCIES, WHITE_NOISE
 from .sim_truth import effective_latencies
 
 SimLog = Callable[..., Log]
 
-CLEAN = {
-    "imu__vibration_amplitude_mps2": 0.0,
-    "imu__vibration_amplitude_radps": 0.0,
-    "gps__gauss_markov_sigma_m": [0.0, 0.0, 0.0],
-    "gps__outlier_rate": 0.0,
-}
+CLEAN = WHITE_NOISE
 
 
 def _synthetic(

@@ -29,7 +29,7 @@ from dataclasses import dataclass, replace
 from typing import Any, Final
 
 from nav_tune.aiding import AID_SOURCES, AidSource
-from nav_tune.estimation import InitialState, ReplayInputs
+from nav_tune.estimation import ACCEPTED, REJECTED_GATE, InitialState, ReplayInputs
 from nav_tune.replay import driver
 from nav_tune.replay.config import FilterConfig
 from nav_tune.tuning.parameter import Parameter
@@ -43,19 +43,20 @@ MAX_STEPS: Final = 16  # steps over all sources
 # mount, a model the log breaks) and more inflation would only switch the sensor off. They
 # are left to the validation's warning.
 MAX_FACTOR: Final = 16.0
-_ACCEPTED, _REJECTED = 0, 1
 
 
-def _rejected_shares(
+def rejected_shares(
     inputs: ReplayInputs, init: InitialState, config: FilterConfig
 ) -> dict[str, float]:
+    """Per aid source, the share of its gated updates (accepted or rejected) the gate
+    rejects in a replay with ``config`` — what the validation calls ``rejected_fraction``."""
     result = driver.replay(inputs, config.with_values({"replay.output_interval_s": 1e9}), init)
     out = {}
     for row in AID_SOURCES:
         status = result.innovations[row.name].status
-        gated = int(((status == _ACCEPTED) | (status == _REJECTED)).sum())
+        gated = int(((status == ACCEPTED) | (status == REJECTED_GATE)).sum())
         if gated:
-            out[row.name] = float((status == _REJECTED).sum()) / gated
+            out[row.name] = float((status == REJECTED_GATE).sum()) / gated
     return out
 
 
@@ -85,12 +86,11 @@ class Floors:
 
 
 def gate_floor(
-    inputs: ReplayInputs, init: InitialState, input_config: FilterConfig, tuned: FilterConfig
+    inputs: ReplayInputs, init: InitialState, base: Mapping[str, float], tuned: FilterConfig
 ) -> tuple[FilterConfig, Floors]:
     """``tuned`` with each aid source's noise raised until the gates keep its measurements
-    (see the module doc)."""
-    base = _rejected_shares(inputs, init, input_config)
-    fitted = current = _rejected_shares(inputs, init, tuned)
+    (see the module doc); ``base``: the input configuration's :func:`rejected_shares`."""
+    fitted = current = rejected_shares(inputs, init, tuned)
     factors: dict[str, float] = {}
     config = tuned
     for _ in range(MAX_STEPS):
@@ -108,7 +108,7 @@ def gate_floor(
         row = next(r for r in AID_SOURCES if r.name == worst)
         config = config.with_values(_noise_values(row, config, STEP))
         factors[worst] = factors.get(worst, 1.0) * STEP
-        current = _rejected_shares(inputs, init, config)
+        current = rejected_shares(inputs, init, config)
     shares = {
         name: {"input": base.get(name, 0.0), "fitted": fitted.get(name, 0.0), "floored": current.get(name, 0.0)}
         for name in factors

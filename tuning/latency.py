@@ -20,6 +20,7 @@ The methods agree when, for each latency, the 95 % intervals of the methods that
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -27,6 +28,7 @@ from typing import Any, Final
 
 import numpy as np
 
+from nav_tune.aiding import AID_SOURCES
 from nav_tune.log import Log
 from nav_tune.replay.config import ResolvedConfig
 from nav_tune.smoother.config import ResolvedSmootherConfig, SmootherConfig
@@ -35,7 +37,8 @@ from nav_tune.tuning import likelihood as lk
 from nav_tune.tuning.parameter import Parameter
 from nav_tune.tuning.xcorr import XcorrLatency
 
-GPS_LATENCY_KEYS: Final = ("gps.position_latency_s", "gps.velocity_latency_s")
+# The GPS's latency keys, from the aid-source table (its rows of section "gps").
+GPS_LATENCY_KEYS: Final = tuple(row.latency_key for row in AID_SOURCES if row.section == "gps")
 # The --json names of the two latencies (an interface: keep them).
 JSON_NAMES: Final = {
     "gps.position_latency_s": "gps_position_latency_s",
@@ -106,7 +109,7 @@ def smoother_latencies(
     ``resolved`` (method ``smoother``; σ the marginal's)."""
     base = smoother or SmootherConfig()
     config = ResolvedSmootherConfig(
-        SmootherConfig(**{**_fields(base), "calibrate_gps_time_offsets": True}),
+        dataclasses.replace(base, calibrate_gps_time_offsets=True),
         {"smoother.calibrate_gps_time_offsets": "tuning"},
     )
     outcome = run_smoother(log, resolved=resolved, smoother_config=config)
@@ -127,10 +130,6 @@ def smoother_latencies(
             method="smoother", prior=prior,
         )  # fmt: skip
     return out
-
-
-def _fields(config: SmootherConfig) -> dict[str, Any]:
-    return {f: getattr(config, f) for f in config.__dataclass_fields__}
 
 
 def agree(methods: Mapping[str, Mapping[str, Parameter]], key: str) -> bool | None:
@@ -197,6 +196,5 @@ def latency_result(
         methods["xcorr"] = {p.key: p for p in (xcorr.position, xcorr.velocity) if p.key in primary}
     profiles = {}
     for key in primary:
-        i = problem.space.knobs.index(next(k for k in problem.space.knobs if k.key == key))
-        profiles[key] = profile(problem, fit, i)
+        profiles[key] = profile(problem, fit, problem.space.index(key))
     return LatencyResult(primary, methods, profiles, xcorr)

@@ -43,7 +43,15 @@ import numpy as np
 from scipy.stats import chi2
 
 from nav_tune.aiding import AID_SOURCES
-from nav_tune.estimation import F64, AidColumns, InitialState, ReplayInputs, ReplayResult
+from nav_tune.estimation import (
+    ACCEPTED,
+    F64,
+    REJECTED_GATE,
+    AidColumns,
+    InitialState,
+    ReplayInputs,
+    ReplayResult,
+)
 from nav_tune.replay import driver
 from nav_tune.replay.config import FilterConfig
 from nav_tune.tuning.space import ParameterSpace
@@ -58,8 +66,6 @@ SCORING_OUTPUT_INTERVAL_S: Final = 1e9
 # "Excited": the posterior 1σ is below this fraction of the prior's.
 EXCITED_FRACTION: Final = 0.5
 Z95: Final = 1.959963984540054
-_ACCEPTED: Final = 0
-_REJECTED_GATE: Final = 1
 
 Progress = Callable[[int], None]  # told of every n replays finished
 
@@ -174,8 +180,8 @@ def records_of(result: ReplayResult) -> dict[str, SensorRecords]:
             t_s=np.asarray(inn.t_s, dtype=np.float64),
             innovation=np.asarray(inn.innovation, dtype=np.float64).reshape(-1, d),
             s=np.asarray(inn.s, dtype=np.float64).reshape(-1, d, d),
-            fused=status == _ACCEPTED,
-            scored=(status == _ACCEPTED) | (status == _REJECTED_GATE),
+            fused=status == ACCEPTED,
+            scored=(status == ACCEPTED) | (status == REJECTED_GATE),
         )
     return out
 
@@ -234,7 +240,7 @@ class LikelihoodProblem:
         drop = {}
         for row in AID_SOURCES:
             inn = result.innovations[row.name]
-            drop[row.name] = (inn.status == _REJECTED_GATE) | (inn.t_s < start + START_MARGIN_S)
+            drop[row.name] = (inn.status == REJECTED_GATE) | (inn.t_s < start + START_MARGIN_S)
         self.inputs = without(self.all_inputs, drop)
         self.screened = {name: int(mask.sum()) for name, mask in drop.items() if mask.any()}
         return self.screened

@@ -33,21 +33,24 @@ from nav_tune.summary import input_warnings
 from nav_tune.tuning import likelihood as lk
 from nav_tune.tuning.allan import AllanResult, analyse_imu
 from nav_tune.tuning.excitation import flight_excitation, unexcited_knobs
-from nav_tune.tuning.floor import Floors, floored_parameters, gate_floor
+from nav_tune.tuning.floor import Floors, floored_parameters, gate_floor, rejected_shares
 from nav_tune.tuning.gps_noise import (
     SCALE_KEY,
     NoiseModelChoice,
     apply_choice,
     compare_gps_noise_models,
 )
-from nav_tune.tuning.latency import LatencyResult, latency_result, smoother_latencies
+from nav_tune.tuning.latency import (
+    GPS_LATENCY_KEYS,
+    LatencyResult,
+    latency_result,
+    smoother_latencies,
+)
 from nav_tune.tuning.parameter import Parameter
 from nav_tune.tuning.parameters import correlations, fitted_parameters, tune_json
 from nav_tune.tuning.space import ParameterSpace, parameter_space
 from nav_tune.tuning.validation import validate, validate_log
 from nav_tune.tuning.xcorr import XcorrLatency, gps_latency_xcorr_replayed
-
-GPS_LATENCY_KEYS: Final = ("gps.position_latency_s", "gps.velocity_latency_s")
 
 Progress = Callable[[int], None]  # told of every n replays
 
@@ -265,13 +268,21 @@ def run_tune(
     tuned = _tuned_resolved(resolved, space, fit, parameters)
     gps_noise = compare_gps_noise_models(inputs, init, tuned.config, workers=workers)
     tuned = _with_noise_model(tuned, gps_noise)
-    floored, floors = gate_floor(inputs, init, cfg, tuned.config)
+    # The input configuration's replay: the validation's "before", and the floor's measure
+    # of what the gates reject of this log anyway (one replay for both).
+    before = validate(log, inputs, init, cfg) if validation_enabled else None
+    input_shares = (
+        {name: s["rejected_fraction"] for name, s in before["sensors"].items()}
+        if before is not None
+        else rejected_shares(inputs, init, cfg)
+    )
+    floored, floors = gate_floor(inputs, init, input_shares, tuned.config)
     parameters = floored_parameters(parameters, floored, floors)
     tuned = _floored_resolved(tuned, floored, parameters)
     validation: dict[str, Any] = {}
-    if validation_enabled:
+    if before is not None:
         validation["log"] = {
-            "before": validate(log, inputs, init, cfg),
+            "before": before,
             "after": validate(log, inputs, init, tuned.config),
         }
     for name, other in validate_logs:

@@ -12,12 +12,13 @@ onboard estimate when the log has them (:func:`nav_tune.summary.summarize`).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Any, Final
 
 import numpy as np
 from scipy.stats import chi2
 
-from nav_tune.estimation import InitialState, InnovationColumns, ReplayInputs
+from nav_tune.estimation import ACCEPTED, InitialState, InnovationColumns, ReplayInputs
 from nav_tune.log import Log
 from nav_tune.replay import driver
 from nav_tune.replay.config import FilterConfig
@@ -48,17 +49,17 @@ def ljung_box_p(x: np.ndarray, lags: int = LJUNG_BOX_LAGS) -> float:
     return float(chi2.sf(q, lags))
 
 
-def innovation_statistics(innov: InnovationColumns) -> dict[str, Any]:
-    """One sensor's consistency numbers over its fused updates (see the module doc)."""
-    fused = innov.status == 0
-    dim = int(innov.innovation.shape[1]) if innov.innovation.ndim == 2 else 1
-    n = int(fused.sum())
-    scored = fused | (innov.status == 1)
+def innovation_statistics(innov: InnovationColumns, counts: Mapping[str, Any]) -> dict[str, Any]:
+    """One sensor's consistency numbers over its fused updates (see the module doc), from
+    the replay summary's counts of it (:func:`nav_tune.metrics.sensor_summary`) and its
+    records: the two-sided χ² 95 % share and the whiteness are tuning's own."""
+    fused = innov.status == ACCEPTED
+    n, rejected, dim = int(counts["accepted"]), int(counts["rejected"]), int(counts["nis_dof"])
     out: dict[str, Any] = {
-        "updates": len(innov),
+        "updates": int(counts["updates"]),
         "fused": n,
-        "rejected": int((innov.status == 1).sum()),
-        "rejected_fraction": float((innov.status == 1).sum() / max(int(scored.sum()), 1)),
+        "rejected": rejected,
+        "rejected_fraction": rejected / max(n + rejected, 1),
         "nis_expected": dim,
     }
     if n == 0:
@@ -69,7 +70,7 @@ def innovation_statistics(innov: InnovationColumns) -> dict[str, Any]:
     s = innov.s[fused].reshape(n, dim, dim)
     standardised = nu / np.sqrt(np.einsum("nii->ni", s))
     out.update(
-        mean_nis=float(nis.mean()),
+        mean_nis=counts["mean_nis"],
         nis_in_95=float(np.mean((nis >= lo) & (nis <= hi))),
         whiteness_p=min(ljung_box_p(standardised[:, i]) for i in range(dim)),
     )
@@ -86,9 +87,8 @@ def validate(
     summary = summarize(log, result, inputs, init, 0.0)
     out: dict[str, Any] = {
         "sensors": {
-            name: innovation_statistics(innov)
-            for name, innov in result.innovations.items()
-            if len(innov) > 0
+            name: innovation_statistics(result.innovations[name], counts)
+            for name, counts in summary["sensors"].items()
         }
     }
     for against in ("truth", "vs_onboard"):
