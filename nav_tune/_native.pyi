@@ -93,6 +93,7 @@ class EkfConfig:
     covariance_interval_s: float
     max_imu_dt_s: float
     imu_samples_instantaneous: bool
+    rate_window_s: float
     process: EkfProcessNoise
     gps: EkfGpsConfig
     mag: EkfMagConfig

@@ -386,6 +386,12 @@ class FilterConfig:
         "IMU samples are instantaneous values (a step integrates the mean of its two "
         "samples); false: means over the interval ending at the stamp (delta-angle IMUs)",
     )
+    rate_window_s: float = _leaf(
+        0.05, "float", "s",
+        "body rate of a past state (GPS velocity lever-arm term): the gyro's mean over "
+        "this window centred on the validity time; 0 = interpolated at it",
+        NONNEG,
+    )  # fmt: skip
     # Replay only: IMU samples are stamped with their arrival time less this, so the
     # estimate is timed like the truth and every sensor latency (GPS, magnetometer,
     # altimeters) is its own arrival − validity delay, not one relative to the IMU's.

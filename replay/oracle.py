@@ -169,6 +169,7 @@ class Params:
     covariance_interval_s: float
     max_imu_dt_s: float
     imu_samples_instantaneous: bool
+    rate_window_s: float
     q_diag: F64
     terrain_var_m2ps: float
     terrain_var_per_speed2_s: float
@@ -217,6 +218,7 @@ class Params:
             covariance_interval_s=float(cfg.covariance_interval_s),
             max_imu_dt_s=float(cfg.max_imu_dt_s),
             imu_samples_instantaneous=bool(cfg.imu_samples_instantaneous),
+            rate_window_s=float(cfg.rate_window_s),
             q_diag=q_diag,
             terrain_var_m2ps=float(p.terrain_var_m2ps),
             terrain_var_per_speed2_s=float(p.terrain_var_per_speed2_s),
@@ -647,6 +649,30 @@ class History:
         x[QUAT] = q / math.sqrt(float(q @ q))
         return x, np.asarray(gyro)
 
+    def mean_gyro(self, t0: float, t1: float, fallback: F64) -> F64:
+        """The mean raw gyro over [t0, t1] ∩ the history, the samples joined linearly
+        (trapezoids of the polyline, clipped to the interval); ``fallback`` when that is
+        empty."""
+        n = len(self._t)
+        if n < 2:
+            return fallback
+        t0, t1 = max(t0, self._t[0]), min(t1, self._t[-1])
+        if not t1 > t0:
+            return fallback
+        total = np.zeros(3)
+        for i in range(n - 1, 0, -1):
+            ta, tb = self._t[i - 1], self._t[i]
+            if tb <= t0:
+                break
+            s0, s1, span = max(ta, t0), min(tb, t1), tb - ta
+            if s1 <= s0 or not span > 0.0:
+                continue
+            ga, gb = self._gyro[i - 1], self._gyro[i]
+            g0 = ga + ((s0 - ta) / span) * (gb - ga)
+            g1 = ga + ((s1 - ta) / span) * (gb - ga)
+            total += (0.5 * (s1 - s0)) * (g0 + g1)
+        return np.asarray(total / (t1 - t0))
+
 
 # ------------------------------------------------------------------------------ filter
 
@@ -764,13 +790,16 @@ class OracleFilter:
         x = self.x.copy()
         c = self.cfg
         f = cg_specific_force(x, accel, gyro, omega_dot, c.imu_position_m)
-        acc = rotation_matrix(x[QUAT]) @ f
+        theta = (gyro - x[GYRO_BIAS]) * dt
+        # The step's mean attitude: R(q) (I + ½[θ]× + ⅙[θ]×²) f (filter.hpp says why).
+        tf = cross(theta, f)
+        acc = rotation_matrix(x[QUAT]) @ (f + 0.5 * tf + cross(theta, tf) / 6.0)
         acc[2] += c.gravity_mps2
         # Constant acceleration over the step: exact ½at² for a constant input.
         x[POS] = x[POS] + x[VEL] * dt + (0.5 * dt * dt) * acc
         x[VEL] = x[VEL] + acc * dt
         # Exact attitude integration for a rate constant over the step.
-        q = quat_multiply(x[QUAT], quat_from_rotation_vector((gyro - x[GYRO_BIAS]) * dt))
+        q = quat_multiply(x[QUAT], quat_from_rotation_vector(theta))
         x[QUAT] = q / math.sqrt(float(q @ q))
         self.x = x
 
@@ -878,8 +907,13 @@ class OracleFilter:
         return rec
 
     def lookup(self, t: float) -> tuple[F64, F64] | None:
-        """(x, raw gyro) at time t from the lazily corrected history (None: too old)."""
-        return self.history.lookup(t, self.correction_sum)
+        """(x, raw gyro) at time t from the lazily corrected history (None: too old); the
+        gyro the mean over ``rate_window_s`` centred on t when that is > 0."""
+        past = self.history.lookup(t, self.correction_sum)
+        h = 0.5 * self.cfg.rate_window_s
+        if past is None or h <= 0.0:
+            return past
+        return past[0], self.history.mean_gyro(t - h, t + h, past[1])
 
     def _update_range(self, c: RangeParams, t: float, range_m: float, valid: bool) -> UpdateRecord:
         rec = UpdateRecord(t, t - c.latency_s, 1)

@@ -59,6 +59,7 @@ def default_config() -> Any:
         covariance_interval_s=0.05,
         max_imu_dt_s=0.1,
         imu_samples_instantaneous=True,
+        rate_window_s=0.05,
         process=SimpleNamespace(
             accel_var_m2ps3=(0.01, 0.01, 0.01),
             quat_var_ps=1e-4,

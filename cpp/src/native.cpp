@@ -409,6 +409,7 @@ static void bind_ekf(nb::module_& m) {
       .def_rw("covariance_interval_s", &Config::covariance_interval_s)
       .def_rw("max_imu_dt_s", &Config::max_imu_dt_s)
       .def_rw("imu_samples_instantaneous", &Config::imu_samples_instantaneous)
+      .def_rw("rate_window_s", &Config::rate_window_s)
       .def_rw("process", &Config::process)
       .def_rw("gps", &Config::gps)
       .def_rw("mag", &Config::mag)

@@ -73,6 +73,14 @@ struct Config {
   /// false: the mean over the interval ending at the stamp (delta-angle/delta-velocity
   /// IMUs, e.g. NovAtel CORRIMUDATA), used as it is.
   bool imu_samples_instantaneous = true;
+  /// The body rate of a past state (the GPS velocity's lever-arm term ω̄ × r_GPS): the
+  /// mean of the gyro over this window, s, centred on the validity time (the samples
+  /// joined linearly; the window clipped to the history). 0: the rate interpolated at
+  /// the validity time, one sample's noise — which with a 1.3 m arm and 0.01 rad/s is
+  /// 13 mm/s, a receiver's whole velocity noise, and varies with where the validity time
+  /// falls between two samples (the variance is (f² + (1 − f)²) σ² at fraction f), so the
+  /// likelihood of a latency ripples with the IMU's period.
+  double rate_window_s = 0.05;
   ProcessNoise process;
   // One SourceConfig per aid source (aid_sources.hpp; picked by each source's config()).
   GpsConfig gps;

@@ -306,15 +306,26 @@ class Filter {
   }
 
   [[gnu::always_inline]] void propagate_state(const ImuInput& u, double dt) {
+    const Vector3d w = u.gyro - gyro_bias(x_);
+    const Vector3d theta = w * dt;
+    // The body turns by θ = ω̄ dt during the step, so the specific force is rotated into
+    // NED with the step's mean attitude, R(q) (I + ½[θ]× + ⅙[θ]×²) f: exact to second
+    // order for a constant rate and force (the rotation compensation of strapdown
+    // velocity algorithms, Savage 1998, plus its next term). R(q) f alone, the attitude
+    // at the step's start, lags the body by half a step: on a multirotor, whose
+    // acceleration is its tilt, the velocity then lags the truth by dt/2 (5 ms at
+    // 100 Hz), which tuning read as every sensor's latency 5 ms short and as process
+    // noise twice the IMU's.
+    const Vector3d f = cg_specific_force(x_, u, cfg_.imu_position_m);
+    const Vector3d tf = cross(theta, f);
+    const Vector3d f_mean = f + 0.5 * tf + (1.0 / 6.0) * cross(theta, tf);
     const Vector3d acc =
-        rotation_matrix(attitude(x_)) * cg_specific_force(x_, u, cfg_.imu_position_m) +
-        Vector3d(0.0, 0.0, cfg_.gravity_mps2);
+        rotation_matrix(attitude(x_)) * f_mean + Vector3d(0.0, 0.0, cfg_.gravity_mps2);
     // Constant acceleration over the step: exact ½at² for a constant input.
     x_.segment<3>(kPos) += velocity(x_) * dt + 0.5 * dt * dt * acc;
     x_.segment<3>(kVel) += acc * dt;
     // Exact attitude integration for a rate constant over the step: q ⊗ exp(ω̄ dt).
-    const Vector3d w = u.gyro - gyro_bias(x_);
-    const Quat q = quat_multiply(attitude(x_), quat_from_rotation_vector(w * dt));
+    const Quat q = quat_multiply(attitude(x_), quat_from_rotation_vector(theta));
     // Renormalise. Both factors are unit to rounding (the filter renormalises exactly
     // after every update), so |q|² = 1 + ε with ε ~ 1e-16, and one Newton step for
     // 1/|q|, (3 − |q|²)/2, is exact to O(ε²): as good as q/|q|, without the square root
@@ -475,6 +486,10 @@ class Filter {
     if (!history_.lookup(rec.valid_time, past)) {
       rec.status = UpdateStatus::kNoHistory;
       return false;
+    }
+    if (cfg_.rate_window_s > 0.0) {
+      const double h = 0.5 * cfg_.rate_window_s;
+      past.gyro = history_.mean_gyro(rec.valid_time - h, rec.valid_time + h, past.gyro);
     }
     return true;
   }

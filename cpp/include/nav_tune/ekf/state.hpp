@@ -15,6 +15,7 @@
 #pragma once
 
 #include <Eigen/Core>
+#include <algorithm>
 #include <array>
 #include <cmath>
 #include <cstddef>
@@ -173,6 +174,40 @@ class StateHistory {
     interpolate(a, b, f, out.x);
     out.gyro = a.gyro + f * (b.gyro - a.gyro);
     return true;
+  }
+
+  /// The mean of the stored gyro over [t0, t1] ∩ the history, the samples joined
+  /// linearly (the rate the attitude integrates): the exact integral of that polyline
+  /// over the interval, divided by its length. `fallback` when the clipped interval is
+  /// empty (t0 >= t1, or it lies outside the history).
+  Vector3d mean_gyro(double t0, double t1, const Vector3d& fallback) const {
+    if (size_ < 2) {
+      return fallback;
+    }
+    t0 = std::max(t0, raw(0).t);
+    t1 = std::min(t1, raw(size_ - 1).t);
+    if (!(t1 > t0)) {
+      return fallback;
+    }
+    Vector3d sum = Vector3d::Zero();
+    // Segments from the newest back: the window sits near the newest entry.
+    for (std::size_t i = size_ - 1; i > 0; --i) {
+      const Entry& a = raw(i - 1);
+      const Entry& b = raw(i);
+      if (b.t <= t0) {
+        break;
+      }
+      const double s0 = std::max(a.t, t0);
+      const double s1 = std::min(b.t, t1);
+      const double span = b.t - a.t;
+      if (s1 <= s0 || !(span > 0.0)) {
+        continue;
+      }
+      const Vector3d g0 = a.gyro + ((s0 - a.t) / span) * (b.gyro - a.gyro);
+      const Vector3d g1 = a.gyro + ((s1 - a.t) / span) * (b.gyro - a.gyro);
+      sum += (0.5 * (s1 - s0)) * (g0 + g1);
+    }
+    return sum / (t1 - t0);
   }
 
  private:
