@@ -345,6 +345,12 @@ def sensitivity(problem: LikelihoodProblem, u: F64, free: Sequence[int]) -> Sens
         per_sensor[name][idx] = np.diag(sub)
         for t0, g in zip(starts.tolist(), sums, strict=True):  # blocks shared by the sensors
             blocks[t0] = blocks.get(t0, np.zeros(len(idx))) + g
+    # A forward difference is the gradient at the step's midpoint, g + ½ H h: on a latency
+    # (H ≈ 3·10⁶ s⁻² on an agile flight, h = 5 ms) that ½Hh is as large as the gradient
+    # 2.5 ms from the optimum, so the scoring stopped h/2 short of it. The expected
+    # information is the curvature (a test checks it), so the midpoint's share comes off:
+    # second-order accurate, without the central difference's second replay per knob.
+    grad[idx] -= 0.5 * np.diag(info)[idx] * np.asarray(signed)
     meat = np.zeros((n, n))
     if blocks:
         g = np.stack(list(blocks.values()))
