@@ -52,7 +52,9 @@ from nav_tune.estimation import ImuColumns
 from nav_tune.log import Log
 from nav_tune.replay.config import FilterConfig, ProcessNoise
 from nav_tune.replay.driver import replay_inputs
+from nav_tune.tuning.likelihood import Z95
 from nav_tune.tuning.parameter import Parameter
+from nav_tune.tuning.space import Prior
 
 logger = logging.getLogger(__name__)
 
@@ -780,6 +782,40 @@ def process_noise(result: AllanResult, process: ProcessNoise | None = None) -> d
                 note=f"the {sensor} bias random walk did not show (no +½ slope): prior kept; "
                 + k.note,
             )  # fmt: skip
+    return out
+
+
+# The Allan values anchor the likelihood's process noise (:func:`likelihood_priors`): the
+# prior's 1σ is the Allan interval's, but not below this in log-variance (a factor 2 in
+# the variance): the noise the filter must carry in flight may exceed the noise at rest
+# (vibration grows with throttle; the filter's model leaves things out), and a prior
+# tighter than that would hold a process noise the flight's innovations contradict.
+PRIOR_SIGMA_FLOOR_U: Final = math.log(2.0)
+
+
+def likelihood_priors(result: AllanResult, process: ProcessNoise | None = None) -> dict[str, Prior]:
+    """The priors the Allan analysis gives the likelihood's process-noise knobs, by knob
+    name (``process.accel_var_m2ps3[0]``, ``process.quat_var_ps``): the excited values of
+    :func:`process_noise`, each with 1σ (log-variance) from its 95 % interval, floored at
+    :data:`PRIOR_SIGMA_FLOOR_U`. Empty without a static segment: the configuration's
+    values and the usual wide priors stand. A likelihood that a flight barely informs
+    (a short flight: the velocity noise and the process noise trade off) then stays at
+    the IMU's measured noise rather than at Table 2's, 100 times the simulator's IMU."""
+    if not result.ok or result.segment is None:
+        return {}
+    stretch = f"{result.segment.t0_s:.1f}–{result.segment.t1_s:.1f} s"
+    out: dict[str, Prior] = {}
+    for key, p in process_noise(result, process).items():
+        for axis, (value, (lo, hi), excited) in enumerate(
+            zip(p.value, p.ci95, p.excited, strict=True)
+        ):
+            if not (excited and 0.0 < lo <= value <= hi):
+                continue
+            sigma = max(math.log(hi / lo) / (2.0 * Z95), PRIOR_SIGMA_FLOOR_U)
+            name = key if p.is_scalar else f"{key}[{axis}]"
+            out[name] = Prior(
+                value, sigma, "allan", f"prior: the Allan deviation of the static stretch {stretch}"
+            )
     return out
 
 

@@ -320,15 +320,25 @@ def _sensor_information(
 def sensitivity(problem: LikelihoodProblem, u: F64, free: Sequence[int]) -> Sensitivity:
     """Gradient and information of L at ``u`` over the ``free`` knobs (others: zero rows)."""
     steps = problem.space.steps()
+    knobs = problem.space.knobs
     us = [u]
     for i in free:
         v = u.copy()
         # Step away from a bound: forward differences must stay inside the knob's range.
-        hi = problem.space.knobs[i].bounds_u[1]
+        hi = knobs[i].bounds_u[1]
         v[i] = u[i] + steps[i] if u[i] + steps[i] <= hi else u[i] - steps[i]
         us.append(v)
+    # The latencies also get the opposite step, for a central difference (below).
+    central = [
+        j for j, i in enumerate(free)
+        if knobs[i].kind == "latency" and knobs[i].bounds_u[0] <= 2 * u[i] - us[j + 1][i] <= knobs[i].bounds_u[1]
+    ]  # fmt: skip
+    for j in central:
+        v = u.copy()
+        v[free[j]] = 2 * u[free[j]] - us[j + 1][free[j]]
+        us.append(v)
     evs = problem.evaluate_many(us)
-    base, shifted = evs[0], evs[1:]
+    base, shifted, opposite = evs[0], evs[1 : len(free) + 1], evs[len(free) + 1 :]
     n = len(problem.space)
     grad = np.zeros(n)
     info = np.zeros((n, n))
@@ -351,6 +361,11 @@ def sensitivity(problem: LikelihoodProblem, u: F64, free: Sequence[int]) -> Sens
     # information is the curvature (a test checks it), so the midpoint's share comes off:
     # second-order accurate, without the central difference's second replay per knob.
     grad[idx] -= 0.5 * np.diag(info)[idx] * np.asarray(signed)
+    # On a latency that share is large (½Hh ≈ 8000 at H ≈ 3·10⁶ s⁻²) and the information
+    # within 10–20 % of H, which leaves an error of ~1000, a millisecond of latency: there a
+    # central difference, one replay more per latency.
+    for j, ev in zip(central, opposite, strict=True):
+        grad[idx[j]] = (shifted[j].nll - ev.nll) / (2.0 * signed[j])
     meat = np.zeros((n, n))
     if blocks:
         g = np.stack(list(blocks.values()))
@@ -479,9 +494,9 @@ def fisher_scoring(
     """Maximise the posterior from ``u0`` over the ``free`` knobs (default: all).
 
     Each iteration: the outliers screened at θ, the sensitivities (1 + len(free) replays),
-    the knobs the data inform (:func:`_informed`; the others go back to their prior and
-    stay out of the step — left in, a knob with no information takes its step from the
-    prior alone, hits the trust region first and throttles every other knob's step), the
+    the knobs the data inform (:func:`_informed`; the others stay where they are, out of
+    the step — left in, a knob with no information takes its step from the prior alone,
+    hits the trust region first and throttles every other knob's step), the
     scoring step δ = −(I + P⁻¹)⁻¹ ∇(L + prior) over the informed ones, and a backtracking
     line search on the objective. Stops when the step's predicted decrease is below
     ``tolerance`` (log-likelihood units) or after ``max_iterations``; the information at
@@ -500,9 +515,10 @@ def fisher_scoring(
     for iterations in range(1, max_iterations + 1):
         current = problem.objective(sens.base)
         history.append(current)
+        # The knobs the data do not inform now stay where they are, out of the step.
+        # (Put back at their prior, a process noise informed a few iterations ago and
+        # fitted far from it jumped back with every trial, and no step improved.)
         start = u.copy()
-        held = np.setdiff1d(candidates, idx)
-        start[held] = u0p[held]
         if not len(idx):
             converged = True
             break
@@ -520,6 +536,17 @@ def fisher_scoring(
             converged = True
             break
         trial = _line_search(problem, start, idx, step, current)
+        for damping in LM_DAMPING if trial is None else ():
+            # The expected information can be far from the curvature away from the
+            # optimum (a process noise's is positive where L is concave in it): damped
+            # steps turn towards the scaled steepest descent, Levenberg–Marquardt's way.
+            damped = a + damping * np.diag(np.diag(a))
+            trial = _line_search(
+                problem, start, idx, _trusted(-np.linalg.solve(damped, grad), sig[idx]), current
+            )
+            if trial is not None:
+                logger.debug("scoring %d: damped step (λ = %g) taken", iterations, damping)
+                break
         if trial is None:
             converged = True  # no step along the scoring direction improves: at the optimum
             break
@@ -554,6 +581,9 @@ MAX_STEP_PRIOR_SIGMA: Final = 1.0
 
 
 LINE_SEARCH_STEPS: Final = (1.0, 0.5, 0.25, 0.125, 0.0625, 0.03125)
+# Levenberg–Marquardt damping λ of the fallback steps, (I + P⁻¹)(1 + λ) on the diagonal,
+# tried in turn when no step along the scoring direction lowers the objective.
+LM_DAMPING: Final = (1.0, 10.0, 100.0)
 
 
 def _trusted(step: F64, prior_sigma: F64) -> F64:

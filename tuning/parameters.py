@@ -22,7 +22,7 @@ from nav_tune.estimation import F64
 from nav_tune.replay.config import FilterConfig
 from nav_tune.tuning.likelihood import Z95, LikelihoodFit
 from nav_tune.tuning.parameter import Parameter
-from nav_tune.tuning.space import IMU_SOURCE, ParameterSpace, knobs_by_key
+from nav_tune.tuning.space import IMU_SOURCE, Knob, ParameterSpace, knobs_by_key
 
 # What would excite a parameter the flight did not, by kind of key (the note of an
 # unexcited parameter; the report shows it).
@@ -72,6 +72,8 @@ def fitted_parameters(
             cis.append(_natural_interval(knob.transform, knob.from_u, lo, hi, knob.kind))
             excited.append(bool(fit.excited[i]))
             priors.append(knob.prior)
+            if knob.measured_prior is not None:
+                notes.append(knob.measured_prior.note)
             if i in fit.held:
                 notes.append(fit.held[i])
             elif not fit.excited[i]:
@@ -83,11 +85,21 @@ def fitted_parameters(
             value=tuple(values),
             ci95=tuple(cis),
             excited=tuple(excited),
-            method="likelihood",
+            method=_method(knobs, excited),
             prior=tuple(priors),
             note="; ".join(dict.fromkeys(notes)),
         )
     return out
+
+
+def _method(knobs: list[Knob], excited: list[bool]) -> str:
+    """``likelihood``, or the measured priors' method (``allan``) when the flight excited
+    no element of the key and every knob's prior was measured: the value is then that
+    measurement's, not the fit's."""
+    methods = [k.measured_prior.method for k in knobs if k.measured_prior is not None]
+    if len(methods) == len(knobs) and len(set(methods)) == 1 and not any(excited):
+        return methods[0]
+    return "likelihood"
 
 
 def _natural_interval(

@@ -31,7 +31,7 @@ from nav_tune.replay.run import resolve_for_log
 from nav_tune.smoother.config import resolve_smoother_config, smoother_toml_lines
 from nav_tune.summary import input_warnings
 from nav_tune.tuning import likelihood as lk
-from nav_tune.tuning.allan import AllanResult, analyse_imu
+from nav_tune.tuning.allan import AllanResult, analyse_imu, likelihood_priors
 from nav_tune.tuning.excitation import flight_excitation, unexcited_knobs
 from nav_tune.tuning.floor import Floors, floored_parameters, gate_floor, rejected_shares
 from nav_tune.tuning.gps_noise import (
@@ -53,6 +53,11 @@ from nav_tune.tuning.validation import validate, validate_log
 from nav_tune.tuning.xcorr import XcorrLatency, gps_latency_xcorr_replayed
 
 Progress = Callable[[int], None]  # told of every n replays
+
+# The shortest static stretch whose Allan deviation the tune reads (a second of samples
+# each side of the −½ slope's τ range: 5 s at 100 Hz give the white noise within ±7 %).
+# The bias random walk needs minutes, and shows only on stretches that long.
+ALLAN_MIN_STATIC_S: Final = 5.0
 
 
 @dataclass
@@ -259,7 +264,12 @@ def run_tune(
     cfg = resolved.config
     inputs = driver.replay_inputs(log, cfg)
     init = driver.initial_state(log, inputs, cfg)
-    space = parameter_space(cfg, inputs, exclude=exclude)
+    # The IMU's own noise, from its longest static stretch, is the prior of the process
+    # noise (allan.likelihood_priors says why); without one, the configuration's.
+    allan = analyse_imu(inputs.imu, process=cfg.process, min_duration_s=ALLAN_MIN_STATIC_S)
+    space = parameter_space(
+        cfg, inputs, exclude=exclude, priors=likelihood_priors(allan, cfg.process)
+    )
     problem = lk.LikelihoodProblem(inputs, init, cfg, space, workers=workers, progress=progress)
     held = unexcited_knobs(space, flight_excitation(inputs))
     u0, searched, xcorr = global_start(problem, held)
@@ -313,7 +323,7 @@ def run_tune(
         smoother_lines=smoother_lines,
         problem=problem,
         xcorr=xcorr,
-        allan=analyse_imu(inputs.imu, process=cfg.process),
+        allan=allan,
         gps_noise=gps_noise,
         floors=floors,
     )

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Final, Literal
 
 import numpy as np
@@ -78,13 +78,26 @@ LOG_RANGE: Final = (math.log(1e-16), math.log(1e6))
 
 
 @dataclass(frozen=True)
+class Prior:
+    """A prior measured from the log rather than taken from the configuration: ``value``
+    (natural units), its 1σ ``sigma_u`` in the knob's internal coordinate, and ``method``
+    and ``note`` saying where it came from (the Allan deviation of a static stretch)."""
+
+    value: float
+    sigma_u: float
+    method: str
+    note: str
+
+
+@dataclass(frozen=True)
 class Knob:
     """One scalar coordinate of θ.
 
     ``key`` the dotted configuration key; ``index`` the axis of a vector key (None for a
     scalar); ``source`` the aid source's row name (or ``"imu"``); ``kind`` what the key
-    is; ``prior`` the input configuration's value (natural units); ``transform`` how
-    ``u`` relates to the value (see the module doc).
+    is; ``prior`` the input configuration's value (natural units) or a measured one
+    (:class:`Prior`); ``transform`` how ``u`` relates to the value (see the module doc);
+    ``measured_prior`` the :class:`Prior` that replaced the configuration's, if any.
     """
 
     key: str
@@ -93,6 +106,7 @@ class Knob:
     kind: Kind
     transform: Transform
     prior: float
+    measured_prior: Prior | None = None
 
     @property
     def name(self) -> str:
@@ -105,6 +119,8 @@ class Knob:
 
     @property
     def prior_sigma(self) -> float:
+        if self.measured_prior is not None:
+            return self.measured_prior.sigma_u
         return PRIOR_SIGMA[self.kind]
 
     @property
@@ -180,10 +196,13 @@ def parameter_space(
     *,
     exclude: Iterable[str] = (),
     only: Iterable[str] | None = None,
+    priors: Mapping[str, Prior] | None = None,
 ) -> ParameterSpace:
     """θ for this log: the latency, noise and mounting keys of every aid source the log has
     data for and ``config`` enables (table order, a key shared by two rows once), then
-    :data:`IMU_KEYS`. ``exclude`` drops keys; ``only`` keeps just the keys it names."""
+    :data:`IMU_KEYS`. ``exclude`` drops keys; ``only`` keeps just the keys it names;
+    ``priors`` replaces the configuration's value and the kind's σ as the prior of the
+    knobs it names (``process.accel_var_m2ps3[0]``)."""
     skip = set(exclude)
     keep = None if only is None else set(only)
     seen: set[str] = set()
@@ -203,7 +222,15 @@ def parameter_space(
         add(key, IMU_SOURCE, kind)
     if keep is not None and IMU_POSITION_KEY in keep:
         add(IMU_POSITION_KEY, IMU_SOURCE, "mount")
-    return ParameterSpace(tuple(knobs))
+    measured = priors or {}
+    return ParameterSpace(
+        tuple(
+            replace(k, prior=measured[k.name].value, measured_prior=measured[k.name])
+            if k.name in measured
+            else k
+            for k in knobs
+        )
+    )
 
 
 @dataclass(frozen=True)
