@@ -850,19 +850,13 @@ class OracleFilter:
         if past is None:
             return rec
         # The field in NED with the attitude of the validity time: the dip drops out.
-        q = past[0][QUAT]
-        m_body = c.mag_rotation @ field_sensor
-        m = rotation_matrix(q) @ m_body
+        m = rotation_matrix(past[0][QUAT]) @ (c.mag_rotation @ field_sensor)
         if not math.hypot(m[0], m[1]) > c.min_horizontal_fraction * math.sqrt(float(m @ m)):
             rec.status = UpdateStatus.DEGENERATE
             return rec
         h, hm = predict_heading(past[0])
         psi_meas = h[0] + wrap_pi(c.declination_rad - math.atan2(m[1], m[0]))
         y = np.array([wrap_pi(psi_meas - h[0])])
-        # H: the innovation's own dependence on the attitude, tilt included (aid/mag_heading.hpp).
-        ne2 = m[0] ** 2 + m[1] ** 2
-        hm = np.zeros((1, NUM_STATES))
-        hm[0, QUAT] = np.array([-m[1] / ne2, m[0] / ne2, 0.0]) @ rotate_jacobian(q, m_body)
         self._apply(
             rec, y, hm, np.array([[c.heading_var_rad2]]), c.mag_gate_chi2, heading_only=True
         )
