@@ -65,9 +65,8 @@ from nav_tune.tuning.likelihood import scoring_config
 from nav_tune.tuning.run import run_tune, tune_summary
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from sim_truth import effective_latencies  # tests/ is not a package: on the path above
+from sim_truth import tuning_truths  # tests/ is not a package: on the path above
 
-NS: Final = 1_000_000_000
 IMU_LATENCY_S: Final = 0.008
 # Where tuning starts: latencies 0, the antenna at the CG (the vehicle facts of a simulated
 # log give the true antenna; a new user's configuration would not), the IMU's latency as
@@ -254,8 +253,8 @@ def timing(minutes: int) -> dict[str, Any]:
 @dataclass(frozen=True)
 class Row:
     """One table row: the tune --json entry ``group.name`` (element ``axis``), its truth
-    from the log (:func:`truths`), and how it is shown (unit and scale; ``relative``: the
-    error as a fraction of the truth, for a σ)."""
+    from the log (``tests/sim_truth.tuning_truths``), and how it is shown (unit and
+    scale; ``relative``: the error as a fraction of the truth, for a σ)."""
 
     label: str
     group: str
@@ -291,41 +290,6 @@ ROWS: Final = (
 )  # fmt: skip
 
 
-def _periodic_delay_s(log: Log, stream: str, rate_hz: float) -> float:
-    """Mean host-time delay of a sensor sampled at whole periods of simulation time: its
-    records' host time since the simulation's start, modulo the period."""
-    host = int(log.metadata["simulation"]["time"]["host_epoch_ns"])
-    period = round(NS / rate_hz)
-    delay = (log[stream].t_ns.astype(np.int64) - host) % period
-    if delay.max() > 0.9 * period:  # a delay near a whole period would alias
-        raise ValueError(
-            f"{stream}: delays reach {delay.max() / NS:.3f} s of a {period / NS} s period"
-        )
-    return float(delay.mean()) / NS
-
-
-def truths(log: Log) -> dict[str, float]:
-    """What the tune should find on a simulated log (see the module doc)."""
-    sim = log.metadata["simulation"]
-    eff = effective_latencies(log, IMU_LATENCY_S)
-    out = {
-        "gps_pos_lat": eff.gps_position_latency_s,
-        "gps_vel_lat": eff.gps_velocity_latency_s,
-        "accel_sigma": float(sim["imu.accel_noise_mps2"]),
-        "gyro_sigma": float(sim["imu.gyro_noise_radps"]),
-    }
-    for sensor, key in (("mag", "mag_lat"), ("sonar", "sonar_lat"), ("radar", "radar_lat")):
-        delay = _periodic_delay_s(log, sensor, float(sim[f"{sensor}.rate_hz"]))
-        out[key] = delay - eff.clock_offset_s
-    for i in range(3):
-        out[f"arm{i}"] = float(sim["gps.antenna_position_m"][i])
-        out[f"pos_sigma{i}"] = float(sim["gps.position_noise_m"][i])
-        out[f"vel_sigma{i}"] = float(sim["gps.velocity_noise_mps"][i])
-        out[f"sonar{i}"] = float(sim["sonar.position_m"][i])
-        out[f"radar{i}"] = float(sim["radar.position_m"][i])
-    return out
-
-
 def _entry(summary: dict[str, Any], row: Row) -> dict[str, Any] | None:
     p = summary.get(row.group, {}).get(row.name)
     if p is None:
@@ -347,7 +311,7 @@ def tune_seed(seed: int, config_path: Path) -> dict[str, Any]:
     t0 = time.perf_counter()
     summary = tune_summary(run_tune(log, config_path))
     wall = time.perf_counter() - t0
-    truth = truths(log)
+    truth = tuning_truths(log, IMU_LATENCY_S)
     rows = {}
     for row in ROWS:
         entry = _entry(summary, row)

@@ -850,16 +850,22 @@ class OracleFilter:
         if past is None:
             return rec
         # The field in NED with the attitude of the validity time: the dip drops out.
-        m = rotation_matrix(past[0][QUAT]) @ (c.mag_rotation @ field_sensor)
+        q = past[0][QUAT]
+        m_body = c.mag_rotation @ field_sensor
+        m = rotation_matrix(q) @ m_body
         if not math.hypot(m[0], m[1]) > c.min_horizontal_fraction * math.sqrt(float(m @ m)):
             rec.status = UpdateStatus.DEGENERATE
             return rec
         h, hm = predict_heading(past[0])
         psi_meas = h[0] + wrap_pi(c.declination_rad - math.atan2(m[1], m[0]))
         y = np.array([wrap_pi(psi_meas - h[0])])
-        self._apply(
-            rec, y, hm, np.array([[c.heading_var_rad2]]), c.mag_gate_chi2, heading_only=True
-        )
+        # The tilt's share of the innovation, a consider term in R (aid/mag_heading.hpp):
+        # the direction's ∂/∂q less H's ∂ψ/∂q, its variance over the current P_qq.
+        ne2 = m[0] ** 2 + m[1] ** 2
+        consider = np.array([-m[1] / ne2, m[0] / ne2, 0.0]) @ rotate_jacobian(q, m_body)
+        consider = consider - hm[0, QUAT]
+        r = c.heading_var_rad2 + float(consider @ self.p[QUAT, QUAT] @ consider)
+        self._apply(rec, y, hm, np.array([[r]]), c.mag_gate_chi2, heading_only=True)
         return rec
 
     def update_sonar(self, t: float, range_m: float, valid: bool) -> UpdateRecord:

@@ -119,3 +119,43 @@ def nominal_latencies(log_: Log, imu_latency_s: float | None = None) -> Effectiv
         vel_lat + nominal_read_delay_s(sim, "gps", vel_end),
         imu_lat if imu_latency_s is None else imu_latency_s,
     )
+
+
+def periodic_delay_s(log_: Log, stream: str, rate_hz: float) -> float:
+    """Mean host-time delay (s) of a sensor sampled at whole periods of simulation time
+    (the magnetometer, the altimeters): its records' host time since the simulation's
+    start, modulo the period."""
+    host = int(simulation_record(log_)["time"]["host_epoch_ns"])
+    period = round(NS / rate_hz)
+    delay = (log_[stream].t_ns.astype(np.int64) - host) % period
+    if delay.max() > 0.9 * period:  # a delay near a whole period would alias
+        raise ValueError(
+            f"{stream}: delays reach {delay.max() / NS:.3f} s of a {period / NS} s period"
+        )
+    return float(delay.mean()) / NS
+
+
+def tuning_truths(log_: Log, imu_latency_s: float) -> dict[str, float]:
+    """What a tune of a simulated log should find, by name: the GPS latencies
+    (:func:`effective_latencies`), the magnetometer's and the altimeters' latencies the
+    same way from their records' host times, and the mounts and per-sample noise σ the
+    simulator injected (``arm0..2``, ``pos_sigma0..2``, ``vel_sigma0..2``, ``sonar0..2``,
+    ``radar0..2``, ``accel_sigma``, ``gyro_sigma``)."""
+    sim = simulation_record(log_)
+    eff = effective_latencies(log_, imu_latency_s)
+    out = {
+        "gps_pos_lat": eff.gps_position_latency_s,
+        "gps_vel_lat": eff.gps_velocity_latency_s,
+        "accel_sigma": float(sim["imu.accel_noise_mps2"]),
+        "gyro_sigma": float(sim["imu.gyro_noise_radps"]),
+    }
+    for sensor, key in (("mag", "mag_lat"), ("sonar", "sonar_lat"), ("radar", "radar_lat")):
+        delay = periodic_delay_s(log_, sensor, float(sim[f"{sensor}.rate_hz"]))
+        out[key] = delay - eff.clock_offset_s
+    for i in range(3):
+        out[f"arm{i}"] = float(sim["gps.antenna_position_m"][i])
+        out[f"pos_sigma{i}"] = float(sim["gps.position_noise_m"][i])
+        out[f"vel_sigma{i}"] = float(sim["gps.velocity_noise_mps"][i])
+        out[f"sonar{i}"] = float(sim["sonar.position_m"][i])
+        out[f"radar{i}"] = float(sim["radar.position_m"][i])
+    return out

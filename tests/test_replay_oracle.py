@@ -86,7 +86,7 @@ def default_config() -> Any:
             declination_rad=0.0,
             rotation=np.eye(3),
             latency_s=0.0,
-            heading_var_rad2=DEG * DEG,
+            heading_var_rad2=3.0461741978670859934e-4,  # config.hpp's 1 deg², to the bit
             min_horizontal_fraction=0.05,
             gate_chi2=9.0,
         ),

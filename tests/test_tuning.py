@@ -29,7 +29,7 @@ from nav_tune.tuning.run import TuneOutcome, run_tune, tune_summary
 from nav_tune.tuning.space import RANGE_AXIAL_AXIS, parameter_space
 
 from .conftest import WHITE_NOISE
-from .sim_truth import effective_latencies
+from .sim_truth import effective_latencies, tuning_truths
 
 SimLog = Callable[..., Log]
 
@@ -95,6 +95,68 @@ def test_latencies_lever_arm_and_gps_noise_are_recovered_from_a_configured_zero(
     assert np.all(np.abs(vel / true_vel - 1.0) < [0.15, 0.4, 0.15])
     for name in ("position_latency_s", "velocity_latency_s", "lever_arm_m"):
         assert np.all(gps[name]["excited"]), name
+
+
+def test_the_imu_noise_is_the_imus_own(
+    aggressive: tuple[Log, TuneOutcome, dict[str, Any]],
+) -> None:
+    """The IMU's σ per sample within 15 % of what the simulator injected: the flight's
+    static stretches give it by their Allan deviation, and it is the likelihood's prior
+    for the process noise (the fit keeps it, or moves it where the flight says)."""
+    log, outcome, summary = aggressive
+    assert outcome.allan.ok, outcome.allan.reason
+    imu = summary["imu"]
+    accel = np.asarray(imu["accel_sigma_mps2"]["value"])
+    np.testing.assert_allclose(accel, _sim(log, "imu.accel_noise_mps2"), rtol=0.15)
+    gyro = float(imu["gyro_sigma_radps"]["value"])
+    assert gyro == pytest.approx(_sim(log, "imu.gyro_noise_radps"), rel=0.15)
+    space = outcome.space
+    measured = [k.name for k in space.knobs if k.measured_prior is not None]
+    assert "process.quat_var_ps" in measured and "process.accel_var_m2ps3[0]" in measured
+
+
+# The --json entries whose 95 % intervals the coverage test checks: (group, name, axis,
+# the truth's name in tests/sim_truth.tuning_truths).
+COVERED = (
+    ("gps", "position_latency_s", None, "gps_pos_lat"),
+    ("gps", "velocity_latency_s", None, "gps_vel_lat"),
+    *(("gps", "lever_arm_m", i, f"arm{i}") for i in range(3)),
+    *(("gps", "position_sigma_m", i, f"pos_sigma{i}") for i in range(3)),
+    *(("gps", "velocity_sigma_mps", i, f"vel_sigma{i}") for i in range(3)),
+    *(("imu", "accel_sigma_mps2", i, "accel_sigma") for i in range(3)),
+    ("imu", "gyro_sigma_radps", None, "gyro_sigma"),
+)
+COVERAGE_SEEDS = (2, 3)  # and seed 1, the module's flight
+
+
+def _covered(summary: dict[str, Any], truth: dict[str, float]) -> list[tuple[str, bool]]:
+    out = []
+    for group, name, axis, truth_name in COVERED:
+        p = summary[group][name]
+        lo, hi = p["ci95"] if axis is None else p["ci95"][axis]
+        label = name if axis is None else f"{name}[{axis}]"
+        out.append((label, bool(lo <= truth[truth_name] <= hi)))
+    return out
+
+
+def test_the_intervals_cover_the_truth_over_three_seeds(
+    aggressive: tuple[Log, TuneOutcome, dict[str, Any]],
+    simulated_log: SimLog,
+    tmp_path: Path,
+) -> None:
+    """The issue's coverage, on the 3 seeds CI affords (bench/bench_tune.py runs 20): of
+    the 45 intervals of the GPS latencies, lever arm and noise σ and the IMU's σ, at least
+    85 % contain the truth (honest 95 % intervals fall below that on 0.7 % of such runs; the
+    intervals before this check covered the latencies on a quarter of the seeds)."""
+    log, _, summary = aggressive
+    results = _covered(summary, tuning_truths(log, IMU_LATENCY_S))
+    for seed in COVERAGE_SEEDS:
+        other = simulated_log("aggressive", 120.0, seed=seed, **CLEAN)
+        other_summary = tune_summary(run_tune(other, _start_config(tmp_path)))
+        results += _covered(other_summary, tuning_truths(other, IMU_LATENCY_S))
+    missed = [label for label, inside in results if not inside]
+    assert len(results) == 3 * len(COVERED)
+    assert len(missed) <= 0.15 * len(results), missed
 
 
 def test_the_tuned_configuration_beats_the_start_against_truth(

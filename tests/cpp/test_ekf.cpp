@@ -518,10 +518,30 @@ void test_heading_update() {
   const ekf::InnovationRecord r = f.update<ekf::MagHeading>(0.0, {m_body});
   check(r.accepted && r.dim == 1, "heading update accepted");
   check_near(r.innovation[0], 0.05, 1e-9, "heading innovation = true − estimated yaw");
+  // H is the innovation's own dependence on the attitude, tilt included (the field is
+  // projected with the estimated roll and pitch): −∂y/∂q by central differences of
+  // y(q) = declination − direction of R(q) m_body.
+  const auto innovation_at = [&](const ekf::Quat& q) {
+    const Vector3d m = ekf::rotation_matrix(q) * m_body;
+    return d - std::atan2(m.y(), m.x());
+  };
+  ekf::Prediction<1> pr;
+  pr.H.setZero();
+  for (int i = 0; i < 4; ++i) {
+    ekf::Quat qp = ekf::attitude(x0), qm = qp;
+    qp[i] += 1e-7;
+    qm[i] -= 1e-7;
+    pr.H(0, ekf::kQuat + i) = -(innovation_at(qp) - innovation_at(qm)) / 2e-7;
+  }
+  {
+    // The tilt part is there: ∂ψ/∂q alone (predict_heading) differs from it.
+    const double tilt_part = (pr.H - ekf::predict_heading(x0).H).cwiseAbs().maxCoeff();
+    check(tilt_part > 1e-3,
+          "heading H carries the tilt (|H − ∂ψ/∂q| = " + std::to_string(tilt_part) + ")");
+  }
   // The covariance is the Joseph form of the heading-restricted gain, formed densely:
   // K = P Hᵀ/S with its quaternion rows projected on the rotation about Down.
   {
-    const ekf::Prediction<1> pr = ekf::predict_heading(x0);
     const double s = (pr.H * p0 * pr.H.transpose())(0, 0) + cfg.mag.heading_var_rad2;
     StateVector k = p0 * pr.H.transpose() / s;
     const ekf::Quat v = 0.5 * ekf::quat_multiply(ekf::Quat(0.0, 0.0, 0.0, 1.0), ekf::attitude(x0));
@@ -531,9 +551,10 @@ void test_heading_update() {
     StateVector x1 = x0 + k * r.innovation[0];
     ekf::normalize_attitude(x1, joseph);
     const double err = (f.covariance() - joseph).cwiseAbs().maxCoeff();
-    check(err < 1e-14, "heading update covariance equals the Joseph form of its gain (max |diff| " +
-                           std::to_string(err) + ")");
-    check((f.state() - x1).cwiseAbs().maxCoeff() < 1e-14, "heading update state X + K y");
+    // To the central differences' truncation of H (~1e-9 of its entries).
+    check(err < 1e-9, "heading update covariance equals the Joseph form of its gain (max |diff| " +
+                          std::to_string(err) + ")");
+    check((f.state() - x1).cwiseAbs().maxCoeff() < 1e-9, "heading update state X + K y");
   }
   const ekf::Quat q = ekf::attitude(f.state());
   const double new_yaw = ekf::quat_yaw(q);
