@@ -859,13 +859,13 @@ class OracleFilter:
         h, hm = predict_heading(past[0])
         psi_meas = h[0] + wrap_pi(c.declination_rad - math.atan2(m[1], m[0]))
         y = np.array([wrap_pi(psi_meas - h[0])])
-        # The tilt's share of the innovation, a consider term in R (aid/mag_heading.hpp):
-        # the direction's ∂/∂q less H's ∂ψ/∂q, its variance over the current P_qq.
+        # H: the innovation's own dependence on the attitude, tilt included (aid/mag_heading.hpp).
         ne2 = m[0] ** 2 + m[1] ** 2
-        consider = np.array([-m[1] / ne2, m[0] / ne2, 0.0]) @ rotate_jacobian(q, m_body)
-        consider = consider - hm[0, QUAT]
-        r = c.heading_var_rad2 + float(consider @ self.p[QUAT, QUAT] @ consider)
-        self._apply(rec, y, hm, np.array([[r]]), c.mag_gate_chi2, heading_only=True)
+        hm = np.zeros((1, NUM_STATES))
+        hm[0, QUAT] = np.array([-m[1] / ne2, m[0] / ne2, 0.0]) @ rotate_jacobian(q, m_body)
+        self._apply(
+            rec, y, hm, np.array([[c.heading_var_rad2]]), c.mag_gate_chi2, heading_only=True
+        )
         return rec
 
     def update_sonar(self, t: float, range_m: float, valid: bool) -> UpdateRecord:

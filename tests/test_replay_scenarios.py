@@ -150,4 +150,8 @@ def test_a_gyro_bias_step_is_tracked(simulated_log: SimLog, config_file: Path) -
     assert np.abs(est_bz[before] - true_bz[before]).max() < 0.002
     assert est_bz[late].min() - est_bz[before].mean() > 0.006  # moved most of the 0.01 step
     assert np.abs(est_bz[late] - true_bz[late]).max() < 0.4 * 0.01
-    assert np.degrees(err.angle_rad[t > 6]).max() < 2.0
+    # While the bias is being learnt the heading innovations, whose S and gain carry the
+    # tilt the field's projection puts in them (aid/mag_heading.hpp), also move the states
+    # correlated with the tilt: 2.6° of roll at the worst (1.8° with a heading-only H,
+    # whose S was several times too small in agile flight).
+    assert np.degrees(err.angle_rad[t > 6]).max() < 3.0

@@ -102,10 +102,7 @@ inline bool fuse(const Prediction<M>& pr, const Observation<M>& obs, StateVector
   using Gain = Eigen::Matrix<double, kNumStates, M>;
   const Eigen::Matrix<double, M, kNumStates>& h = pr.H;
   const Eigen::Matrix<double, M, 1>& y = obs.y;
-  MatM r = obs.r;
-  if (obs.has_consider) {  // R + C P_qq Cᵀ (Observation::consider_quat)
-    r += obs.consider_quat * p.template block<4, 4>(kQuat, kQuat) * obs.consider_quat.transpose();
-  }
+  const MatM& r = obs.r;
   // H's non-zero entries (row i, column j), column-major, from the columns the
   // prediction names: scanning all 17·M entries, twice, cost more than the products.
   std::array<int, M * kNumStates> nz_row, nz_col;

@@ -45,14 +45,6 @@ struct Observation {
   /// The heading-only gain of §3.2.2 (M = 1): its quaternion rows restricted to a
   /// rotation about Down, so roll and pitch never change by this update.
   bool heading_only = false;
-  /// A consider term: the innovation also depends on the attitude through C (per
-  /// quaternion component) in a way the update does not correct (the magnetometer's
-  /// tilt: the field is projected with the estimated roll and pitch). That error's
-  /// variance, C P_qq Cᵀ, is added to R, so S is the innovation's real spread; the
-  /// attitude's covariance with the other states is left out of it (Schmidt's consider
-  /// filter without the cross terms).
-  Eigen::Matrix<double, M, 4> consider_quat = Eigen::Matrix<double, M, 4>::Zero();
-  bool has_consider = false;
 };
 
 }  // namespace nav_tune::ekf

@@ -4,15 +4,13 @@
 // to body FRD by MagConfig::rotation and to NED with the attitude estimate at the
 // validity time, which removes the dip; the angle of its North–East projection against
 // the declination (rad, east positive) is the heading error. h(X) = ψ(q), the Z-Y-X
-// yaw (rad); H = ∂ψ/∂q, quaternion columns only. The field is projected with the
-// *estimated* roll and pitch, so a tilt error δ moves the measured heading too, by up to
-// tan(dip)·δ (1.9δ at a 62° dip): the innovation's full dependence on the attitude is
-// ∂/∂q of the direction of R(q) m_body, and its part beyond ∂ψ/∂q enters R as a consider
-// term (measurement.hpp), not H, so the update still corrects the heading only (left
-// out, S was several times too small in agile flight, where the tilt σ is a few mrad
-// against a heading σ of 2 mrad, and a likelihood fit inflated the process noise to make
-// up for it; in H, the gyro-bias rows of the gain took the heading's innovations into
-// the tilt). The update is heading-only: the gain's
+// yaw (rad). H is the innovation's own dependence on the attitude, ∂/∂q of the direction
+// of R(q) m_body: for a rotation about Down it is ∂ψ/∂q, but the field is projected with
+// the *estimated* roll and pitch, so a tilt error δ moves the measured heading too, by
+// up to tan(dip)·δ (1.9δ at a 62° dip). H = ∂ψ/∂q alone leaves that out of S: during
+// agile flight, with tilt σ of a few mrad against a heading σ of 2 mrad, the innovations
+// are several times the S the filter expects (and a likelihood fit inflates the process
+// noise to make up for it). Quaternion columns only. The update is heading-only: the gain's
 // quaternion rows are restricted to rotations about Down, so roll and pitch never change
 // by it (fusion.hpp: P in Joseph form for that non-optimal gain). R = σ²_ψ, rad².
 #pragma once
@@ -85,18 +83,15 @@ struct MagHeading {
       return false;
     }
     // Measured heading = ψ̂ + (declination − direction of the projected field), so the
-    // innovation is that bracket itself: only predict()'s H is needed, not ψ̂ (formed
-    // here without it, as predict_heading() forms it).
-    pr.H.block<1, 4>(0, kQuat) = quat_yaw_jacobian(q);
+    // innovation is that bracket itself, y = declination − atan2(m_E, m_N) with
+    // m = R(q) m_body, and H = ∂ atan2(m_E, m_N)/∂q = [−m_E, m_N, 0]/|m_NE|² · ∂(R(q) m_body)/∂q
+    // (file comment; ψ̂ itself is not needed).
+    const double ne2 = m.x() * m.x() + m.y() * m.y();
+    const Eigen::RowVector3d d_direction(-m.y() / ne2, m.x() / ne2, 0.0);
+    pr.H.block<1, 4>(0, kQuat) = d_direction * rotate_jacobian(q, m_body);
     pr.columns = state_columns(kQuat, 4);
     obs.y[0] = wrap_pi(c.declination_rad - std::atan2(m.y(), m.x()));
     obs.r(0, 0) = c.heading_var_rad2;
-    // The consider term: ∂ atan2(m_E, m_N)/∂q = [−m_E, m_N, 0]/|m_NE|² · ∂(R(q) m_body)/∂q,
-    // less the ∂ψ/∂q that H carries.
-    const double ne2 = m.x() * m.x() + m.y() * m.y();
-    const Eigen::RowVector3d d_direction(-m.y() / ne2, m.x() / ne2, 0.0);
-    obs.consider_quat = d_direction * rotate_jacobian(q, m_body) - pr.H.block<1, 4>(0, kQuat);
-    obs.has_consider = true;
     obs.gate_chi2 = c.gate_chi2;
     obs.heading_only = true;
     return true;
