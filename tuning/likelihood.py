@@ -494,9 +494,9 @@ def fisher_scoring(
     """Maximise the posterior from ``u0`` over the ``free`` knobs (default: all).
 
     Each iteration: the outliers screened at θ, the sensitivities (1 + len(free) replays),
-    the knobs the data inform (:func:`_informed`; the others stay where they are, out of
-    the step — left in, a knob with no information takes its step from the prior alone,
-    hits the trust region first and throttles every other knob's step), the
+    the knobs the data inform (:func:`_informed`; the others go back to their prior and
+    stay out of the step — left in, a knob with no information takes its step from the
+    prior alone, hits the trust region first and throttles every other knob's step), the
     scoring step δ = −(I + P⁻¹)⁻¹ ∇(L + prior) over the informed ones, and a backtracking
     line search on the objective. Stops when the step's predicted decrease is below
     ``tolerance`` (log-likelihood units) or after ``max_iterations``; the information at
@@ -515,10 +515,9 @@ def fisher_scoring(
     for iterations in range(1, max_iterations + 1):
         current = problem.objective(sens.base)
         history.append(current)
-        # The knobs the data do not inform now stay where they are, out of the step.
-        # (Put back at their prior, a process noise informed a few iterations ago and
-        # fitted far from it jumped back with every trial, and no step improved.)
         start = u.copy()
+        held = np.setdiff1d(candidates, idx)
+        start[held] = u0p[held]
         if not len(idx):
             converged = True
             break
