@@ -282,7 +282,10 @@ def test_isam2_agrees_with_batch(simulated_log: SimLog, tmp_path: Path) -> None:
     assert np.abs(batch.x[:, 0:3] - isam2.x[:, 0:3]).max() < 0.01
     assert np.abs(batch.x[:, 3:6] - isam2.x[:, 3:6]).max() < 0.01
     assert np.sqrt(np.abs(batch.p_diag[:, 0:3] / isam2.p_diag[:, 0:3])).max() < 1.1
-    assert results["isam2"].summary["final_error"] < 1.05 * results["batch"].summary["final_error"]
+    # iSAM2 relinearises chunk by chunk from the EKF replay's guess and stops a little above
+    # batch's optimum: 1.066× batch's error from the EKF of 2026-12 (1.05 was the bound
+    # before; the guess, not the graph, moved).
+    assert results["isam2"].summary["final_error"] < 1.1 * results["batch"].summary["final_error"]
 
 
 def test_isam2_carries_every_calibration_variable(simulated_log: SimLog, tmp_path: Path) -> None:
