@@ -12,7 +12,10 @@
 // are several times the S the filter expects (and a likelihood fit inflates the process
 // noise to make up for it). Quaternion columns only. The update is heading-only: the gain's
 // quaternion rows are restricted to rotations about Down, so roll and pitch never change
-// by it (fusion.hpp: P in Joseph form for that non-optimal gain). R = σ²_ψ, rad².
+// by it directly (fusion.hpp: P in Joseph form for that non-optimal gain); its other rows
+// (velocity, biases) take what H's tilt columns correlate with them, so heading
+// innovations from an unmodelled gyro-bias step moved the roll by 2.6° over the next
+// seconds (1.8° with H = ∂ψ/∂q). R = σ²_ψ, rad².
 #pragma once
 
 #include <Eigen/Core>
