@@ -856,7 +856,7 @@ class OracleFilter:
         if not math.hypot(m[0], m[1]) > c.min_horizontal_fraction * math.sqrt(float(m @ m)):
             rec.status = UpdateStatus.DEGENERATE
             return rec
-        h, hm = predict_heading(past[0])
+        h, _ = predict_heading(past[0])  # its H is ∂ψ/∂q; the innovation's is below
         psi_meas = h[0] + wrap_pi(c.declination_rad - math.atan2(m[1], m[0]))
         y = np.array([wrap_pi(psi_meas - h[0])])
         # H: the innovation's own dependence on the attitude, tilt included (aid/mag_heading.hpp).

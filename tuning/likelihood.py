@@ -322,21 +322,21 @@ def sensitivity(problem: LikelihoodProblem, u: F64, free: Sequence[int]) -> Sens
     steps = problem.space.steps()
     knobs = problem.space.knobs
     us = [u]
-    for i in free:
+    opposite_us: list[F64] = []
+    central: list[int] = []  # positions in ``free`` of the latencies: central differences
+    for j, i in enumerate(free):
         v = u.copy()
         # Step away from a bound: forward differences must stay inside the knob's range.
-        hi = knobs[i].bounds_u[1]
-        v[i] = u[i] + steps[i] if u[i] + steps[i] <= hi else u[i] - steps[i]
+        lo, hi = knobs[i].bounds_u
+        h = steps[i] if u[i] + steps[i] <= hi else -steps[i]
+        v[i] = u[i] + h
         us.append(v)
-    # The latencies also get the opposite step, for a central difference (below).
-    central = [
-        j for j, i in enumerate(free)
-        if knobs[i].kind == "latency" and knobs[i].bounds_u[0] <= 2 * u[i] - us[j + 1][i] <= knobs[i].bounds_u[1]
-    ]  # fmt: skip
-    for j in central:
-        v = u.copy()
-        v[free[j]] = 2 * u[free[j]] - us[j + 1][free[j]]
-        us.append(v)
+        if knobs[i].kind == "latency" and lo <= u[i] - h <= hi:
+            w = u.copy()
+            w[i] = u[i] - h
+            opposite_us.append(w)
+            central.append(j)
+    us += opposite_us
     evs = problem.evaluate_many(us)
     base, shifted, opposite = evs[0], evs[1 : len(free) + 1], evs[len(free) + 1 :]
     n = len(problem.space)
