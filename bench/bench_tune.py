@@ -254,7 +254,10 @@ def timing(minutes: int) -> dict[str, Any]:
 class Row:
     """One table row: the tune --json entry ``group.name`` (element ``axis``), its truth
     from the log (``tests/sim_truth.tuning_truths``), and how it is shown (unit and
-    scale; ``relative``: the error as a fraction of the truth, for a σ)."""
+    scale; ``relative``: the error as a fraction of the truth, for a σ). ``sigma_of_var``:
+    the entry is a variance-like key (the ``acls`` estimates, by configuration key) and the
+    row shows σ = √(value · sigma_of_var) (1 for a variance, the IMU's rate for an
+    accelerometer's density, 4 × the rate for the gyro's quaternion density)."""
 
     label: str
     group: str
@@ -264,9 +267,11 @@ class Row:
     unit: str
     scale: float
     relative: bool = False
+    sigma_of_var: float = 0.0
 
 
 _AXES: Final = ("N", "E", "D")
+IMU_RATE_HZ: Final = 100.0  # the simulator's IMU (an accuracy row's density → per-sample σ)
 _BODY: Final = ("x", "y", "z")
 ROWS: Final = (
     Row("GPS position latency", "gps", "position_latency_s", None, "gps_pos_lat", "ms", 1e3),
@@ -287,6 +292,15 @@ ROWS: Final = (
       for i, a in enumerate(_BODY[:2])),
     *(Row(f"radar position {a}", "radar", "position_m", i, f"radar{i}", "cm", 1e2)
       for i, a in enumerate(_BODY[:2])),
+    # The third estimate (autocovariance least squares at the likelihood's start).
+    *(Row(f"ACLS GPS position σ {a}", "acls", "gps.position_var_m2", i, f"pos_sigma{i}", "mm",
+          1e3, True, 1.0) for i, a in enumerate(_AXES)),
+    *(Row(f"ACLS GPS velocity σ {a}", "acls", "gps.velocity_var_m2ps2", i, f"vel_sigma{i}",
+          "mm/s", 1e3, True, 1.0) for i, a in enumerate(_AXES)),
+    *(Row(f"ACLS IMU accel σ {a}", "acls", "process.accel_var_m2ps3", i, "accel_sigma", "m/s²",
+          1.0, True, IMU_RATE_HZ) for i, a in enumerate(_AXES)),
+    Row("ACLS IMU gyro σ", "acls", "process.quat_var_ps", None, "gyro_sigma", "mrad/s", 1e3, True,
+        4.0 * IMU_RATE_HZ),
 )  # fmt: skip
 
 
@@ -296,10 +310,16 @@ def _entry(summary: dict[str, Any], row: Row) -> dict[str, Any] | None:
         return None
     pick = (lambda x: x) if row.axis is None else (lambda x: x[row.axis])
     lo, hi = pick(p["ci95"])
+
+    def shown(x: float | None) -> float:
+        if x is None:
+            return math.nan
+        return math.sqrt(max(float(x), 0.0) * row.sigma_of_var) if row.sigma_of_var else float(x)
+
     return {
-        "value": float(pick(p["value"])),
-        "lo": math.nan if lo is None else float(lo),
-        "hi": math.nan if hi is None else float(hi),
+        "value": shown(pick(p["value"])),
+        "lo": shown(lo),
+        "hi": shown(hi),
         "excited": bool(pick(p["excited"])),
     }
 

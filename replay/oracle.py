@@ -50,7 +50,7 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import TYPE_CHECKING, Final, TypeAlias
+from typing import TYPE_CHECKING, Final, Protocol, TypeAlias
 
 import numpy as np
 import numpy.typing as npt
@@ -486,13 +486,20 @@ class BaroOffset:
         }
 
 
-def normalize_attitude(x: F64, p: F64) -> tuple[F64, F64]:
-    """q ← q/|q| and P ← J P Jᵀ, J = blockdiag(I₆, (I − q̂q̂ᵀ)/|q|, I₇), then symmetrised."""
-    q = x[QUAT]
+def normalization_jacobian(q: F64) -> F64:
+    """J = blockdiag(I₆, (I − q̂q̂ᵀ)/|q|, I₇): the derivative of q ↦ q/|q| in the full state."""
     n = math.sqrt(float(q @ q))
     u = q / n
     j = _EYE17.copy()
     j[QUAT, QUAT] = (_EYE4 - np.outer(u, u)) / n
+    return j
+
+
+def normalize_attitude(x: F64, p: F64) -> tuple[F64, F64]:
+    """q ← q/|q| and P ← J P Jᵀ (:func:`normalization_jacobian`), then symmetrised."""
+    q = x[QUAT]
+    n = math.sqrt(float(q @ q))
+    j = normalization_jacobian(q)
     p = j @ p @ j.T
     x = x.copy()
     x[QUAT] = q / n
@@ -697,11 +704,49 @@ class UpdateRecord:
         self.r = np.zeros((self.dim, self.dim))
 
 
+@dataclass(frozen=True)
+class AppliedUpdate:
+    """An accepted update as the filter applied it: aid source ``sensor`` at filter time
+    ``t`` (s), innovation ``y``, its ``h``, the gain ``k`` applied (the heading update's
+    projected), ``r``, ``s`` = H P Hᵀ + R and the renormalisation Jacobian ``norm`` after
+    it: P ← J [(I−KH) P (I−KH)ᵀ + K R Kᵀ] Jᵀ."""
+
+    sensor: str
+    t: float
+    y: F64
+    h: F64
+    k: F64
+    r: F64
+    s: F64
+    norm: F64
+
+
+class LinearisationObserver(Protocol):
+    """Told every linear map the filter applies to its covariance, in order — what the
+    autocovariance least squares (:mod:`nav_tune.tuning.acls`) needs to say how the
+    filter's *actual* errors evolve under noise other than the configured. All matrices
+    are the filter's own (17 states, :data:`~nav_tune.estimation.STATE_NAMES`)."""
+
+    def started(self, t: float, p: F64) -> None:
+        """The filter initialised at time t (s) with covariance ``p`` (renormalised)."""
+
+    def propagated(self, phi: F64, q_diag_dt: F64, norm: F64) -> None:
+        """P ← J (Φ P Φᵀ + diag(q_diag_dt)) Jᵀ with J = ``norm``."""
+
+    def updated(self, update: AppliedUpdate) -> None:
+        """An accepted update (:class:`AppliedUpdate`)."""
+
+
 class OracleFilter:
-    """The 17-state EKF of §3.2 in numpy (same contract as filter.hpp's Filter<512>)."""
+    """The 17-state EKF of §3.2 in numpy (same contract as filter.hpp's Filter<512>).
+
+    ``observer`` (None: none) is told of every covariance map (:class:`LinearisationObserver`);
+    ``sensor`` names the aid source of the update in progress (the driver sets it)."""
 
     def __init__(self, cfg: Params, history_capacity: int = HISTORY_CAPACITY) -> None:
         self.cfg = cfg
+        self.observer: LinearisationObserver | None = None
+        self.sensor = ""
         self.initialised = False
         self.time = 0.0
         self.x = np.zeros(NUM_STATES)
@@ -729,6 +774,8 @@ class OracleFilter:
         if accel is None or gyro is None:
             accel = gyro = None
         self.x, self.p = normalize_attitude(np.array(x, dtype=np.float64), np.array(p))
+        if self.observer is not None:
+            self.observer.started(t, self.p)
         self.time = t
         self.initialised = True
         self._have_gyro = gyro is not None
@@ -814,6 +861,8 @@ class OracleFilter:
         speed2 = self.x[3] ** 2 + self.x[4] ** 2
         q_diag[TERRAIN] = c.terrain_var_m2ps + c.terrain_var_per_speed2_s * speed2
         p = phi @ self.p @ phi.T + np.diag(q_diag * dt)
+        if self.observer is not None:
+            self.observer.propagated(phi, q_diag * dt, normalization_jacobian(self.x[QUAT]))
         self.x, self.p = normalize_attitude(self.x, p)
 
     # -- updates
@@ -980,6 +1029,9 @@ class OracleFilter:
             k[QUAT] = (np.outer(v, v) / float(v @ v)) @ k[QUAT]
         dx = k @ y
         p = self.p - k @ hp - hp.T @ k.T + k @ s @ k.T
+        if self.observer is not None:
+            norm = normalization_jacobian((self.x + dx)[QUAT])
+            self.observer.updated(AppliedUpdate(self.sensor, self.time, y, hm, k, r, s, norm))
         self.x, self.p = normalize_attitude(self.x + dx, 0.5 * (p + p.T))
         self.correction_sum = self.correction_sum + dx
         rec.status = UpdateStatus.ACCEPTED
@@ -1102,6 +1154,7 @@ class _Driver:
             self.cursor += 1
 
     def _measure(self, name: str, i: int, t: float) -> None:
+        self.filter.sensor = name
         aligning = self.init.mode == "static" and not self.filter.initialised and t >= self.t0
         self.out[name].put(i, _UPDATES[name](self, i, t, aligning))
 
@@ -1227,6 +1280,7 @@ def oracle_replay(
     progress: Callable[[int], None] | None = None,
     *,
     fusion_order: str = "arrival",
+    observer: LinearisationObserver | None = None,
 ) -> ReplayResult:
     """Replay ``inputs`` through the numpy EKF with the C++ batch driver's semantics.
 
@@ -1235,13 +1289,15 @@ def oracle_replay(
     :func:`nav_tune.replay.driver.replay` and the CLI's progress bar): every
     :data:`PROGRESS_EVERY` samples, then the rest; the calls sum to the number of IMU
     samples. The inputs are not modified. ``fusion_order``: ``"arrival"`` or ``"validity"``
-    (``[replay] fusion_order``: when each measurement is fused, replay.hpp).
+    (``[replay] fusion_order``: when each measurement is fused, replay.hpp). ``observer``
+    is told of every covariance map of the run (:class:`LinearisationObserver`).
     """
     if fusion_order not in FUSION_ORDERS:
         raise ValueError(f"fusion_order must be one of {FUSION_ORDERS}, not {fusion_order!r}")
     validity = fusion_order == "validity"
     shifts = [_row_latency(config, row) if validity else 0.0 for row in AID_SOURCES]
     drv = _Driver(inputs, Params.of(config), init, shifts)
+    drv.filter.observer = observer
     t_imu = np.asarray(inputs.imu.t_s, dtype=np.float64)
     accel, gyro = _xyz(inputs.imu.accel), _xyz(inputs.imu.gyro)
     n = len(t_imu)

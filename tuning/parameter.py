@@ -16,7 +16,16 @@ from dataclasses import dataclass, field
 from typing import Any, Final
 
 # The methods a parameter can come from (the "method" of the tuned TOML's comments and --json).
-METHODS: Final = ("likelihood", "profile", "xcorr", "smoother", "allan", "residual", "prior")
+METHODS: Final = (
+    "likelihood",
+    "profile",
+    "xcorr",
+    "smoother",
+    "allan",
+    "residual",
+    "acls",
+    "prior",
+)
 
 
 def _jsonable(x: float) -> float | None:

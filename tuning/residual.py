@@ -410,14 +410,15 @@ def _floor(prior: F64) -> F64:
     return np.where(prior > 0, FLOOR_FRACTION * prior, ABSOLUTE_FLOOR)
 
 
-def _excited(lo: float, hi: float) -> bool:
+def interval_excited(lo: float, hi: float) -> bool:
+    """An interval that pins a positive value down: finite, above 0, hi/lo < EXCITED_SPAN."""
     return bool(math.isfinite(lo) and math.isfinite(hi) and lo > 0 and hi / lo < EXCITED_SPAN)
 
 
 def _parameter(
     key: str, value: F64, lo: F64, hi: F64, prior: F64, *, note: str, extra: dict[str, Any]
 ) -> Parameter:
-    excited = tuple(_excited(float(a), float(b)) for a, b in zip(lo, hi, strict=True))
+    excited = tuple(interval_excited(float(a), float(b)) for a, b in zip(lo, hi, strict=True))
     shown = tuple(
         float(v) if x else float(p) for v, p, x in zip(value, prior, excited, strict=True)
     )

@@ -30,6 +30,7 @@ NOT_PARAMETERS = (
     "log",
     "output",
     "allan",
+    "acls",
     "gps_noise_model",
     "noise_floors",
 )
@@ -154,6 +155,10 @@ def render(result: dict[str, Any], console: Console) -> None:
     elif allan:
         table = _parameter_table({"allan": allan})
         table.title = "IMU noise from the Allan deviation of the longest static stretch"
+        console.print(table)
+    if result.get("acls"):
+        table = _parameter_table({"acls": result["acls"]})
+        table.title = "noise by autocovariance least squares (a third estimate)"
         console.print(table)
     for name, v in result["validation"].items():
         console.print(_validation_table(name, v))
