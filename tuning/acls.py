@@ -445,7 +445,9 @@ def fit_acls(
         lo, hi = np.percentile(reps[1:], [2.5, 97.5], axis=0) if n_bootstrap else (reps[0],) * 2
         # NaN (not fitted) or not pinned down: the scale stays where this pass ran.
         step = np.where(
-            [interval_excited(float(a), float(b)) for a, b in zip(lo, hi, strict=True)], reps[0], total
+            [interval_excited(float(a), float(b)) for a, b in zip(lo, hi, strict=True)],
+            reps[0],
+            total,
         )
         current = scaled_config(config, components, step)
         total = step
