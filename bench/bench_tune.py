@@ -8,7 +8,8 @@ started as a new user would be: GPS and magnetometer latencies 0, the GPS antenn
 CG (the file :data:`START_TOML`). The wall time is split, by timing the calls the tune makes
 (``run_tune`` itself is not changed), into the likelihood's C++ replays (wall time with at
 least one replay running: they run two at a time on the thread pool), the cross-correlation
-of GPS and IMU (with its own replays), the validation (the input and the tuned
+of GPS and IMU (with its own replays), the autocovariance least squares (its numpy oracle
+replay of the first 150 s), the validation (the input and the tuned
 configuration replayed as ``nav-tune replay`` would), the set-up (inputs, initial state) and
 the rest (the likelihood's numpy: innovation likelihoods, sensitivities, information). The
 baseline, measured in the same run, is one plain replay of the same log with the input
@@ -159,6 +160,7 @@ def _timed_tune() -> Iterator[_Timeline]:
         for name, target, attribute in (
             ("xcorr", tune_run, "gps_latency_xcorr_replayed"),
             ("validation", tune_run, "validate"),
+            ("acls", tune_run, "fit_acls"),
             ("setup", driver, "replay_inputs"),
             ("setup", driver, "initial_state"),
         ):
@@ -212,12 +214,14 @@ def timing(minutes: int) -> dict[str, Any]:
     xcorr_s = tl.phases.get("xcorr", 0.0)
     validation_s = tl.phases.get("validation", 0.0)
     setup_s = tl.phases.get("setup", 0.0)
+    acls_s = tl.phases.get("acls", 0.0)
     shares = {
         "likelihood replays": replay_wall,
         "cross-correlation": xcorr_s,
+        "autocovariance LS (oracle)": acls_s,
         "validation": validation_s,
         "set-up (inputs, initial state)": setup_s,
-        "rest (likelihood numpy)": wall - replay_wall - xcorr_s - validation_s - setup_s,
+        "rest (likelihood numpy)": wall - replay_wall - xcorr_s - acls_s - validation_s - setup_s,
     }
     return {
         "flight": f"mission, {minutes} min (bench/_missions.py, seed 3, simulator defaults)",

@@ -144,10 +144,6 @@ def _covered(summary: dict[str, Any], truth: dict[str, float]) -> list[tuple[str
     return out
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 14 open: 38 of 45 intervals held the truth at 1b9a9b7 (84 %, the bar is 85 %)",
-)
 def test_the_intervals_cover_the_truth_over_three_seeds(
     aggressive: tuple[Log, TuneOutcome, dict[str, Any]],
     simulated_log: SimLog,

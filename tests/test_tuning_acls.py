@@ -105,7 +105,7 @@ def test_the_gps_noise_comes_back_from_a_configuration_25_times_too_noisy(
     inputs = driver.replay_inputs(log, config)
     init = driver.initial_state(log, inputs, config)
     fit = acls.fit_acls(inputs, config, init, iterations=2, span_s=120.0, n_bootstrap=100)
-    params = acls.acls_parameters(fit, config, config)
+    params = acls.acls_parameters(fit, config, config, where="the test's configuration")
     covered = []
     for key, name in (
         ("gps.position_var_m2", "pos_sigma"),

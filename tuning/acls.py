@@ -493,13 +493,14 @@ def _row_of_key(key: str) -> AidSource | None:
 
 
 def acls_parameters(
-    fit: AclsFit, run_config: FilterConfig, prior_config: FilterConfig
+    fit: AclsFit, run_config: FilterConfig, prior_config: FilterConfig, *, where: str
 ) -> dict[str, Parameter]:
     """One :class:`Parameter` per noise key of the fit (method ``"acls"``), by dotted key:
     θ times ``run_config``'s value (the configuration the ALS ran at), a variance key
     scaled by θ, a range sensor's σ = sigma0_m + sigma_fraction · range by √θ (one scale on
     its R: both coefficients; ALS does not separate them). Priors and the value of an
-    unexcited element: ``prior_config``'s. ``extra``: ``scale`` and ``scale_ci95`` per element."""
+    unexcited element: ``prior_config``'s. ``extra``: ``scale`` and ``scale_ci95`` per element.
+    ``where`` says in the note which configuration the ALS ran at."""
     by_key: dict[str, list[int]] = {}
     for i, c in enumerate(fit.components):
         by_key.setdefault(c.key, []).append(i)
@@ -517,6 +518,7 @@ def acls_parameters(
                 power=power,
                 run_config=run_config,
                 prior_config=prior_config,
+                where=where,
             )
     return out
 
@@ -530,6 +532,7 @@ def _scaled_parameter(
     power: float,
     run_config: FilterConfig,
     prior_config: FilterConfig,
+    where: str,
 ) -> Parameter:
     base = np.atleast_1d(np.asarray(run_config.get(key), dtype=np.float64))
     prior = np.atleast_1d(np.asarray(prior_config.get(key), dtype=np.float64))
@@ -546,7 +549,7 @@ def _scaled_parameter(
         cis.append((b * float(lo[j]) ** power, b * float(hi[j]) ** power))
     note = (
         f"autocovariance least squares of {fit.products} innovation products over"
-        f" {fit.span_s:.0f} s (lags ≤ {LAGS}), at the likelihood fit's start"
+        f" {fit.span_s:.0f} s (lags ≤ {LAGS}), at {where}"
     )
     if not all(excited):
         note += "; an unexcited element: its interval spans more than ×10, prior kept"

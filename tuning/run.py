@@ -82,7 +82,8 @@ class TuneOutcome:
     allan: AllanResult
     gps_noise: NoiseModelChoice | None
     floors: Floors
-    acls: AclsFit
+    acls_start: AclsFit  # at the likelihood's start (its measurement noise is the start's)
+    acls: AclsFit  # at the tuned configuration: the reported third estimate
     acls_parameters: dict[str, Parameter]
 
     def toml(self) -> str:
@@ -299,6 +300,11 @@ def run_tune(
     floored, floors = gate_floor(inputs, init, input_shares, tuned.config)
     parameters = floored_parameters(parameters, floored, floors)
     tuned = _floored_resolved(tuned, floored, parameters)
+    # The autocovariance least squares again, at the tuned configuration: the third estimate
+    # of the noise. Its scales θ near 1 say the innovations agree with the tuned noise.
+    acls_tuned = fit_acls(inputs, tuned.config, init)
+    if progress is not None:
+        progress(1)
     validation: dict[str, Any] = {}
     if before is not None:
         validation["log"] = {
@@ -336,8 +342,15 @@ def run_tune(
         allan=allan,
         gps_noise=gps_noise,
         floors=floors,
-        acls=acls,
-        acls_parameters=acls_parameters(acls, acls_config, cfg),
+        acls_start=acls,
+        acls=acls_tuned,
+        # Priors: the likelihood's (the Allan noise where measured).
+        acls_parameters=acls_parameters(
+            acls_tuned,
+            tuned.config,
+            space.config(cfg, space.prior_u()),
+            where="the tuned configuration",
+        ),
     )
 
 
@@ -356,8 +369,8 @@ def tune_summary(outcome: TuneOutcome) -> dict[str, Any]:
             if allan.ok
             else {"reason": allan.reason}
         ),
-        # The noise by autocovariance least squares (tuning.acls), by configuration key: a
-        # third estimate beside the likelihood's and the Allan deviation's.
+        # The noise by autocovariance least squares (tuning.acls) at the tuned configuration,
+        # by configuration key: a third estimate beside the likelihood's and the Allan's.
         "acls": {key: p.to_json() for key, p in outcome.acls_parameters.items()},
         "gps_noise_model": outcome.gps_noise.to_json() if outcome.gps_noise else None,
         "noise_floors": {

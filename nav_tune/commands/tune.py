@@ -158,7 +158,7 @@ def render(result: dict[str, Any], console: Console) -> None:
         console.print(table)
     if result.get("acls"):
         table = _parameter_table({"acls": result["acls"]})
-        table.title = "noise by autocovariance least squares (a third estimate)"
+        table.title = "noise by autocovariance least squares at the tuned configuration"
         console.print(table)
     for name, v in result["validation"].items():
         console.print(_validation_table(name, v))
