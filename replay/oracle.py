@@ -38,6 +38,11 @@ Filter, as the C++ (file comment of filter.hpp for the reasons):
 * the magnetometer update is heading only: the quaternion rows of K are projected on the
   rotation about Down.
 
+A :class:`LinearisationObserver` (``oracle_replay(..., observer=…)``) is told of every
+linear map applied to P — Φ and Q of each covariance propagation, H, K, R and S of each
+accepted update, the renormalisation Jacobians — which the autocovariance least squares
+(:mod:`nav_tune.tuning.acls`) needs and the C++ filter does not keep.
+
 The configuration is read by attribute with the field names of config.hpp
 (``cfg.gps.antenna_position_m``, ``cfg.process.accel_var_m2ps3``, …): any object tree with
 those names works (:data:`FilterConfigLike`).

@@ -152,7 +152,9 @@ def test_the_intervals_cover_the_truth_over_three_seeds(
     """The issue's coverage, on the 3 seeds CI affords (bench/bench_tune.py runs 20): of
     the 45 intervals of the GPS latencies, lever arm and noise σ and the IMU's σ, at least
     85 % contain the truth (honest 95 % intervals fall below that on 0.7 % of such runs; the
-    intervals before this check covered the latencies on a quarter of the seeds)."""
+    intervals before this check covered the latencies on a quarter of the seeds). Measured
+    at b83b1d7: 39 of 45 (the misses: GPS velocity σ N twice, the accelerometer's σ E
+    twice, GPS position σ E and velocity σ E once each)."""
     log, _, summary = aggressive
     results = _covered(summary, tuning_truths(log, IMU_LATENCY_S))
     for seed in COVERAGE_SEEDS:

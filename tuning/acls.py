@@ -53,10 +53,11 @@ excited and keeps the configured value.
 
 What it assumes, and so where it is biased: the filter's other parameters (latencies, lever
 arms) are right — a wrong latency correlates the innovations too, and ALS reads that as
-noise — and the model is linear about the filter's estimate. :func:`acls_of_config` is
-therefore run by ``nav-tune tune`` at the start the likelihood fit begins from (the
-cross-correlation's latencies, the pre-fit lever arms), and its θ is one of the three
-estimates of the noise reported there.
+noise — and the model is linear about the filter's estimate. ``nav-tune tune``
+(:mod:`nav_tune.tuning.run`) therefore runs it twice: where the likelihood fit starts
+(the cross-correlation's latencies, the pre-fit lever arms), its measurement noise the
+fit's starting point (:func:`start_from_acls`); and at the tuned configuration, the
+third estimate of the noise it reports (scales near 1: the innovations agree with it).
 """
 
 from __future__ import annotations
@@ -92,9 +93,9 @@ N_BOOTSTRAP: Final = 200
 # A scale whose column of the normal equations is below this fraction of the largest (a
 # sensor without accepted updates, a random walk the span cannot show) is not fitted: NaN.
 UNINFORMED: Final = 1e-12
-# A tiny ridge on the normal equations of the rest, relative to their mean diagonal, so
-# that nearly collinear scales stay solvable (their bootstrap spread says they are).
-RIDGE: Final = 1e-12
+# A tiny ridge on the Jacobi-scaled normal equations of the rest (unit diagonal), so that
+# nearly collinear scales stay solvable (their bootstrap spread says they are).
+RIDGE: Final = 1e-10
 
 
 @dataclass(frozen=True)
@@ -333,16 +334,20 @@ class _Problem:
 
     def solve(self, gram: F64, rhs: F64) -> F64:
         m = len(rhs)
-        ridge = RIDGE * max(float(np.trace(gram)) / m, 1e-300)
-        chol = np.linalg.cholesky(gram + ridge * np.eye(m))
+        # Solved for D θ, D = √diag(G) (Jacobi scaling: the scales' columns differ by many
+        # decades — a GPS variance against a bias random walk — and the solver's
+        # tolerances are absolute); D θ ≥ 0 ⇔ θ ≥ 0.
+        d = np.sqrt(np.maximum(np.diagonal(gram), 1e-300))
+        scaled = gram / np.outer(d, d) + RIDGE * np.eye(m)
+        chol = np.linalg.cholesky(scaled)
         self.l_t.value = chol.T
-        self.b.value = np.linalg.solve(chol, rhs)
+        self.b.value = np.linalg.solve(chol, rhs / d)
         # Clarabel (interior point, a cvxpy dependency): OSQP, cvxpy's default for a QP,
         # stops at 1e-3 relative accuracy and warns on the ill-conditioned components.
         self.problem.solve(solver=cp.CLARABEL)
         if self.theta.value is None:
             raise RuntimeError(f"ACLS: cvxpy found no solution ({self.problem.status})")
-        return np.maximum(np.asarray(self.theta.value, dtype=np.float64), 0.0)
+        return np.maximum(np.asarray(self.theta.value, dtype=np.float64), 0.0) / d
 
 
 @dataclass(frozen=True)
