@@ -48,6 +48,8 @@ def test_tune_writes_a_configuration_replay_reads(log_file: Path) -> None:
     for key in ("accel_sigma_mps2", "gyro_sigma_radps", "accel_bias_rw", "gyro_bias_rw"):
         assert key in out["imu"], key
     assert "heading_sigma_rad" in out["mag"] and "sigma_m" in out["sonar"]
+    assert out["acls"]["gps.position_var_m2"]["method"] == "acls"
+    assert len(out["acls"]["gps.position_var_m2"]["scale"]) == 3
     assert len(out["gps"]["lever_arm_m"]["value"]) == 3
     assert {"before", "after"} == set(out["validation"]["log"])
     assert isinstance(out["warnings"], list) and out["output"] == str(tuned)
@@ -85,6 +87,9 @@ def test_tune_text_output_shows_the_tables(log_file: Path) -> None:
     assert run.returncode == 0, run.stderr
     assert "tuned parameters" in run.stdout and "validation: log (input → tuned)" in run.stdout
     assert "gps.position_latency_s" in run.stdout and "sonar.position_m" not in run.stdout
+    # The Allan and the autocovariance tables have rows (they once printed headers only).
+    assert "allan.accel_noise_density" in run.stdout or "Allan deviation:" in run.stdout
+    assert "acls.gps.position_var_m2" in run.stdout
 
 
 def test_latency_json_has_the_three_methods(log_file: Path) -> None:

@@ -88,7 +88,6 @@ LAGS: Final = 5  # same-sensor lags modelled (updates, not seconds)
 SETTLE_S: Final = 20.0  # products this soon after initialisation are left out, s
 MAX_SPAN_S: Final = 150.0  # flight analysed after initialisation, s (the oracle: ~1 s per 10 s)
 BLOCK_S: Final = 5.0  # bootstrap block length, s
-MIN_BLOCKS: Final = 10
 N_BOOTSTRAP: Final = 200
 # A scale whose column of the normal equations is below this fraction of the largest (a
 # sensor without accepted updates, a random walk the span cannot show) is not fitted: NaN.
@@ -165,9 +164,11 @@ class _Blocks:
 
 
 def _congruence(f: F64, a: F64) -> F64:
-    """F Aₘ Fᵀ for every m of a stack A ((M+1)×17×17), as two matrix products."""
-    fa = np.tensordot(a, f, axes=(2, 1))  # Aₘ Fᵀ: m×i×j
-    return np.tensordot(fa, f, axes=(1, 1)).transpose(0, 2, 1)  # (F Aₘ Fᵀ): m×j×i → m×i×j
+    """F Aₘ Fᵀ for every m of a stack A ((M+1)×17×17), as two matrix products (each one
+    BLAS call over the whole stack: half the time of a broadcast ``f @ a @ f.T``)."""
+    m, n, _ = a.shape
+    af = (a.reshape(m * n, n) @ f.T).reshape(m, n, n)  # Aₘ Fᵀ
+    return (f @ af.transpose(1, 0, 2).reshape(n, m * n)).reshape(n, m, n).transpose(1, 0, 2)
 
 
 def _left(f: F64, x: F64) -> F64:

@@ -98,13 +98,12 @@ def _interval(ci: Any) -> str:
     return f"[{_num(ci[0])}, {_num(ci[1])}]"
 
 
-def _parameter_table(result: dict[str, Any]) -> Table:
-    table = Table(title="tuned parameters", title_justify="left")
+def _parameter_table(groups: dict[str, Any], title: str = "tuned parameters") -> Table:
+    """One row per parameter of every group given (``{group: {name: parameter JSON}}``)."""
+    table = Table(title=title, title_justify="left")
     for col in ("parameter", "unit", "value", "95 % interval", "excited", "prior"):
         table.add_column(col, justify="left" if col in ("parameter", "unit") else "right")
-    for group, params in result.items():
-        if group in NOT_PARAMETERS or not isinstance(params, dict):
-            continue
+    for group, params in groups.items():
         for name, p in params.items():
             table.add_row(
                 f"{group}.{name}", p["unit"], _cell(p["value"]), _interval(p["ci95"]),
@@ -148,18 +147,21 @@ def render(result: dict[str, Any], console: Console) -> None:
         f"{fit['replays']:,} replays, {fit['iterations']} scoring iterations "
         f"({'converged' if fit['converged'] else 'not converged'}), {fit['wall_s']:.1f} s",
     )
-    console.print(_parameter_table(result))
+    fitted = {
+        group: params
+        for group, params in result.items()
+        if group not in NOT_PARAMETERS and isinstance(params, dict)
+    }
+    console.print(_parameter_table(fitted))
     allan = result.get("allan", {})
     if "reason" in allan:
         say(console, f"Allan deviation: {allan['reason']}")
     elif allan:
-        table = _parameter_table({"allan": allan})
-        table.title = "IMU noise from the Allan deviation of the longest static stretch"
-        console.print(table)
+        title = "IMU noise from the Allan deviation of the longest static stretch"
+        console.print(_parameter_table({"allan": allan}, title))
     if result.get("acls"):
-        table = _parameter_table({"acls": result["acls"]})
-        table.title = "noise by autocovariance least squares at the tuned configuration"
-        console.print(table)
+        title = "noise by autocovariance least squares at the tuned configuration"
+        console.print(_parameter_table({"acls": result["acls"]}, title))
     for name, v in result["validation"].items():
         console.print(_validation_table(name, v))
     for warning in result.get("warnings", []):
