@@ -106,6 +106,12 @@ def test_the_gps_noise_comes_back_from_a_configuration_25_times_too_noisy(
     init = driver.initial_state(log, inputs, config)
     fit = acls.fit_acls(inputs, config, init, iterations=2, span_s=120.0, n_bootstrap=100)
     params = acls.acls_parameters(fit, config, config, where="the test's configuration")
+    # The mean R each GPS scale multiplied, back in the input configuration's terms (the
+    # second pass ran at R × θ₁): the configured variance itself.
+    labels = [c.label for c in fit.components]
+    for axis in range(3):
+        i = labels.index(f"gps.position_var_m2[{axis}]")
+        assert fit.mean_r[i] == pytest.approx(config.gps.position_var_m2[axis], rel=1e-9)
     covered = []
     for key, name in (
         ("gps.position_var_m2", "pos_sigma"),

@@ -222,6 +222,10 @@ class Tracker:
         self.settle_s, self.span_s = settle_s, span_s
         self.fit_from_s = self.fit_until_s = math.inf  # set when the filter starts
         self.products = 0
+        # Per component, the sum and count of the R element it scales over the fitted
+        # updates: the mean R the filter used (the receiver's σ², a range's (σ₀ + f·r)²).
+        self.r_sum = np.zeros(m)
+        self.r_count = np.zeros(m)
         self.check = check
         self.s_pairs: list[tuple[F64, F64]] = []
 
@@ -297,6 +301,9 @@ class Tracker:
         H Σ(θ); ``r_model`` R(θ) as :meth:`_r_affine` gives it."""
         y, h, s = u.y, u.h, u.s
         used, r_aff = r_model
+        for i, axis in self.r_index[u.sensor]:
+            self.r_sum[i - 1] += u.r[axis, axis]
+            self.r_count[i - 1] += 1
         d = len(y)
         sd = np.sqrt(np.diag(s))
         model0 = hs @ h.T
@@ -362,6 +369,7 @@ class AclsFit:
     lo: F64
     hi: F64
     products: int
+    mean_r: F64  # per component, the mean R element it scaled under ``config`` (NaN: process)
     blocks: int
     span_s: float
     wall_s: float
@@ -448,6 +456,10 @@ def fit_acls(
         tracker = Tracker(components, settle_s=settle_s, span_s=span_s)
         oracle.oracle_replay(cut, current, init, output_interval_s=1e9, observer=tracker)
         reps = fit_blocks(tracker.blocks, n_bootstrap=n_bootstrap, seed=seed) * total
+        # The mean R of this pass, back to ``config``'s (this pass ran at R × total).
+        mean_r = np.where(
+            tracker.r_count > 0, tracker.r_sum / np.maximum(tracker.r_count, 1) / total, np.nan
+        )
         lo, hi = np.percentile(reps[1:], [2.5, 97.5], axis=0) if n_bootstrap else (reps[0],) * 2
         # NaN (not fitted) or not pinned down: the scale stays where this pass ran.
         step = np.where(
@@ -463,6 +475,7 @@ def fit_acls(
         lo=np.asarray(lo),
         hi=np.asarray(hi),
         products=tracker.products,
+        mean_r=mean_r,
         blocks=len(tracker.blocks.gram),
         span_s=span_s,
         wall_s=time.perf_counter() - start,
@@ -544,9 +557,19 @@ def _scaled_parameter(
     prior = np.atleast_1d(np.asarray(prior_config.get(key), dtype=np.float64))
     theta, lo, hi = fit.theta[list(idx)], fit.lo[list(idx)], fit.hi[list(idx)]
     axes = [c.axis or 0 for c in components]
+    # A receiver-σ GPS: the filter's R was the receiver's σ² (× the scale²), not the key's
+    # variance; θ scales that, so the value is θ times the mean R it used.
+    row = _row_of_key(key)
+    receiver = (
+        row is not None
+        and bool(row.sigma_columns)
+        and bool(run_config.get("gps.use_receiver_sigma"))
+    )
     values, cis, excited = [], [], []
     for j, axis in enumerate(axes):
         b = float(base[axis if len(base) > 1 else 0])
+        if receiver and math.isfinite(float(fit.mean_r[idx[j]])):
+            b = float(fit.mean_r[idx[j]])
         x = interval_excited(float(lo[j]), float(hi[j]))
         excited.append(x)
         values.append(
@@ -557,6 +580,8 @@ def _scaled_parameter(
         f"autocovariance least squares of {fit.products} innovation products over"
         f" {fit.span_s:.0f} s (lags ≤ {LAGS}), at {where}"
     )
+    if receiver:
+        note += "; the filter used the receiver's σ: the value is θ × the mean R it used"
     if not all(excited):
         note += "; an unexcited element: its interval spans more than ×10, prior kept"
     return Parameter(
