@@ -54,10 +54,10 @@ excited and keeps the configured value.
 What it assumes, and so where it is biased: the filter's other parameters (latencies, lever
 arms) are right — a wrong latency correlates the innovations too, and ALS reads that as
 noise — and the model is linear about the filter's estimate. ``nav-tune tune``
-(:mod:`nav_tune.tuning.run`) therefore runs it twice: where the likelihood fit starts
-(the cross-correlation's latencies, the pre-fit lever arms), its measurement noise the
-fit's starting point (:func:`start_from_acls`); and at the tuned configuration, the
-third estimate of the noise it reports (scales near 1: the innovations agree with it).
+(:mod:`nav_tune.tuning.run`) therefore runs it at the tuned configuration: the third
+estimate of the noise it reports (scales near 1: the innovations agree with it). (As the
+likelihood's starting point — the issue's other use — it helped on simulated flights and
+hurt on real logs, whose model errors ALS reads as noise; not used so, for now.)
 """
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Collection, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Final
 
@@ -79,7 +79,7 @@ from nav_tune.replay.config import SPECS, FilterConfig
 from nav_tune.tuning.likelihood import without
 from nav_tune.tuning.parameter import Parameter
 from nav_tune.tuning.residual import interval_excited
-from nav_tune.tuning.space import ParameterSpace, has_data
+from nav_tune.tuning.space import has_data
 
 cp: Any = cvxpy  # cvxpy's annotations are partial (see residual.py)
 
@@ -383,10 +383,11 @@ def fit_blocks(blocks: _Blocks, *, n_bootstrap: int = N_BOOTSTRAP, seed: int = 0
     """θ and its bootstrap replicates, (1 + n_bootstrap)×M: row 0 the fit to every block,
     the others to the blocks (of :data:`BLOCK_S`) drawn with replacement. A scale nothing
     informs (:data:`UNINFORMED`) is NaN throughout: not fitted, rather than any value the
-    solver's tolerance leaves it at."""
+    solver's tolerance leaves it at (all of them when no update was fused after the
+    settling time: a short log)."""
     keys = sorted(blocks.gram)
-    if not keys:
-        raise ValueError("ACLS: no innovation products to fit (no accepted updates)")
+    if not keys:  # no accepted update after the settling time: nothing is fitted
+        return np.full((1 + n_bootstrap, blocks.m), np.nan)
     gram = np.stack([blocks.gram[k] for k in keys])
     rhs = np.stack([blocks.rhs[k] for k in keys])
     diag = np.diagonal(gram.sum(axis=0))
@@ -599,31 +600,3 @@ def _scaled_parameter(
             "scale_ci95": [[float(a), float(b)] for a, b in zip(lo, hi, strict=True)],
         },
     )
-
-
-def start_from_acls(space: ParameterSpace, u: F64, fit: AclsFit, held: Collection[int] = ()) -> F64:
-    """``u`` (the internal coordinates the ALS ran at) with every noise and process-noise
-    knob the ALS pinned down (:func:`~nav_tune.tuning.residual.interval_excited`) moved to
-    its θ: log-variance + log θ, a range sensor's log-σ knobs + ½ log θ. ``held`` knobs,
-    θ = 0 and knobs whose prior was measured (the Allan deviation of a static stretch: a
-    direct measurement of the IMU, where ALS infers the process noise through the filter's
-    model and so also absorbs what the model gets wrong) stay.
-
-    Measured on bench/bench_tune.py's 10 seeds (100–109): the likelihood fit started here
-    rather than at its pre-fit finds the GPS latencies with bias −1.6/−1.7 ms and spread
-    1.8/1.7 ms (from −3.1/−3.0 and 5.0/4.1 ms) and the gyro σ +18 % (from +37 %)."""
-    v = np.array(u, dtype=np.float64)
-    labels = {c.label: i for i, c in enumerate(fit.components)}
-    for j, knob in enumerate(space.knobs):
-        if j in held or knob.transform != "log":
-            continue
-        if knob.measured_prior is not None:
-            continue  # the IMU's own noise, measured (Allan), is the better start
-        row = _row_of_key(knob.key)
-        ranged = row is not None and row.layout == "range"
-        i = labels.get(row.noise_keys[0] if ranged and row is not None else knob.name)
-        if i is None or not interval_excited(float(fit.lo[i]), float(fit.hi[i])):
-            continue
-        if fit.theta[i] > 0:
-            v[j] += (0.5 if ranged else 1.0) * math.log(float(fit.theta[i]))
-    return space.clip(v)

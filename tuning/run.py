@@ -31,7 +31,7 @@ from nav_tune.replay.run import resolve_for_log
 from nav_tune.smoother.config import resolve_smoother_config, smoother_toml_lines
 from nav_tune.summary import input_warnings
 from nav_tune.tuning import likelihood as lk
-from nav_tune.tuning.acls import AclsFit, acls_parameters, fit_acls, start_from_acls
+from nav_tune.tuning.acls import AclsFit, acls_parameters, fit_acls
 from nav_tune.tuning.allan import AllanResult, analyse_imu, likelihood_priors
 from nav_tune.tuning.excitation import flight_excitation, unexcited_knobs
 from nav_tune.tuning.floor import Floors, floored_parameters, gate_floor, rejected_shares
@@ -82,8 +82,7 @@ class TuneOutcome:
     allan: AllanResult
     gps_noise: NoiseModelChoice | None
     floors: Floors
-    acls_start: AclsFit  # at the likelihood's start (its measurement noise is the start's)
-    acls: AclsFit  # at the tuned configuration: the reported third estimate
+    acls: AclsFit  # at the tuned configuration: the third estimate of the noise
     acls_parameters: dict[str, Parameter]
 
     def toml(self) -> str:
@@ -277,13 +276,6 @@ def run_tune(
     problem = lk.LikelihoodProblem(inputs, init, cfg, space, workers=workers, progress=progress)
     held = unexcited_knobs(space, flight_excitation(inputs))
     u0, searched, xcorr = global_start(problem, held)
-    # Autocovariance least squares at that start: a third estimate of the noise, and its
-    # measurement noise the likelihood's start (acls.start_from_acls says why).
-    acls_config = space.config(cfg, u0)
-    acls = fit_acls(inputs, acls_config, init)
-    if progress is not None:
-        progress(1)  # the oracle's replay, as one
-    u0 = start_from_acls(space, u0, acls, held)
     fit = lk.fit_likelihood(problem, u0, searched=searched, held=held)
     parameters = fitted_parameters(space, fit, cfg)
     tuned = _tuned_resolved(resolved, space, fit, parameters)
@@ -342,7 +334,6 @@ def run_tune(
         allan=allan,
         gps_noise=gps_noise,
         floors=floors,
-        acls_start=acls,
         acls=acls_tuned,
         # Priors: the likelihood's (the Allan noise where measured).
         acls_parameters=acls_parameters(
