@@ -296,7 +296,7 @@ ROWS: Final = (
       for i, a in enumerate(_BODY[:2])),
     *(Row(f"radar position {a}", "radar", "position_m", i, f"radar{i}", "cm", 1e2)
       for i, a in enumerate(_BODY[:2])),
-    # The third estimate (autocovariance least squares at the likelihood's start).
+    # The third estimate (autocovariance least squares at the tuned configuration).
     *(Row(f"ACLS GPS position σ {a}", "acls", "gps.position_var_m2", i, f"pos_sigma{i}", "mm",
           1e3, True, 1.0) for i, a in enumerate(_AXES)),
     *(Row(f"ACLS GPS velocity σ {a}", "acls", "gps.velocity_var_m2ps2", i, f"vel_sigma{i}",
