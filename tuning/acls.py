@@ -150,17 +150,14 @@ class _Blocks:
     m: int
     gram: dict[int, F64] = field(default_factory=dict)
     rhs: dict[int, F64] = field(default_factory=dict)
-    count: dict[int, int] = field(default_factory=dict)
 
     def add(self, block: int, coef: F64, target: F64) -> None:
         """Rows ``coef`` (n×M) with targets ``target`` (n) into ``block``."""
         if block not in self.gram:
             self.gram[block] = np.zeros((self.m, self.m))
             self.rhs[block] = np.zeros(self.m)
-            self.count[block] = 0
         self.gram[block] += coef.T @ coef
         self.rhs[block] += coef.T @ target
-        self.count[block] += len(target)
 
 
 def _congruence(f: F64, a: F64) -> F64:
@@ -373,10 +370,6 @@ class AclsFit:
     blocks: int
     span_s: float
     wall_s: float
-
-    def scale(self, label: str) -> float:
-        """θ of the component called ``label`` (``key`` or ``key[axis]``)."""
-        return float(self.theta[[c.label for c in self.components].index(label)])
 
 
 def fit_blocks(blocks: _Blocks, *, n_bootstrap: int = N_BOOTSTRAP, seed: int = 0) -> F64:
