@@ -294,7 +294,13 @@ class InitConfig:
     position_sigma_m: float = _leaf(1.0, "float", "m", "initial position 1σ", NONNEG)
     velocity_sigma_mps: float = _leaf(0.1, "float", "m/s", "initial velocity 1σ", NONNEG)
     quat_sigma: float = _leaf(
-        0.02, "float", "1", "initial 1σ per quaternion element (≈ 2.3° of attitude)", NONNEG
+        0.02,
+        "float",
+        "1",
+        "initial 1σ per quaternion element (≈ 2.3° of attitude); from a static alignment "
+        "the heading's alone: roll and pitch then take the levelling's 1σ, the accel bias's "
+        "over g, correlated with it",
+        NONNEG,
     )
     accel_bias_sigma_mps2: float = _leaf(0.1, "float", "m/s²", "initial accel bias 1σ", NONNEG)
     gyro_bias_sigma_radps: float = _leaf(0.002, "float", "rad/s", "initial gyro bias 1σ", NONNEG)

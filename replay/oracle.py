@@ -536,6 +536,7 @@ class StaticAlignment:
     GPS antenna position (NED, m) and sonar range (m)."""
 
     accel_sum: F64 = field(default_factory=lambda: np.zeros(3))
+    accel_sq_sum: F64 = field(default_factory=lambda: np.zeros(3))  # per axis
     gyro_sum: F64 = field(default_factory=lambda: np.zeros(3))
     mag_sum: F64 = field(default_factory=lambda: np.zeros(3))
     gps_sum: F64 = field(default_factory=lambda: np.zeros(3))
@@ -547,6 +548,7 @@ class StaticAlignment:
 
     def add_imu(self, accel: F64, gyro: F64) -> None:
         self.accel_sum = self.accel_sum + accel
+        self.accel_sq_sum = self.accel_sq_sum + accel * accel
         self.gyro_sum = self.gyro_sum + gyro
         self.imu_count += 1
 
@@ -567,23 +569,50 @@ class StaticAlignment:
         return self.imu_count >= 1 and self.mag_count >= 1 and self.gps_count >= 1
 
 
+def levelled_attitude(f: F64, m_body: F64, declination_rad: float) -> F64:
+    """Attitude from a static period (§3.2.4): roll and pitch from the mean specific force
+    ``f`` (body FRD; at rest f = Tᵀ (0, 0, −g)), heading from the mean field ``m_body``
+    levelled with them, plus the declination (rad, east positive)."""
+    roll = math.atan2(-f[1], -f[2])
+    pitch = math.atan2(f[0], math.sqrt(f[1] * f[1] + f[2] * f[2]))
+    m_level = rotation_matrix(quat_from_euler(roll, pitch, 0.0)) @ m_body
+    yaw = wrap_pi(math.atan2(-m_level[1], m_level[0]) + declination_rad)
+    return quat_from_euler(roll, pitch, yaw)
+
+
+def levelling_jacobian(f: F64, m_body: F64, declination_rad: float, q: F64) -> F64:
+    """∂q/∂f of :func:`levelled_attitude` (4×3) by central differences, each perturbed
+    quaternion on ``q``'s side of the double cover (filter.hpp's levelling_jacobian())."""
+    h = 1e-6 * float(np.linalg.norm(f))
+    j = np.zeros((4, 3))
+    for k in range(3):
+        fp, fm = f.copy(), f.copy()
+        fp[k] += h
+        fm[k] -= h
+        qp = levelled_attitude(fp, m_body, declination_rad)
+        qm = levelled_attitude(fm, m_body, declination_rad)
+        qp = -qp if qp @ q < 0.0 else qp
+        qm = -qm if qm @ q < 0.0 else qm
+        j[:, k] = (qp - qm) / (2.0 * h)
+    return j
+
+
 def align_static(s: StaticAlignment, prm: Params) -> tuple[F64, F64] | None:
     """Initial (x, P) from a static period (§3.2.4), None without enough samples.
 
-    At rest f = Tᵀ (0, 0, −g) gives roll and pitch; the levelled field gives the heading
-    (plus the declination); velocity and accelerometer bias 0; gyro bias the mean rate;
-    position the mean antenna position less the lever arm; terrain = CG height less the
-    mount-corrected mean sonar range (at the sonar mount without sonar samples).
+    The attitude from :func:`levelled_attitude`; velocity and accelerometer bias 0; gyro
+    bias the mean rate; position the mean antenna position less the lever arm; terrain =
+    CG height less the mount-corrected mean sonar range (at the sonar mount without sonar
+    samples). P is the levelling's: roll and pitch are wrong by the accelerometer bias over
+    g, the bias the state starts at 0 for, so P_qq = J (Σ_b + Σ_n) Jᵀ + σ²_ψ u uᵀ,
+    P_qb = −J Σ_b, P_bb = Σ_b, Σ_n the mean specific force's own noise (filter.hpp's
+    align_static() says why).
     """
     if not s.ready():
         return None
     f = s.accel_sum / s.imu_count
-    roll = math.atan2(-f[1], -f[2])
-    pitch = math.atan2(f[0], math.sqrt(f[1] * f[1] + f[2] * f[2]))
     m_body = prm.mag_rotation @ (s.mag_sum / s.mag_count)
-    m_level = rotation_matrix(quat_from_euler(roll, pitch, 0.0)) @ m_body
-    yaw = wrap_pi(math.atan2(-m_level[1], m_level[0]) + prm.declination_rad)
-    q = quat_from_euler(roll, pitch, yaw)
+    q = levelled_attitude(f, m_body, prm.declination_rad)
     t = rotation_matrix(q)
     x = np.zeros(NUM_STATES)
     x[POS] = s.gps_sum / s.gps_count - t @ prm.antenna_position_m
@@ -591,7 +620,19 @@ def align_static(s: StaticAlignment, prm: Params) -> tuple[F64, F64] | None:
     x[GYRO_BIAS] = s.gyro_sum / s.imu_count
     range_m = s.range_sum / s.range_count if s.range_count > 0 else 0.0
     x[TERRAIN] = -(x[2] + (t @ prm.sonar.position_m)[2]) - range_m
-    p = np.diag(prm.init_sigma * prm.init_sigma)
+    sigma = prm.init_sigma.copy()
+    sigma[QUAT] = 0.0
+    p = np.diag(sigma * sigma)
+    j = levelling_jacobian(f, m_body, prm.declination_rad, q)
+    var_b = float(prm.init_sigma[ACC_BIAS][0]) ** 2
+    u = 0.5 * quat_multiply(np.array([0.0, 0.0, 0.0, 1.0]), q)
+    var_psi = 4.0 * float(prm.init_sigma[QUAT][0]) ** 2
+    n = s.imu_count
+    scatter = np.maximum(s.accel_sq_sum / n - f * f, 0.0)
+    sigma_f = var_b * np.eye(3) + np.diag(scatter) / n
+    p[QUAT, QUAT] = j @ sigma_f @ j.T + var_psi * np.outer(u, u)
+    p[QUAT, ACC_BIAS] = -var_b * j
+    p[ACC_BIAS, QUAT] = -var_b * j.T
     return normalize_attitude(x, p)
 
 

@@ -513,6 +513,57 @@ def test_static_alignment_recovers_attitude_and_gyro_bias() -> None:
     assert np.abs(res.x[:, oracle.POS] - truth[oracle.POS]).max() < 1e-6
 
 
+@pytest.mark.parametrize("yaw_deg", [120.0, 180.0, -60.0])
+def test_static_alignment_covariance_is_the_levellings(yaw_deg: float) -> None:
+    """At rest the mean specific force carries the accelerometer bias, so the levelled roll
+    and pitch are wrong by b/g: the initial P must say so. Its regression of the attitude on
+    the bias state, P_qb P_bb⁻¹ δb with δb = −b (the state starts at 0), predicts the
+    attitude error a known bias makes, to first order in b/g (what is left is second order:
+    a quarter of the bias leaves a quarter of the relative miss); the tilt 1σ is the bias prior's over g, the heading's 2 ·
+    init.quat_sigma."""
+    cfg = default_config()
+    prm = replace(oracle.Params.of(cfg), declination_rad=math.atan2(MAG_NED[1], MAG_NED[0]))
+    truth_r = Rotation.from_euler("ZYX", [yaw_deg * DEG, -2.0 * DEG, 3.0 * DEG])
+    q_true = scalar_first(truth_r)
+
+    def aligned_with(bias: F64) -> tuple[F64, F64, float]:
+        s = oracle.StaticAlignment()
+        for sign in (-1.0, 1.0):  # a scatter of ±0.1 m/s² about the mean on every axis
+            s.add_imu(truth_r.inv().apply([0.0, 0.0, -G]) + bias + sign * 0.1, np.zeros(3))
+        s.add_mag(truth_r.inv().apply(MAG_NED))
+        s.add_gps_position(np.zeros(3))
+        aligned = oracle.align_static(s, prm)
+        assert aligned is not None
+        x, p = aligned
+        side = 1.0 if x[oracle.QUAT] @ q_true > 0 else -1.0  # q and −q: one attitude
+        q = side * x[oracle.QUAT]
+        p_qb = side * p[oracle.QUAT, oracle.ACC_BIAS]
+        predicted = p_qb @ np.linalg.solve(p[oracle.ACC_BIAS, oracle.ACC_BIAS], -bias)
+        return x, p, float(np.linalg.norm(predicted - (q - q_true)) / np.linalg.norm(q - q_true))
+
+    bias = np.array([0.04, -0.07, 0.02])  # m/s², body
+    x, p, miss = aligned_with(bias)
+    _, _, miss_quarter = aligned_with(bias / 4.0)
+    assert miss < 0.03  # of the attitude error the bias made (~9e-3 in q)
+    assert miss_quarter < miss / 3.0  # second order in the bias
+    g = oracle.attitude_error_jacobian(x[oracle.QUAT])
+    att = g @ p[oracle.QUAT, oracle.QUAT] @ g.T  # NED rotation-vector covariance, rad²
+    sigma_b = float(cfg.init.accel_bias_sigma_mps2)
+    heading_sigma = 2.0 * float(cfg.init.quat_sigma)
+    # Tilt: the bias over g and the mean's noise (0.1²/2 per axis), rotated by the (small)
+    # roll and pitch of this attitude.
+    tilt_sigma = math.sqrt(sigma_b**2 + 0.1**2 / 2.0) / G
+    np.testing.assert_allclose(np.sqrt(np.diag(att)[:2]), tilt_sigma, rtol=0.01)
+    # Heading: its own 1σ, plus what the tilt error does to the levelled field (up to
+    # tan(dip) per radian of tilt, on both tilt axes).
+    tan_dip = MAG_NED[2] / math.hypot(MAG_NED[0], MAG_NED[1])
+    coupled = math.hypot(heading_sigma, tan_dip * math.sqrt(2.0) * tilt_sigma)
+    assert heading_sigma < math.sqrt(att[2, 2]) <= coupled
+    # PSD; singular only along q itself (the unit norm), not along tilt − J b.
+    eig = np.linalg.eigvalsh(p)
+    assert eig[0] > -1e-18 and eig[1] > 1e-8
+
+
 def test_static_alignment_waits_for_every_sensor() -> None:
     cfg = default_config()
     truth = np.zeros(NUM_STATES)

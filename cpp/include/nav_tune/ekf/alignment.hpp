@@ -14,6 +14,7 @@ namespace nav_tune::ekf {
 /// Running sums of a static period for initialisation (§3.2.4). Allocation-free.
 struct StaticAlignment {
   Vector3d accel_sum = Vector3d::Zero();
+  Vector3d accel_sq_sum = Vector3d::Zero();  ///< per axis, for the levelling's noise
   Vector3d gyro_sum = Vector3d::Zero();
   Vector3d mag_sum = Vector3d::Zero();  ///< sensor axes
   Vector3d gps_sum = Vector3d::Zero();  ///< antenna position, NED
@@ -22,6 +23,7 @@ struct StaticAlignment {
 
   void add_imu(const Vector3d& accel, const Vector3d& gyro) {
     accel_sum += accel;
+    accel_sq_sum += accel.cwiseProduct(accel);
     gyro_sum += gyro;
     ++imu_count;
   }

@@ -50,7 +50,9 @@ struct ProcessNoise {
 struct InitConfig {
   double position_sigma_m = 1.0;
   double velocity_sigma_mps = 0.1;
-  double quat_sigma = 0.02;  ///< per quaternion element (≈ 2.3° of attitude)
+  /// Per quaternion element (≈ 2.3° of attitude); from a static alignment the heading's
+  /// alone (roll and pitch take the levelling's: align_static()).
+  double quat_sigma = 0.02;
   double accel_bias_sigma_mps2 = 0.1;
   double gyro_bias_sigma_radps = 0.002;
   double terrain_sigma_m = 1.0;

@@ -104,27 +104,67 @@ enum class PropagateStatus : unsigned char {
   kGap = 3,                ///< propagated, but dt > max_imu_dt_s so ω̇ was set to 0
 };
 
-/// Initial state from a static period (§3.2.4): roll and pitch from the mean specific
-/// force (at rest f = Tᵀ(0, 0, −g)), heading from the mean magnetometer field levelled
-/// with that roll and pitch plus the declination, velocity 0, accelerometer bias 0,
-/// gyro bias = mean rate, position from the mean GPS antenna position less the lever
-/// arm, terrain height = CG height − lever-arm-corrected sonar range (without sonar
-/// samples: the terrain is put at the sonar mount, range 0). Needs at least one IMU,
-/// one magnetometer and one GPS sample; false otherwise (x, p untouched).
+/// Attitude from a static period (§3.2.4): roll and pitch from the mean specific force f
+/// (body FRD; at rest f = Tᵀ(0, 0, −g)), heading from the mean field m_body (body axes)
+/// levelled with that roll and pitch, plus the declination (rad, east positive).
+inline Quat levelled_attitude(const Vector3d& f, const Vector3d& m_body, double declination_rad) {
+  const double roll = std::atan2(-f.y(), -f.z());
+  const double pitch = std::atan2(f.x(), std::sqrt(f.y() * f.y() + f.z() * f.z()));
+  // Level the field: R_y(pitch) R_x(roll) m_body = Rz(yaw)ᵀ b_NED.
+  const Vector3d m_level = rotation_matrix(quat_from_euler(roll, pitch, 0.0)) * m_body;
+  const double yaw = wrap_pi(std::atan2(-m_level.y(), m_level.x()) + declination_rad);
+  return quat_from_euler(roll, pitch, yaw);
+}
+
+/// ∂q/∂f of levelled_attitude() (4×3, central differences: once per alignment, and the
+/// closed form through the levelled field's atan2 would only add terms to check). Each
+/// perturbed quaternion is taken on q's side of the double cover (q and −q are one
+/// attitude; a heading at ±π flips the sign of quat_from_euler's result).
+inline Eigen::Matrix<double, 4, 3> levelling_jacobian(const Vector3d& f, const Vector3d& m_body,
+                                                      double declination_rad, const Quat& q) {
+  const double h = 1e-6 * f.norm();
+  Eigen::Matrix<double, 4, 3> j;
+  for (int k = 0; k < 3; ++k) {
+    Vector3d fp = f, fm = f;
+    fp[k] += h;
+    fm[k] -= h;
+    Quat qp = levelled_attitude(fp, m_body, declination_rad);
+    Quat qm = levelled_attitude(fm, m_body, declination_rad);
+    if (qp.dot(q) < 0.0) qp = -qp;
+    if (qm.dot(q) < 0.0) qm = -qm;
+    j.col(k) = (qp - qm) / (2.0 * h);
+  }
+  return j;
+}
+
+/// Initial state from a static period (§3.2.4): attitude from levelled_attitude(),
+/// velocity 0, accelerometer bias 0, gyro bias = mean rate, position from the mean GPS
+/// antenna position less the lever arm, terrain height = CG height − lever-arm-corrected
+/// sonar range (without sonar samples: the terrain is put at the sonar mount, range 0).
+/// Needs at least one IMU, one magnetometer and one GPS sample; false otherwise (x, p
+/// untouched).
+///
+/// The covariance is that of the levelling, not a diagonal: at rest the mean specific
+/// force is Tᵀ(0, 0, −g) + b_a, so roll and pitch come out wrong by the accelerometer
+/// bias over g — exactly the bias the state starts at 0 for. Both errors are one error:
+/// δq = J b_a (J = levelling_jacobian(), which carries the levelled heading's dependence
+/// on roll and pitch too) and δb = −b_a, so P_qq = J (Σ_b + Σ_n) Jᵀ + σ²_ψ u uᵀ,
+/// P_qb = −J Σ_b, P_bb = Σ_b. Σ_b = init.accel_bias_sigma² I; Σ_n is the mean's own noise,
+/// the specific force's scatter over the period / n (without it P would claim roll and
+/// pitch less the bias over g exactly); u = ∂q/∂ψ, a turn about Down; σ_ψ =
+/// 2 init.quat_sigma, the heading's 1σ as the diagonal gave it. With the diagonal (2.3° on
+/// roll and pitch, uncorrelated with the bias) the filter believed its tilt up to six
+/// times worse than the levelling made it, for minutes of agile flight, and the
+/// magnetometer's S with it (it carries the tilt; its NIS was 0.06 with every noise at
+/// the simulator's); the innovation likelihood inflated the process noise to match.
 inline bool align_static(const StaticAlignment& s, const Config& cfg, StateVector& x,
                          Covariance& p) {
   if (s.imu_count < 1 || s.mag_count < 1 || s.gps_count < 1) {
     return false;
   }
   const Vector3d f = s.accel_sum / s.imu_count;
-  const double roll = std::atan2(-f.y(), -f.z());
-  const double pitch = std::atan2(f.x(), std::sqrt(f.y() * f.y() + f.z() * f.z()));
   const Vector3d m_body = cfg.mag.rotation * (s.mag_sum / s.mag_count);
-  // Level the field: R_y(pitch) R_x(roll) m_body = Rz(yaw)ᵀ b_NED.
-  const Quat level = quat_from_euler(roll, pitch, 0.0);
-  const Vector3d m_level = rotation_matrix(level) * m_body;
-  const double yaw = wrap_pi(std::atan2(-m_level.y(), m_level.x()) + cfg.mag.declination_rad);
-  const Quat q = quat_from_euler(roll, pitch, yaw);
+  const Quat q = levelled_attitude(f, m_body, cfg.mag.declination_rad);
   const Matrix3d rot = rotation_matrix(q);
 
   x.setZero();
@@ -137,9 +177,19 @@ inline bool align_static(const StaticAlignment& s, const Config& cfg, StateVecto
   const InitConfig& i = cfg.init;
   StateVector d;
   d << Vector3d::Constant(i.position_sigma_m), Vector3d::Constant(i.velocity_sigma_mps),
-      Quat::Constant(i.quat_sigma), Vector3d::Constant(i.accel_bias_sigma_mps2),
+      Quat::Zero(), Vector3d::Constant(i.accel_bias_sigma_mps2),
       Vector3d::Constant(i.gyro_bias_sigma_radps), i.terrain_sigma_m;
   p = d.cwiseProduct(d).asDiagonal();
+  const Eigen::Matrix<double, 4, 3> j = levelling_jacobian(f, m_body, cfg.mag.declination_rad, q);
+  const double var_b = i.accel_bias_sigma_mps2 * i.accel_bias_sigma_mps2;
+  const Quat u = 0.5 * quat_multiply(Quat(0.0, 0.0, 0.0, 1.0), q);
+  const double var_psi = 4.0 * i.quat_sigma * i.quat_sigma;
+  const double n = s.imu_count;
+  const Vector3d scatter = (s.accel_sq_sum / n - f.cwiseProduct(f)).cwiseMax(0.0);
+  const Matrix3d sigma_f = Matrix3d::Identity() * var_b + Matrix3d(scatter.asDiagonal()) / n;
+  p.block<4, 4>(kQuat, kQuat) = j * sigma_f * j.transpose() + var_psi * u * u.transpose();
+  p.block<4, 3>(kQuat, kAccBias) = -var_b * j;
+  p.block<3, 4>(kAccBias, kQuat) = -var_b * j.transpose();
   normalize_attitude(x, p);
   return true;
 }
