@@ -54,6 +54,7 @@ class EkfMagConfig:
     heading_var_rad2: float
     min_horizontal_fraction: float
     gate_chi2: float
+    heading_only: bool
     def __init__(self) -> None: ...
 
 class EkfRangeConfig:

@@ -210,6 +210,13 @@ class MagConfig:
         Bounds(0.0, 1.0, hi_open=True),
     )
     gate_chi2: float = _leaf(CHI2_DOF1, "float", "1", "NIS gate, 1 dof", POSITIVE)
+    heading_only: bool = _leaf(
+        True,
+        "bool",
+        "",
+        "the update corrects the heading only, never roll and pitch (aid/mag_heading.hpp); "
+        "false: the optimal gain",
+    )
     # Compass calibration, applied to the readings before the filter sees them (as an
     # autopilot's sensor layer does): field = soft_iron⁻¹ (reading − hard_iron).
     hard_iron_t: Vec3 = _leaf(  # noqa: RUF009 - a tuple, immutable

@@ -196,6 +196,7 @@ class Params:
     heading_var_rad2: float
     min_horizontal_fraction: float
     mag_gate_chi2: float
+    mag_heading_only: bool
     sonar: RangeParams
     radar: RangeParams
     baro: BaroConfigLike  # plain floats and flags already: read as given
@@ -245,6 +246,7 @@ class Params:
             heading_var_rad2=float(m.heading_var_rad2),
             min_horizontal_fraction=float(m.min_horizontal_fraction),
             mag_gate_chi2=float(m.gate_chi2),
+            mag_heading_only=bool(m.heading_only),
             sonar=RangeParams.of(cfg.sonar),
             radar=RangeParams.of(cfg.radar),
             baro=cfg.baro,
@@ -959,7 +961,12 @@ class OracleFilter:
         hm = np.zeros((1, NUM_STATES))
         hm[0, QUAT] = np.array([-m[1] / ne2, m[0] / ne2, 0.0]) @ rotate_jacobian(q, m_body)
         self._apply(
-            rec, y, hm, np.array([[c.heading_var_rad2]]), c.mag_gate_chi2, heading_only=True
+            rec,
+            y,
+            hm,
+            np.array([[c.heading_var_rad2]]),
+            c.mag_gate_chi2,
+            heading_only=c.mag_heading_only,
         )
         return rec
 

@@ -81,6 +81,20 @@ def test_validity_order_agrees_with_the_oracle_and_fuses_after_the_validity_time
     np.testing.assert_allclose(gps.t_s - gps.valid_t_s, 0.25, atol=1e-12)
 
 
+def test_the_magnetometers_optimal_gain_agrees_with_the_oracle_and_corrects_the_tilt(
+    simulated_log: SimLog,
+) -> None:
+    """``mag.heading_only = false`` (what tuning scores with): both engines give the
+    optimal-gain heading update, whose roll and pitch corrections the heading-only gain
+    never makes, so the states differ from the default's."""
+    log = simulated_log("aggressive", 25.0, seed=2)
+    cfg = resolve_config(None, log.vehicle, origin=log.origin).config
+    heading_only, _ = _both(log, cfg)
+    native, oracle = _both(log, cfg.with_values({"mag.heading_only": False}))
+    assert_replays_agree(native, oracle)
+    assert not np.allclose(native.x[:, 6:10], heading_only.x[:, 6:10], atol=1e-6)
+
+
 def test_engine_names_and_the_oracles_former_name(caplog: pytest.LogCaptureFixture) -> None:
     """``--engine reference`` (the oracle's name before the smoother's trajectory took the
     word) still runs the oracle, with a warning; an unknown engine is refused."""

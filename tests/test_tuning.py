@@ -144,10 +144,6 @@ def _covered(summary: dict[str, Any], truth: dict[str, float]) -> list[tuple[str
     return out
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 14 open: 38 of 45 intervals held the truth at 1b9a9b7 (84 %, the bar is 85 %)",
-)
 def test_the_intervals_cover_the_truth_over_three_seeds(
     aggressive: tuple[Log, TuneOutcome, dict[str, Any]],
     simulated_log: SimLog,
@@ -156,9 +152,9 @@ def test_the_intervals_cover_the_truth_over_three_seeds(
     """The issue's coverage, on the 3 seeds CI affords (bench/bench_tune.py runs 20): of
     the 45 intervals of the GPS latencies, lever arm and noise σ and the IMU's σ, at least
     85 % contain the truth (honest 95 % intervals fall below that on 0.7 % of such runs; the
-    intervals before this check covered the latencies on a quarter of the seeds). Starting
-    the likelihood from the autocovariance least squares' noise made it 39 of 45 (at
-    b83b1d7) but lost a real ArduPilot log's GPS to the gate, so it is not done."""
+    intervals before this check covered the latencies on a quarter of the seeds). It held
+    once the static alignment's P became the levelling's instead of a diagonal (38 of 45
+    before)."""
     log, _, summary = aggressive
     results = _covered(summary, tuning_truths(log, IMU_LATENCY_S))
     for seed in COVERAGE_SEEDS:

@@ -88,7 +88,13 @@ def scoring_config(config: FilterConfig) -> FilterConfig:
     no estimate rows. The fusion order stays the real-time one (arrival): the filter
     tuned is the filter that flies. (``[replay] fusion_order = "validity"`` moves the
     fusion instant by one IMU sample whenever a validity time crosses a sample, a step
-    in L of several units; arrival order keeps L continuous in a latency.)"""
+    in L of several units; arrival order keeps L continuous in a latency.)
+
+    The magnetometer keeps its heading-only gain here too (``mag.heading_only``), although
+    the prediction-error method finds the true noise only for the optimal predictor:
+    scored with the optimal gain, two agile simulated seeds recovered the IMU's σ within
+    5 % (2× with the heading-only gain), but a real ArduPilot log's tuned replay then
+    lost 53 % of its GPS to the gate and the 3-seed coverage fell to 38 of 45."""
     values: dict[str, Any] = {row.gate_key: OPEN_GATE for row in AID_SOURCES}
     values["replay.output_interval_s"] = SCORING_OUTPUT_INTERVAL_S
     values["replay.fusion_order"] = "arrival"

@@ -373,7 +373,8 @@ static void bind_ekf(nb::module_& m) {
       .def_rw("latency_s", &ekf::MagConfig::latency_s)
       .def_rw("heading_var_rad2", &ekf::MagConfig::heading_var_rad2)
       .def_rw("min_horizontal_fraction", &ekf::MagConfig::min_horizontal_fraction)
-      .def_rw("gate_chi2", &ekf::MagConfig::gate_chi2);
+      .def_rw("gate_chi2", &ekf::MagConfig::gate_chi2)
+      .def_rw("heading_only", &ekf::MagConfig::heading_only);
   nb::class_<ekf::RangeConfig>(m, "EkfRangeConfig", "A range altimeter (eq. 19-21).")
       .def(nb::init<>())
       .def_rw("enabled", &ekf::RangeConfig::enabled)

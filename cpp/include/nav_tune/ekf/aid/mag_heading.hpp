@@ -43,6 +43,11 @@ struct MagConfig {
   /// broken sensor) the heading is undefined and the update is not applied.
   double min_horizontal_fraction = 0.05;
   double gate_chi2 = kChi2Dof1;
+  /// true: the heading-only gain (file comment; what the flight filter runs). false: the
+  /// optimal gain, which lets the tilt in the innovation correct roll and pitch — the
+  /// model's Kalman filter (tuning/likelihood.py's scoring_config() says what it did to
+  /// the tuned noise).
+  bool heading_only = true;
 };
 
 /// Heading (§3.2.2, eq. 17): h = ψ(q), the Z-Y-X yaw of the attitude.
@@ -96,7 +101,7 @@ struct MagHeading {
     obs.y[0] = wrap_pi(c.declination_rad - std::atan2(m.y(), m.x()));
     obs.r(0, 0) = c.heading_var_rad2;
     obs.gate_chi2 = c.gate_chi2;
-    obs.heading_only = true;
+    obs.heading_only = c.heading_only;
     return true;
   }
   static Measurement at(const Series& s, std::size_t j) { return {s.value_at(j)}; }
