@@ -71,3 +71,61 @@ def atomic_output(path: Path) -> Iterator[IO[bytes]]:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+def _sync_folder(folder: Path) -> None:
+    """Make a rename in ``folder`` durable (fsync of the directory; POSIX only)."""
+    if os.name != "posix":
+        return
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+class GrowingOutput:
+    """A file that stays readable however its writer dies: the output of a recording.
+
+    :func:`atomic_output` publishes a file only when it is complete, so a process
+    killed midway leaves nothing; a recording must instead keep what it has. So
+    the file is written under a temporary name until its head is complete
+    (:meth:`publish`), renamed into place once (an old file of that name is
+    replaced then, never truncated before), and from then on only appended to:
+    each :meth:`sync` makes everything written so far durable (fsync), and a
+    reader of the file cut at any moment finds the head and every record written
+    before the last sync (:mod:`nav_tune.mcapio` drops a cut-off last record).
+    """
+
+    def __init__(self, path: Path) -> None:
+        check_output_path(path)
+        self.path = path
+        self._folder = path.resolve().parent
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=self._folder)
+        self._tmp: str | None = tmp
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        self.file: IO[bytes] = os.fdopen(fd, "wb")
+
+    def sync(self) -> None:
+        """Everything written so far reaches the disk (raises OSError, e.g. a full disk)."""
+        self.file.flush()
+        os.fsync(self.file.fileno())
+
+    def publish(self) -> None:
+        """Sync the head written so far and rename the file into place (once)."""
+        if self._tmp is None:
+            return
+        self.sync()
+        os.replace(self._tmp, self.path)
+        self._tmp = None
+        _sync_folder(self._folder)
+
+    def close(self) -> None:
+        """Close the file; one never published is removed (it held no complete head)."""
+        with contextlib.suppress(OSError):  # a full disk fails the close's flush too
+            self.file.close()
+        if self._tmp is not None:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(self._tmp)

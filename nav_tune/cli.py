@@ -40,6 +40,8 @@ COMMANDS: Final = {
     "ingest": "decode raw captures and logs into a normalized-log MCAP",
     "info": "list the streams, rates, ports and vehicle facts of a log or capture",
     "latency": "GPS position and velocity latency three ways (likelihood, smoother, xcorr)",
+    "play": "play a raw capture's ports into serial ports, ptys or UDP/TCP with their timing",
+    "record": "record live serial ports and UDP/TCP streams into a raw-capture MCAP",
     "replay": "replay a log through the EKF: estimate, innovations, errors against truth/onboard",
     "simulate": "simulate a flight and its sensors into a raw-capture MCAP",
     "smooth": "smooth a log with the GTSAM factor graph: reference trajectory, σ, residuals, errors",

@@ -14,7 +14,9 @@ the reads of every intact chunk and one warning (:attr:`RawCapture.recovery`).
 
 from __future__ import annotations
 
+import contextlib
 import json
+import sys
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,7 +26,7 @@ from typing import IO, Any
 from mcap.writer import Writer
 
 from nav_tune import __version__
-from nav_tune.atomic import atomic_output
+from nav_tune.atomic import GrowingOutput, atomic_output
 from nav_tune.log import Stream
 from nav_tune.logfile import CHUNK_SIZE, StreamChannelWriter, read_stream_channels
 from nav_tune.mcapio import McapFile, Recovery, probe_channels
@@ -109,32 +111,59 @@ def is_raw_capture(path: Path) -> bool:
 
 
 class CaptureWriter:
-    """Write a raw-capture MCAP atomically. Use as a context manager::
+    """Write a raw-capture MCAP. Use as a context manager::
 
     with CaptureWriter(path) as cap:
         cap.add_port("gps", protocol="novatel-oem", sensor="gps", baud="115200")
         cap.write("gps", t_ns, chunk)
+
+    By default the file appears only when the block completes (atomically, the
+    metadata records at the end). With ``live=True`` (a recording from live ports)
+    the file must survive its writer being killed: it is published as soon as its
+    head (header and ``vehicle`` record) is written, metadata records go out when
+    they are added, and :meth:`flush` closes the chunk in progress and syncs it to
+    disk, so a cut-off file holds every read up to the last flush
+    (:class:`~nav_tune.atomic.GrowingOutput`). A live file is kept whatever
+    ends the block; it is finished with its summary unless the disk failed.
     """
 
     def __init__(
-        self, path: Path, vehicle: Mapping[str, Any] | None = None, *, chunk_size: int = CHUNK_SIZE
+        self,
+        path: Path,
+        vehicle: Mapping[str, Any] | None = None,
+        *,
+        chunk_size: int = CHUNK_SIZE,
+        live: bool = False,
     ) -> None:
         """``chunk_size``: bytes of records per MCAP chunk, what a damaged file loses at most."""
         self.path = path
         self.chunk_size = chunk_size
+        self.live = live
         self.vehicle = dict(vehicle or {})
         self._channels: dict[str, int] = {}
         self._records: dict[str, dict[str, Any]] = {}
         self._truth: Stream | None = None
         self._cm: Any = None
+        self._growing: GrowingOutput | None = None
         self._file: IO[bytes] | None = None
         self._writer: Writer | None = None
 
     def __enter__(self) -> CaptureWriter:
-        self._cm = atomic_output(self.path)
-        self._file = self._cm.__enter__()
-        self._writer = Writer(self._file, chunk_size=self.chunk_size, enable_crcs=True)
-        self._writer.start(profile="", library=f"nav_tune {__version__}")
+        if self.live:
+            self._growing = GrowingOutput(self.path)
+            self._file = self._growing.file
+        else:
+            self._cm = atomic_output(self.path)
+            self._file = self._cm.__enter__()
+        try:
+            self._writer = Writer(self._file, chunk_size=self.chunk_size, enable_crcs=True)
+            self._writer.start(profile="", library=f"nav_tune {__version__}")
+            if self._growing is not None:
+                self._add_metadata("vehicle", self.vehicle)
+                self._growing.publish()
+        except BaseException:
+            self._abandon(*sys.exc_info())
+            raise
         return self
 
     def add_port(self, name: str, protocol: str, sensor: str, **metadata: str) -> None:
@@ -152,6 +181,15 @@ class CaptureWriter:
         assert self._writer is not None
         self._writer.add_message(self._channels[port], log_time=t_ns, publish_time=t_ns, data=data)
 
+    def flush(self) -> None:
+        """Close the chunk in progress and sync the file to disk (a live capture's
+        promise: a reader of the file cut after this finds every read written so far).
+        Raises OSError when the disk refuses (full, removed)."""
+        assert self._writer is not None
+        self._writer.flush()
+        if self._growing is not None:
+            self._growing.sync()
+
     def set_truth(self, truth: Stream) -> None:
         """The true state of a simulated flight (a ``truth`` stream), written as ``/truth``."""
         if truth.kind != "truth":
@@ -159,8 +197,45 @@ class CaptureWriter:
         self._truth = truth
 
     def add_record(self, name: str, values: Mapping[str, Any]) -> None:
-        """A metadata record (e.g. ``simulation``), values JSON-encoded."""
-        self._records[name] = dict(values)
+        """A metadata record (e.g. ``simulation``), values JSON-encoded; a live capture
+        writes it at once, so that it survives the recording being cut off."""
+        if self._growing is not None:
+            self._add_metadata(name, values)
+        else:
+            self._records[name] = dict(values)
+
+    def _add_metadata(self, name: str, values: Mapping[str, Any]) -> None:
+        assert self._writer is not None
+        self._writer.add_metadata(name, {k: json.dumps(v) for k, v in values.items()})
+
+    def _finish(self) -> None:
+        assert self._writer is not None
+        if self._growing is None:
+            self._add_metadata("vehicle", self.vehicle)
+        for name, values in self._records.items():
+            self._add_metadata(name, values)
+        if self._truth is not None:
+            StreamChannelWriter(self._writer).write(self._truth, topic=TRUTH_TOPIC)
+        self._writer.finish()
+        if self._growing is not None:
+            self._growing.sync()
+
+    def _abandon(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        """End after an error: an atomic file is dropped; a live one is kept, finished
+        when the error was not the disk's (after a failed write the file ends in a
+        partial record that a summary must not follow)."""
+        if self._growing is None:
+            self._cm.__exit__(exc_type, exc, tb)
+            return
+        if self._writer is not None and not isinstance(exc, OSError):
+            with contextlib.suppress(OSError):
+                self._finish()
+        self._growing.close()
 
     def __exit__(
         self,
@@ -168,14 +243,15 @@ class CaptureWriter:
         exc: BaseException | None,
         tb: TracebackType | None,
     ) -> None:
-        assert self._writer is not None and self._cm is not None
-        if exc_type is None:
-            self._writer.add_metadata(
-                "vehicle", {k: json.dumps(v) for k, v in self.vehicle.items()}
-            )
-            for name, values in self._records.items():
-                self._writer.add_metadata(name, {k: json.dumps(v) for k, v in values.items()})
-            if self._truth is not None:
-                StreamChannelWriter(self._writer).write(self._truth, topic=TRUTH_TOPIC)
-            self._writer.finish()
-        self._cm.__exit__(exc_type, exc, tb)
+        if exc_type is not None:
+            self._abandon(exc_type, exc, tb)
+            return
+        try:
+            self._finish()
+        except BaseException:
+            self._abandon(*sys.exc_info())
+            raise
+        if self._growing is not None:
+            self._growing.close()
+        else:
+            self._cm.__exit__(None, None, None)

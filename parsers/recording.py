@@ -1,0 +1,481 @@
+"""Record live ports into raw-capture MCAP files (``nav-tune record``).
+
+Threads, so that nothing waits on anything slower than itself:
+
+* one reader per port (:func:`_read_port`) stamps each read with the host clock the
+  moment it returns and queues it, twice: for the writer and for the monitor;
+* one writer (:class:`_Writer`), the only thread that touches the disk: a slow or full
+  disk never delays a read (the queue takes up the slack);
+* one monitor (:class:`_Monitor`) feeds every read to the decoder the port's protocol
+  registers, for the live status (bytes, frames, CRC errors, rate): decoding never
+  delays the writer either;
+* the caller's thread waits for the end (``duration_s``, ``stop`` set by a signal
+  handler, every port lost, or the disk failing) and draws the status.
+
+What survives what: the file is a :class:`~nav_tune.parsers.capture.CaptureWriter` in
+live mode (published at once, only appended to) and the writer closes a chunk and syncs
+it at least every :data:`FLUSH_S`, so a recording killed at any moment (SIGKILL, power
+loss) keeps every read up to the last flush, which :mod:`nav_tune.mcapio` reads back. A
+clean stop writes the summary. A port that goes away is a warning and the others go on;
+a disk that refuses a write ends the recording with an error, the file so far kept.
+
+Host time: ``time.time_ns()`` (UTC) is paired with ``time.monotonic_ns()`` once, at the
+start (:class:`HostClock`, kept in the ``recording`` record); each read is stamped UTC at
+start + monotonic time since, so a clock step during the flight (NTP) bends no interval.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import logging
+import math
+import queue
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from nav_tune import __version__
+from nav_tune.errors import NavTuneError
+from nav_tune.log import PortStats
+from nav_tune.parsers import registry
+from nav_tune.parsers.base import Decoder
+from nav_tune.parsers.capture import CaptureWriter
+from nav_tune.parsers.ports import PortLostError, RecordPort, Source, open_source
+
+log_ = logging.getLogger(__name__)
+
+FLUSH_S = 1.0  # s: the longest a read waits in memory before it is in a synced chunk
+POLL_S = 0.2  # s: how long a reader waits for data before it looks at the stop flag
+DRAIN_S = 0.5  # s: at most this long, at a stop, to take what the ports already hold
+RECORD = "recording"  # metadata record: the host clock pairing, ports, part number
+_NS = 1_000_000_000
+
+Read = tuple[str, int, bytes]  # (port name, host time ns, bytes of one read)
+
+
+@dataclass(frozen=True)
+class HostClock:
+    """The host clock of a recording: UTC ``utc_ns`` at monotonic time ``monotonic_ns``."""
+
+    utc_ns: int
+    monotonic_ns: int
+
+    @classmethod
+    def start(cls) -> HostClock:
+        """Pair the two clocks: of a few tries, the one read closest together (the pairing
+        is then good to the time between two clock reads, about a microsecond)."""
+        best: tuple[int, int, int] | None = None
+        for _ in range(5):
+            before = time.monotonic_ns()
+            utc = time.time_ns()
+            gap = time.monotonic_ns() - before
+            if best is None or gap < best[0]:
+                best = (gap, utc, before + gap // 2)
+        assert best is not None
+        return cls(best[1], best[2])
+
+    def now_ns(self) -> int:
+        """UTC now in ns, as the monotonic clock counts it since the pairing."""
+        return self.utc_ns + time.monotonic_ns() - self.monotonic_ns
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "utc_ns": self.utc_ns,
+            "monotonic_ns": self.monotonic_ns,
+            "utc": _iso(self.utc_ns),
+            "rule": "log_time = utc_ns + (monotonic clock when the read returned - monotonic_ns)",
+        }
+
+
+def _iso(t_ns: int) -> str:
+    return datetime.datetime.fromtimestamp(t_ns / _NS, datetime.timezone.utc).isoformat()
+
+
+def part_path(output: Path, part: int) -> Path:
+    """File ``part`` (from 1) of a recording split into several: ``flight-001.mcap``…"""
+    return output.with_name(f"{output.stem}-{part:03d}{output.suffix}")
+
+
+# ------------------------------------------------------------------ the writer
+
+
+class _Writer(threading.Thread):
+    """Takes queued reads into the capture file(s): flushes at least every
+    :data:`FLUSH_S`, rotates to a new file each ``split_ns`` of host time."""
+
+    def __init__(
+        self,
+        output: Path,
+        ports: list[RecordPort],
+        *,
+        vehicle: Mapping[str, Any],
+        clock: HostClock,
+        split_ns: int | None,
+        stop: threading.Event,
+    ) -> None:
+        super().__init__(name="nav-tune record writer", daemon=True)
+        self.output, self.ports, self.vehicle = output, ports, dict(vehicle)
+        self.clock, self.split_ns, self.stop = clock, split_ns, stop
+        self.queue: queue.SimpleQueue[Read | None] = queue.SimpleQueue()
+        self.files: list[Path] = []
+        self.reads = dict.fromkeys((p.name for p in ports), 0)
+        self.error: str | None = None  # why the disk refused, when it did
+        self.synced_until_ns: int | None = None  # host time of the last read on disk
+        self._cap: CaptureWriter | None = None
+        self._boundary: int | None = None
+        self._last_ns: int | None = None
+        self._ended = False  # the end of the queue was taken
+
+    def open_first(self) -> None:
+        """Open the first file (before any thread starts: a bad output fails at once)."""
+        self._open(1)
+        if self.split_ns is not None:
+            self._boundary = self.clock.utc_ns + self.split_ns
+
+    def _open(self, part: int) -> None:
+        path = self.output if self.split_ns is None else part_path(self.output, part)
+        cap = CaptureWriter(path, self.vehicle, live=True)
+        cap.__enter__()
+        try:
+            cap.add_record(RECORD, self._record(part))
+            for p in self.ports:
+                md = p.metadata()
+                cap.add_port(p.name, protocol=md.pop("protocol"), sensor=md.pop("sensor"), **md)
+        except BaseException as exc:
+            cap.__exit__(type(exc), exc, exc.__traceback__)
+            raise
+        self._cap = cap
+        self.files.append(path)
+
+    def _record(self, part: int) -> dict[str, Any]:
+        return {
+            "recorder": f"nav_tune {__version__}",
+            "clock": self.clock.as_dict(),
+            "ports": {p.name: p.spec for p in self.ports},
+            "part": part,
+            "split_s": None if self.split_ns is None else self.split_ns / _NS,
+            "flush_s": FLUSH_S,
+        }
+
+    def run(self) -> None:
+        try:
+            self._loop()
+        except (OSError, NavTuneError) as exc:  # the disk refused (full, removed, a size limit)
+            self.error = exc.strerror or str(exc) if isinstance(exc, OSError) else str(exc)
+            self.stop.set()
+            self._close(exc if isinstance(exc, OSError) else None, failed=True)
+            while not self._ended:  # take reads off the queue until the stop
+                self._ended = self.queue.get() is None
+
+    def _loop(self) -> None:
+        next_flush = time.monotonic() + FLUSH_S
+        while True:
+            try:
+                item = self.queue.get(timeout=max(next_flush - time.monotonic(), 0.0))
+            except queue.Empty:
+                pass  # nothing came: only flush
+            else:
+                if item is None:
+                    self._ended = True
+                    break
+                self._write(*item)
+            if time.monotonic() >= next_flush:
+                self._flush()
+                next_flush = time.monotonic() + FLUSH_S
+        self._close(None)
+
+    def _write(self, port: str, t_ns: int, data: bytes) -> None:
+        if self._boundary is not None and t_ns >= self._boundary:
+            self._rotate(t_ns)
+        assert self._cap is not None
+        self._cap.write(port, t_ns, data)
+        self.reads[port] += 1
+        self._last_ns = t_ns
+
+    def _rotate(self, t_ns: int) -> None:
+        """Close this file and open the next: the read at ``t_ns`` is the new file's first,
+        so every read is in exactly one file and none is lost between two."""
+        assert self._boundary is not None and self.split_ns is not None
+        self._close(None)
+        self._open(len(self.files) + 1)
+        periods = (t_ns - self._boundary) // self.split_ns + 1
+        self._boundary += periods * self.split_ns
+
+    def _flush(self) -> None:
+        assert self._cap is not None
+        self._cap.flush()
+        self.synced_until_ns = self._last_ns
+
+    def _close(self, exc: OSError | None, failed: bool = False) -> None:
+        """Finish the current file (after a disk error ``exc``: only close it, as it is)."""
+        cap, self._cap = self._cap, None
+        if cap is None:
+            return
+        if exc is None and not failed:
+            cap.__exit__(None, None, None)
+            self.synced_until_ns = self._last_ns
+            return
+        error = exc if exc is not None else OSError("the output stopped")
+        cap.__exit__(type(error), error, error.__traceback__)
+
+
+# ------------------------------------------------------------------ the monitor
+
+
+@dataclass(frozen=True)
+class PortStatus:
+    """A port's counts so far: ``reads``; the decoder's ``stats``; ``lost``: why the port
+    went away (None while it is there)."""
+
+    name: str
+    reads: int
+    stats: PortStats
+    lost: str | None
+
+
+class _Monitor(threading.Thread):
+    """Decodes a copy of every read with the port's registered decoder, for the status."""
+
+    def __init__(self, ports: list[RecordPort]) -> None:
+        super().__init__(name="nav-tune record monitor", daemon=True)
+        self.queue: queue.SimpleQueue[Read | None] = queue.SimpleQueue()
+        self.decoders: dict[str, Decoder] = {
+            p.name: registry.get(p.protocol).decoder(p.metadata()) for p in ports
+        }
+        self.reads = dict.fromkeys(self.decoders, 0)
+        self.lost: dict[str, str] = {}
+        self._lock = threading.Lock()
+
+    def run(self) -> None:
+        while (item := self.queue.get()) is not None:
+            name, t_ns, data = item
+            with self._lock:
+                self.decoders[name].feed(data, t_ns)  # records not kept: only the counts
+                self.reads[name] += 1
+        with self._lock:
+            for decoder in self.decoders.values():
+                decoder.finish()
+
+    def snapshot(self) -> list[PortStatus]:
+        with self._lock:
+            return [
+                PortStatus(
+                    n,
+                    self.reads[n],
+                    dataclasses.replace(d.stats, messages=dict(d.stats.messages)),
+                    self.lost.get(n),
+                )
+                for n, d in self.decoders.items()
+            ]
+
+
+# ------------------------------------------------------------------ readers
+
+
+def _read_port(
+    name: str,
+    source: Source,
+    *,
+    clock: HostClock,
+    queues: tuple[queue.SimpleQueue[Read | None], ...],
+    stop: threading.Event,
+    lost: dict[str, str],
+) -> None:
+    """Read one port until ``stop``, then take what the port already holds."""
+
+    def put(data: bytes) -> None:
+        item = (name, clock.now_ns(), data)  # stamped first: the read has just returned
+        for q in queues:
+            q.put(item)
+
+    try:
+        while not stop.is_set():
+            if data := source.read(POLL_S):
+                put(data)
+        deadline = time.monotonic() + DRAIN_S
+        while time.monotonic() < deadline and (data := source.read(0.0)):
+            put(data)
+    except PortLostError as exc:
+        t_s = (clock.now_ns() - clock.utc_ns) / _NS
+        lost[name] = f"{exc} (at t = {t_s:.1f} s)"
+        log_.warning("port %s: lost at t = %.1f s: %s; the other ports go on", name, t_s, exc)
+    finally:
+        source.close()
+
+
+def open_sources(ports: list[RecordPort]) -> dict[str, Source]:
+    """Open every port, or none (a port that cannot be opened is a one-line error)."""
+    sources: dict[str, Source] = {}
+    try:
+        for p in ports:
+            try:
+                sources[p.name] = open_source(p.endpoint)
+            except NavTuneError as exc:
+                raise NavTuneError(f"port {p.name}: {exc}") from None
+    except BaseException:
+        for s in sources.values():
+            s.close()
+        raise
+    return sources
+
+
+# ------------------------------------------------------------------ the recording
+
+
+Status = Callable[[list[PortStatus], float], None]  # (ports, seconds recorded)
+
+
+@dataclass
+class _Run:
+    """The threads of one recording."""
+
+    ports: list[RecordPort]
+    clock: HostClock
+    writer: _Writer
+    monitor: _Monitor
+    readers: list[threading.Thread]
+    stop: threading.Event
+
+    def elapsed_s(self) -> float:
+        return (self.clock.now_ns() - self.clock.utc_ns) / _NS
+
+    def wait(self, duration_s: float | None, status: Status | None, period_s: float) -> str:
+        """Wait for the end; why it came ("duration", "stopped", "every port lost", "disk")."""
+        next_status = 0.0
+        while True:
+            if self.writer.error is not None:
+                return "disk"
+            if self.stop.is_set():
+                return "stopped"
+            if len(self.monitor.lost) == len(self.ports):
+                return "every port lost"
+            elapsed = self.elapsed_s()
+            if duration_s is not None and elapsed >= duration_s:
+                return "duration"
+            if status is not None and elapsed >= next_status:
+                status(self.monitor.snapshot(), elapsed)
+                next_status = elapsed + period_s
+            left = POLL_S if duration_s is None else min(POLL_S, duration_s - elapsed)
+            self.stop.wait(max(left, 0.0))
+
+    def end(self) -> None:
+        """Stop the readers, let the writer and the monitor take everything queued."""
+        self.stop.set()
+        for t in self.readers:
+            t.join()
+        self.writer.queue.put(None)
+        self.monitor.queue.put(None)
+        self.writer.join()
+        self.monitor.join()
+
+
+def record(
+    ports: list[RecordPort],
+    output: Path,
+    *,
+    vehicle: Mapping[str, Any] | None = None,
+    duration_s: float | None = None,
+    split_s: float | None = None,
+    stop: threading.Event | None = None,
+    status: Status | None = None,
+    status_period_s: float = 1.0,
+) -> dict[str, Any]:
+    """Record ``ports`` into ``output`` (or its parts, a new one each ``split_s`` s of host
+    time) until ``duration_s`` s have passed, ``stop`` is set or every port is lost;
+    ``status(ports, seconds)`` is called every ``status_period_s`` s. Returns the summary
+    ``nav-tune record --json`` prints; a disk error is a :class:`NavTuneError` after the
+    recording so far has been kept."""
+    stop = stop if stop is not None else threading.Event()
+    split_ns = None if split_s is None else round(split_s * _NS)
+    sources = open_sources(ports)
+    clock = HostClock.start()
+    writer = _Writer(
+        output, ports, vehicle=vehicle or {}, clock=clock, split_ns=split_ns, stop=stop
+    )
+    try:
+        monitor = _Monitor(ports)
+        writer.open_first()
+    except BaseException:
+        for s in sources.values():
+            s.close()
+        raise
+    readers = [
+        threading.Thread(
+            target=_read_port,
+            args=(p.name, sources[p.name]),
+            kwargs={
+                "clock": clock,
+                "queues": (writer.queue, monitor.queue),
+                "stop": stop,
+                "lost": monitor.lost,
+            },
+            name=f"nav-tune record {p.name}",
+            daemon=True,
+        )
+        for p in ports
+    ]
+    run = _Run(ports, clock, writer, monitor, readers, stop)
+    for t in (writer, monitor, *readers):
+        t.start()
+    try:
+        reason = run.wait(duration_s, status, status_period_s)
+    finally:
+        run.end()
+    if writer.error is not None:
+        raise NavTuneError(_disk_error(writer))
+    return _summary(run, reason)
+
+
+def _disk_error(writer: _Writer) -> str:
+    assert writer.error is not None
+    path = writer.files[-1] if writer.files else writer.output
+    until = (
+        "nothing of it reached the disk"
+        if writer.synced_until_ns is None
+        else f"readable up to t = {(writer.synced_until_ns - writer.clock.utc_ns) / _NS:.1f} s"
+    )
+    return f"cannot write {path}: {writer.error}; the recording so far is kept ({until})"
+
+
+def _summary(run: _Run, reason: str) -> dict[str, Any]:
+    snapshot = {s.name: s for s in run.monitor.snapshot()}
+    ports = {}
+    for p in run.ports:
+        s = snapshot[p.name]
+        ports[p.name] = {
+            "device": str(p.endpoint),
+            **{k: v for k, v in p.metadata().items() if k != "device"},
+            "reads": run.writer.reads[p.name],
+            **s.stats.as_dict(),
+            "lost": s.lost,
+        }
+    return {
+        "output": str(run.writer.output),
+        "files": [str(f) for f in run.writer.files],
+        "started_utc": _iso(run.clock.utc_ns),
+        "duration_s": run.elapsed_s(),
+        "stopped_by": reason,
+        "clock": run.clock.as_dict(),
+        "ports": ports,
+    }
+
+
+def parse_duration(text: str, option: str) -> float:
+    """A duration such as ``600``, ``90s``, ``10min`` or ``2h``, in seconds (> 0)."""
+    units = {"h": 3600.0, "min": 60.0, "m": 60.0, "s": 1.0, "": 1.0}
+    stripped = text.strip()
+    number = stripped.rstrip("hmins")
+    unit = stripped[len(number) :]
+    try:
+        value = float(number) * units[unit]
+    except (ValueError, KeyError):
+        raise NavTuneError(
+            f"{option} {text!r}: give a duration such as 600, 90s, 10min or 2h"
+        ) from None
+    if not (math.isfinite(value) and value > 0):
+        raise NavTuneError(f"{option} {text!r}: must be more than 0 s")
+    return value
