@@ -224,12 +224,11 @@ class SerialSource:
 
 
 def _reason(exc: BaseException) -> str:
-    """An OS error's own words ("No such file or directory"), else the exception's text."""
-    inner = exc.__context__ if not isinstance(exc, OSError) else exc
-    if isinstance(inner, OSError) and inner.strerror:
-        return inner.strerror
-    if isinstance(exc, OSError) and exc.strerror:
-        return exc.strerror
+    """An OS error's own words ("No such file or directory"), else the exception's text
+    (pyserial wraps the OS error in a longer sentence that repeats the path)."""
+    for err in (exc, exc.__context__):
+        if isinstance(err, OSError) and isinstance(err.errno, int):
+            return os.strerror(err.errno)
     return str(exc)
 
 

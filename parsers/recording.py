@@ -383,10 +383,12 @@ def record(
     stop: threading.Event | None = None,
     status: Status | None = None,
     status_period_s: float = 1.0,
+    started: Callable[[list[Path]], None] | None = None,
 ) -> dict[str, Any]:
     """Record ``ports`` into ``output`` (or its parts, a new one each ``split_s`` s of host
     time) until ``duration_s`` s have passed, ``stop`` is set or every port is lost;
-    ``status(ports, seconds)`` is called every ``status_period_s`` s. Returns the summary
+    ``status(ports, seconds)`` is called every ``status_period_s`` s and ``started(files)``
+    once every port is open and being read. Returns the summary
     ``nav-tune record --json`` prints; a disk error is a :class:`NavTuneError` after the
     recording so far has been kept."""
     stop = stop if stop is not None else threading.Event()
@@ -422,6 +424,8 @@ def record(
     for t in (writer, monitor, *readers):
         t.start()
     try:
+        if started is not None:
+            started(list(writer.files))
         reason = run.wait(duration_s, status, status_period_s)
     finally:
         run.end()

@@ -15,8 +15,9 @@ import argparse
 import contextlib
 import json
 import signal
+import sys
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -122,6 +123,20 @@ class _LiveStatus:
         self._last = (elapsed_s, {p.name: p for p in ports})
 
 
+def _started(ports: list[str]) -> Callable[[list[Path]], None]:
+    def say_started(files: list[Path]) -> None:
+        # On stderr whatever --json says: a script (or a test) waits for it before it
+        # feeds the ports, as a pyserial open drops what the port held before.
+        print(
+            f"nav-tune record: recording {', '.join(ports)} into {files[0]}; "
+            "SIGINT or SIGTERM stops",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    return say_started
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     ports = [parse_record_port(spec) for spec in args.ports]
     check_unique([p.name for p in ports])
@@ -144,6 +159,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             split_s=split_s,
             stop=stop,
             status=status,
+            started=_started([p.name for p in ports]),
         )
 
 
