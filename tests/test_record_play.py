@@ -94,6 +94,8 @@ class _Link:
     record_master: int
     record_slave: int
     received: bytearray = field(default_factory=bytearray)
+    unplug: threading.Event = field(default_factory=threading.Event)
+    unplugged: bool = False
 
 
 class NullModem:
@@ -127,8 +129,12 @@ class NullModem:
             for fd in ready:
                 link = by_fd[fd]
                 data = os.read(fd, 65536)
-                self._send(link.record_master, data)
-                link.received += data
+                if link.unplug.is_set() and not link.unplugged:
+                    os.close(link.record_master)  # the recorder's side of the cable is gone
+                    link.unplugged = True
+                if not link.unplugged:
+                    self._send(link.record_master, data)
+                    link.received += data
 
     def _send(self, fd: int, data: bytes) -> None:
         view = memoryview(data)
@@ -148,7 +154,8 @@ class NullModem:
         self._stop.set()
         self._thread.join(timeout=TIMEOUT_S)
         for link in self.links.values():
-            for fd in (link.play_master, link.play_slave, link.record_master, link.record_slave):
+            fds = [link.play_master, link.play_slave, link.record_slave]
+            for fd in fds if link.unplugged else [*fds, link.record_master]:
                 os.close(fd)
 
 
@@ -358,6 +365,42 @@ def test_play_loops_until_stopped(tmp_path: Path) -> None:
 
 
 # ------------------------------------------------------------------ what survives
+
+
+def test_an_unplugged_port_is_a_warning_and_the_others_go_on(tmp_path: Path) -> None:
+    """The magnetometer's pty goes away mid-flight (its master closed, as a USB adapter
+    pulled out): one warning, its bytes so far kept, the IMU recorded whole, exit 0."""
+    imu = free_port(socket.SOCK_DGRAM)
+    meta = {p.name: p.metadata for p in RawCapture(SAMPLE).ports}
+    original = reads_by_port(SAMPLE)
+    out = tmp_path / "unplugged.mcap"
+    with null_modem(["mag"]) as modem:
+        rec = Proc(
+            "record", "-o", out, "--json",
+            "--port", record_spec("imu", f"udp://127.0.0.1:{imu}", meta["imu"]),
+            "--port", record_spec("mag", f"{modem.record_path('mag')}:9600", meta["mag"]),
+        )  # fmt: skip
+        rec.wait_for(STARTED)
+        play = Proc("play", SAMPLE, "--speed", "4", "--port", f"imu=udp://127.0.0.1:{imu}",
+                    "--port", f"mag={modem.play_path('mag')}")  # fmt: skip
+        modem.wait_until({"mag": b"".join(original["mag"])[:1000]})
+        modem.links["mag"].unplug.set()
+        rec.wait_for("port mag: lost")
+        assert play.finish()[0] == 0
+        rec.kill(signal.SIGINT)
+        rc, stdout, err = rec.finish()
+    assert rc == 0, err
+    assert [line for line in err.splitlines() if "warning" in line] == [
+        next(line for line in err.splitlines() if "port mag: lost at t = " in line)
+    ]
+    result = json.loads(stdout)
+    assert result["ports"]["mag"]["lost"] and result["ports"]["imu"]["lost"] is None
+    kept = reads_by_port(out)
+    assert kept["imu"] == original["imu"]
+    mag = b"".join(kept["mag"])
+    assert 1000 <= len(mag) < len(b"".join(original["mag"]))
+    assert mag == b"".join(original["mag"])[: len(mag)]
+    assert RawCapture(out).recovery is None  # the file was finished at the stop
 
 
 def test_sigkill_keeps_everything_up_to_the_last_flush(tmp_path: Path) -> None:

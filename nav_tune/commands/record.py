@@ -82,15 +82,22 @@ def _vehicle(path: Path | None) -> dict[str, Any]:
 
 @contextlib.contextmanager
 def stop_on_signals() -> Iterator[threading.Event]:
-    """An event that SIGINT and SIGTERM set (a clean stop) while the block runs."""
+    """An event that SIGINT and SIGTERM set (a clean stop) while the block runs; a second
+    signal interrupts the block (KeyboardInterrupt) as the default SIGINT would."""
     stop = threading.Event()
+
+    def handler(_signum: int, _frame: object) -> None:
+        if stop.is_set():  # a second one: the user will not wait for the clean stop
+            raise KeyboardInterrupt
+        stop.set()
+
     signals = (signal.SIGINT, signal.SIGTERM)
-    previous = {s: signal.signal(s, lambda *_: stop.set()) for s in signals}
+    previous = {s: signal.signal(s, handler) for s in signals}
     try:
         yield stop
     finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+        for s, old in previous.items():
+            signal.signal(s, old)
 
 
 class _LiveStatus:
