@@ -27,6 +27,7 @@ import os
 import re
 import select
 import socket
+import termios
 import threading
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -226,7 +227,12 @@ class SerialSource:
 def _reason(exc: BaseException) -> str:
     """An OS error's own words ("No such file or directory"), else the exception's text
     (pyserial wraps the OS error in a longer sentence that repeats the path)."""
-    for err in (exc, exc.__context__):
+    inner = exc.__context__
+    if isinstance(inner, termios.error) and len(inner.args) == 2:
+        return f"not a serial port ({inner.args[1]})"  # e.g. a plain file: no line settings
+    if "exclusively lock" in str(exc):
+        return "another program has it open (it is locked for one reader)"
+    for err in (exc, inner):
         if isinstance(err, OSError) and isinstance(err.errno, int):
             return os.strerror(err.errno)
     return str(exc)

@@ -165,9 +165,9 @@ class _Writer(threading.Thread):
         try:
             self._loop()
         except (OSError, NavTuneError) as exc:  # the disk refused (full, removed, a size limit)
-            self.error = exc.strerror or str(exc) if isinstance(exc, OSError) else str(exc)
+            self.error = (exc.strerror or str(exc)) if isinstance(exc, OSError) else str(exc)
             self.stop.set()
-            self._close(exc if isinstance(exc, OSError) else None, failed=True)
+            self._close(exc if isinstance(exc, OSError) else OSError(str(exc)))
             while not self._ended:  # take reads off the queue until the stop
                 self._ended = self.queue.get() is None
 
@@ -186,7 +186,7 @@ class _Writer(threading.Thread):
             if time.monotonic() >= next_flush:
                 self._flush()
                 next_flush = time.monotonic() + FLUSH_S
-        self._close(None)
+        self._close()
 
     def _write(self, port: str, t_ns: int, data: bytes) -> None:
         if self._boundary is not None and t_ns >= self._boundary:
@@ -200,7 +200,7 @@ class _Writer(threading.Thread):
         """Close this file and open the next: the read at ``t_ns`` is the new file's first,
         so every read is in exactly one file and none is lost between two."""
         assert self._boundary is not None and self.split_ns is not None
-        self._close(None)
+        self._close()
         self._open(len(self.files) + 1)
         periods = (t_ns - self._boundary) // self.split_ns + 1
         self._boundary += periods * self.split_ns
@@ -210,17 +210,17 @@ class _Writer(threading.Thread):
         self._cap.flush()
         self.synced_until_ns = self._last_ns
 
-    def _close(self, exc: OSError | None, failed: bool = False) -> None:
-        """Finish the current file (after a disk error ``exc``: only close it, as it is)."""
+    def _close(self, error: OSError | None = None) -> None:
+        """Finish the current file; after a disk ``error`` only close it as it is (it may
+        end in a partial record, which a summary must not follow)."""
         cap, self._cap = self._cap, None
         if cap is None:
             return
-        if exc is None and not failed:
+        if error is None:
             cap.__exit__(None, None, None)
             self.synced_until_ns = self._last_ns
-            return
-        error = exc if exc is not None else OSError("the output stopped")
-        cap.__exit__(type(error), error, error.__traceback__)
+        else:
+            cap.__exit__(type(error), error, error.__traceback__)
 
 
 # ------------------------------------------------------------------ the monitor

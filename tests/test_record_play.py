@@ -518,7 +518,7 @@ def test_split_rotates_files_without_a_gap(tmp_path: Path) -> None:
     play = Proc("play", SAMPLE, "--speed", "4", "--port", f"imu=udp://127.0.0.1:{imu}",
                 "--port", f"gps=udp://127.0.0.1:{gps}")  # fmt: skip
     assert play.finish()[0] == 0
-    rec.kill(signal.SIGINT)
+    rec.kill(signal.SIGTERM)  # a clean stop too: the last part is finished
     rc, stdout, err = rec.finish()
     assert rc == 0, err
     files = [Path(f) for f in json.loads(stdout)["files"]]
@@ -586,6 +586,8 @@ def test_the_live_status_counts_what_the_registered_decoder_finds(tmp_path: Path
     [
         ("imu=/dev/no-such-tty:115200:mavlink",
          "port imu: cannot open /dev/no-such-tty: No such file or directory"),
+        ("imu=/dev/null:115200:mavlink",
+         "port imu: cannot open /dev/null: not a serial port (Inappropriate ioctl for device)"),
         ("imu=/dev/ptmx:fast:mavlink", "baud 'fast' is not a line rate"),
         ("imu=/dev/ptmx:0:mavlink", "baud '0' is not a line rate"),
         ("imu=/dev/ptmx:mavlink", "give it as NAME=DEVICE:BAUD:PROTOCOL"),
@@ -604,6 +606,27 @@ def test_record_user_errors_are_one_line_exit_2(
     assert err.count("\n") == 1 and "Traceback" not in err, err
     assert message in err
     assert list(tmp_path.iterdir()) == []  # nothing written, not even a temporary file
+
+
+def test_a_port_another_program_holds_is_one_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import serial  # noqa: PLC0415 - pyserial, as the recorder opens ports
+
+    master, slave = os.openpty()
+    path = os.ttyname(slave)
+    try:
+        with serial.Serial(path, 9600, exclusive=True):  # another recorder on the port
+            argv = ["record", "--port", f"gps={path}:9600:ubx", "-o", str(tmp_path / "x.mcap")]
+            assert cli.main(argv) == 2
+    finally:
+        os.close(master)
+        os.close(slave)
+    err = capsys.readouterr().err
+    assert err == (
+        f"nav-tune record: error: port gps: cannot open {path}: "
+        "another program has it open (it is locked for one reader)\n"
+    )
 
 
 @pytest.mark.parametrize(

@@ -19,8 +19,8 @@ from typing import Any
 from rich.console import Console
 from rich.table import Table
 
+from nav_tune.commands._signals import stop_on_signals
 from nav_tune.commands._text import say
-from nav_tune.commands.record import stop_on_signals
 from nav_tune.parsers.playback import play
 from nav_tune.parsers.ports import Endpoint, check_unique, parse_play_port
 

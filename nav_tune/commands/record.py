@@ -14,10 +14,8 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import signal
 import sys
-import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +24,7 @@ from rich.live import Live
 from rich.table import Table
 from rich.text import Text
 
+from nav_tune.commands._signals import stop_on_signals
 from nav_tune.commands._text import say
 from nav_tune.errors import NavTuneError
 from nav_tune.parsers import registry
@@ -78,26 +77,6 @@ def _vehicle(path: Path | None) -> dict[str, Any]:
             f"{path}: a vehicle fact must be a number, text, list or table ({exc})"
         ) from None
     return facts
-
-
-@contextlib.contextmanager
-def stop_on_signals() -> Iterator[threading.Event]:
-    """An event that SIGINT and SIGTERM set (a clean stop) while the block runs; a second
-    signal interrupts the block (KeyboardInterrupt) as the default SIGINT would."""
-    stop = threading.Event()
-
-    def handler(_signum: int, _frame: object) -> None:
-        if stop.is_set():  # a second one: the user will not wait for the clean stop
-            raise KeyboardInterrupt
-        stop.set()
-
-    signals = (signal.SIGINT, signal.SIGTERM)
-    previous = {s: signal.signal(s, handler) for s in signals}
-    try:
-        yield stop
-    finally:
-        for s, old in previous.items():
-            signal.signal(s, old)
 
 
 class _LiveStatus:
