@@ -64,6 +64,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/bench_decoders.py
 	$(BIN)/python bench/bench_replay.py
 	$(BIN)/python bench/bench_smoother.py
+	$(BIN)/python bench/bench_play.py
 
 ## Regenerate the replay golden file after an intended numerical change (commit the diff).
 golden: $(STAMP)
