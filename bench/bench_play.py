@@ -35,7 +35,7 @@ import numpy as np
 from nav_tune.commands.simulate import simulate_capture
 from nav_tune.logfile import load_log
 from nav_tune.parsers.capture import RawCapture
-from nav_tune.parsers.playback import LEAD_S, _play_port, load_ports
+from nav_tune.parsers.playback import LEAD_S, load_ports, play_port
 
 _NS = 1_000_000_000
 
@@ -66,7 +66,7 @@ def baseline(capture: Path, speed: float) -> dict[str, float]:
     start = time.monotonic_ns() + round(LEAD_S * _NS)
     stop = threading.Event()
     threads = [
-        threading.Thread(target=_play_port, args=(p, _NoSink(), (start, t0, speed, None), stop))
+        threading.Thread(target=play_port, args=(p, _NoSink(), (start, t0, speed, None), stop))
         for p in plays.values()
     ]
     for t in threads:

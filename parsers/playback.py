@@ -75,7 +75,7 @@ def _loop_period_ns(plays: Mapping[str, PortPlay]) -> int:
     return int(times[-1] - times[0]) + max(gap, 1)
 
 
-def _play_port(
+def play_port(
     play: PortPlay,
     sink: Sink,
     schedule: tuple[int, int, float, int | None],
@@ -170,7 +170,7 @@ def play(
     start = time.monotonic_ns() + round(LEAD_S * _NS)
     threads = [
         threading.Thread(
-            target=_play_port,
+            target=play_port,
             args=(plays[n], sinks[n], (start, t0, speed, period), stop),
             name=f"nav-tune play {n}",
             daemon=True,

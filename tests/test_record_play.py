@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import io
 import json
 import os
 import random
@@ -29,10 +30,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rich.console import Console
+from rich.live import Live
 
 from nav_tune import cli
+from nav_tune.commands.record import StatusLines
 from nav_tune.commands.simulate import simulate_capture
 from nav_tune.errors import NavTuneError
+from nav_tune.log import PortStats
 from nav_tune.logfile import load_log
 from nav_tune.parsers import registry
 from nav_tune.parsers.capture import RawCapture
@@ -578,6 +583,20 @@ def test_the_live_status_counts_what_the_registered_decoder_finds(tmp_path: Path
     assert reads_by_port(tmp_path / "s.mcap")["imu"] == datagrams
 
 
+def test_the_status_lines_on_a_terminal() -> None:
+    """What a terminal shows each second: counts, then rates from the previous lines."""
+    screen = io.StringIO()
+    console = Console(file=screen, force_terminal=True, width=200, color_system=None)
+    with Live(console=console, auto_refresh=False) as live:
+        show = StatusLines(live)
+        for seconds, n in ((1.0, 100), (3.0, 1100)):
+            stats = PortStats("mavlink", bytes=n * 10, frames=n, crc_errors=2)
+            show([PortStatus("imu", n, stats, None)], seconds)
+    text = screen.getvalue()
+    assert "imu (mavlink): 1,000 B, 100 frames, 2 CRC errors" in text
+    assert "imu (mavlink): 11,000 B, 1,100 frames, 2 CRC errors, 5,000 B/s, 500.0 frames/s" in text
+
+
 # ------------------------------------------------------------------ user errors
 
 
@@ -637,6 +656,8 @@ def test_a_port_another_program_holds_is_one_error(
         (["-o", "{tmp}/x.mcap", "--split", "soon"], "--split 'soon': give a duration"),
         (["-o", "{tmp}/x.mcap", "--duration", "0"], "--duration must be more than 0 s"),
         (["-o", "{tmp}/x.mcap", "--vehicle", "{tmp}/none.toml"], "cannot read config"),
+        (["-o", "{tmp}/x.mcap", "--vehicle", "{tmp}/dated.toml"],
+         "dated.toml: a vehicle fact must be a number, text, list or table"),
         (["-o", "{tmp}/x.mcap", "--port", "imu=/dev/ptmx:9600:maxbotix"], "port 'imu' is given twice"),
     ],
 )  # fmt: skip
@@ -644,6 +665,7 @@ def test_record_option_errors_are_one_line_exit_2(
     args: list[str], message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     (tmp_path / "file").write_text("not a folder")
+    (tmp_path / "dated.toml").write_text("calibrated = 2026-12-01\n")  # TOML date: no JSON
     argv = [
         "record",
         "--port",

@@ -79,7 +79,7 @@ def _vehicle(path: Path | None) -> dict[str, Any]:
     return facts
 
 
-class _LiveStatus:
+class StatusLines:
     """The status lines on stderr: per port bytes, frames, CRC errors and rates."""
 
     def __init__(self, live: Live) -> None:
@@ -136,7 +136,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         else contextlib.nullcontext()
     )
     with stop_on_signals() as stop, live:
-        status = _LiveStatus(live) if isinstance(live, Live) else None
+        status = StatusLines(live) if isinstance(live, Live) else None
         return record(
             ports,
             args.output,
