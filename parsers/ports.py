@@ -228,6 +228,8 @@ def _reason(exc: BaseException) -> str:
     """An OS error's own words ("No such file or directory"), else the exception's text
     (pyserial wraps the OS error in a longer sentence that repeats the path)."""
     inner = exc.__context__
+    if isinstance(exc, socket.gaierror):  # its errno is the resolver's, not the OS's
+        return f"unknown host ({exc.strerror})"
     if isinstance(inner, termios.error) and len(inner.args) == 2:
         return f"not a serial port ({inner.args[1]})"  # e.g. a plain file: no line settings
     if "exclusively lock" in str(exc):

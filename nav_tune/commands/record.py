@@ -28,7 +28,7 @@ from nav_tune.commands._signals import stop_on_signals
 from nav_tune.commands._text import say
 from nav_tune.errors import NavTuneError
 from nav_tune.parsers import registry
-from nav_tune.parsers.ports import check_unique, parse_record_port
+from nav_tune.parsers.ports import SENSORS, check_unique, parse_record_port
 from nav_tune.parsers.recording import PortStatus, parse_duration, record
 from nav_tune.schema import read_toml
 
@@ -48,10 +48,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "NAME=udp://HOST:PORT:PROTOCOL (receive datagrams there) or "
         "NAME=tcp://HOST:PORT:PROTOCOL (connect there), optionally followed by ,KEY=VALUE "
         "channel metadata (sensor=radar, range_unit=cm, …); the sensor defaults to NAME when "
-        f"it is one of imu, gps, mag, sonar, radar, baro. PROTOCOL is one of: {protocols}",
+        f"it is one of {', '.join(SENSORS)}, else to the protocol's first. "
+        f"PROTOCOL is one of: {protocols}",
     )
     parser.add_argument(
-        "--vehicle", type=Path, metavar="FACTS.toml", help="vehicle facts for the 'vehicle' record"
+        "--vehicle",
+        type=Path,
+        metavar="FACTS.toml",
+        help="vehicle facts for the capture's 'vehicle' record: top-level keys as "
+        "nav_tune.vehicle names them (gps_antenna_position_m = [x, y, z], origin = {lat_deg = …, "
+        "lon_deg = …, height_m = …}, …), SI units",
     )
     parser.add_argument(
         "--split",
