@@ -10,13 +10,14 @@ Threads, so that nothing waits on anything slower than itself:
   registers, for the live status (bytes, frames, CRC errors, rate): decoding never
   delays the writer either;
 * the caller's thread waits for the end (``duration_s``, ``stop`` set by a signal
-  handler, every port lost, or the disk failing) and draws the status.
+  handler, or the disk failing) and draws the status.
 
 What survives what: the file is a :class:`~nav_tune.parsers.capture.CaptureWriter` in
 live mode (published at once, only appended to) and the writer closes a chunk and syncs
 it at least every :data:`FLUSH_S`, so a recording killed at any moment (SIGKILL, power
 loss) keeps every read up to the last flush, which :mod:`nav_tune.mcapio` reads back. A
-clean stop writes the summary. A port that goes away is a warning and the others go on;
+clean stop writes the summary. A port that goes away is a warning, reopened each
+:data:`REOPEN_S` until it is back, and the others go on;
 a disk that refuses a write ends the recording with an error, the file so far kept.
 
 Host time: ``time.time_ns()`` (UTC) is paired with ``time.monotonic_ns()`` once, at the
@@ -50,6 +51,7 @@ log_ = logging.getLogger(__name__)
 
 FLUSH_S = 1.0  # s: the longest a read waits in memory before it is in a synced chunk
 POLL_S = 0.2  # s: how long a reader waits for data before it looks at the stop flag
+REOPEN_S = 1.0  # s between two tries to open a port that went away
 DRAIN_S = 0.5  # s: at most this long, at a stop, to take what the ports already hold
 RECORD = "recording"  # metadata record: the host clock pairing, ports, part number
 _NS = 1_000_000_000
@@ -247,7 +249,6 @@ class _Monitor(threading.Thread):
             p.name: registry.get(p.protocol).decoder(p.metadata()) for p in ports
         }
         self.reads = dict.fromkeys(self.decoders, 0)
-        self.lost: dict[str, str] = {}
         self._lock = threading.Lock()
 
     def run(self) -> None:
@@ -260,14 +261,15 @@ class _Monitor(threading.Thread):
             for decoder in self.decoders.values():
                 decoder.finish()
 
-    def snapshot(self) -> list[PortStatus]:
+    def snapshot(self, lost: Mapping[str, str | None]) -> list[PortStatus]:
+        """Every port's counts so far, with why it is gone (``lost``) where it is."""
         with self._lock:
             return [
                 PortStatus(
                     n,
                     self.reads[n],
                     dataclasses.replace(d.stats, messages=dict(d.stats.messages)),
-                    self.lost.get(n),
+                    lost.get(n),
                 )
                 for n, d in self.decoders.items()
             ]
@@ -276,35 +278,98 @@ class _Monitor(threading.Thread):
 # ------------------------------------------------------------------ readers
 
 
-def _read_port(
-    name: str,
-    source: Source,
-    *,
-    clock: HostClock,
-    queues: tuple[queue.SimpleQueue[Read | None], ...],
-    stop: threading.Event,
-    lost: dict[str, str],
-) -> None:
-    """Read one port until ``stop``, then take what the port already holds."""
+@dataclass
+class Outage:
+    """A time a port was gone: from ``at_s`` (s after the start; ``reason``) to ``back_s``
+    (None while it is still gone)."""
 
-    def put(data: bytes) -> None:
-        item = (name, clock.now_ns(), data)  # stamped first: the read has just returned
-        for q in queues:
+    at_s: float
+    reason: str
+    back_s: float | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"at_s": self.at_s, "reason": self.reason, "back_s": self.back_s}
+
+
+class _Reader:
+    """Reads one port until the stop, then takes what the port already holds. A port
+    that goes away (unplugged, the server gone) is warned about once and reopened every
+    :data:`REOPEN_S` until it is back: a USB adapter re-plugged mid-flight, a receiver
+    that rebooted, records on."""
+
+    def __init__(
+        self,
+        port: RecordPort,
+        source: Source,
+        *,
+        clock: HostClock,
+        queues: tuple[queue.SimpleQueue[Read | None], ...],
+        stop: threading.Event,
+    ) -> None:
+        self.port, self.clock, self.queues, self.stop = port, clock, queues, stop
+        self.outages: list[Outage] = []  # appended to by this reader's thread only
+        self._source: Source | None = source
+
+    @property
+    def lost(self) -> str | None:
+        """Why the port is gone now (None while it is there)."""
+        last = self.outages[-1] if self.outages else None
+        return last.reason if last is not None and last.back_s is None else None
+
+    def _put(self, data: bytes) -> None:
+        item = (self.port.name, self.clock.now_ns(), data)  # stamped first: the read returned
+        for q in self.queues:
             q.put(item)
 
-    try:
-        while not stop.is_set():
+    def _elapsed_s(self) -> float:
+        return (self.clock.now_ns() - self.clock.utc_ns) / _NS
+
+    def run(self) -> None:
+        try:
+            while self._source is not None:
+                try:
+                    self._read(self._source)
+                    return
+                except PortLostError as exc:
+                    self._source.close()
+                    self._source = None
+                    self._lose(str(exc))
+                    self._source = self._reopen()
+        finally:
+            if self._source is not None:
+                self._source.close()
+
+    def _read(self, source: Source) -> None:
+        while not self.stop.is_set():
             if data := source.read(POLL_S):
-                put(data)
+                self._put(data)
         deadline = time.monotonic() + DRAIN_S
         while time.monotonic() < deadline and (data := source.read(0.0)):
-            put(data)
-    except PortLostError as exc:
-        t_s = (clock.now_ns() - clock.utc_ns) / _NS
-        lost[name] = f"{exc} (at t = {t_s:.1f} s)"
-        log_.warning("port %s: lost at t = %.1f s: %s; the other ports go on", name, t_s, exc)
-    finally:
-        source.close()
+            self._put(data)
+
+    def _lose(self, reason: str) -> None:
+        outage = Outage(round(self._elapsed_s(), 3), reason)
+        self.outages.append(outage)
+        log_.warning(
+            "port %s: lost at t = %.1f s: %s; reopening it every %g s, the other ports go on",
+            self.port.name, outage.at_s, reason, REOPEN_S,
+        )  # fmt: skip
+
+    def _reopen(self) -> Source | None:
+        """The port opened again, or None when the recording stopped first."""
+        while not self.stop.wait(REOPEN_S):
+            try:
+                source = open_source(self.port.endpoint)
+            except NavTuneError:
+                continue  # not back yet
+            outage = self.outages[-1]
+            outage.back_s = round(self._elapsed_s(), 3)
+            log_.warning(
+                "port %s: back at t = %.1f s, after %.1f s gone",
+                self.port.name, outage.back_s, outage.back_s - outage.at_s,
+            )  # fmt: skip
+            return source
+        return None
 
 
 def open_sources(ports: list[RecordPort]) -> dict[str, Source]:
@@ -337,27 +402,30 @@ class _Run:
     clock: HostClock
     writer: _Writer
     monitor: _Monitor
-    readers: list[threading.Thread]
+    readers: list[_Reader]
+    threads: list[threading.Thread]
     stop: threading.Event
 
     def elapsed_s(self) -> float:
         return (self.clock.now_ns() - self.clock.utc_ns) / _NS
 
+    def snapshot(self) -> list[PortStatus]:
+        return self.monitor.snapshot({r.port.name: r.lost for r in self.readers})
+
     def wait(self, duration_s: float | None, status: Status | None, period_s: float) -> str:
-        """Wait for the end; why it came ("duration", "stopped", "every port lost", "disk")."""
+        """Wait for the end; why it came ("duration", "stopped" or "disk"). A port that
+        went away does not end it, even the last: its reader waits for it to come back."""
         next_status = 0.0
         while True:
             if self.writer.error is not None:
                 return "disk"
             if self.stop.is_set():
                 return "stopped"
-            if len(self.monitor.lost) == len(self.ports):
-                return "every port lost"
             elapsed = self.elapsed_s()
             if duration_s is not None and elapsed >= duration_s:
                 return "duration"
             if status is not None and elapsed >= next_status:
-                status(self.monitor.snapshot(), elapsed)
+                status(self.snapshot(), elapsed)
                 next_status = elapsed + period_s
             left = POLL_S if duration_s is None else min(POLL_S, duration_s - elapsed)
             self.stop.wait(max(left, 0.0))
@@ -365,7 +433,7 @@ class _Run:
     def end(self) -> None:
         """Stop the readers, let the writer and the monitor take everything queued."""
         self.stop.set()
-        for t in self.readers:
+        for t in self.threads:
             t.join()
         self.writer.queue.put(None)
         self.monitor.queue.put(None)
@@ -386,7 +454,8 @@ def record(
     started: Callable[[list[Path]], None] | None = None,
 ) -> dict[str, Any]:
     """Record ``ports`` into ``output`` (or its parts, a new one each ``split_s`` s of host
-    time) until ``duration_s`` s have passed, ``stop`` is set or every port is lost;
+    time) until ``duration_s`` s have passed or ``stop`` is set (a port that goes away is
+    reopened until it is back);
     ``status(ports, seconds)`` is called every ``status_period_s`` s and ``started(files)``
     once every port is open and being read. Returns the summary
     ``nav-tune record --json`` prints; a disk error is a :class:`NavTuneError` after the
@@ -406,22 +475,15 @@ def record(
             s.close()
         raise
     readers = [
-        threading.Thread(
-            target=_read_port,
-            args=(p.name, sources[p.name]),
-            kwargs={
-                "clock": clock,
-                "queues": (writer.queue, monitor.queue),
-                "stop": stop,
-                "lost": monitor.lost,
-            },
-            name=f"nav-tune record {p.name}",
-            daemon=True,
-        )
+        _Reader(p, sources[p.name], clock=clock, queues=(writer.queue, monitor.queue), stop=stop)
         for p in ports
     ]
-    run = _Run(ports, clock, writer, monitor, readers, stop)
-    for t in (writer, monitor, *readers):
+    threads = [
+        threading.Thread(target=r.run, name=f"nav-tune record {r.port.name}", daemon=True)
+        for r in readers
+    ]
+    run = _Run(ports, clock, writer, monitor, readers, threads, stop)
+    for t in (writer, monitor, *threads):
         t.start()
     try:
         if started is not None:
@@ -446,7 +508,8 @@ def _disk_error(writer: _Writer) -> str:
 
 
 def _summary(run: _Run, reason: str) -> dict[str, Any]:
-    snapshot = {s.name: s for s in run.monitor.snapshot()}
+    snapshot = {s.name: s for s in run.snapshot()}
+    outages = {r.port.name: [o.as_dict() for o in r.outages] for r in run.readers}
     ports = {}
     for p in run.ports:
         s = snapshot[p.name]
@@ -456,6 +519,7 @@ def _summary(run: _Run, reason: str) -> dict[str, Any]:
             "reads": run.writer.reads[p.name],
             **s.stats.as_dict(),
             "lost": s.lost,
+            "outages": outages[p.name],
         }
     return {
         "output": str(run.writer.output),

@@ -13,6 +13,7 @@ import contextlib
 import fcntl
 import io
 import json
+import logging
 import os
 import random
 import select
@@ -42,7 +43,7 @@ from nav_tune.logfile import load_log
 from nav_tune.parsers import registry
 from nav_tune.parsers.capture import RawCapture
 from nav_tune.parsers.ports import parse_play_port, parse_record_port
-from nav_tune.parsers.recording import FLUSH_S, PortStatus, parse_duration, record
+from nav_tune.parsers.recording import FLUSH_S, REOPEN_S, PortStatus, parse_duration, record
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / "examples" / "sample_capture.mcap"
@@ -538,6 +539,46 @@ def test_split_rotates_files_without_a_gap(tmp_path: Path) -> None:
             together[name] += reads
     original = reads_by_port(SAMPLE)
     assert together == {"imu": original["imu"], "gps": original["gps"]}
+
+
+def test_a_port_that_comes_back_is_reopened(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A TCP receiver that drops its client and takes it back (a reboot): the recorder
+    warns, reconnects and records on; the two streams follow each other in the file."""
+    first, second = b"$GPGGA,first connection*00\r\n" * 40, b"$GPGGA,and the second*00\r\n" * 40
+    server = socket.create_server(("127.0.0.1", 0))
+    number = server.getsockname()[1]
+    stop = threading.Event()
+
+    def serve() -> None:
+        for data in (first, second):
+            client, _ = server.accept()
+            client.sendall(data)
+            client.close()
+
+    def status(ports: list[PortStatus], _elapsed_s: float) -> None:
+        if ports[0].stats.bytes == len(first) + len(second):
+            stop.set()
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    out = tmp_path / "back.mcap"
+    with caplog.at_level(logging.WARNING):
+        result = record(
+            [parse_record_port(f"gps=tcp://127.0.0.1:{number}:nmea")], out,
+            stop=stop, status=status, status_period_s=0.02, duration_s=TIMEOUT_S,
+        )  # fmt: skip
+    thread.join(timeout=TIMEOUT_S)
+    server.close()
+    assert result["stopped_by"] == "stopped"
+    assert joined(reads_by_port(out)) == {"gps": first + second}
+    outage = result["ports"]["gps"]["outages"][0]  # (the second close opens another)
+    assert outage["reason"] == "the other end closed the connection" and outage["back_s"]
+    assert outage["back_s"] - outage["at_s"] >= REOPEN_S * 0.9  # it waited before the retry
+    warnings = [r.getMessage() for r in caplog.records]
+    assert warnings[0].startswith("port gps: lost at t = ")
+    assert warnings[1].startswith("port gps: back at t = ")
 
 
 # ------------------------------------------------------------------ live status, in process
