@@ -173,6 +173,7 @@ def render(result: dict[str, Any], console: Console) -> None:
         )
     console.print(table)
     for name, p in result["ports"].items():
-        if p["lost"]:
-            say(console, f"port {name} was lost: {p['lost']}")
+        for o in p["outages"]:
+            back = "not back" if o["back_s"] is None else f"back at t = {o['back_s']:.1f} s"
+            say(console, f"port {name} gone at t = {o['at_s']:.1f} s ({o['reason']}), {back}")
     say(console, f"stopped by {result['stopped_by']}; wrote {', '.join(result['files'])}")
