@@ -59,7 +59,7 @@ import random
 import re
 import struct
 from collections.abc import Mapping
-from typing import TypeVar
+from typing import Generic, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -85,7 +85,9 @@ _HISTORY = 6 + BINARY_RECORD * RUN_CAP
 # its length, and a serial port delivers a record in one to three reads, so scanning at
 # every read cost ~2 ms per record (the sample capture's 400 records: 1.1 s). The
 # decisions are a pure function of the bytes, so batching changes no output; a record is
-# emitted up to this many bytes later (0.5 s at the device's top rate of 154 Hz).
+# emitted up to this many bytes later (0.5 s at the device's top rate of 154 Hz). A scan
+# keeps ~130 bytes of context for the next, so each byte is scanned at most twice, however
+# the stream is chunked: the decoder is linear in its input (tests/test_decoder_linearity.py).
 _SCAN_BATCH = 512
 _SNIFF_MIN_RUN = 3
 _SMOOTH_MIN_RUN = 2  # chains compared by smoothness need one change at least
@@ -119,15 +121,25 @@ def _plausible(*counts: int) -> bool:
 # ------------------------------------------------------------------ binary
 
 
-def _shifted(a: npt.NDArray[_T], k: int) -> npt.NDArray[_T]:
-    """``out[..., i] = a[..., i + k]`` (along the last axis), zero or False outside ``a``."""
-    out = np.zeros_like(a)
-    n = a.shape[-1]
-    if 0 <= k < n:
-        out[..., : n - k] = a[..., k:]
-    elif -n < k < 0:
-        out[..., -k:] = a[..., : n + k]
-    return out
+# Every shift below is by at most RUN_CAP records (``_chains``: (RUN_CAP - 1) · 7 forward,
+# RUN_CAP · 7 backward; the overlap tests: 7). Each array is zero-padded by that much
+# once, and a shift is then a view of it: no per-shift copy (a scan shifts ~70 times).
+_PAD = BINARY_RECORD * RUN_CAP
+
+
+class _Padded(Generic[_T]):
+    """``a`` zero-padded by ``_PAD`` along its last axis; :meth:`shift` views it shifted."""
+
+    def __init__(self, a: npt.NDArray[_T]) -> None:
+        self.n = a.shape[-1]
+        self.padded: npt.NDArray[_T] = np.zeros((*a.shape[:-1], self.n + 2 * _PAD), a.dtype)
+        self.padded[..., _PAD : _PAD + self.n] = a
+
+    def shift(self, k: int) -> npt.NDArray[_T]:
+        """``out[..., i] = a[..., i + k]`` (along the last axis), zero or False outside ``a``
+        (a view into the padding: not to be written; ``|k| <= _PAD``)."""
+        assert -_PAD <= k <= _PAD
+        return self.padded[..., _PAD + k : _PAD + k + self.n]
 
 
 def _readings(arr: npt.NDArray[np.uint8], n: int) -> IntArray:
@@ -141,16 +153,17 @@ def _chains(cand: BoolArray, step_change: IntArray) -> tuple[IntArray, FloatArra
     """Per candidate: its run (members chained backward and forward, each way capped at
     ``RUN_CAP``) and its roughness (mean reading change between consecutive members)."""
     r = BINARY_RECORD
+    cand_p, step_p = _Padded(cand), _Padded(step_change)
     fwd, bwd = cand.astype(np.int64), cand.astype(np.int64)
     run_f, run_b = cand.copy(), cand.copy()
     change = np.zeros(len(cand), dtype=np.int64)
     for k in range(1, RUN_CAP):
-        run_f &= _shifted(cand, k * r)
-        run_b &= _shifted(cand, -k * r)
+        run_f &= cand_p.shift(k * r)
+        run_b &= cand_p.shift(-k * r)
         fwd += run_f
         bwd += run_b
-        change += np.where(run_f, _shifted(step_change, (k - 1) * r), 0)
-        change += np.where(run_b, _shifted(step_change, -k * r), 0)
+        change += np.where(run_f, step_p.shift((k - 1) * r), 0)
+        change += np.where(run_b, step_p.shift(-k * r), 0)
     run = np.where(cand, fwd + bwd - 1, 0)
     return run, change / np.maximum(run - 1, 1)
 
@@ -176,21 +189,24 @@ def binary_accepted(data: bytes) -> tuple[BoolArray, IntArray, BoolArray]:
     xyz = _readings(arr, n)
     plausible = (np.abs(xyz) <= MAX_COUNTS).all(axis=0)
     cand = framed & plausible
-    link = cand & _shifted(cand, r)  # a and a + 7 are consecutive members of one chain
-    step_change = np.where(link, np.abs(_shifted(xyz, r) - xyz).sum(axis=0), 0)
+    cand_p = _Padded(cand)
+    link = cand & cand_p.shift(r)  # a and a + 7 are consecutive members of one chain
+    step_change = np.where(link, np.abs(_Padded(xyz).shift(r) - xyz).sum(axis=0), 0)
     run, rough = _chains(cand, step_change)
+    run_p, rough_p, link_p = _Padded(run), _Padded(rough), _Padded(link)
     rejected = np.zeros(n, dtype=bool)
     for d in (*range(1, r), *range(-r + 1, 0)):  # the other candidate o = c + d
-        run_o, rough_o = _shifted(run, d), _shifted(rough, d)
+        run_o, rough_o = run_p.shift(d), rough_p.shift(d)
         decisive = (run_o >= _SMOOTH_MIN_RUN) & (run >= _SMOOTH_MIN_RUN)
         # (+1 count: two perfectly constant chains are equally smooth)
         o_smoother = decisive & ((rough_o + 1.0) * ROUGHNESS_RATIO < rough + 1.0)
         c_smoother = decisive & ((rough + 1.0) * ROUGHNESS_RATIO < rough_o + 1.0)
-        rejected |= _shifted(cand, d) & o_smoother
+        rejected |= cand_p.shift(d) & o_smoother
         if d < 0:  # c lies strictly between o and o + 7
-            rejected |= _shifted(link, d) & (run_o > run) & ~c_smoother
+            rejected |= link_p.shift(d) & (run_o > run) & ~c_smoother
     accepted = cand & ~rejected
-    beside = _shifted(accepted, -r) | _shifted(accepted, r)
+    accepted_p = _Padded(accepted)
+    beside = accepted_p.shift(-r) | accepted_p.shift(r)
     return accepted, run, framed & ~plausible & beside
 
 
