@@ -1,8 +1,9 @@
 """Reading MCAP files that may be cut short or damaged: the one place nav_tune opens an MCAP.
 
 An intact file (summary present, its CRC right, every chunk and metadata
-record it indexes readable) is read through mcap's indexed reader exactly as
-before. Any other file is read as a stream of records from the start, the way
+record it indexes readable) is read through its chunk index, chunk by chunk in
+file order, as mcap's indexed reader reads it (the same messages in the same
+order; :func:`chunk_messages` splits a chunk's records). Any other file is read as a stream of records from the start, the way
 ``mcap recover`` does:
 
 * every intact record is kept: chunks whose compressed payload, size and CRC
@@ -245,6 +246,45 @@ def chunk_records(chunk: Chunk) -> list[McapRecord]:
         return breakup_chunk(plain)
     except Exception as exc:  # records that do not frame inside a chunk whose CRC was not written
         raise _DamageError(f"unreadable records inside a chunk: {exc}") from exc
+
+
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+
+
+def chunk_messages(data: bytes) -> list[Message]:
+    """The Message records among the uncompressed records ``data`` of a chunk, in order.
+
+    Written here rather than through mcap's ``breakup_chunk``: that parses every field
+    through a Python stream object (two thirds of a raw capture's read time: ~1 s for a
+    5-minute four-port capture), while a message needs one ``struct`` unpack. Other
+    records in a chunk (schemas, channels) are skipped: readers take both from the
+    summary or the stream scan, as mcap's indexed reader does. A record that does not
+    frame inside ``data`` is :class:`_DamageError`.
+    """
+    out: list[Message] = []
+    pos, end = 0, len(data)
+    head, message_head = _HEAD, _MESSAGE_HEAD.size
+    while pos < end:
+        if pos + head > end:
+            raise _DamageError("a record head runs past the end of its chunk")
+        opcode, length = data[pos], int.from_bytes(data[pos + 1 : pos + head], "little")
+        body, pos = pos + head, pos + head + length
+        if pos > end:
+            raise _DamageError("a record runs past the end of its chunk")
+        if opcode == Opcode.MESSAGE:
+            if length < message_head:
+                raise _DamageError(f"a {length}-byte message record")
+            channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(data, body)
+            out.append(
+                Message(
+                    channel_id=channel_id,
+                    log_time=log_time,
+                    data=data[body + message_head : pos],
+                    publish_time=publish_time,
+                    sequence=sequence,
+                )
+            )
+    return out
 
 
 def _read_at(f: IO[bytes], offset: int, size: int) -> tuple[bytes, tuple[int, int] | None]:
@@ -544,6 +584,7 @@ class McapFile:
         self.kind = kind
         self.recovery: Recovery | None = None
         self._good: list[tuple[int, int]] | None = None  # None: read through the index
+        self._summary: Summary | None = None  # an intact file's summary
         try:
             with path.open("rb") as f:
                 self._open(f)
@@ -559,6 +600,7 @@ class McapFile:
             raise FormatError(f"{self.path}: not an MCAP file ({what}, {size:,} bytes)")
         summary = read_summary(f)
         if summary is not None and _indexed_intact(f, summary, size):
+            self._summary = summary
             self.schemas = dict(summary.schemas)
             self.channels = dict(summary.channels)
             f.seek(0)
@@ -606,21 +648,44 @@ class McapFile:
 
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[tuple[Channel, Message]]:
         """(channel, message) of every readable message, optionally of ``topics`` only, in
-        file order: each channel's write order (through mcap's indexed reader when the
-        file is intact). No reader needs a merge of all channels into log-time order."""
+        file order: each channel's write order. No reader needs a merge of all channels
+        into log-time order (each port or stream is decoded on its own)."""
         wanted = None if topics is None else set(topics)
         with self.path.open("rb") as f:
-            if self._good is None:
+            if self._good is not None:
+                messages = _good_messages(f, self._good)
+            elif self._summary is not None and self._summary.chunk_indexes:
+                messages = _indexed_messages(f, self._summary, wanted)
+            else:  # an intact file without chunks: mcap's reader reads it through
                 reader = make_reader(f, validate_crcs=True)
-                for _schema, channel, message in reader.iter_messages(
-                    topics=None if wanted is None else sorted(wanted), log_time_order=False
-                ):
-                    yield channel, message
-                return
-            for message in _good_messages(f, self._good):
+                messages = (m for _s, _c, m in reader.iter_messages(log_time_order=False))
+            for message in messages:
                 known = self.channels.get(message.channel_id)
                 if known is not None and (wanted is None or known.topic in wanted):
                     yield known, message
+
+
+def _indexed_messages(f: IO[bytes], summary: Summary, wanted: set[str] | None) -> Iterator[Message]:
+    """The messages of an intact file's indexed chunks in file order, skipping the chunks
+    whose message index names none of the ``wanted`` topics (as mcap's indexed reader:
+    the same messages in the same order, ~5x faster through :func:`chunk_messages`)."""
+    size = f.seek(0, io.SEEK_END)
+    for index in summary.chunk_indexes:
+        channels = index.message_index_offsets
+        if (
+            wanted is not None
+            and channels
+            and not any(
+                summary.channels[c].topic in wanted for c in channels if c in summary.channels
+            )
+        ):
+            continue
+        chunk = _record_at(f, index.chunk_start_offset, size, index.chunk_length)
+        if not isinstance(chunk, Chunk):  # cannot happen: opening checked every chunk
+            raise FormatError(
+                f"{getattr(f, 'name', 'MCAP file')}: chunk unreadable on a second read"
+            )
+        yield from chunk_messages(_inflate(chunk))
 
 
 def _good_messages(f: IO[bytes], good: list[tuple[int, int]]) -> Iterator[Message]:

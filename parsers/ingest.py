@@ -101,7 +101,8 @@ class _Ingest:
             if spec is None:
                 raise FormatError(f"{path}: port {port.topic} has no 'protocol' metadata")
             decoders[port.name] = spec.decoder(port.metadata)
-        # Ports are interleaved in the file: decode them side by side in log-time order.
+        # Ports are interleaved in the file: decode them side by side in file order (each
+        # port's bytes in the order they were read; no merge across ports is needed).
         per_port: dict[str, list[Record]] = {name: [] for name in decoders}
         for port, t_ns, data in cap.chunks():
             per_port[port.name].extend(decoders[port.name].feed(data, t_ns))
