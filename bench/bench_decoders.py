@@ -6,6 +6,13 @@
   NAV-PVT stream of similar size (no comparably used NovAtel parser exists
   on PyPI, so the reference is the same job for the other common receiver).
 * The bare C++ scanners (frame boundaries + checksum only) for scale.
+* A four-port raw capture like issue 18's (``nav-tune simulate --scenario mission
+  --duration 300 --seed 3 --set radar.enabled=false``: 100 Hz MAVLink HIGHRES_IMU,
+  5 Hz NovAtel BESTPOS + BESTVEL, 20 Hz HMR2300 binary, 10 Hz MaxBotix, each frame
+  read in one to three reads by the simulated recorder; kept under build/bench/):
+  ``ingest`` of it as a ratio to the flight's real time, and the time of each part
+  (reading the capture's reads, each port's decoder fed its reads, the rest of
+  ingest) from the same run.
 
 Each figure is the best of ``--repeat`` runs. Prints a table and, with
 ``--json``, one JSON object.
@@ -21,15 +28,22 @@ import platform
 import random
 import time
 from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from pyubx2 import UBXMessage, UBXReader
 
 from nav_tune import _native
+from nav_tune.commands.simulate import simulate_capture
 from nav_tune.parsers import registry
 from nav_tune.parsers.base import Decoder
+from nav_tune.parsers.capture import RawCapture
+from nav_tune.parsers.ingest import ingest
 
 CHUNK = 4096
+CACHE = Path("build/bench")
+FOUR_PORT_SEED = 3
 
 
 def _best(fn: Callable[[], int], repeat: int) -> tuple[float, int]:
@@ -90,11 +104,91 @@ def _ubx_stream(size: int) -> bytes:
     return frame * (size // len(frame))
 
 
+def four_port_capture(duration_s: float) -> Path:
+    """The simulated four-port capture (module docstring), made once and kept in build/bench/."""
+    path = CACHE / f"four_port_{duration_s:g}s_capture.mcap"
+    if not path.exists():
+        CACHE.mkdir(parents=True, exist_ok=True)
+        settings = {"radar.enabled": False}
+        simulate_capture(
+            "mission", path, duration_s=duration_s, seed=FOUR_PORT_SEED, settings=settings
+        )
+    return path
+
+
+def _port_reads(path: Path) -> tuple[float, dict[str, tuple[str, dict[str, str], list[Any]]]]:
+    """Seconds to read every read of the capture, and each port's (protocol, options, reads)."""
+    t0 = time.perf_counter()
+    cap = RawCapture(path)
+    ports: dict[str, tuple[str, dict[str, str], list[Any]]] = {
+        p.name: (p.protocol, p.metadata, []) for p in cap.ports
+    }
+    for port, t_ns, data in cap.chunks():
+        ports[port.name][2].append((t_ns, data))
+    return time.perf_counter() - t0, ports
+
+
+def _decode_port(protocol: str, options: dict[str, str], reads: list[Any]) -> Callable[[], int]:
+    def run() -> int:
+        dec = registry.get(protocol).decoder(options)
+        for t_ns, data in reads:
+            dec.feed(data, t_ns)
+        dec.finish()
+        return dec.stats.frames
+
+    return run
+
+
+def ingest_speed(duration_s: float, repeat: int) -> dict[str, Any]:
+    """``ingest`` of the four-port capture against real time, and where its time goes (s);
+    every figure the best of ``repeat`` runs in this one process."""
+    path = four_port_capture(duration_s)
+    ingest([path])  # warm-up: imports, registry
+    whole, _ = _best(lambda: len(ingest([path]).streams), repeat)
+    read = min(_port_reads(path)[0] for _ in range(repeat))
+    _, ports = _port_reads(path)
+    parts: dict[str, Any] = {"read the capture's reads": {"s": read}}
+    for name, (protocol, options, reads) in ports.items():
+        seconds, frames = _best(_decode_port(protocol, options, reads), repeat)
+        parts[f"decode {name} ({protocol})"] = {
+            "s": seconds,
+            "frames": frames,
+            "reads": len(reads),
+            "frames_per_s": frames / seconds,
+        }
+    rest = whole - sum(p["s"] for p in parts.values())
+    parts["rest of ingest (/truth, records -> streams)"] = {"s": rest}
+    return {
+        "capture": str(path),
+        "capture_bytes": path.stat().st_size,
+        "flight_s": duration_s,
+        "ingest_s": whole,
+        "x_real_time": duration_s / whole,
+        "parts": parts,
+    }
+
+
+def _print_ingest(speed: dict[str, Any]) -> None:
+    print(
+        f"four-port capture ({speed['flight_s']:g} s flight, {speed['capture_bytes']:,} bytes): "
+        f"ingest {speed['ingest_s']:.2f} s = {speed['x_real_time']:.0f}x real time"
+    )
+    for name, part in speed["parts"].items():
+        extra = ""
+        if "frames" in part:
+            extra = f"  {part['frames']:6d} frames in {part['reads']:6d} reads, {part['frames_per_s']:9.0f} frames/s"
+        share = part["s"] / speed["ingest_s"]
+        print(f"  {name:40s} {part['s']:7.3f} s {share:6.1%}{extra}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=60_000, help="frames per test stream")
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--json", action="store_true")
+    parser.add_argument(
+        "--flight", type=float, default=300.0, help="four-port capture's flight duration, s"
+    )
     args = parser.parse_args()
 
     mav = _mavlink_stream(args.frames)
@@ -125,9 +219,11 @@ def main() -> None:
         "novatel nav_tune / pyubx2 (MB/s)": results["novatel: nav_tune"]["MB_per_s"]
         / results["ubx: pyubx2 UBXReader (reference)"]["MB_per_s"],
     }
+    speed = ingest_speed(args.flight, args.repeat)
     machine = f"{platform.machine()} {platform.processor() or ''} {os.cpu_count()} cores, Python {platform.python_version()}"
     if args.json:
-        print(json.dumps({"machine": machine, "results": results, "ratios": ratios}, indent=1))
+        out = {"machine": machine, "results": results, "ratios": ratios, "ingest": speed}
+        print(json.dumps(out, indent=1))
         return
     print(f"machine: {machine}")
     print(f"{'case':40s} {'MB/s':>9s} {'frames/s':>12s} {'frames':>8s}")
@@ -135,6 +231,7 @@ def main() -> None:
         print(f"{name:40s} {r['MB_per_s']:9.2f} {r['frames_per_s']:12.0f} {r['frames']:8d}")
     for name, ratio in ratios.items():
         print(f"ratio {name}: {ratio:.2f}x")
+    _print_ingest(speed)
 
 
 if __name__ == "__main__":
