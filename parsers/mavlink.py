@@ -96,6 +96,7 @@ from __future__ import annotations
 
 import logging
 import math
+import operator
 import random
 import struct
 from collections.abc import Callable, Iterator, Mapping
@@ -486,10 +487,109 @@ def records_from_message(msg: Any, state: MavlinkState, t_ns: int) -> list[Recor
 
 _DECODER = dialect.MAVLink(None)  # stateless for decoding: no signing key is set
 
+# ------------------------------------------------------------------ mapped-message decode
+#
+# A verified frame of a mapped message is decoded by the steps of pymavlink's
+# ``MAVLink.decode`` that matter once the C++ scan has checked framing and CRC, with the
+# layout pymavlink generated for the message (its class's ``unpacker``: the wire field
+# order and types; ``orders`` / ``lengths``: definition order and arrays; the payload
+# size MAVLink 2 truncates trailing zeros from). Hand-written because ``decode`` also
+# recomputes the CRC in Python, re-slices the frame three times and handles signing
+# state a reader does not have: two thirds of the MAVLink port's decode time. The
+# message is pymavlink's own class, built as ``decode`` builds it; every other frame
+# (unmapped, or one this path does not expect) goes through ``decode`` itself.
+
+_V1_HEADER = struct.Struct("<BBBBBB")  # magic, len, seq, system, component, msgid
+_V2_HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sys, comp, id
+_V1_MARKER = dialect.PROTOCOL_MARKER_V1
+_V2_MARKER = dialect.PROTOCOL_MARKER_V2
+_SIGNED = dialect.MAVLINK_IFLAG_SIGNED
+_SIGNATURE = dialect.MAVLINK_SIGNATURE_BLOCK_LEN
+
+
+class _Layout(NamedTuple):
+    """How one pymavlink message class lays out its payload."""
+
+    cls: Any
+    unpacker: struct.Struct
+    fields: tuple[tuple[int, int], ...]  # per field in definition order: (wire index, length)
+    # Without arrays or strings, the wire values in definition order (None: use ``fields``).
+    reorder: Callable[[tuple[Any, ...]], tuple[Any, ...]] | None
+
+
+def _layout(cls: Any) -> _Layout:
+    """The layout of pymavlink message class ``cls`` from its generated attributes."""
+    lengths = list(cls.lengths)
+    fields = tuple((sum(lengths[:o]), lengths[o]) for o in cls.orders)
+    scalar = all(n == 1 for n in lengths) and not set(cls.unpacker.format) & set("sc")
+    reorder = operator.itemgetter(*cls.orders) if scalar and len(lengths) > 1 else None
+    return _Layout(cls, cls.unpacker, fields, reorder)
+
+
+def _values(layout: _Layout, t: tuple[Any, ...]) -> Any:
+    """The field values in definition order, arrays as lists and strings stripped of their
+    NUL padding, as ``MAVLink.decode`` hands them to the message class."""
+    if layout.reorder is not None:
+        return layout.reorder(t)
+    values = []
+    for tip, n in layout.fields:
+        value = t[tip]
+        if n != 1 and not isinstance(value, bytes):
+            value = list(t[tip : tip + n])
+        values.append(value.rstrip(b"\x00") if isinstance(value, bytes) else value)
+    return values
+
+
+_LAYOUTS = {
+    cls.id: _layout(cls) for cls in dialect.mavlink_map.values() if cls.msgname in _HANDLERS
+}
+
+
+def _header(frame: bytes) -> tuple[int, int, int, int, int, int, int, int] | None:
+    """(msgid, incompat, compat, len, seq, system, component, header bytes) of a frame."""
+    if frame[0] not in (_V1_MARKER, _V2_MARKER):
+        return None
+    if frame[0] == _V1_MARKER:
+        if len(frame) < _V1_HEADER.size:
+            return None
+        _m, mlen, seq, system, component, msgid = _V1_HEADER.unpack_from(frame)
+        return msgid, 0, 0, mlen, seq, system, component, _V1_HEADER.size
+    if len(frame) < _V2_HEADER.size:
+        return None
+    _m, mlen, incompat, compat, seq, system, component, low, high = _V2_HEADER.unpack_from(frame)
+    return low | (high << 16), incompat, compat, mlen, seq, system, component, _V2_HEADER.size
+
+
+def _decode_mapped(frame: bytes) -> Any:
+    """A verified frame of a mapped message as pymavlink's ``decode`` would return it,
+    or None when the frame is not one (then ``decode`` itself is asked)."""
+    head = _header(frame)
+    if head is None:
+        return None
+    msgid, incompat, compat, mlen, seq, system, component, size = head
+    layout = _LAYOUTS.get(msgid)
+    signature = _SIGNATURE if incompat & _SIGNED else 0
+    if layout is None or mlen != len(frame) - (size + 2 + signature):
+        return None
+    end = len(frame) - 2 - signature
+    payload = frame[size:end]
+    full = layout.unpacker.size
+    if len(payload) < full:  # MAVLink 2 drops trailing zero bytes: restore them
+        payload += bytes(full - len(payload))
+    m = layout.cls(*_values(layout, layout.unpacker.unpack(payload[:full])))
+    msgbuf = bytearray(frame)
+    m._signed = False  # no signing key: a signature is never checked (as ``decode``)
+    m._msgbuf = msgbuf
+    m._payload = msgbuf[6:end]  # (sic: ``decode`` slices from 6 for both versions)
+    m._crc = int.from_bytes(frame[end : end + 2], "little")
+    m._header = dialect.MAVLink_header(msgid, incompat, compat, mlen, seq, system, component)
+    return m
+
 
 def decode_frame(frame: bytes | bytearray) -> Any:
     """One verified MAVLink frame as a pymavlink message (raises pymavlink's errors)."""
-    return _DECODER.decode(bytearray(frame))
+    message = _decode_mapped(bytes(frame))
+    return message if message is not None else _DECODER.decode(bytearray(frame))
 
 
 class MavlinkFrame(NamedTuple):
