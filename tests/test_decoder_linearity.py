@@ -34,6 +34,10 @@ GROWTH = 8  # the long stream is this many times longer
 # bound leaves room for a shared machine's noise (the best of REPEATS runs is taken).
 MAX_RATIO = 2.5
 REPEATS = 3
+# Another process can slow every repeat of one measurement (the machine is shared): a
+# ratio over the bound is measured again, up to this many times in all. A quadratic
+# decoder fails every attempt.
+ATTEMPTS = 3
 
 
 def _frames(name: str, n: int) -> list[bytes]:
@@ -92,8 +96,11 @@ def test_time_per_record_stays_flat(name: str, chunking: str) -> None:
     short = _frames(name, BASE_RECORDS)
     long = _frames(name, BASE_RECORDS * GROWTH)
     _seconds_per_record(name, short, chunking)  # warm-up (imports, caches)
-    ratio = _seconds_per_record(name, long, chunking) / _seconds_per_record(name, short, chunking)
-    assert ratio <= MAX_RATIO, f"{name}, {chunking} per read: {ratio:.2f}× per record at 8×"
+    ratios: list[float] = []
+    while len(ratios) < ATTEMPTS and (not ratios or ratios[-1] > MAX_RATIO):
+        base = _seconds_per_record(name, short, chunking)
+        ratios.append(_seconds_per_record(name, long, chunking) / base)
+    assert ratios[-1] <= MAX_RATIO, f"{name}, {chunking} per read: {ratios} per record at 8×"
 
 
 # ------------------------------------------------------------------ chunking invariance
