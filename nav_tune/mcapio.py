@@ -26,7 +26,7 @@ import logging
 import struct
 import zlib
 from collections import Counter
-from collections.abc import Iterable, Iterator
+from collections.abc import Container, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -248,11 +248,15 @@ def chunk_records(chunk: Chunk) -> list[McapRecord]:
         raise _DamageError(f"unreadable records inside a chunk: {exc}") from exc
 
 
-_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_RECORD_HEAD = struct.Struct("<BQ")  # opcode, length
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # the record head, channel id, sequence, log, publish
+_MESSAGE_FIELDS = _MESSAGE_HEAD.size - _HEAD
+_MESSAGE_OPCODE = int(Opcode.MESSAGE)
 
 
-def chunk_messages(data: bytes) -> list[Message]:
-    """The Message records among the uncompressed records ``data`` of a chunk, in order.
+def chunk_messages(data: bytes, channels: Container[int] | None = None) -> list[Message]:
+    """The Message records among the uncompressed records ``data`` of a chunk, in order,
+    of the ``channels`` (ids) only when given.
 
     Written here rather than through mcap's ``breakup_chunk``: that parses every field
     through a Python stream object (two thirds of a raw capture's read time: ~1 s for a
@@ -263,27 +267,30 @@ def chunk_messages(data: bytes) -> list[Message]:
     """
     out: list[Message] = []
     pos, end = 0, len(data)
-    head, message_head = _HEAD, _MESSAGE_HEAD.size
     while pos < end:
-        if pos + head > end:
+        if pos + _HEAD > end:
             raise _DamageError("a record head runs past the end of its chunk")
-        opcode, length = data[pos], int.from_bytes(data[pos + 1 : pos + head], "little")
-        body, pos = pos + head, pos + head + length
-        if pos > end:
+        opcode, length = _RECORD_HEAD.unpack_from(data, pos)
+        body, record_end = pos + _HEAD, pos + _HEAD + length
+        if record_end > end:
             raise _DamageError("a record runs past the end of its chunk")
-        if opcode == Opcode.MESSAGE:
-            if length < message_head:
+        if opcode == _MESSAGE_OPCODE:
+            if length < _MESSAGE_FIELDS:
                 raise _DamageError(f"a {length}-byte message record")
-            channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(data, body)
-            out.append(
-                Message(
-                    channel_id=channel_id,
-                    log_time=log_time,
-                    data=data[body + message_head : pos],
-                    publish_time=publish_time,
-                    sequence=sequence,
-                )
+            _op, _n, channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(
+                data, pos
             )
+            if channels is None or channel_id in channels:
+                out.append(
+                    Message(
+                        channel_id=channel_id,
+                        log_time=log_time,
+                        data=data[body + _MESSAGE_FIELDS : record_end],
+                        publish_time=publish_time,
+                        sequence=sequence,
+                    )
+                )
+        pos = record_end
     return out
 
 
@@ -655,7 +662,10 @@ class McapFile:
             if self._good is not None:
                 messages = _good_messages(f, self._good)
             elif self._summary is not None and self._summary.chunk_indexes:
-                messages = _indexed_messages(f, self._summary, wanted)
+                ids = None
+                if wanted is not None:
+                    ids = {cid for cid, ch in self.channels.items() if ch.topic in wanted}
+                messages = _indexed_messages(f, self._summary, ids)
             else:  # an intact file without chunks: mcap's reader reads it through
                 reader = make_reader(f, validate_crcs=True)
                 messages = (m for _s, _c, m in reader.iter_messages(log_time_order=False))
@@ -665,27 +675,22 @@ class McapFile:
                     yield known, message
 
 
-def _indexed_messages(f: IO[bytes], summary: Summary, wanted: set[str] | None) -> Iterator[Message]:
-    """The messages of an intact file's indexed chunks in file order, skipping the chunks
-    whose message index names none of the ``wanted`` topics (as mcap's indexed reader:
-    the same messages in the same order, ~5x faster through :func:`chunk_messages`)."""
+def _indexed_messages(f: IO[bytes], summary: Summary, wanted: set[int] | None) -> Iterator[Message]:
+    """The messages of an intact file's indexed chunks in file order, of the ``wanted``
+    channel ids only when given, skipping the chunks whose message index names none of
+    them (as mcap's indexed reader: the same messages in the same order, ~5x faster
+    through :func:`chunk_messages`)."""
     size = f.seek(0, io.SEEK_END)
     for index in summary.chunk_indexes:
         channels = index.message_index_offsets
-        if (
-            wanted is not None
-            and channels
-            and not any(
-                summary.channels[c].topic in wanted for c in channels if c in summary.channels
-            )
-        ):
+        if wanted is not None and channels and not any(c in wanted for c in channels):
             continue
         chunk = _record_at(f, index.chunk_start_offset, size, index.chunk_length)
         if not isinstance(chunk, Chunk):  # cannot happen: opening checked every chunk
             raise FormatError(
                 f"{getattr(f, 'name', 'MCAP file')}: chunk unreadable on a second read"
             )
-        yield from chunk_messages(_inflate(chunk))
+        yield from chunk_messages(_inflate(chunk), wanted)
 
 
 def _good_messages(f: IO[bytes], good: list[tuple[int, int]]) -> Iterator[Message]:
