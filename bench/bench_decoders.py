@@ -178,7 +178,7 @@ def _print_ingest(speed: dict[str, Any]) -> None:
         if "frames" in part:
             extra = f"  {part['frames']:6d} frames in {part['reads']:6d} reads, {part['frames_per_s']:9.0f} frames/s"
         share = part["s"] / speed["ingest_s"]
-        print(f"  {name:40s} {part['s']:7.3f} s {share:6.1%}{extra}")
+        print(f"  {name:44s} {part['s']:7.3f} s {share:6.1%}{extra}")
 
 
 def main() -> None:
