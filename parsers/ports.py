@@ -111,12 +111,13 @@ def _network(scheme: str, rest: str, spec: str) -> Endpoint:
     return Endpoint(scheme, host.removeprefix("[").removesuffix("]"), int(number))
 
 
-def _options(items: list[str], spec: str) -> dict[str, str]:
+def key_values(items: list[str], where: str) -> dict[str, str]:
+    """``KEY=VALUE`` arguments as a dict; ``where`` names them in the error (one line)."""
     options = {}
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key:
-            raise NavTuneError(f"--port {spec!r}: option {item!r} is not KEY=VALUE")
+            raise NavTuneError(f"{where}: option {item!r} is not KEY=VALUE")
         options[key] = value
     return options
 
@@ -145,7 +146,7 @@ def parse_record_port(spec: str) -> RecordPort:
         protocol_spec = registry.get(protocol)
     except NavTuneError as exc:
         raise NavTuneError(f"--port {spec!r}: {exc}") from None
-    options = _options(extra, spec)
+    options = key_values(extra, f"--port {spec!r}")
     default_sensor = name if name in SENSORS else ",".join(protocol_spec.sensors[:1])
     sensor = options.pop("sensor", default_sensor)
     return RecordPort(name, endpoint, protocol, sensor, options, spec)

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 
-from nav_tune.errors import NavTuneError
 from nav_tune.log import Log
 from nav_tune.parsers import logformats, registry
 from nav_tune.parsers.detect import InputFormat
@@ -62,18 +61,10 @@ def add_log_arguments(parser: argparse.ArgumentParser, many: bool) -> None:
     )
 
 
-def _port_options(items: list[str]) -> dict[str, str]:
-    options = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise NavTuneError(f"--port-option takes KEY=VALUE, got {item!r}")
-        options[key] = value
-    return options
-
-
 def load_inputs(args: argparse.Namespace) -> Log:
     """The log named by the command's arguments, decoded as needed."""
+    from nav_tune.parsers import ports  # noqa: PLC0415 - pyserial: not for --help
+
     inputs = args.inputs if hasattr(args, "inputs") else [args.log]
     return ingest(
         inputs,
@@ -81,5 +72,5 @@ def load_inputs(args: argparse.Namespace) -> Log:
         sensor=args.sensor,
         baud=args.baud,
         progress=args.progress,
-        port_options=_port_options(args.port_option),
+        port_options=ports.key_values(args.port_option, "--port-option"),
     )
