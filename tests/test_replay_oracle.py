@@ -89,6 +89,7 @@ def default_config() -> Any:
             heading_var_rad2=3.0461741978670859934e-4,  # config.hpp's 1 deg², to the bit
             min_horizontal_fraction=0.05,
             gate_chi2=9.0,
+            heading_only=True,
         ),
         sonar=rng(0.2, 10.0, 0.05),
         radar=rng(0.5, 100.0, 0.2),
