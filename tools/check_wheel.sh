@@ -10,7 +10,7 @@ export PIP_CONSTRAINT="$repo/constraints.txt"
 "$repo/.venv/bin/python" -m build --wheel --outdir "$work/dist" "$repo" >"$work/build.log" 2>&1 || {
   cat "$work/build.log"; exit 1; }
 python3 -m venv "$work/venv"
-"$work/venv/bin/pip" install -q "$work"/dist/*.whl mypy scipy-stubs
+"$work/venv/bin/pip" install -q "$work"/dist/*.whl mypy scipy-stubs types-pyserial
 cd "$work"
 "$work/venv/bin/python" - <<'PY'
 import importlib, pathlib, pkgutil
