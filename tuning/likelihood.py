@@ -238,6 +238,14 @@ class LikelihoodProblem:
         the gates reject, and those arriving within :data:`START_MARGIN_S` of the
         filter's start, out of the inputs of the scoring replays that follow. Returns
         the count left out per sensor (also kept as ``screened``)."""
+        drop = self.outliers(u)
+        self.inputs = without(self.all_inputs, drop)
+        self.screened = {name: int(mask.sum()) for name, mask in drop.items() if mask.any()}
+        return self.screened
+
+    def outliers(self, u: Sequence[float] | F64) -> dict[str, np.ndarray]:
+        """What :meth:`screen` leaves out at θ = ``u``: a mask over each aid source's
+        samples (of ``all_inputs``), from one replay with the tuning gates."""
         u = np.asarray(u, dtype=np.float64)
         config = self.space.config(self.screening, u)
         result = driver.replay(self.all_inputs, config, self.init)
@@ -247,9 +255,7 @@ class LikelihoodProblem:
         for row in AID_SOURCES:
             inn = result.innovations[row.name]
             drop[row.name] = (inn.status == REJECTED_GATE) | (inn.t_s < start + START_MARGIN_S)
-        self.inputs = without(self.all_inputs, drop)
-        self.screened = {name: int(mask.sum()) for name, mask in drop.items() if mask.any()}
-        return self.screened
+        return drop
 
     def evaluate_many(self, us: Sequence[F64]) -> list[Evaluation]:
         """Replays at every θ of ``us``, on the thread pool."""
@@ -302,19 +308,25 @@ def _sensor_information(
         return np.zeros((p, p)), np.zeros((0, p)), np.zeros(0)
     s = base.s[ok]
     nu = base.innovation[ok]
+    n, d = nu.shape
     s_inv = np.linalg.inv(s)
     dnu = np.stack(
         [(rec.innovation[ok] - nu) / h for rec, h in zip(shifted, steps, strict=True)], axis=-1
     )  # n×d×p
     ds = np.stack([(rec.s[ok] - s) / h for rec, h in zip(shifted, steps, strict=True)], axis=-1)
-    info = np.einsum("ndi,nde,nej->ij", dnu, s_inv, dnu)
-    m = np.einsum("nab,nbci->naci", s_inv, ds)  # S⁻¹ ∂S_i
-    info += 0.5 * np.einsum("nabi,nbaj->ij", m, m)
-    w = np.einsum("nab,nb->na", s_inv, nu)  # S⁻¹ν
+    # Batched matrix products, each sum a single (n·d·…)×p GEMM: the equivalent
+    # three-operand einsums ("ndi,nde,nej->ij", …) run unoptimised loops, a quarter of a
+    # 10-minute tune's wall time.
+    sdnu = s_inv @ dnu  # S⁻¹ ∂ν_i
+    info = dnu.reshape(n * d, p).T @ sdnu.reshape(n * d, p)
+    m = (s_inv @ ds.reshape(n, d, d * p)).reshape(n, d, d, p)  # S⁻¹ ∂S_i
+    m_swapped = m.transpose(0, 2, 1, 3)  # [n, a, b, i] = (S⁻¹ ∂S_i)_ba
+    info += 0.5 * m.reshape(n * d * d, p).T @ np.ascontiguousarray(m_swapped).reshape(n * d * d, p)
+    w = (s_inv @ nu[..., None])[..., 0]  # S⁻¹ν
+    w_row = w[:, None, :]
+    w_ds = (w_row @ ds.reshape(n, d, d * p)).reshape(n, d, p)  # Σ_a w_a ∂S_i[a, b]
     score = (
-        0.5 * np.einsum("naai->ni", m)
-        + np.einsum("na,nai->ni", w, dnu)
-        - 0.5 * np.einsum("na,nabi,nb->ni", w, ds, w)
+        0.5 * np.trace(m, axis1=1, axis2=2) + (w_row @ dnu)[:, 0, :] - 0.5 * (w_row @ w_ds)[:, 0, :]
     )
     block = np.floor(base.t_s[ok] / SCORE_BLOCK_S).astype(np.int64)
     starts, which = np.unique(block, return_inverse=True)
@@ -436,15 +448,15 @@ def autocorrelation_time(records: SensorRecords) -> float:
     for component in z.T:
         e = component - component.mean()
         var = float(e @ e)
-        if len(e) < 10 or var <= 0.0:
+        lags = min(MAX_LAG, len(e) // 4)
+        if len(e) < 10 or var <= 0.0 or lags < 2:
             continue
-        tau = 1.0
-        for k in range(1, min(MAX_LAG, len(e) // 4)):
-            rho = float(e[k:] @ e[:-k]) / var
-            if rho < AUTOCORRELATION_CUTOFF:
-                break
-            tau += 2.0 * rho
-        worst = max(worst, tau)
+        # Every lag's Σ e_t e_(t+k) at once, by FFT (zero-padded past 2n: no wrap-around).
+        spectrum = np.fft.rfft(e, 2 * len(e))
+        rho = np.fft.irfft(spectrum * np.conj(spectrum))[1:lags] / var
+        below = np.flatnonzero(rho < AUTOCORRELATION_CUTOFF)
+        kept = rho[: below[0]] if len(below) else rho
+        worst = max(worst, 1.0 + 2.0 * float(kept.sum()))
     return worst
 
 
