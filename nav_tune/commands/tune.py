@@ -11,12 +11,22 @@ from rich.console import Console
 from rich.table import Table
 from rich.text import Text
 
-from nav_tune.atomic import atomic_output
+from nav_tune.atomic import atomic_output, check_output_path
 from nav_tune.commands._inputs import add_log_arguments, load_inputs
 from nav_tune.commands._text import say
+from nav_tune.commands.export import (
+    add_export_options,
+    check_field,
+    export_from,
+    export_path,
+    write_export,
+)
 from nav_tune.commands.replay import CONFIG_HELP
+from nav_tune.errors import NavTuneError
 from nav_tune.logfile import load_log
 from nav_tune.progress import progress_bar
+from nav_tune.tuning.export import FORMATS, TunedConfig, from_resolved
+from nav_tune.tuning.export.mappings import parse_version
 from nav_tune.tuning.run import run_tune, tune_summary
 
 INPUTS = ("log", "config", "validate")
@@ -33,7 +43,9 @@ NOT_PARAMETERS = (
     "acls",
     "gps_noise_model",
     "noise_floors",
+    "exports",
 )
+EXPORTS = tuple(f for f in FORMATS if f != "toml")  # the TOML is -o itself
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -63,9 +75,36 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="KEY",
         help="a configuration key not to fit (e.g. gps.antenna_position_m); repeatable",
     )
+    parser.add_argument(
+        "--export",
+        metavar="FORMATS",
+        default="",
+        help=f"also write the tuned configuration as these (comma-separated: "
+        f"{', '.join(EXPORTS)}) next to -o: TUNED.px4.params, TUNED.ardupilot.param, "
+        "TUNED.hpp (see nav-tune export)",
+    )
+    add_export_options(parser)
+
+
+def _exports(args: argparse.Namespace) -> dict[str, Path]:
+    """The --export formats and their paths, checked before the tuning starts."""
+    formats = [f.strip() for f in args.export.split(",") if f.strip()]
+    unknown = [f for f in formats if f not in EXPORTS]
+    if unknown:
+        raise NavTuneError(f"--export {unknown[0]!r}: expected some of {', '.join(EXPORTS)}")
+    if formats and args.output is None:
+        raise NavTuneError("--export writes next to the tuned TOML: give -o TUNED.toml")
+    if args.autopilot_version is not None:
+        parse_version(args.autopilot_version)  # an unparseable one fails now, not after the fit
+    check_field(args.mag_horizontal_gauss)
+    paths = {f: export_path(args.output, f) for f in dict.fromkeys(formats)}
+    for path in paths.values():
+        check_output_path(path, [args.log, *([args.config] if args.config else [])])
+    return paths
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
+    exports = _exports(args)
     log = load_inputs(args)
     others = [(str(path), load_log(path)) for path in args.validate]
     with progress_bar("tune (replays)", None, args.progress) as bar:
@@ -75,6 +114,16 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         with atomic_output(args.output) as f:
             f.write(outcome.toml().encode("utf-8"))
         result["output"] = str(args.output)
+    if exports:
+        resolved = from_resolved(outcome.tuned)
+        # The exports name the tuned TOML they sit beside as their source.
+        tuned = TunedConfig(resolved.resolved, resolved.provenance, args.output)
+        result["exports"] = {}
+        for fmt, path in exports.items():
+            exported = export_from(tuned, fmt, args)
+            write_export(exported, path)
+            result["exports"][fmt] = {"output": str(path), **exported.summary()}
+            result["warnings"] += [f"{fmt} export: {w}" for w in exported.warnings]
     return result
 
 
@@ -170,6 +219,8 @@ def render(result: dict[str, Any], console: Console) -> None:
         console.print(_diff_table(result["changed"]))
     if "output" in result:
         say(console, f"wrote {result['output']} ({len(result['changed'])} keys changed)")
+    for fmt, e in result.get("exports", {}).items():
+        say(console, f"wrote {e['output']} ({fmt}: {len(e['parameters'])} parameters)")
 
 
 def _diff_table(changed: list[dict[str, Any]]) -> Table:
