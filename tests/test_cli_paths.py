@@ -29,6 +29,7 @@ COMMAND_ARGS: dict[str, Callable[[Path], list[str]]] = {
     "replay": lambda log: ["replay", str(log)],
     "smooth": lambda log: ["smooth", str(log)],
     "simulate": lambda log: ["simulate", "--scenario", "hover"],
+    "export": lambda log: ["export", str(log), "--format", "toml"],
 }
 # (command, output option) for every option that names a file a command writes
 OUTPUT_OPTIONS = [
@@ -37,6 +38,7 @@ OUTPUT_OPTIONS = [
     ("replay", "--write-config"),
     ("smooth", "-o"),
     ("simulate", "-o"),
+    ("export", "-o"),
 ]
 
 

@@ -24,7 +24,8 @@ import nav_tune
 from nav_tune import _native, cli
 from nav_tune.log import Log
 from nav_tune.logfile import save_log
-from nav_tune.replay.config import NATIVE_FIELDS, Field, path_of, resolve_config
+from nav_tune.replay.config import NATIVE_FIELDS, path_of, resolve_config
+from nav_tune.schema import Field
 from nav_tune.tuning.export import ardupilot as ap_file
 from nav_tune.tuning.export import export, read_tuned
 from nav_tune.tuning.export import px4 as px4_file

@@ -21,7 +21,8 @@ from __future__ import annotations
 from collections.abc import Iterator
 from typing import Any, Final
 
-from nav_tune.replay.config import FIELDS, NATIVE_FIELDS, Field
+from nav_tune.replay.config import FIELDS, NATIVE_FIELDS
+from nav_tune.schema import Field
 from nav_tune.tuning.export.provenance import TunedConfig
 
 NAMESPACE: Final = "nav_tune::tuned"
