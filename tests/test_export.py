@@ -440,3 +440,18 @@ def test_tune_writes_the_exports_next_to_its_output(simulated_log: SimLog, tmp_p
         assert path.read_text(encoding="utf-8") == again, fmt
     assert "GPS_DELAY_MS" in ap_file.read(ap_path.read_text(encoding="utf-8"))
     assert "EKF2_ACC_NOISE" in out["exports"]["px4"]["parameters"]
+
+
+def test_tune_refuses_a_bad_export_before_the_fit(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The export options are checked before the (long) tuning starts: the log given here
+    does not even exist, and the error is about the export."""
+    log, out = str(tmp_path / "absent.mcap"), str(tmp_path / "tuned.toml")
+    assert "expected some of cpp, px4, ardupilot" in _refused(
+        ["tune", log, "-o", out, "--export", "px4,inav"], capsys
+    )
+    assert "give -o TUNED.toml" in _refused(["tune", log, "--export", "px4"], capsys)
+    assert "expected a version" in _refused(
+        ["tune", log, "-o", out, "--export", "ardupilot", "--autopilot-version", "four"], capsys
+    )

@@ -465,8 +465,8 @@ PX4: Final = Autopilot(
     (1, 15, 0),
     PX4_SOURCE,
     (
-        "gps vertical position/velocity variance (PX4 derives the vertical from "
-        "EKF2_GPS_P_NOISE/EKF2_GPS_V_NOISE)",
+        "gps vertical position/velocity variance (PX4's GPS noise is one position and one "
+        "velocity parameter)",
     ),
 )
 ARDUPILOT: Final = Autopilot(
