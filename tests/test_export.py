@@ -27,7 +27,7 @@ from nav_tune.logfile import save_log
 from nav_tune.replay.config import NATIVE_FIELDS, path_of, resolve_config
 from nav_tune.schema import Field
 from nav_tune.tuning.export import ardupilot as ap_file
-from nav_tune.tuning.export import export, read_tuned
+from nav_tune.tuning.export import export, from_resolved, read_tuned
 from nav_tune.tuning.export import px4 as px4_file
 from nav_tune.tuning.export.mappings import ARDUPILOT, PX4, inverse, parse_version
 from nav_tune.tuning.export.provenance import parse_source
@@ -455,3 +455,41 @@ def test_tune_refuses_a_bad_export_before_the_fit(
     assert "expected a version" in _refused(
         ["tune", log, "-o", out, "--export", "ardupilot", "--autopilot-version", "four"], capsys
     )
+
+
+@pytest.mark.parametrize(
+    ("fmt", "autopilot", "noise", "expected"),
+    [
+        (
+            "px4",
+            "PX4",
+            {"accel_noise_mps2": 0.35, "gyro_noise_radps": 0.015, "accel_bias_noise_mps3": 0.003,
+             "gyro_bias_noise_radps2": 0.001, "gps_position_noise_m": 0.5,
+             "gps_velocity_noise_mps": 0.3, "heading_noise_rad": 0.3, "baro_noise_m": 3.5},
+            {"EKF2_ACC_NOISE": 0.35, "EKF2_GYR_NOISE": 0.015, "EKF2_ACC_B_NOISE": 0.003,
+             "EKF2_GYR_B_NOISE": 0.001, "EKF2_GPS_P_NOISE": 0.5, "EKF2_GPS_V_NOISE": 0.3,
+             "EKF2_HEAD_NOISE": 0.3, "EKF2_BARO_NOISE": 3.5},
+        ),
+        (
+            "ardupilot",
+            "ArduPilot",
+            {"accel_noise_mps2": 0.35, "gyro_noise_radps": 0.015, "accel_bias_noise_mps3": 0.003,
+             "gyro_bias_noise_radps2": 0.001, "gps_position_noise_m": 0.5,
+             "gps_velocity_noise_mps": 0.3, "heading_noise_rad": 0.5, "baro_noise_m": 2.0},
+            {"EK3_ACC_P_NSE": 0.35, "EK3_GYRO_P_NSE": 0.015, "EK3_ABIAS_P_NSE": 0.003,
+             "EK3_GBIAS_P_NSE": 0.001, "EK3_POSNE_M_NSE": 0.5, "EK3_VELNE_M_NSE": 0.3,
+             "EK3_YAW_M_NSE": 0.5, "EK3_ALT_M_NSE": 2.0},
+        ),
+    ],
+)  # fmt: skip
+def test_export_inverts_the_vehicle_fact_import(
+    fmt: str, autopilot: str, noise: dict[str, float], expected: dict[str, float]
+) -> None:
+    """The autopilots' default noise parameters (PX4 EKF2's, ArduCopter EKF3's), read from a
+    log's vehicle facts into the configuration (replay/config.py: q = σ²·dt at the onboard
+    prediction step) and exported again: the same parameters — the two directions agree."""
+    vehicle = {"autopilot": {"type": autopilot}, "filter_noise": noise}
+    tuned = from_resolved(resolve_config(None, vehicle))
+    params = (px4_file.read if fmt == "px4" else ap_file.read)(export(tuned, fmt).text)
+    for name, value in expected.items():
+        assert params[name] == pytest.approx(value, rel=1e-12), name
