@@ -493,3 +493,15 @@ def test_export_inverts_the_vehicle_fact_import(
     params = (px4_file.read if fmt == "px4" else ap_file.read)(export(tuned, fmt).text)
     for name, value in expected.items():
         assert params[name] == pytest.approx(value, rel=1e-12), name
+
+
+def test_px4_names_follow_the_version(known: Path) -> None:
+    """PX4 v1.18 moved the GPS delay (an int32 from then) and antenna offset to SENS_GPS0_*."""
+    tuned = read_tuned(known)
+    old = export(tuned, "px4").text
+    new = export(tuned, "px4", autopilot_version="v1.18.0").text
+    assert "1\t1\tEKF2_GPS_DELAY\t120\t9\n" in old
+    assert not [name for name in px4_file.read(old) if name.startswith("SENS_GPS0")]
+    assert "1\t1\tSENS_GPS0_DELAY\t120\t6\n" in new
+    assert px4_file.read(new)["SENS_GPS0_OFFZ"] == -0.45
+    assert not {"EKF2_GPS_DELAY", "EKF2_GPS_POS_X"} & set(px4_file.read(new))

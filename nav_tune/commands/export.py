@@ -24,8 +24,9 @@ logger = logging.getLogger(__name__)
 
 VERSION_HELP = (
     "autopilot firmware the parameter names are for (px4, ardupilot; e.g. 4.5.7: ArduPilot "
-    "before 4.6 names GPS_DELAY_MS, GPS_POS1_X, from 4.6 GPS1_DELAY_MS, GPS1_POS_X); "
-    "default the newest known"
+    "before 4.6 names GPS_DELAY_MS, GPS_POS1_X, from 4.6 GPS1_DELAY_MS, GPS1_POS_X; PX4 from "
+    "1.18 SENS_GPS0_DELAY, SENS_GPS0_OFFX for EKF2_GPS_DELAY, EKF2_GPS_POS_X); default "
+    "ArduPilot 4.6, PX4 1.17"
 )
 FIELD_HELP = (
     "the site's horizontal magnetic field, gauss: exports the 3-axis field noise "

@@ -24,7 +24,7 @@ def write(
     lines = [f"# {line}" for line in header(ARDUPILOT, version, source)]
     for value in values:
         lines += [f"# {line}" for line in value_comment(value)]
-        lines.append(f"{value.name},{number(value.value, value.row.integer)}")
+        lines.append(f"{value.name},{number(value.value, value.integer)}")
     lines += [f"# {line}" for line in footer(left, warnings, ARDUPILOT)]
     return "\n".join(lines) + "\n"
 

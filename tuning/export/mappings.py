@@ -37,6 +37,10 @@ FRD about the centre of gravity, latencies arrival − validity):
   σ_B/H): exported only when H is given (``--mag-horizontal-gauss``).
 * **Declination**: PX4 ``EKF2_MAG_DECL`` in degrees, ArduPilot ``COMPASS_DEC`` in radians;
   both east positive as nav_tune's.
+* **Names by version**: ArduPilot 4.6 renamed ``GPS_DELAY_MS`` / ``GPS_POS1_*`` to
+  ``GPS1_DELAY_MS`` / ``GPS1_POS_*``; PX4 v1.18 moved ``EKF2_GPS_DELAY`` / ``EKF2_GPS_POS_*``
+  to ``SENS_GPS0_DELAY`` (an int32) / ``SENS_GPS0_OFF*``. A row lists its names by the first
+  version that has each (``--autopilot-version``; default ArduPilot 4.6, PX4 1.17).
 * **Range finder**: PX4's noise model is σ² = ``EKF2_RNG_NOISE``² + (``EKF2_RNG_SFE``·range)²,
   nav_tune's σ = sigma0 + sigma_fraction·range; sigma0 → ``EKF2_RNG_NOISE``, sigma_fraction →
   ``EKF2_RNG_SFE`` (equal at zero range and in the far limit; the sum is up to √2 larger
@@ -144,7 +148,9 @@ class Row:
     ``unit`` (None: it cannot be given, the reason is in the context's warnings),
     ``inverse(value, context)`` the configuration elements back (the round trip).
     ``lo``/``hi``: the documented range (±inf: none documented). ``how``: the conversion
-    in words, for the file's comment. ``enabled``: the switch that must be on."""
+    in words, for the file's comment. ``integer_since``: the first version whose parameter
+    is an integer (None: always a float; its value is then rounded to whole units).
+    ``enabled``: the switch that must be on."""
 
     names: tuple[tuple[Version, str], ...]
     refs: tuple[str, ...]
@@ -154,11 +160,14 @@ class Row:
     how: str
     lo: float = -INF
     hi: float = INF
-    integer: bool = False
+    integer_since: Version | None = None
     enabled: str | None = None
 
     def name(self, version: Version) -> str:
         return [n for since, n in self.names if since <= version][-1]
+
+    def integer(self, version: Version) -> bool:
+        return self.integer_since is not None and self.integer_since <= version
 
     def keys(self, ctx: Context) -> tuple[str, ...]:
         return tuple(r.format(rng=ctx.range_section) for r in self.refs)
@@ -173,6 +182,7 @@ class Value:
     row: Row
     elements: tuple[Element, ...]
     how: str  # the row's conversion in words, the range finder's section filled in
+    integer: bool = False  # an integer parameter (in the autopilot version exported for)
     clamped_from: float | None = None
 
     @property
@@ -190,7 +200,7 @@ class LeftOut:
 
 
 def _one(name: str) -> tuple[tuple[Version, str], ...]:
-    return (((0, 0, 0), name),)
+    return (((0, 0, 0), name),)  # one name in every version
 
 
 def _same(e: Sequence[Element], ctx: Context) -> float:
@@ -347,14 +357,27 @@ def _imu_rows(
     ]
 
 
+V0: Final = (0, 0, 0)
+# PX4 v1.18 moved the GPS delay and antenna offset from EKF2 to the GPS sensor module
+# (EKF2_GPS_DELAY → SENS_GPS0_DELAY, int32 ms [0, 300]; EKF2_GPS_POS_X/Y/Z →
+# SENS_GPS0_OFFX/Y/Z, float m: src/modules/sensors/vehicle_gps_position/module.yaml; the
+# offsets' old names are translated on load by src/lib/parameters/param_translation.cpp).
+PX4_V1_18: Final = (1, 18, 0)
+
+
 def _px4_table() -> tuple[Row, ...]:
     gps, mag, baro = "gps.enabled", "mag.enabled", "baro.enabled"
     rng = "{rng}.enabled"
     return (
-        Row(_one("EKF2_GPS_DELAY"), _GPS_LATENCIES, "ms", gps_delay_ms, _gps_delay_back,
-            "one delay for GPS position and velocity, (latency − imu_latency_s)·1000",
-            0.0, 300.0, enabled=gps),
-        *_position_rows(lambda a: _one(f"EKF2_GPS_POS_{a}"), "gps.antenna_position_m", gps),
+        Row(((V0, "EKF2_GPS_DELAY"), (PX4_V1_18, "SENS_GPS0_DELAY")), _GPS_LATENCIES, "ms",
+            gps_delay_ms, _gps_delay_back,
+            "one delay for GPS position and velocity, (latency − imu_latency_s)·1000 "
+            "(from PX4 v1.18 SENS_GPS0_DELAY, an int32)",
+            0.0, 300.0, integer_since=PX4_V1_18, enabled=gps),
+        *_position_rows(
+            lambda a: ((V0, f"EKF2_GPS_POS_{a}"), (PX4_V1_18, f"SENS_GPS0_OFF{a}")),
+            "gps.antenna_position_m", gps,
+        ),
         *_position_rows(lambda a: _one(f"EKF2_IMU_POS_{a}"), "filter.imu_position_m", None),
         *_imu_rows(
             ("EKF2_ACC_NOISE", "EKF2_GYR_NOISE", "EKF2_ACC_B_NOISE", "EKF2_GYR_B_NOISE"),
@@ -404,12 +427,12 @@ V4_6: Final = (4, 6, 0)
 def _ardupilot_table() -> tuple[Row, ...]:
     gps, mag, baro = "gps.enabled", "mag.enabled", "baro.enabled"
     return (
-        Row((((0, 0, 0), "GPS_DELAY_MS"), (V4_6, "GPS1_DELAY_MS")), _GPS_LATENCIES, "ms",
+        Row(((V0, "GPS_DELAY_MS"), (V4_6, "GPS1_DELAY_MS")), _GPS_LATENCIES, "ms",
             gps_delay_ms, _gps_delay_back,
             "one delay for GPS position and velocity, (latency − imu_latency_s)·1000, whole ms",
-            0.0, 250.0, integer=True, enabled=gps),
+            0.0, 250.0, integer_since=V0, enabled=gps),
         *_position_rows(
-            lambda a: (((0, 0, 0), f"GPS_POS1_{a}"), (V4_6, f"GPS1_POS_{a}")),
+            lambda a: ((V0, f"GPS_POS1_{a}"), (V4_6, f"GPS1_POS_{a}")),
             "gps.antenna_position_m", gps, -5.0, 5.0,
         ),
         *_position_rows(lambda a: _one(f"INS_POS1_{a}"), "filter.imu_position_m", None, -5.0, 5.0),
@@ -439,7 +462,7 @@ def _ardupilot_table() -> tuple[Row, ...]:
             _square_back("baro.height_var_m2"), "√height_var_m2", 0.1, 10.0, enabled=baro),
         Row(_one("EK3_HGT_DELAY"), ("baro.latency_s",), "ms", _delay_ms,
             _delay_back("baro.latency_s"), "(latency_s − imu_latency_s)·1000, whole ms",
-            0.0, 250.0, integer=True, enabled=baro),
+            0.0, 250.0, integer_since=V0, enabled=baro),
         Row(_one("EK3_RNG_M_NSE"), ("{rng}.sigma0_m",), "m", _same, _same_back("{rng}.sigma0_m"),
             "{rng}.sigma0_m (EKF3 has no range-proportional term)", 0.1, 10.0,
             enabled="{rng}.enabled"),
@@ -462,7 +485,8 @@ PX4: Final = Autopilot(
     "PX4",
     _px4_table(),
     PX4_DT_S,
-    (1, 15, 0),
+    # The default: the last release line with the EKF2_GPS_* names the issue lists.
+    (1, 17, 0),
     PX4_SOURCE,
     (
         "gps vertical position/velocity variance (PX4's GPS noise is one position and one "
@@ -544,7 +568,8 @@ def evaluate(
             left.append(LeftOut(name, f"needs the horizontal field ({row.how})"))
             continue
         value = min(max(raw, row.lo), row.hi)
-        if row.integer:
+        integer = row.integer(version)
+        if integer:
             value = float(round(value))
         clamped = None if row.lo <= raw <= row.hi else raw
         if clamped is not None:
@@ -553,7 +578,7 @@ def evaluate(
                 f"[{row.lo:g}, {row.hi:g}]: clamped to {value:g}"
             )
         how = row.how.replace("{rng}", ctx.range_section or "range")
-        values.append(Value(name, value, row, elements, how, clamped))
+        values.append(Value(name, value, row, elements, how, integer, clamped))
     return values, left, warnings
 
 

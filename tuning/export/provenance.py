@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Final
 
 from nav_tune.replay.config import FIELDS, SCHEMA, ResolvedConfig, resolve_config
+from nav_tune.tuning.parameter import METHODS
 
 _SECTION: Final = re.compile(r"^\s*\[([A-Za-z0-9_.]+)\]\s*(#.*)?$")
 _KEY: Final = re.compile(r"^\s*([A-Za-z0-9_]+)\s*=")
@@ -66,12 +67,12 @@ class Provenance:
             }.get(self.source, self.note)
         if self.unexcited:
             return f"NOT EXCITED by the flight: the prior, kept ({self.method})"
-        ci = ""
-        if self.ci95 is not None:
-            ci = f", 95 % [{self.ci95[0]:.6g}, {self.ci95[1]:.6g}]"
-        return f"{self.method}{ci}, excited" + (
-            f" ({self.note.removeprefix('tuned: ')})" if not ci and "floored" in self.note else ""
-        )
+        detail = self.note.removeprefix("tuned: ")
+        if self.method is None:  # a note in words (the GPS noise model's choice)
+            return f"tuned: {detail}"
+        ci = f", 95 % [{self.ci95[0]:.6g}, {self.ci95[1]:.6g}]" if self.ci95 else ""
+        extra = f" ({detail})" if not ci and detail != self.method else ""
+        return f"{self.method}{ci}, excited{extra}"
 
 
 def parse_note(note: str) -> Provenance:
@@ -83,7 +84,7 @@ def parse_note(note: str) -> Provenance:
     if kept:
         return Provenance("tuned", note, method=kept.group(1), excited=False)
     tuned = _TUNED.match(note)
-    method = tuned.group(1) if tuned else None
+    method = tuned.group(1) if tuned and tuned.group(1) in METHODS else None
     ci = None
     interval = _INTERVAL.search(note)
     if interval:

@@ -2,8 +2,9 @@
 
 QGroundControl's format: one tab-separated line per parameter, ``vehicle id, component id,
 name, value, MAV_PARAM_TYPE`` (9 = float32, 6 = int32); lines starting with ``#`` are
-comments, which carry each value's conversion and provenance here. Every EKF2 parameter
-this table writes is a float (PX4's parameter metadata types them so).
+comments, which carry each value's conversion and provenance here. The EKF2 parameters are
+floats; from PX4 v1.18 the GPS delay is ``SENS_GPS0_DELAY``, an int32 (PX4's parameter
+metadata types them so).
 """
 
 from __future__ import annotations
@@ -31,8 +32,8 @@ def write(
     lines += ["#", "# Vehicle-Id Component-Id Name Value Type"]
     for value in values:
         lines += [f"# {line}" for line in value_comment(value)]
-        kind = MAV_PARAM_TYPE_INT32 if value.row.integer else MAV_PARAM_TYPE_REAL32
-        text = number(value.value, value.row.integer)
+        kind = MAV_PARAM_TYPE_INT32 if value.integer else MAV_PARAM_TYPE_REAL32
+        text = number(value.value, value.integer)
         lines.append(f"{VEHICLE_ID}\t{COMPONENT_ID}\t{value.name}\t{text}\t{kind}")
     lines += [f"# {line}" for line in footer(left, warnings, PX4)]
     return "\n".join(lines) + "\n"
