@@ -29,7 +29,7 @@ from nav_tune.schema import Field
 from nav_tune.tuning.export import ardupilot as ap_file
 from nav_tune.tuning.export import export, from_resolved, read_tuned
 from nav_tune.tuning.export import px4 as px4_file
-from nav_tune.tuning.export.mappings import ARDUPILOT, PX4, inverse, parse_version
+from nav_tune.tuning.export.mappings import ARDUPILOT, PX4, firmware_version, inverse, parse_version
 from nav_tune.tuning.export.provenance import parse_source
 
 from .test_ekf_core import eigen_include
@@ -505,3 +505,13 @@ def test_px4_names_follow_the_version(known: Path) -> None:
     assert "1\t1\tSENS_GPS0_DELAY\t120\t6\n" in new
     assert px4_file.read(new)["SENS_GPS0_OFFZ"] == -0.45
     assert not {"EKF2_GPS_DELAY", "EKF2_GPS_POS_X"} & set(px4_file.read(new))
+
+
+def test_the_firmware_version_is_read_from_the_vehicle_facts() -> None:
+    ardupilot = {"autopilot": {"type": "ArduPilot", "firmware": "ArduCopter V4.5.7 (2a3dc4b7)"}}
+    px4 = {"autopilot": {"type": "PX4", "firmware": "v1.18.0 beta"}}
+    assert firmware_version(ardupilot, "ardupilot") == (4, 5, 7)
+    assert firmware_version(px4, "px4") == (1, 18, 0)
+    assert firmware_version(ardupilot, "px4") is None  # another autopilot's log
+    assert firmware_version({"autopilot": {"type": "PX4", "firmware": "3f2a9c1"}}, "px4") is None
+    assert firmware_version({}, "ardupilot") is None

@@ -65,12 +65,15 @@ def check_field(value: float | None) -> float | None:
     return value
 
 
-def export_from(tuned: TunedConfig, fmt: str, args: argparse.Namespace) -> Export:
-    """``tuned`` exported as ``fmt`` with the shared options of ``args``."""
+def export_from(
+    tuned: TunedConfig, fmt: str, args: argparse.Namespace, version: str | None = None
+) -> Export:
+    """``tuned`` exported as ``fmt`` with the shared options of ``args`` (``version``: the
+    autopilot version when ``--autopilot-version`` gives none)."""
     return export(
         tuned,
         fmt,
-        autopilot_version=args.autopilot_version,
+        autopilot_version=args.autopilot_version or version,
         include_defaults=args.include_defaults,
         mag_horizontal_gauss=check_field(args.mag_horizontal_gauss),
     )

@@ -26,7 +26,7 @@ from nav_tune.errors import NavTuneError
 from nav_tune.logfile import load_log
 from nav_tune.progress import progress_bar
 from nav_tune.tuning.export import FORMATS, TunedConfig, from_resolved
-from nav_tune.tuning.export.mappings import parse_version
+from nav_tune.tuning.export.mappings import firmware_version, parse_version, show_version
 from nav_tune.tuning.run import run_tune, tune_summary
 
 INPUTS = ("log", "config", "validate")
@@ -120,7 +120,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         tuned = TunedConfig(resolved.resolved, resolved.provenance, args.output)
         result["exports"] = {}
         for fmt, path in exports.items():
-            exported = export_from(tuned, fmt, args)
+            # The names follow --autopilot-version, else the firmware the log was flown with.
+            from_log = firmware_version(log.vehicle, fmt)
+            version = show_version(from_log) if from_log is not None else None
+            exported = export_from(tuned, fmt, args, version)
             write_export(exported, path)
             result["exports"][fmt] = {"output": str(path), **exported.summary()}
             result["warnings"] += [f"{fmt} export: {w}" for w in exported.warnings]

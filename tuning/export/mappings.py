@@ -52,9 +52,9 @@ from __future__ import annotations
 import logging
 import math
 import re
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Final
+from typing import Any, Final
 
 from nav_tune.errors import NavTuneError
 from nav_tune.replay.config import PREDICTION_DT_S, SCHEMA
@@ -91,6 +91,23 @@ def parse_version(text: str) -> Version:
     if m is None:
         raise NavTuneError(f"--autopilot-version {text!r}: expected a version such as 4.6 or 4.5.7")
     return (int(m.group(1)), int(m.group(2)), int(m.group(3) or 0))
+
+
+_FIRMWARE_VERSION: Final = re.compile(r"\b[vV]?(\d+)\.(\d+)(?:\.(\d+))?\b")
+# The autopilot type a log's vehicle facts name (nav_tune.vehicle AUTOPILOT) per format.
+AUTOPILOT_TYPES: Final = {"px4": "PX4", "ardupilot": "ArduPilot"}
+
+
+def firmware_version(vehicle: Mapping[str, Any], fmt: str) -> Version | None:
+    """The firmware version a log's vehicle facts give for format ``fmt``'s autopilot:
+    ArduPilot's ``VER``/``MSG`` string (``"ArduCopter V4.5.7 (2a3dc4b7)"``), PX4's
+    ``ver_sw_release`` (``"v1.14.0"``); None when the log is another autopilot's or says
+    no version."""
+    autopilot = vehicle.get("autopilot")
+    if not isinstance(autopilot, Mapping) or autopilot.get("type") != AUTOPILOT_TYPES.get(fmt):
+        return None
+    m = _FIRMWARE_VERSION.search(str(autopilot.get("firmware", "")))
+    return (int(m.group(1)), int(m.group(2)), int(m.group(3) or 0)) if m else None
 
 
 def show_version(v: Version) -> str:
