@@ -49,7 +49,6 @@ FRD about the centre of gravity, latencies arrival − validity):
 
 from __future__ import annotations
 
-import logging
 import math
 import re
 from collections.abc import Callable, Mapping, Sequence
@@ -59,8 +58,6 @@ from typing import Any, Final
 from nav_tune.errors import NavTuneError
 from nav_tune.replay.config import PREDICTION_DT_S, SCHEMA
 from nav_tune.tuning.export.provenance import Provenance, TunedConfig
-
-logger = logging.getLogger(__name__)
 
 Version = tuple[int, int, int]
 INF: Final = math.inf
@@ -72,7 +69,8 @@ ARDUPILOT_DT_S: Final = PREDICTION_DT_S[("ArduPilot", None)]
 PX4_SOURCE: Final = (
     "PX4-Autopilot src/modules/ekf2/module.yaml, params_gnss.yaml, params_magnetometer.yaml, "
     "params_barometer.yaml, params_range_finder.yaml, params_accel_bias.yaml, "
-    "params_gyro_bias.yaml, params_volatile.yaml; ekf2_params.c for EKF2_GPS_DELAY/_POS_*"
+    "params_gyro_bias.yaml, params_volatile.yaml; ekf2_params.c for EKF2_GPS_DELAY/_POS_*; "
+    "src/modules/sensors/vehicle_gps_position/module.yaml for SENS_GPS0_* (v1.18)"
 )
 ARDUPILOT_SOURCE: Final = (
     "ardupilot libraries/AP_NavEKF3/AP_NavEKF3.cpp (EK3_*), libraries/AP_GPS/AP_GPS.cpp and "
