@@ -347,6 +347,7 @@ def tune_seed(seed: int, config_path: Path) -> dict[str, Any]:
         "wall_s": wall,
         "replays": summary["fit"]["replays"],
         "converged": summary["fit"]["converged"],
+        "predictor": summary["predictor"]["chosen"],
         "rows": rows,
         "truth_position_rms_m": {
             k: after[k].get("truth", {}).get("position_rms_m") for k in ("before", "after")
@@ -447,7 +448,9 @@ def _print_accuracy(acc: dict[str, Any]) -> None:
         f"known), tuned from latencies 0 and the antenna at the CG: tune {np.mean(walls):.1f} s "
         f"mean ({min(walls):.1f}–{max(walls):.1f}), "
         f"{np.mean([r['replays'] for r in acc['runs']]):.0f} replays; "
-        f"{sum(r['converged'] for r in acc['runs'])}/{n} converged"
+        f"{sum(r['converged'] for r in acc['runs'])}/{n} converged; scored with the optimal "
+        f"magnetometer gain on {sum(r.get('predictor') == 'optimal' for r in acc['runs'])}/{n} "
+        "(tuning.predictor)"
     )
     before = [r["truth_position_rms_m"]["before"] for r in acc["runs"]]
     after = [r["truth_position_rms_m"]["after"] for r in acc["runs"]]

@@ -12,6 +12,7 @@ models are scored on the same measurements, and the one with the lower Akaike cr
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Final
 
@@ -62,11 +63,14 @@ def compare_gps_noise_models(
     tuned: FilterConfig,
     *,
     workers: int | None = None,
+    scoring: Mapping[str, Any] | None = None,
 ) -> NoiseModelChoice | None:
     """Fit the receiver-σ scale at ``tuned`` (every other value held) and score both models
-    on the same measurements (None: the receiver reports no σ)."""
+    on the same measurements (None: the receiver reports no σ). ``scoring``: configuration
+    changes of the predictor the likelihood scored with (:mod:`nav_tune.tuning.predictor`)."""
     if not has_receiver_sigma(inputs) or not tuned.gps.enabled:
         return None
+    tuned = tuned.with_values(dict(scoring or {}))
     prior = float(tuned.gps.receiver_sigma_scale)
     space = ParameterSpace((Knob(SCALE_KEY, None, "gps_position", "noise", "log", prior),))
     scaled = lk.LikelihoodProblem(

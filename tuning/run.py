@@ -49,6 +49,7 @@ from nav_tune.tuning.latency import (
 )
 from nav_tune.tuning.parameter import Parameter
 from nav_tune.tuning.parameters import correlations, fitted_parameters, tune_json
+from nav_tune.tuning.predictor import PredictorChoice, choose_predictor
 from nav_tune.tuning.space import ParameterSpace, parameter_space
 from nav_tune.tuning.validation import validate, validate_log
 from nav_tune.tuning.xcorr import XcorrLatency, gps_latency_xcorr_replayed
@@ -81,6 +82,7 @@ class TuneOutcome:
     xcorr: XcorrLatency | None
     allan: AllanResult
     gps_noise: NoiseModelChoice | None
+    predictor: PredictorChoice  # which predictor the likelihood scored with
     floors: Floors
     acls: AclsFit  # at the tuned configuration: the third estimate of the noise
     acls_parameters: dict[str, Parameter]
@@ -155,6 +157,15 @@ def _floored_resolved(
         if "floor_factor" in p.extra:
             sources[key] = f"tuned: likelihood, floored ×{p.extra['floor_factor']:g} for the gate"
     return ResolvedConfig(floored, sources, tuned.path)
+
+
+def _predictor_warnings(predictor: PredictorChoice) -> list[str]:
+    if not predictor.reason:
+        return []
+    return [
+        f"magnetometer: {predictor.reason}. The fit scored with the flight filter's "
+        "heading-only gain instead, which overstates the process noise (tuning.predictor)"
+    ]
 
 
 def _noise_model_warnings(choice: NoiseModelChoice | None) -> list[str]:
@@ -277,9 +288,13 @@ def run_tune(
     held = unexcited_knobs(space, flight_excitation(inputs))
     u0, searched, xcorr = global_start(problem, held)
     fit = lk.fit_likelihood(problem, u0, searched=searched, held=held)
+    predictor = choose_predictor(problem, fit)
+    problem, fit = predictor.problem, predictor.fit
     parameters = fitted_parameters(space, fit, cfg)
     tuned = _tuned_resolved(resolved, space, fit, parameters)
-    gps_noise = compare_gps_noise_models(inputs, init, tuned.config, workers=workers)
+    gps_noise = compare_gps_noise_models(
+        inputs, init, tuned.config, workers=workers, scoring=predictor.scoring_values
+    )
     tuned = _with_noise_model(tuned, gps_noise)
     # The input configuration's replay: the validation's "before", and the floor's measure
     # of what the gates reject of this log anyway (one replay for both).
@@ -323,6 +338,7 @@ def run_tune(
             *input_warnings(inputs, log=False),
             *_warnings(parameters, fit),
             *_noise_model_warnings(gps_noise),
+            *_predictor_warnings(predictor),
             *_validation_warnings(validation),
         ],
         inputs=inputs,
@@ -333,6 +349,7 @@ def run_tune(
         xcorr=xcorr,
         allan=allan,
         gps_noise=gps_noise,
+        predictor=predictor,
         floors=floors,
         acls=acls_tuned,
         # Priors: the likelihood's (the Allan noise where measured).
@@ -364,6 +381,9 @@ def tune_summary(outcome: TuneOutcome) -> dict[str, Any]:
         # by configuration key: a third estimate beside the likelihood's and the Allan's.
         "acls": {key: p.to_json() for key, p in outcome.acls_parameters.items()},
         "gps_noise_model": outcome.gps_noise.to_json() if outcome.gps_noise else None,
+        # The predictor the likelihood scored with (tuning.predictor): the flight filter's
+        # heading-only magnetometer gain or the optimal gain, by −log L on the same data.
+        "predictor": outcome.predictor.to_json(),
         "noise_floors": {
             name: {"variance_factor": f, "rejected": outcome.floors.shares[name]}
             for name, f in outcome.floors.factors.items()

@@ -42,6 +42,7 @@ NOT_PARAMETERS = (
     "allan",
     "acls",
     "gps_noise_model",
+    "predictor",
     "noise_floors",
     "exports",
 )
@@ -199,6 +200,9 @@ def render(result: dict[str, Any], console: Console) -> None:
         f"{fit['replays']:,} replays, {fit['iterations']} scoring iterations "
         f"({'converged' if fit['converged'] else 'not converged'}), {fit['wall_s']:.1f} s",
     )
+    predictor = _predictor_line(result.get("predictor") or {})
+    if predictor:
+        say(console, predictor)
     fitted = {
         group: params
         for group, params in result.items()
@@ -224,6 +228,26 @@ def render(result: dict[str, Any], console: Console) -> None:
         say(console, f"wrote {result['output']} ({len(result['changed'])} keys changed)")
     for fmt, e in result.get("exports", {}).items():
         say(console, f"wrote {e['output']} ({fmt}: {len(e['parameters'])} parameters)")
+
+
+def _predictor_line(predictor: dict[str, Any]) -> str:
+    """Which magnetometer gain the likelihood scored with, and why."""
+    nll = predictor.get("nll") or {}
+    if len(nll) < 2:
+        return ""
+    gains = {"optimal": "the optimal gain", "heading_only": "the flight filter's heading-only gain"}
+    chosen = predictor["chosen"]
+    likelier = min(nll, key=lambda k: nll[k])
+    other = next(k for k in nll if k != likelier)
+    lead = f"−log L lower by {nll[other] - nll[likelier]:.1f} with {gains[likelier]}"
+    if chosen != likelier:
+        return (
+            f"scored with {gains[chosen]} for the magnetometer ({lead}, but {predictor['reason']})"
+        )
+    return (
+        f"scored with {gains[chosen]} for the magnetometer ({lead} on the same measurements; "
+        "the tuned configuration keeps the flight filter's gain)"
+    )
 
 
 def _diff_table(changed: list[dict[str, Any]]) -> Table:
