@@ -77,6 +77,7 @@ from nav_tune.atmosphere import isa_height_m
 from nav_tune.errors import NavTuneError
 from nav_tune.estimation import F64, RangeColumns, ReplayInputs, ReplayResult, ScalarColumns
 from nav_tune.replay.config import BaroConfig, FilterConfig, RangeConfig
+from nav_tune.series import time_derivative
 from nav_tune.smoother import factors
 from nav_tune.smoother.config import SmootherConfig
 
@@ -350,7 +351,7 @@ def with_cg_force(tl: Timeline, gyro_bias: F64, r_imu: F64) -> Timeline:
     differences. GTSAM's body_P_sensor would correct only the centripetal term ω × (ω × r);
     the Euler term ω̇ × r is as large in a pirouette's onset (3 rad/s² × 0.1 m)."""
     w = tl.gyro - gyro_bias
-    w_dot = np.gradient(w, tl.t_s, axis=0) if len(tl.t_s) > 1 else np.zeros_like(w)
+    w_dot = time_derivative(w, tl.t_s)
     cg = tl.accel - np.cross(w_dot, r_imu) - np.cross(w, np.cross(w, r_imu))
     return dataclasses.replace(tl, accel_cg=np.asarray(cg, dtype=np.float64))
 
@@ -455,7 +456,7 @@ def imu_lever_arm_sensitivity(
     ΔR' = ΔR Exp((ω̄ − b_g) dt) with b_g the keyframe's bias guess ``bias[k, 3:]``.
     """
     w = timeline.gyro - gyro_bias
-    w_dot = np.gradient(w, timeline.t_s, axis=0) if len(timeline.t_s) > 1 else np.zeros_like(w)
+    w_dot = time_derivative(w, timeline.t_s)
     sw = _skew_rows(w)
     m_pt = _skew_rows(w_dot) + sw @ sw
     dt_all = np.diff(timeline.t_s)

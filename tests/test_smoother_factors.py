@@ -615,3 +615,25 @@ def test_imu_lever_arm_factor_value_and_jacobians(seed: int) -> None:
         # ~1e-5 of rounding in these O(0.1) derivatives, hence the tolerance.
         np.testing.assert_allclose(g - p, w, rtol=2e-3, atol=1e-4 * (1.0 + np.abs(w).max()),
                                    err_msg=str(key))  # fmt: skip
+
+
+def test_the_cg_force_is_finite_where_imu_stamps_repeat() -> None:
+    """A recorder stamps the frames of one read alike; the Euler term ω̇ × r must still be
+    the derivative of the rate (here ω = (0, 0, 2t), so ω̇ = (0, 0, 2) rad/s²), not a
+    division by the zero step, at the shared stamps as elsewhere."""
+    t = np.repeat(np.arange(20) * 0.01, [1, 2] * 10)
+    n = len(t)
+    gyro = np.column_stack([np.zeros(n), np.zeros(n), 2.0 * t])
+    timeline = graph.Timeline(
+        t,
+        np.zeros((n, 3)),
+        gyro,
+        np.ones(n, dtype=bool),
+        np.array([0, n - 1]),
+        np.zeros(n, dtype=np.int64),
+    )
+    r = np.array([0.1, 0.0, 0.0])
+    cg = graph.with_cg_force(timeline, np.zeros(3), r).accel_cg
+    w = gyro[:, 2]
+    expected = np.column_stack([w**2 * 0.1, -2.0 * 0.1 * np.ones(n), np.zeros(n)])
+    np.testing.assert_allclose(cg, expected, atol=1e-12)

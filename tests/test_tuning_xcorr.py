@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from nav_tune.log import Log
+from nav_tune.log import Log, Stream
 from nav_tune.replay.config import FilterConfig
 from nav_tune.replay.driver import initial_state, replay, replay_inputs
 from nav_tune.replay.run import resolve_for_log
@@ -85,6 +85,27 @@ def test_default_latencies_found_from_a_configured_zero(simulated_log: SimLog) -
         assert len(curve.rms) == len(curve.tau_s) and curve.samples > 300
         j = int(np.argmin(curve.rms))
         assert abs(curve.tau_s[j] - curve.tau_hat_s) <= curve.tau_s[1] - curve.tau_s[0]
+
+
+def test_repeated_imu_stamps_and_an_imu_lever_arm_still_find_the_latencies(
+    simulated_log: SimLog,
+) -> None:
+    """A recorder that stamps the frames of one read alike gives IMU samples equal stamps;
+    with the IMU off the CG its Euler-force term ω̇ × r then once divided by a zero step and
+    turned every integrated velocity after it to NaN. Every fourth IMU sample takes its
+    predecessor's stamp here (the IMU lever arm is the simulator's, 5 and 10 cm)."""
+    log = simulated_log("aggressive", 120.0, seed=1)
+    imu = log["imu"]
+    t = imu.t_ns.copy()
+    t[4::4] = t[3::4][: len(t[4::4])]
+    repeated = Log(
+        {**log.streams, "imu": Stream("imu", {**imu.columns, "t_ns": t}, imu.meta)},
+        log.origin, log.vehicle, log.ports, log.metadata,
+    )  # fmt: skip
+    config = _config(repeated)
+    assert any(config.imu_position_m) and np.sum(np.diff(t) == 0) > 1000
+    result, truth = _run(repeated)
+    _check(result, truth)
 
 
 def test_other_latencies_are_told_apart(simulated_log: SimLog) -> None:

@@ -95,6 +95,7 @@ from nav_tune.errors import NavTuneError
 from nav_tune.estimation import F64, InitialState, ReplayInputs, ReplayResult
 from nav_tune.replay.config import FilterConfig
 from nav_tune.replay.driver import replay
+from nav_tune.series import time_derivative
 from nav_tune.tuning.parameter import Parameter
 
 METHOD: Final = "xcorr"
@@ -337,7 +338,7 @@ def imu_kinematics(
     omega = _low_pass(gyro, t)
     r_imu = np.asarray(config.imu_position_m, dtype=np.float64)
     if np.any(r_imu != 0):
-        omega_dot = np.gradient(omega, t, axis=0)
+        omega_dot = time_derivative(omega, t)
         f = f - np.cross(omega_dot, r_imu) - np.cross(omega, np.cross(omega, r_imu))
     a = np.einsum("nij,nj->ni", rot, f)
     a[:, 2] += config.gravity_mps2
