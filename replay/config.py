@@ -697,8 +697,18 @@ def _geomag(epoch: int) -> Any:
     return GeoMag(base_year=epoch)
 
 
-def wmm_declination_rad(lat_deg: float, lon_deg: float, height_m: float, year: float) -> float:
-    """Magnetic declination (rad, east positive) of the World Magnetic Model at a place.
+@dataclass(frozen=True)
+class EarthField:
+    """The World Magnetic Model's field at a place and time: ``declination_rad`` (east
+    positive), ``inclination_rad`` (down positive), ``intensity_t`` (T)."""
+
+    declination_rad: float
+    inclination_rad: float
+    intensity_t: float
+
+
+def wmm_field(lat_deg: float, lon_deg: float, height_m: float, year: float) -> EarthField:
+    """The World Magnetic Model's field at a place (:class:`EarthField`).
 
     ``height_m`` above the WGS-84 ellipsoid, ``year`` a decimal year. Outside 2010-2030 (the
     models pygeomag ships) the nearest model is extrapolated, with a warning.
@@ -706,7 +716,7 @@ def wmm_declination_rad(lat_deg: float, lon_deg: float, height_m: float, year: f
     epoch = max(e for e in _WMM_EPOCHS if e <= max(year, _WMM_EPOCHS[0]))
     outside = not _WMM_EPOCHS[0] <= year < _WMM_EPOCHS[-1] + 5
     if outside:
-        logger.warning("WMM declination for %.2f extrapolated from WMM-%d", year, epoch)
+        logger.warning("WMM field for %.2f extrapolated from WMM-%d", year, epoch)
     result = _geomag(epoch).calculate(
         glat=lat_deg,
         glon=lon_deg,
@@ -716,7 +726,15 @@ def wmm_declination_rad(lat_deg: float, lon_deg: float, height_m: float, year: f
     )
     if float(result.h) < 2000.0:  # nT: the WMM's blackout zone around the magnetic poles
         logger.warning("WMM declination unreliable near the magnetic pole (H = %.0f nT)", result.h)
-    return math.radians(float(result.d))
+    return EarthField(
+        math.radians(float(result.d)), math.radians(float(result.i)), float(result.f) * 1e-9
+    )
+
+
+def wmm_declination_rad(lat_deg: float, lon_deg: float, height_m: float, year: float) -> float:
+    """Magnetic declination (rad, east positive) of the World Magnetic Model at a place
+    (:func:`wmm_field`)."""
+    return wmm_field(lat_deg, lon_deg, height_m, year).declination_rad
 
 
 def _origin(origin: Origin | Mapping[str, Any]) -> Origin:

@@ -24,6 +24,7 @@ METHODS: Final = (
     "allan",
     "residual",
     "acls",
+    "compass",
     "prior",
 )
 
@@ -94,6 +95,21 @@ class Parameter:
         """Whether each element's interval contains ``truth`` (per element, or one number)."""
         values = [float(truth)] * len(self.value) if isinstance(truth, (int, float)) else truth
         return tuple(lo <= t <= hi for (lo, hi), t in zip(self.ci95, values, strict=True))
+
+    def source_note(self) -> str:
+        """The tuned TOML's ``source:`` comment of this parameter's key (an interface: the
+        export reads it back): ``tuned: <method>, 95 % [lo, hi]`` or ``tuned: kept (not
+        excited), <method>``, per element ``[i] …; [j] …`` where the elements differ."""
+        notes = []
+        for (lo, hi), excited in zip(self.ci95, self.excited, strict=True):
+            notes.append(
+                f"tuned: {self.method}, 95 % [{lo:.6g}, {hi:.6g}]"
+                if excited
+                else f"tuned: kept (not excited), {self.method}"
+            )
+        if len(set(notes)) == 1:
+            return notes[0]
+        return "; ".join(f"[{i}] {n}" for i, n in enumerate(notes))
 
     def to_json(self) -> dict[str, Any]:
         """``{"value", "ci95", "excited", "method", "unit", "key", "prior"}``: scalars as

@@ -33,6 +33,7 @@ from nav_tune.summary import input_warnings
 from nav_tune.tuning import likelihood as lk
 from nav_tune.tuning.acls import AclsFit, acls_parameters, fit_acls
 from nav_tune.tuning.allan import AllanResult, analyse_imu, likelihood_priors
+from nav_tune.tuning.compass import CompassFit, calibrate_log, calibrated_resolved
 from nav_tune.tuning.excitation import flight_excitation, unexcited_knobs
 from nav_tune.tuning.floor import Floors, floored_parameters, gate_floor, rejected_shares
 from nav_tune.tuning.gps_noise import (
@@ -86,6 +87,7 @@ class TuneOutcome:
     floors: Floors
     acls: AclsFit  # at the tuned configuration: the third estimate of the noise
     acls_parameters: dict[str, Parameter]
+    compass: CompassFit | None = None  # the compass calibration the fit started from
 
     def toml(self) -> str:
         """The tuned configuration as TOML (every key; the fitted ones commented with method,
@@ -111,13 +113,6 @@ def imu_interval_s(inputs: ReplayInputs) -> float:
     return float(np.median(np.diff(t))) if len(t) > 1 else math.nan
 
 
-def _source_note(p: Parameter, i: int) -> str:
-    lo, hi = p.ci95[i]
-    if not p.excited[i]:
-        return f"tuned: kept (not excited), {p.method}"
-    return f"tuned: {p.method}, 95 % [{lo:.6g}, {hi:.6g}]"
-
-
 def _tuned_resolved(
     resolved: ResolvedConfig, space: ParameterSpace, fit: lk.LikelihoodFit,
     parameters: Mapping[str, Parameter],
@@ -125,12 +120,7 @@ def _tuned_resolved(
     config = space.config(resolved.config, fit.fit.u)
     sources = dict(resolved.sources)
     for key, p in parameters.items():
-        notes = [_source_note(p, i) for i in range(len(p.value))]
-        sources[key] = (
-            notes[0]
-            if len(set(notes)) == 1
-            else "; ".join(f"[{i}] {n}" for i, n in enumerate(notes))
-        )
+        sources[key] = p.source_note()
     return ResolvedConfig(config, sources, resolved.path)
 
 
@@ -233,6 +223,18 @@ def _validation_warnings(validation: Mapping[str, Any]) -> list[str]:
 PRE_FIT_ITERATIONS: Final = 4
 
 
+def _input_validation(
+    log: Log, config: FilterConfig, inputs: ReplayInputs, init: InitialState,
+    calibration: CompassFit | None,
+) -> dict[str, Any]:  # fmt: skip
+    """The input configuration's replay (the validation's "before"): of the tune's own inputs,
+    or, when a compass calibration changed the magnetometer's readings, of the input's."""
+    if calibration is None:
+        return validate(log, inputs, init, config)
+    raw = driver.replay_inputs(log, config)
+    return validate(log, raw, driver.initial_state(log, raw, config), config)
+
+
 def global_start(
     problem: lk.LikelihoodProblem, held: Mapping[int, str]
 ) -> tuple[F64, list[int], XcorrLatency | None]:
@@ -271,11 +273,30 @@ def run_tune(
     workers: int | None = None,
     exclude: Sequence[str] = (),
     validation_enabled: bool = True,
+    compass: str | None = None,
 ) -> TuneOutcome:
-    """Tune ``log`` (see the module doc); ``progress(n)`` is told of every n replays."""
+    """Tune ``log`` (see the module doc); ``progress(n)`` is told of every n replays.
+
+    ``compass``: also calibrate the compass (:mod:`nav_tune.tuning.compass`) against that
+    reference attitude (one of its ``REFERENCES``; None: keep the configuration's). The
+    reference's heading comes from GPS against the IMU, which needs the GPS latencies and
+    lever arm right (50 ms off turns a smoother's heading by degrees), so a first tune
+    without the calibration gives them; the calibration is fitted at its configuration,
+    and the tune is repeated from the input configuration with the calibration in it (the
+    magnetometer's noise and latency then fitted to calibrated readings): twice the time."""
     start = time.perf_counter()
     resolved = resolve_for_log(log, config_path)
-    cfg = resolved.config
+    input_cfg = resolved.config
+    calibration = None
+    start_resolved = resolved
+    if compass is not None:
+        first = run_tune(
+            log, config_path, progress=progress, workers=workers, exclude=exclude,
+            validation_enabled=False,
+        )  # fmt: skip
+        calibration = calibrate_log(log, first.tuned, compass)
+        start_resolved = calibrated_resolved(resolved, calibration)
+    cfg = start_resolved.config
     inputs = driver.replay_inputs(log, cfg)
     init = driver.initial_state(log, inputs, cfg)
     # The IMU's own noise, from its longest static stretch, is the prior of the process
@@ -291,14 +312,16 @@ def run_tune(
     predictor = choose_predictor(problem, fit)
     problem, fit = predictor.problem, predictor.fit
     parameters = fitted_parameters(space, fit, cfg)
-    tuned = _tuned_resolved(resolved, space, fit, parameters)
+    tuned = _tuned_resolved(start_resolved, space, fit, parameters)
     gps_noise = compare_gps_noise_models(
         inputs, init, tuned.config, workers=workers, scoring=predictor.scoring_values
     )
     tuned = _with_noise_model(tuned, gps_noise)
     # The input configuration's replay: the validation's "before", and the floor's measure
     # of what the gates reject of this log anyway (one replay for both).
-    before = validate(log, inputs, init, cfg) if validation_enabled else None
+    before = (
+        _input_validation(log, input_cfg, inputs, init, calibration) if validation_enabled else None
+    )
     input_shares = (
         {name: s["rejected_fraction"] for name, s in before["sensors"].items()}
         if before is not None
@@ -320,7 +343,7 @@ def run_tune(
         }
     for name, other in validate_logs:
         validation[name] = {
-            "before": validate_log(other, cfg),
+            "before": validate_log(other, input_cfg),
             "after": validate_log(other, tuned.config),
         }
     smoother_lines = list(smoother_toml_lines(resolve_smoother_config(config_path)))
@@ -353,6 +376,7 @@ def run_tune(
         floors=floors,
         acls=acls_tuned,
         # Priors: the likelihood's (the Allan noise where measured).
+        compass=calibration,
         acls_parameters=acls_parameters(
             acls_tuned,
             tuned.config,
@@ -384,6 +408,8 @@ def tune_summary(outcome: TuneOutcome) -> dict[str, Any]:
         # The predictor the likelihood scored with (tuning.predictor): the flight filter's
         # heading-only magnetometer gain or the optimal gain, by −log L on the same data.
         "predictor": outcome.predictor.to_json(),
+        # The compass calibration (tuning.compass) the fit started from, when asked for.
+        "compass": outcome.compass.to_json() if outcome.compass is not None else None,
         "noise_floors": {
             name: {"variance_factor": f, "rejected": outcome.floors.shares[name]}
             for name, f in outcome.floors.factors.items()

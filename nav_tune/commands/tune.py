@@ -25,6 +25,7 @@ from nav_tune.commands.replay import CONFIG_HELP
 from nav_tune.errors import NavTuneError
 from nav_tune.logfile import load_log
 from nav_tune.progress import progress_bar
+from nav_tune.tuning.compass import REFERENCES
 from nav_tune.tuning.export import FORMATS, TunedConfig, from_resolved
 from nav_tune.tuning.export.mappings import firmware_version, parse_version, show_version
 from nav_tune.tuning.run import run_tune, tune_summary
@@ -43,6 +44,7 @@ NOT_PARAMETERS = (
     "acls",
     "gps_noise_model",
     "predictor",
+    "compass",
     "noise_floors",
     "exports",
 )
@@ -84,6 +86,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         f"{', '.join(EXPORTS)}) next to -o: TUNED.px4.params, TUNED.ardupilot.param, "
         "TUNED.hpp (see nav-tune export)",
     )
+    parser.add_argument(
+        "--compass",
+        choices=REFERENCES,
+        metavar="REFERENCE",
+        help="calibrate the compass first (hard and soft iron, declination, latency) against "
+        f"a reference attitude whose heading is not the compass's: {', '.join(REFERENCES)} "
+        "(the smoother with the magnetometer off; the EKF so; a simulation's truth)",
+    )
     add_export_options(parser)
 
 
@@ -109,7 +119,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     log = load_inputs(args)
     others = [(str(path), load_log(path)) for path in args.validate]
     with progress_bar("tune (replays)", None, args.progress) as bar:
-        outcome = run_tune(log, args.config, validate_logs=others, progress=bar, exclude=args.hold)
+        outcome = run_tune(
+            log, args.config, validate_logs=others, progress=bar, exclude=args.hold,
+            compass=args.compass,
+        )  # fmt: skip
     result: dict[str, Any] = {"log": str(args.log), **tune_summary(outcome)}
     if args.output is not None:
         with atomic_output(args.output) as f:
@@ -209,6 +222,8 @@ def render(result: dict[str, Any], console: Console) -> None:
         if group not in NOT_PARAMETERS and isinstance(params, dict)
     }
     console.print(_parameter_table(fitted))
+    if result.get("compass"):
+        _render_compass(result["compass"], console)
     allan = result.get("allan", {})
     if "reason" in allan:
         say(console, f"Allan deviation: {allan['reason']}")
@@ -228,6 +243,21 @@ def render(result: dict[str, Any], console: Console) -> None:
         say(console, f"wrote {result['output']} ({len(result['changed'])} keys changed)")
     for fmt, e in result.get("exports", {}).items():
         say(console, f"wrote {e['output']} ({fmt}: {len(e['parameters'])} parameters)")
+
+
+def _render_compass(compass: dict[str, Any], console: Console) -> None:
+    """The compass calibration's table and what it changed."""
+    params = {k: v for k, v in compass.items() if isinstance(v, dict) and "value" in v}
+    title = f"compass calibration against the {compass['reference']}'s attitude"
+    console.print(_parameter_table({"compass": params}, title))
+    h, f = compass["heading_rms_deg"], compass["field_rms_ut"]
+    say(
+        console,
+        f"compass heading against the reference: {h['before']:.3g} → {h['after']:.3g}° RMS; "
+        f"field magnitude residual {f['before']:.3g} → {f['after']:.3g} µT RMS "
+        f"({compass['readings']:,} readings, {compass['outliers']:,} outliers left out; "
+        f"heading covered {compass['yaw_coverage_deg']:.0f}°)",
+    )
 
 
 def _predictor_line(predictor: dict[str, Any]) -> str:

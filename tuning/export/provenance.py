@@ -2,7 +2,7 @@
 
 ``nav-tune tune`` writes every key of the configuration schema with a trailing comment
 ``# <unit>; source: <note>`` (:meth:`nav_tune.schema.Schema.toml_lines`); the note of a fitted
-key is :func:`nav_tune.tuning.run._source_note`'s ``tuned: <method>, 95 % [lo, hi]`` or
+key is :meth:`nav_tune.tuning.parameter.Parameter.source_note`'s ``tuned: <method>, 95 % [lo, hi]`` or
 ``tuned: kept (not excited), <method>``, per element ``[i] …; [j] …`` when the elements of a
 vector differ, and the other notes are the resolution's layer names (``file``, ``vehicle``,
 ``default``, ``wmm``). :func:`read_tuned` reads a TOML file into the configuration and one

@@ -1,0 +1,505 @@
+"""Compass calibration against a reference attitude: hard iron, soft iron, the declination
+the flight code should use, and the field's inclination, each with a 95 % interval and an
+excitation flag.
+
+Model (sensor axes, T): a reading taken at validity time t is
+
+    m(t) = S · Mᵀ · R(t)ᵀ · B(D, I) + h + noise,
+
+with R the reference attitude (body → NED) at t, M the configured mount (``mag.rotation``,
+sensor → body), B = F·(cos I cos D, cos I sin D, sin I) the earth field in NED (F the
+World Magnetic Model's intensity, held: only the product S·F is observable, and the
+heading does not depend on the scale), h the hard-iron offset and S the soft-iron
+matrix, symmetric (its antisymmetric part is a rotation about an axis, which is a mount
+or heading error, not iron). D absorbs every constant heading error of the compass — a
+wrong declination or a mount turned about its axis — so it is fitted against a reference
+whose heading does not come from the compass (the GPS/IMU smoother run without the
+magnetometer, or truth): its value is the ``mag.declination_rad`` that makes the compass
+agree with that heading.
+
+Why not MAVProxy's magfit, which users have: it fits offsets and scale against the WMM
+field magnitude with the log's own attitude, so it cannot see a heading bias, and it
+gives no interval. Here the fit is least squares on the vector residual (a robust first
+pass drops readings beyond 5σ: motor spikes, a nearby car), and the intervals come from
+the sandwich covariance of 5 s blocks of scores, so that the reference's slowly varying
+attitude error (correlated over seconds) is not counted as independent information.
+
+Excitation: a parameter is excited when the flight's information shrinks its standard
+error below a third of its prior's and, for the horizontal hard and soft iron, when the
+heading covered at least :data:`MIN_YAW_COVERAGE_DEG` of the circle (a hard-iron offset
+is the centre of the circle the field draws as the vehicle turns: an arc of it does not
+place the centre). A level flight leaves the vertical terms unexcited (with no tilt the
+vertical offset, the vertical scale and the inclination are one constant). Unexcited
+parameters keep the configuration's value and the rest are fitted again with them held.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any, Final
+
+import numpy as np
+import numpy.typing as npt
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation, Slerp
+
+from nav_tune.errors import NavTuneError
+from nav_tune.estimation import F64
+from nav_tune.log import Log
+from nav_tune.replay import driver
+from nav_tune.replay.config import EarthField, FilterConfig, ResolvedConfig, decimal_year, wmm_field
+from nav_tune.replay.run import log_date
+from nav_tune.smoother.run import run_smoother
+from nav_tune.smoother.solve import Progress
+from nav_tune.tuning.parameter import Parameter
+
+MIN_YAW_COVERAGE_DEG: Final = 270.0
+_YAW_BIN_DEG: Final = 10.0
+_BLOCK_S: Final = 5.0  # the sandwich covariance's blocks of scores
+_OUTLIER_SIGMAS: Final = 5.0
+_MAD_TO_SIGMA: Final = 1.4826
+MIN_READINGS: Final = 50
+_EXCITED_SHRINK: Final = 1.0 / 3.0  # posterior sd below this fraction of the prior's
+_Z95: Final = 1.959963984540054
+_UT: Final = 1e-6  # the fit works in µT so that every unknown is of order 1
+
+# The unknowns, in order: hard iron (µT, sensor x, y, z), soft iron (xx, yy, zz, xy, xz, yz),
+# declination and inclination (rad), latency (s).
+NAMES: Final = (
+    "hx", "hy", "hz", "sxx", "syy", "szz", "sxy", "sxz", "syz", "declination", "inclination",
+    "latency",
+)  # fmt: skip
+# The prior's 1σ of each unknown, in the fit's units: what "the flight informed it" is
+# measured against (a hard iron of tens of µT is common on a small airframe).
+PRIOR_SD: Final = np.array([20.0, 20.0, 20.0, 0.1, 0.1, 0.1, 0.05, 0.05, 0.05, 0.2, 0.1, 0.05])
+_HORIZONTAL: Final = frozenset({"hx", "hy", "sxx", "syy", "sxy"})
+_TURNS: Final = f"turns through at least {MIN_YAW_COVERAGE_DEG:.0f}° place the horizontal iron"
+_TILTS: Final = "roll and pitch through ±30° separate the vertical terms"
+# What would excite each unknown, for the note of one that was not.
+_EXCITE_NOTES: Final = {
+    **dict.fromkeys(("hx", "hy", "sxx", "syy", "sxy"), _TURNS),
+    **dict.fromkeys(("hz", "szz", "sxz", "syz", "inclination"), _TILTS),
+    "declination": "turns that place the hard iron, under a reference heading from GPS "
+    "(horizontal acceleration), fix the compass's heading bias",
+    "latency": "fast turns (yaw rates above 1 rad/s) time the compass",
+}
+_SOFT_INDEX: Final = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
+
+
+@dataclass(frozen=True)
+class CompassFit:
+    """The calibration and what it changed.
+
+    ``parameters``: ``mag.hard_iron_t`` (T, sensor axes), ``mag.soft_iron`` (the 6 distinct
+    elements of the symmetric S: xx, yy, zz, xy, xz, yz), ``mag.declination_rad`` and the
+    field's inclination (rad, no configuration key: the flight code's heading update does
+    not use it) and ``mag.latency_s`` (s, arrival − validity), each method ``compass``. ``heading_rms_deg``: RMS of the tilt-compensated
+    compass heading minus the reference's, ``{"before", "after"}`` (the configuration's
+    calibration, the fitted one); ``field_rms_ut``: RMS of |calibrated field| − F (µT),
+    before and after. ``yaw_coverage_deg``: the circle the reference heading covered in 10°
+    bins; ``readings`` used and ``outliers`` dropped; ``intensity_t``: the F held.
+    """
+
+    parameters: dict[str, Parameter]
+    heading_rms_deg: dict[str, float]
+    field_rms_ut: dict[str, float]
+    yaw_coverage_deg: float
+    readings: int
+    outliers: int
+    intensity_t: float
+    values: dict[str, float] = field(default_factory=dict)  # every unknown, fitted or held
+    reference: str = ""  # what the attitude came from (:data:`REFERENCES`)
+
+    def to_json(self) -> dict[str, Any]:
+        """``nav-tune tune --json``'s ``compass``: each parameter by name, ``heading_rms_deg``
+        and ``field_rms_ut`` ``{before, after}``, ``yaw_coverage_deg``, ``readings``,
+        ``outliers``, ``intensity_t`` and ``reference``."""
+        return {
+            **{name: p.to_json() for name, p in self.parameters.items()},
+            "heading_rms_deg": self.heading_rms_deg,
+            "field_rms_ut": self.field_rms_ut,
+            "yaw_coverage_deg": self.yaw_coverage_deg,
+            "readings": self.readings,
+            "outliers": self.outliers,
+            "intensity_t": self.intensity_t,
+            "reference": self.reference,
+        }
+
+    def config_values(self) -> dict[str, object]:
+        """The configuration keys the calibration sets (excited elements fitted, the rest the
+        configuration's)."""
+        p = self.parameters
+        s = p["soft_iron"].value
+        matrix = [[s[0], s[3], s[4]], [s[3], s[1], s[5]], [s[4], s[5], s[2]]]
+        return {
+            "mag.hard_iron_t": list(p["hard_iron_t"].value),
+            "mag.soft_iron": matrix,
+            "mag.declination_rad": p["declination_rad"].value[0],
+            "mag.latency_s": max(p["latency_s"].value[0], 0.0),
+        }
+
+
+def yaw_coverage_deg(yaw_rad: F64) -> float:
+    """How much of the circle (deg) the headings ``yaw_rad`` visit, in 10° bins."""
+    if len(yaw_rad) == 0:
+        return 0.0
+    bins = np.floor(np.degrees(np.mod(yaw_rad, 2 * math.pi)) / _YAW_BIN_DEG).astype(int)
+    return float(len(np.unique(bins)) * _YAW_BIN_DEG)
+
+
+def _earth_field(declination: float, inclination: float, intensity_t: float) -> F64:
+    """The earth field NED (µT)."""
+    ci = math.cos(inclination)
+    b = [ci * math.cos(declination), ci * math.sin(declination), math.sin(inclination)]
+    return np.asarray(b, dtype=np.float64) * (intensity_t / _UT)
+
+
+def _soft_matrix(s: F64) -> F64:
+    m = np.zeros((3, 3))
+    for value, (i, j) in zip(s, _SOFT_INDEX, strict=True):
+        m[i, j] = m[j, i] = value
+    return m
+
+
+def _prior_vector(config: FilterConfig, inclination_rad: float) -> F64:
+    s = np.asarray(config.mag.soft_iron, dtype=np.float64)
+    soft = [s[i, j] if i == j else 0.5 * (s[i, j] + s[j, i]) for i, j in _SOFT_INDEX]
+    h = np.asarray(config.mag.hard_iron_t, dtype=np.float64) / _UT
+    return np.array([*h, *soft, config.mag.declination_rad, inclination_rad, config.mag.latency_s])
+
+
+@dataclass(frozen=True)
+class _Problem:
+    """Readings (µT, sensor axes) arriving at ``t_s`` (s), the reference attitude (body →
+    NED) as a function of time, and the mount M (sensor → body)."""
+
+    t_s: F64
+    reading_ut: F64  # n × 3
+    reference: Slerp
+    span_s: tuple[float, float]
+    mount: F64
+    intensity_t: float
+
+    def attitude(self, latency_s: float) -> Rotation:
+        """The reference attitude at each reading's validity time, arrival − ``latency_s``."""
+        return self.reference(np.clip(self.t_s - latency_s, *self.span_s))
+
+    def predicted(self, x: F64) -> F64:
+        """The readings the unknowns ``x`` (all of :data:`NAMES`) predict, n × 3 (µT)."""
+        b = _earth_field(x[9], x[10], self.intensity_t)
+        sensor_to_ned = self.attitude(x[11]).as_matrix() @ self.mount
+        field_sensor = np.einsum("nji,j->ni", sensor_to_ned, b)
+        return np.asarray(field_sensor @ _soft_matrix(x[3:9]).T + x[:3], dtype=np.float64)
+
+    def residual(self, x: F64) -> F64:
+        return np.asarray((self.predicted(x) - self.reading_ut).ravel(), dtype=np.float64)
+
+    def jacobian(self, x: F64, free: npt.NDArray[np.intp], step: float = 1e-6) -> F64:
+        """∂residual/∂x[free] by central differences (the model is smooth and cheap)."""
+        cols = []
+        for i in free:
+            hi, lo = x.copy(), x.copy()
+            hi[i] += step
+            lo[i] -= step
+            cols.append((self.residual(hi) - self.residual(lo)) / (2 * step))
+        return np.stack(cols, axis=1)
+
+    def subset(self, keep: npt.NDArray[np.bool_]) -> _Problem:
+        return dataclasses.replace(self, t_s=self.t_s[keep], reading_ut=self.reading_ut[keep])
+
+
+def _fit(problem: _Problem, x0: F64, free: npt.NDArray[np.intp]) -> F64:
+    def fun(u: F64) -> F64:
+        x = x0.copy()
+        x[free] = u
+        return problem.residual(x)
+
+    solution = least_squares(fun, x0[free], method="lm", x_scale="jac")
+    x = x0.copy()
+    x[free] = solution.x
+    return x
+
+
+def _sandwich(problem: _Problem, x: F64, free: npt.NDArray[np.intp]) -> tuple[F64, F64]:
+    """(covariance of x[free] from 5 s blocks of scores, the Gauss–Newton information JᵀJ/σ²)."""
+    jac = problem.jacobian(x, free)
+    r = problem.residual(x)
+    sigma2 = float(np.mean(r**2))
+    info = jac.T @ jac / sigma2
+    block = np.repeat(np.floor((problem.t_s - problem.t_s[0]) / _BLOCK_S).astype(int), 3)
+    scores = np.zeros((block.max() + 1, len(free)))
+    np.add.at(scores, block, jac * r[:, None])
+    nb = int(np.count_nonzero(np.any(scores != 0, axis=1)))
+    meat = scores.T @ scores * (nb / max(nb - 1, 1))
+    bread = np.linalg.pinv(jac.T @ jac)
+    return bread @ meat @ bread, info
+
+
+def _with_held_priors(problem: _Problem, x: F64, free: npt.NDArray[np.intp], cov: F64) -> F64:
+    """``cov`` of x[free] plus what the held unknowns' priors leave open: a fitted term absorbs
+    a held one's error (a level flight's vertical offset takes the held vertical scale's), so
+    its interval is D Σ_held Dᵀ wider, D = ∂x̂_free/∂x_held = −(J_fᵀJ_f)⁻¹ J_fᵀ J_h."""
+    held = np.setdiff1d(np.arange(len(NAMES)), free)
+    if len(held) == 0:
+        return cov
+    j_free, j_held = problem.jacobian(x, free), problem.jacobian(x, held)
+    d = -np.linalg.pinv(j_free.T @ j_free) @ (j_free.T @ j_held)
+    widened: F64 = cov + d @ np.diag(PRIOR_SD[held] ** 2) @ d.T
+    return widened
+
+
+def _fit_held(
+    problem: _Problem, x: F64, prior: F64, free: npt.NDArray[np.intp]
+) -> tuple[F64, F64, npt.NDArray[np.intp]]:
+    """Fit ``free`` with the rest held at ``prior``; hold also any term whose interval, with
+    the held terms' priors in it, stays above a third of its prior's.
+    Returns the unknowns, the covariance of the free ones and the free ones."""
+    while True:  # ends: every round that does not return frees fewer unknowns
+        start = prior.copy()
+        start[free] = x[free]
+        x = _fit(problem, start, free) if len(free) else start
+        if not len(free):
+            return x, np.zeros((0, 0)), free
+        cov = _with_held_priors(problem, x, free, _sandwich(problem, x, free)[0])
+        informed = np.sqrt(np.diag(cov)) < _EXCITED_SHRINK * PRIOR_SD[free]
+        if informed.all():
+            return x, cov, free
+        free = free[informed]
+
+
+def _excited(info: F64, free: npt.NDArray[np.intp], yaw_coverage: float) -> npt.NDArray[np.bool_]:
+    """Per free unknown: the information with the prior shrinks its sd below a third, and a
+    horizontal iron term had the turns to place it."""
+    prior_info = np.diag(1.0 / PRIOR_SD[free] ** 2)
+    posterior_sd = np.sqrt(np.diag(np.linalg.inv(info + prior_info)))
+    ok = posterior_sd < _EXCITED_SHRINK * PRIOR_SD[free]
+    turns = yaw_coverage >= MIN_YAW_COVERAGE_DEG
+    return np.array(
+        [o and (turns or NAMES[i] not in _HORIZONTAL) for o, i in zip(ok, free, strict=True)]
+    )
+
+
+def _robust_keep(problem: _Problem, x: F64) -> npt.NDArray[np.bool_]:
+    r = np.abs(problem.residual(x).reshape(-1, 3))
+    scale = _MAD_TO_SIGMA * np.median(np.abs(r - np.median(r, axis=0)), axis=0)
+    return np.asarray(np.all(r <= _OUTLIER_SIGMAS * np.maximum(scale, 1e-3), axis=1))
+
+
+def _tilt_heading(problem: _Problem, x: F64) -> F64:
+    """Compass heading (rad) from readings calibrated with ``x``, levelled by the reference's
+    roll and pitch, minus the reference heading (wrapped to ±π)."""
+    calibrated = np.linalg.solve(_soft_matrix(x[3:9]), (problem.reading_ut - x[:3]).T).T
+    reference = problem.attitude(x[11])
+    yaw = reference.as_euler("ZYX")[:, 0]
+    levelled = (Rotation.from_euler("Z", yaw[:, None]).inv() * reference).apply(
+        calibrated @ problem.mount.T
+    )  # the body field turned by the reference's roll and pitch only
+    heading = np.arctan2(-levelled[:, 1], levelled[:, 0]) + x[9]
+    return np.asarray(np.angle(np.exp(1j * (heading - yaw))), dtype=np.float64)
+
+
+def _field_rms(problem: _Problem, x: F64) -> float:
+    field = np.linalg.solve(_soft_matrix(x[3:9]), (problem.reading_ut - x[:3]).T).T
+    return float(np.sqrt(np.mean((np.linalg.norm(field, axis=1) - problem.intensity_t / _UT) ** 2)))
+
+
+def _reference(ref_t_s: F64, ref_q_wxyz: F64) -> tuple[Slerp, tuple[float, float]]:
+    """The reference attitude (body → NED) as a slerp over its finite rows, and its span (s)."""
+    order = np.argsort(ref_t_s, kind="stable")
+    t_ref, first = np.unique(ref_t_s[order], return_index=True)
+    q = ref_q_wxyz[order][first]
+    finite = np.isfinite(q).all(axis=1) & (np.linalg.norm(q, axis=1) > 0)
+    t_ref, q = t_ref[finite], q[finite]
+    if len(t_ref) < 2:
+        raise NavTuneError("compass calibration: the reference attitude has fewer than 2 samples")
+    return Slerp(t_ref, Rotation.from_quat(q[:, [1, 2, 3, 0]])), (float(t_ref[0]), float(t_ref[-1]))
+
+
+def _parameters(
+    x: F64, prior: F64, cov: F64, free: npt.NDArray[np.intp], coverage: float
+) -> dict[str, Parameter]:  # fmt: skip
+    sd = np.full(len(NAMES), math.nan)
+    sd[free] = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    is_excited = np.zeros(len(NAMES), dtype=bool)
+    is_excited[free] = True  # the free unknowns are the excited ones
+
+    def group(name: str, key: str, unit: str, idx: range, scale: float) -> Parameter:
+        ci = tuple(
+            (float((x[i] - _Z95 * sd[i]) * scale), float((x[i] + _Z95 * sd[i]) * scale))
+            if is_excited[i] else (math.nan, math.nan)
+            for i in idx
+        )  # fmt: skip
+        held = [NAMES[i] for i in idx if not is_excited[i]]
+        advice = dict.fromkeys(_EXCITE_NOTES[h] for h in held)
+        note = (
+            f"{', '.join(held)} kept at the configuration's value (the heading covered "
+            f"{coverage:.0f}° of the circle): {'; '.join(advice)}"
+            if held
+            else ""
+        )
+        return Parameter(
+            name, key, unit, tuple(float(x[i] * scale) for i in idx), ci,
+            tuple(bool(is_excited[i]) for i in idx), "compass",
+            tuple(float(prior[i] * scale) for i in idx), note,
+        )  # fmt: skip
+
+    return {
+        "hard_iron_t": group("hard_iron_t", "mag.hard_iron_t", "T", range(3), _UT),
+        "soft_iron": group("soft_iron", "mag.soft_iron", "1", range(3, 9), 1.0),
+        "declination_rad": group(
+            "declination_rad", "mag.declination_rad", "rad", range(9, 10), 1.0
+        ),
+        "inclination_rad": group("inclination_rad", "", "rad", range(10, 11), 1.0),
+        "latency_s": group("latency_s", "mag.latency_s", "s", range(11, 12), 1.0),
+    }
+
+
+def calibrate_compass(
+    t_s: F64,
+    reading_t: F64,
+    ref_t_s: F64,
+    ref_q_wxyz: F64,
+    config: FilterConfig,
+    *,
+    intensity_t: float,
+    inclination_rad: float,
+) -> CompassFit:
+    """Fit the compass (module docstring) from raw readings ``reading_t`` (n × 3, T, sensor
+    axes, before any calibration) arriving at ``t_s`` (s, replay clock; their validity is
+    ``t_s − mag.latency_s``), against the reference attitude ``ref_q_wxyz`` (body → NED,
+    scalar first) at ``ref_t_s``. ``config``: the mount, latency and the calibration the fit
+    starts from and keeps where the flight does not inform it. ``intensity_t`` (T) and
+    ``inclination_rad`` (down positive): the World Magnetic Model's at the site; the
+    inclination is fitted where excited.
+
+    Raises :class:`~nav_tune.errors.NavTuneError` when fewer than 50 readings fall in the
+    reference's span."""
+    t = np.asarray(t_s, dtype=np.float64)
+    reading = np.asarray(reading_t, dtype=np.float64)
+    slerp, span = _reference(np.asarray(ref_t_s, dtype=np.float64), np.asarray(ref_q_wxyz))
+    valid = t - config.mag.latency_s
+    use = np.isfinite(reading).all(axis=1) & (valid >= span[0]) & (valid <= span[1])
+    if np.count_nonzero(use) < MIN_READINGS:
+        raise NavTuneError(
+            f"compass calibration: {np.count_nonzero(use)} readings inside the reference's "
+            f"span, fewer than {MIN_READINGS}"
+        )
+    mount = np.asarray(config.mag.rotation, dtype=np.float64)
+    problem = _Problem(t[use], reading[use] / _UT, slerp, span, mount, intensity_t)
+    coverage = yaw_coverage_deg(problem.attitude(config.mag.latency_s).as_euler("ZYX")[:, 0])
+    prior = _prior_vector(config, inclination_rad)
+    free = np.arange(len(NAMES))
+    x = _fit(problem, prior, free)
+    keep = _robust_keep(problem, x)
+    clean = problem.subset(keep)
+    x = _fit(clean, x, free)
+    _, info = _sandwich(clean, x, free)
+    free = free[_excited(info, free, coverage)]
+    x, cov, free = _fit_held(clean, x, prior, free)
+    before, after = (_tilt_heading(clean, v) for v in (prior, x))
+    return CompassFit(
+        parameters=_parameters(x, prior, cov, free, coverage),
+        heading_rms_deg={
+            "before": float(np.degrees(np.sqrt(np.mean(before**2)))),
+            "after": float(np.degrees(np.sqrt(np.mean(after**2)))),
+        },
+        field_rms_ut={"before": _field_rms(clean, prior), "after": _field_rms(clean, x)},
+        yaw_coverage_deg=coverage,
+        readings=int(np.count_nonzero(keep)),
+        outliers=int(np.count_nonzero(~keep)),
+        intensity_t=intensity_t,
+        values=dict(zip(NAMES, (float(v) for v in x), strict=True)),
+    )
+
+
+REFERENCES: Final = ("smoother", "ekf", "truth")
+
+
+def compass_reference(
+    log: Log, resolved: ResolvedConfig, source: str, progress: Progress | None = None
+) -> tuple[F64, F64]:
+    """(t_s on the replay clock, q_wxyz body → NED) of a reference attitude whose heading
+    does not come from the compass: ``smoother`` (the GTSAM smoother with the magnetometer
+    off: the heading from GPS against the IMU), ``ekf`` (the EKF so, faster and weaker: no
+    future data), or ``truth`` (a simulation's)."""
+    if source not in REFERENCES:
+        raise NavTuneError(
+            f"compass reference must be one of {', '.join(REFERENCES)}, not {source!r}"
+        )
+    blind = resolved.config.with_values({"mag.enabled": False})
+    inputs = driver.replay_inputs(log, blind)
+    if source == "truth":
+        if "truth" not in log:
+            raise NavTuneError("compass reference 'truth': the log has no truth stream")
+        truth = log["truth"]
+        q = np.stack(
+            [np.asarray(truth[c], dtype=np.float64) for c in ("qw", "qx", "qy", "qz")], axis=1
+        )
+        return (truth.t_ns - inputs.t0_ns).astype(np.float64) * 1e-9, q
+    if source == "ekf":
+        result = driver.replay(inputs, blind, driver.initial_state(log, inputs, blind))
+    else:
+        blind_resolved = ResolvedConfig(blind, resolved.sources, resolved.path)
+        result = run_smoother(log, resolved=blind_resolved, progress=progress).result
+    return result.t_s, result.x[:, 6:10]
+
+
+def site_field(log: Log) -> EarthField:
+    """The World Magnetic Model's field at the log's origin and date."""
+    if log.origin is None:
+        raise NavTuneError("compass calibration needs the log's origin (for the earth field)")
+    o = log.origin
+    return wmm_field(o.lat_deg, o.lon_deg, o.height_m, decimal_year(log_date(log)))
+
+
+def calibrate_log(
+    log: Log, resolved: ResolvedConfig, reference: str, progress: Progress | None = None
+) -> CompassFit:
+    """:func:`calibrate_compass` of ``log``'s raw magnetometer readings against the
+    ``reference`` attitude (:func:`compass_reference`), starting from ``resolved``."""
+    config = resolved.config
+    raw = driver.replay_inputs(
+        log,
+        config.with_values(
+            {"mag.hard_iron_t": [0.0, 0.0, 0.0], "mag.soft_iron": np.eye(3).tolist()}
+        ),
+    ).mag
+    if len(raw.t_s) == 0:
+        raise NavTuneError("compass calibration: the log has no magnetometer readings")
+    ref_t, ref_q = compass_reference(log, resolved, reference, progress)
+    site = site_field(log)
+    fit = calibrate_compass(
+        raw.t_s, np.stack(raw.value, axis=1), ref_t, ref_q, config,
+        intensity_t=site.intensity_t, inclination_rad=site.inclination_rad,
+    )  # fmt: skip
+    return dataclasses.replace(fit, reference=reference)
+
+
+def _as_matrix(p: Parameter) -> Parameter:
+    """The soft iron's 6 distinct elements as the 9 of ``mag.soft_iron`` (row major), so that
+    its source note numbers the elements as the key does."""
+    where = {
+        **{ij: k for k, ij in enumerate(_SOFT_INDEX)},
+        **{ij[::-1]: k for k, ij in enumerate(_SOFT_INDEX)},
+    }
+    order = [where[(r, c)] for r in range(3) for c in range(3)]
+    return dataclasses.replace(
+        p,
+        value=tuple(p.value[k] for k in order),
+        ci95=tuple(p.ci95[k] for k in order),
+        excited=tuple(p.excited[k] for k in order),
+        prior=tuple(p.prior[k] for k in order),
+    )
+
+
+def calibrated_resolved(resolved: ResolvedConfig, fit: CompassFit) -> ResolvedConfig:
+    """``resolved`` with the calibration's values, each key's source its method and interval
+    (:meth:`~nav_tune.tuning.parameter.Parameter.source_note`)."""
+    values = fit.config_values()
+    sources = dict(resolved.sources)
+    for p in fit.parameters.values():
+        if p.key in values:
+            sources[p.key] = (_as_matrix(p) if p.key == "mag.soft_iron" else p).source_note()
+    return ResolvedConfig(resolved.config.with_values(values), sources, resolved.path)
