@@ -122,10 +122,17 @@ def _matrix_columns(prefix: str, unit: str, what: str) -> list[tuple[str, str, s
     ]
 
 
-# Meta of an ``onboard_estimate`` stream: "false" when its NED origin is the autopilot's own
-# and the log does not say where that is (an ArduPilot log without ORGN), so its positions
-# sit a constant offset from the log origin's; comparisons then remove that offset.
+# Meta of an ``onboard_estimate`` or ``truth`` stream: "false" when its NED origin is the
+# autopilot's (or the simulator's) own and the log does not say where that is (an ArduPilot
+# log without ORGN, a PX4 EKF that never set its origin), so its positions sit an unknown
+# offset from the log origin's. Against nav_tune's estimate (``vs_onboard``) the offset is
+# removed; a comparison with the truth calls such positions "not comparable" instead.
 ONBOARD_ORIGIN_IS_LOG_ORIGIN: Final = "ned_origin_is_log_origin"
+# Meta of a ``truth`` (or ``onboard_estimate``) stream whose horizontal origin is known but
+# whose heights are on another datum than the log's: "false" (a PX4 SITL simulator that
+# reports its altitude as 0 m while its simulated GPS reports 488 m). Its vertical position
+# figures are then "not comparable"; the horizontal ones stand.
+HEIGHT_IS_LOG_DATUM: Final = "height_is_log_datum"
 
 
 # One measurement update of nav_tune's filter, accepted or not (DESIGN.md's innovation

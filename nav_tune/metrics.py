@@ -32,7 +32,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from scipy.stats import chi2
 
 from nav_tune.estimation import F64, SENSOR_DIMS, STATUS_NAMES, InnovationColumns
-from nav_tune.log import ONBOARD_ORIGIN_IS_LOG_ORIGIN
+from nav_tune.log import HEIGHT_IS_LOG_DATUM, ONBOARD_ORIGIN_IS_LOG_ORIGIN
 
 log = logging.getLogger(__name__)
 
@@ -155,6 +155,44 @@ def errors_against(estimate: Columns, reference: Columns) -> ErrorSeries:
         attitude=dtheta,
         angle_rad=np.linalg.norm(dtheta, axis=1),
     )
+
+
+# The figures of an error summary that depend on where the two positions are referred to:
+# all of them on the origin, all but the horizontal one on the height datum.
+POSITION_FIGURES: tuple[str, ...] = (
+    "position_rms_m",
+    "position_max_m",
+    "horizontal_rms_m",
+    "vertical_rms_m",
+    "position_within_3sigma",
+    "nees_position_mean",
+)
+HEIGHT_FIGURES: tuple[str, ...] = tuple(f for f in POSITION_FIGURES if f != "horizontal_rms_m")
+
+
+def position_frame(stream: Any) -> str:
+    """What is known of the frame of a stream's positions, by its meta: "known" (NED about
+    the log origin), "horizontal" (the origin is known but the heights are on another
+    datum: ``height_is_log_datum`` "false"), "unknown" (an autopilot's or a simulator's own
+    origin that the log does not give: ``ned_origin_is_log_origin`` "false")."""
+    meta = getattr(stream, "meta", {})
+    if meta.get(ONBOARD_ORIGIN_IS_LOG_ORIGIN) == "false":
+        return "unknown"
+    return "horizontal" if meta.get(HEIGHT_IS_LOG_DATUM) == "false" else "known"
+
+
+def not_comparable(summary: dict[str, Any], frame: str, why: str) -> dict[str, Any]:
+    """``summary`` with the figures that ``frame`` (of :func:`position_frame`) does not
+    support set to None and the reason under ``position``: where a frame is unknown a wrong
+    number would look like an error, so none is given."""
+    if frame == "known":
+        return summary
+    figures = POSITION_FIGURES if frame == "unknown" else HEIGHT_FIGURES
+    out = {k: (None if k in figures else v) for k, v in summary.items()}
+    out.pop("origin_offset_m", None)
+    what = "position" if frame == "unknown" else "height"
+    out["position"] = f"{what} not comparable: {why}"
+    return out
 
 
 def _rms(values: F64) -> float | None:

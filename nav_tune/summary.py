@@ -22,7 +22,14 @@ from nav_tune.estimatefile import SOURCE as ESTIMATE_SOURCE
 from nav_tune.estimatefile import estimate_log, estimate_stream
 from nav_tune.estimation import InitialState, ReplayInputs, ReplayResult
 from nav_tune.log import Log, Stream
-from nav_tune.metrics import consistency, errors_against, rms_summary, sensor_summary
+from nav_tune.metrics import (
+    consistency,
+    errors_against,
+    not_comparable,
+    position_frame,
+    rms_summary,
+    sensor_summary,
+)
 
 logger = logging.getLogger(__name__)
 TIMINGS: Final = ("wall_s", "realtime_factor", "stage_s")  # summary keys kept out of files
@@ -69,7 +76,47 @@ def _against(log: Log, result: ReplayResult, estimate: Stream, name: str) -> dic
     err = errors_against(estimate, log[name])
     if len(err) == 0:
         return None
-    return {**rms_summary(err), **consistency(err, result.p_diag, result.att_var)}
+    summary = {**rms_summary(err), **consistency(err, result.p_diag, result.att_var)}
+    if name == "truth":
+        return _comparable(summary, log[name])
+    return summary
+
+
+def _comparable(summary: dict[str, Any], *streams: Stream) -> dict[str, Any]:
+    """``summary`` less the position figures that the frames of ``streams`` do not support."""
+    for stream in streams:
+        frame = position_frame(stream)
+        if frame == "unknown":
+            why = f"the {stream.name} positions are about an origin the log does not give"
+            return not_comparable(summary, frame, why)
+    for stream in streams:
+        frame = position_frame(stream)
+        if frame == "horizontal":
+            why = stream.meta.get("height_datum", f"the {stream.name} heights are on another datum")
+            return not_comparable(summary, frame, why)
+    return summary
+
+
+def onboard_against_truth(log: Log, estimate: Stream) -> dict[str, Any] | None:
+    """Errors of the log's own estimate (``onboard_estimate``, the filter the vehicle flew
+    on) against its ``truth``, over the time span of nav_tune's ``estimate`` so that the two
+    rows compare the same stretch of flight: RMS and largest errors as
+    :func:`~nav_tune.metrics.rms_summary` (m, m/s, deg), no consistency figures (an
+    autopilot logs no covariance with its states). Positions are "not comparable" when
+    either stream's NED origin is not the log origin. None without both streams or an
+    overlap. The autopilot's position is its own reference point (PX4: the body origin;
+    ArduPilot: the IMU-corrected body origin), the truth the simulator's vehicle origin."""
+    onboard, truth = log.streams.get("onboard_estimate"), log.streams.get("truth")
+    if onboard is None or truth is None or len(onboard) == 0 or len(estimate) == 0:
+        return None
+    t = onboard.t_ns
+    span = (t >= estimate.t_ns[0]) & (t <= estimate.t_ns[-1])
+    err = errors_against({k: v[span] for k, v in onboard.columns.items()}, truth)
+    if len(err) == 0:
+        return None
+    summary = rms_summary(err)
+    summary.pop("origin_offset_m", None)
+    return _comparable(summary, onboard, truth)
 
 
 def input_warnings(inputs: ReplayInputs, *, log: bool = True) -> list[str]:
@@ -94,7 +141,8 @@ def summarize(
     log: Log, result: ReplayResult, inputs: ReplayInputs, init: InitialState, wall_s: float
 ) -> dict[str, Any]:
     """The estimate's JSON summary: counts, speed (``wall_s``: seconds it took), per-sensor
-    statistics, and errors against the truth (top level) and the onboard estimate
+    statistics, and errors against the truth (top level and ``truth``; the onboard estimate's
+    own errors against the truth in ``truth.onboard``) and against the onboard estimate
     (``vs_onboard``)."""
     t = inputs.imu.t_s
     duration_s = float(t[-1] - t[0]) if len(t) > 1 else 0.0
@@ -125,6 +173,9 @@ def summarize(
     truth = _against(log, result, estimate, "truth")
     if truth is not None:
         summary.update({k: truth[k] for k in _HEADLINE})
+        onboard_truth = onboard_against_truth(log, estimate)
+        if onboard_truth is not None:
+            truth["onboard"] = onboard_truth
         summary["truth"] = truth
     onboard = _against(log, result, estimate, "onboard_estimate")
     if onboard is not None:

@@ -59,6 +59,19 @@ ArduPilot's Quaternion), else from the Euler angles plus AHRS_TRIM_X/Y: the EKF
 subtracts the trim from the Euler angles it logs but not from its quaternion, so the
 body axes of the estimate are the IMU streams' axes either way.
 
+SITL ground truth (``truth``, simulator logs only): ``SIM`` (the simulator's state, logged
+by ArduPilot's SITL) gives the rows: Lat/Lng (deg), Alt (m, the simulated altitude, which
+the simulated GPS reports as its MSL height; the GPS's undulation GPA Und is applied the
+same way, so truth and GPS heights share a datum), then NED about the log origin with
+pymap3d; attitude Q1..Q4 (Hamilton, scalar first, body→NED; before 3.6 only Roll/Pitch/Yaw
+cdeg, no trim: the simulator's true body axes). Velocity from ``SIM2`` VN/VE/VD (m/s, NED;
+4.1+) interpolated onto the SIM rows (NaN without SIM2; SIM2's PN/PE/PD are about the SITL
+home, which the log does not give, and are not used). ``SITL`` (velocity, acceleration,
+position about home) is compiled out of ArduPilot (``#if 0``) and not read. A truth whose
+heights sit over :data:`~nav_tune.parsers.assemble.HEIGHT_DATUM_TOLERANCE_M` from the GPS's
+is flagged (meta ``height_is_log_datum`` "false"). MAVLink ``SIM_STATE``/``SIMSTATE`` in
+tlogs are not mapped.
+
 Innovations (``onboard_innovation[.N]``, one scalar per stream): XKF3/NKF3/EKF3 IVN..IVD
 (0.01 m/s, ``gps_velocity``), IPN/IPE (0.01 m, ``gps_position``), IPD (the height source
 of ``EK3_SRC1_POSZ`` / ``EKn_ALT_SOURCE``: ``baro``, ``gps_position`` d, ``range``), IMX..IMZ
@@ -115,6 +128,7 @@ from nav_tune.errors import FormatError
 from nav_tune.log import (
     FIX_2D,
     FIX_3D,
+    HEIGHT_IS_LOG_DATUM,
     ONBOARD_ORIGIN_IS_LOG_ORIGIN,
     AnyArray,
     Log,
@@ -124,6 +138,7 @@ from nav_tune.log import (
     sorted_stream,
 )
 from nav_tune.parsers import logformats
+from nav_tune.parsers.assemble import HEIGHT_DATUM_TOLERANCE_M, height_offset_from_gps_m
 from nav_tune.parsers.base import warn_damage
 from nav_tune.parsers.mavlink import euler_to_quaternion
 from nav_tune.progress import Advance
@@ -1046,6 +1061,81 @@ def _range_streams(dfl: _DataFlash, params: Mapping[str, float]) -> list[Stream]
     return out
 
 
+# ----------------------------------------------------------------------- SITL truth
+
+_SIM_ALT = _Field("m", "m")  # SIM Alt: a float in m (GPS and ORGN Alt are cm)
+_SIM_VELOCITY_GAP_NS = 100_000_000  # SIM2 rows further apart than this give no velocity
+
+
+def _truth_streams(
+    dfl: _DataFlash, fixes: Sequence[_Fix], origin: Origin | None, gps: Stream | None
+) -> list[Stream]:
+    """ArduPilot SITL's simulator state as the ``truth`` stream (see the module docstring)."""
+    sim = dfl.table("SIM")
+    if sim is None or not sim.timed or not len(sim) or not sim.has("Lat"):
+        return []
+    t_ns = sim.t_ns()
+    und = next((f.undulation_m for f in fixes if math.isfinite(f.undulation_m)), math.nan)
+    ellipsoidal = math.isfinite(und)
+    lat, lon = sim.si("Lat"), sim.si("Lng")
+    height = sim.si("Alt", _SIM_ALT) - (und if ellipsoidal else 0.0)
+    cols: dict[str, AnyArray] = {"t_ns": t_ns, "lat_deg": lat, "lon_deg": lon, "height_m": height}
+    n, e, d = _ned(lat, lon, height, origin)
+    cols.update(pn_m=n, pe_m=e, pd_m=d)
+    velocity = _sim_velocity(dfl.table("SIM2"), t_ns)
+    cols.update({f"v{a}_mps": velocity[:, i] for i, a in enumerate("ned")})
+    q = np.full((len(t_ns), 4), np.nan)
+    if all(sim.has(f"Q{i}") for i in range(1, 5)):
+        q = np.stack([sim.si(f"Q{i}") for i in range(1, 5)], axis=1)
+        q[np.abs(np.linalg.norm(q, axis=1) - 1.0) > 0.01] = np.nan
+    missing = np.flatnonzero(~np.isfinite(q).all(axis=1))
+    if len(missing):  # before 3.6 SIM had Euler angles only (no trim: the true body axes)
+        euler = np.stack([sim.si("Roll"), sim.si("Pitch"), sim.si("Yaw")], axis=1)[missing]
+        q[missing] = [euler_to_quaternion(*a) for a in euler.tolist()]
+    cols.update({k: q[:, i] for i, k in enumerate(("qw", "qx", "qy", "qz"))})
+    meta = {
+        "source": "SIM+SIM2" if dfl.table("SIM2") is not None else "SIM",
+        "time_reference": TIME_REFERENCE,
+        "position": "the simulator's vehicle reference point (ArduPilot SITL)",
+        "height_reference": "WGS-84 ellipsoid (SIM Alt − GPA Und, as the GPS heights)"
+        if ellipsoidal
+        else "MSL, as the GPS heights (the log gives no undulation)",
+        "attitude": "SIM Q1..Q4" if not len(missing) else "SIM Roll/Pitch/Yaw where Q is absent",
+        "velocity": "SIM2 VN/VE/VD interpolated onto the SIM rows"
+        if dfl.table("SIM2") is not None
+        else "not logged (no SIM2): NaN",
+        ONBOARD_ORIGIN_IS_LOG_ORIGIN: "true" if origin is not None else "false",
+    }
+    offset = height_offset_from_gps_m(t_ns, height, gps)
+    if offset is not None and abs(offset) > HEIGHT_DATUM_TOLERANCE_M:
+        meta[HEIGHT_IS_LOG_DATUM] = "false"
+        meta["height_datum"] = (
+            f"the simulator's heights sit {offset:+.1f} m from the GPS's: not the same height datum"
+        )
+    stream = _stream(dfl, "truth", cols, meta, ["lat_deg", "lon_deg", "height_m", "qw"])
+    return [] if stream is None else [stream]
+
+
+def _sim_velocity(sim2: _Table | None, t_ns: I64) -> F64:
+    """(n, 3) NED velocity (m/s) of SIM2 linearly interpolated at ``t_ns``: NaN outside its
+    span, across gaps over :data:`_SIM_VELOCITY_GAP_NS`, or without SIM2."""
+    out = np.full((len(t_ns), 3), np.nan)
+    if sim2 is None or not sim2.timed or len(sim2) < 2 or not sim2.has("VN"):
+        return out
+    t2 = sim2.t_ns()
+    order = np.argsort(t2, kind="stable")
+    t2 = t2[order]
+    v = np.stack([sim2.si(f"V{a}")[order] for a in "NED"], axis=1)
+    right = np.clip(np.searchsorted(t2, t_ns), 1, len(t2) - 1)
+    gap = t2[right] - t2[right - 1]
+    ok = (t_ns >= t2[0]) & (t_ns <= t2[-1]) & (gap <= _SIM_VELOCITY_GAP_NS)
+    x = (t2 - t2[0]).astype(np.float64)
+    at = (t_ns - t2[0]).astype(np.float64)
+    for i in range(3):
+        out[ok, i] = np.interp(at[ok], x, v[:, i])
+    return out
+
+
 # ----------------------------------------------------------------------- onboard EKF
 
 
@@ -1463,15 +1553,19 @@ def _log_of(dfl: _DataFlash) -> Log:
     imu = _imu_streams(dfl)
     first_batch = max((int(s.meta["instance"]) for s in imu), default=-1) + 1
     cores = _all_cores(dfl, params)
+    gps = _gps_streams(dfl, fixes, origin)
     streams = [
         *imu,
         *_batch_streams(dfl, first_batch),
-        *_gps_streams(dfl, fixes, origin),
+        *gps,
         *_mag_streams(dfl),
         *_baro_streams(dfl),
         *_range_streams(dfl, params),
         *_estimate_streams(dfl, cores, params, origin_source),
         *_innovation_streams(dfl, cores, params),
+        *_truth_streams(
+            dfl, fixes, origin, next((s for s in gps if s.name == "gps_position"), None)
+        ),
     ]
     metadata: dict[str, dict[str, Any]] = {vf.PARAMETERS_RECORD: params}
     if changes:

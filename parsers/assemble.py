@@ -11,12 +11,22 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 from dataclasses import fields
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 import pymap3d
 
-from nav_tune.log import FIX_2D, KINDS, AnyArray, Log, Origin, Stream, instance_name, sorted_stream
+from nav_tune.log import (
+    FIX_2D,
+    FIX_3D,
+    KINDS,
+    AnyArray,
+    Log,
+    Origin,
+    Stream,
+    instance_name,
+    sorted_stream,
+)
 from nav_tune.parsers.records import GpsPosition, NavState, Record, record_kind
 
 _GEODETIC_KINDS = ("gps_position", "onboard_estimate", "truth")
@@ -105,3 +115,33 @@ def add_ned(columns: dict[str, Any], origin: Origin | None) -> None:
         pn, pe, pd = pn.copy(), pe.copy(), pd.copy()
         pn[geo], pe[geo], pd[geo] = n, e, d
     columns["pn_m"], columns["pe_m"], columns["pd_m"] = pn, pe, pd
+
+
+# A stream whose heights sit further than this from the GPS's (median over the fixes) is on
+# another height datum: GPS vertical errors are metres, a datum mix-up tens to hundreds
+# (MSL against the ellipsoid is up to ±107 m; a simulator that calls its start 0 m, 488 m at
+# PX4's default SITL home).
+HEIGHT_DATUM_TOLERANCE_M: Final = 20.0
+
+
+def height_offset_from_gps_m(
+    t_ns: AnyArray, height_m: AnyArray, gps: Stream | None
+) -> float | None:
+    """Median of (``height_m`` − the GPS height) at the primary GPS's fixes of at least 3-D
+    inside the span of ``t_ns`` (``height_m`` linearly interpolated onto them), m; None when
+    there is no such fix. Both heights as the streams give them (WGS-84 ellipsoid, or MSL
+    where the receiver gave no ellipsoidal height)."""
+    if gps is None or len(t_ns) < 2:
+        return None
+    h = np.asarray(height_m, dtype=float)
+    t = np.asarray(t_ns, dtype=np.int64)
+    ok = np.isfinite(h)
+    if ok.sum() < 2:
+        return None
+    t, h = t[ok], h[ok]
+    g_t, g_h = gps.t_ns, np.asarray(gps["height_m"], dtype=float)
+    use = (gps["fix_type"] >= FIX_3D) & np.isfinite(g_h) & (g_t >= t[0]) & (g_t <= t[-1])
+    if not use.any():
+        return None
+    at = np.interp((g_t[use] - t[0]).astype(float), (t - t[0]).astype(float), h)
+    return float(np.median(at - g_h[use]))

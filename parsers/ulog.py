@@ -165,6 +165,8 @@ from nav_tune.log import (
     FIX_2D,
     FIX_3D,
     FIX_NONE,
+    HEIGHT_IS_LOG_DATUM,
+    ONBOARD_ORIGIN_IS_LOG_ORIGIN,
     AnyArray,
     Log,
     Origin,
@@ -172,7 +174,11 @@ from nav_tune.log import (
     instance_name,
     sorted_stream,
 )
-from nav_tune.parsers.assemble import add_ned
+from nav_tune.parsers.assemble import (
+    HEIGHT_DATUM_TOLERANCE_M,
+    add_ned,
+    height_offset_from_gps_m,
+)
 from nav_tune.parsers.gnss import utc_to_gps_ns
 from nav_tune.parsers.logformats import LogFormatSpec, register
 from nav_tune.progress import Advance
@@ -1058,6 +1064,8 @@ class _Reader:
         meta["position_reference"] = self.estimate_position(
             base if lp is not None else None, columns
         )
+        if lp is not None and "lat_deg" not in columns:  # x/y/z about an origin not logged
+            meta[ONBOARD_ORIGIN_IS_LOG_ORIGIN] = "false"
         if "lat_deg" in columns:
             meta["height_reference"] = self.height_reference()
         for i, axis in enumerate("ned"):
@@ -1187,6 +1195,52 @@ class _Reader:
                 meta.update(columns[1])
                 self.add("onboard_estimate", k + 1, columns[0], meta)
 
+    # -- simulator ground truth
+
+    def truth(self) -> None:
+        """PX4 SITL's ground truth as the ``truth`` stream, mapped like the onboard estimate:
+        rows at ``vehicle_local_position_groundtruth`` (the simulator's own local frame:
+        x/y reprojected with its ref_lat/ref_lon, z below its ref_alt, then NED about the log
+        origin with pymap3d), velocity vx/vy/vz (NED, m/s), attitude
+        ``vehicle_attitude_groundtruth.q`` (body FRD → NED) slerped onto the rows; without
+        the local topic, rows at the attitude topic with NaN position. No biases (a simulator
+        has none to report). Frames the log does not pin down are flagged, never guessed:
+        a local frame without a global reference → ``ned_origin_is_log_origin`` "false";
+        heights more than :data:`HEIGHT_DATUM_TOLERANCE_M` from the GPS's (jMAVSim reports
+        its altitude as 0 m while its simulated GPS says 488 m) → ``height_is_log_datum``
+        "false", with the offset in ``height_datum``."""
+        lp = self.topic("vehicle_local_position_groundtruth")
+        att = self.topic("vehicle_attitude_groundtruth")
+        columns = self.estimate_columns(lp, att, None)
+        if columns is None:
+            return
+        cols, extra = columns
+        source = "+".join(
+            f"{name}[0]"
+            for name, topic in (
+                ("vehicle_local_position_groundtruth", lp),
+                ("vehicle_attitude_groundtruth", att),
+            )
+            if topic is not None
+        )
+        meta = self.meta(source, "")
+        meta.update(extra)
+        meta["time_reference"] = (
+            "autopilot boot time (PX4 hrt: the simulator state's timestamp_sample where set, "
+            "else its publication timestamp)"
+        )
+        meta["position"] = "the simulator's vehicle origin (PX4 SITL ground truth)"
+        if "lat_deg" in cols:
+            gps = self.log.streams.get("gps_position")
+            offset = height_offset_from_gps_m(cols["t_ns"], cols["height_m"], gps)
+            if offset is not None and abs(offset) > HEIGHT_DATUM_TOLERANCE_M:
+                meta[HEIGHT_IS_LOG_DATUM] = "false"
+                meta["height_datum"] = (
+                    f"the simulator's heights sit {offset:+.1f} m from the GPS's: "
+                    "not the same height datum"
+                )
+        self.add("truth", 0, cols, meta)
+
     # -- innovations
 
     def innovations(self) -> Iterator[tuple[dict[str, AnyArray], dict[str, str]]]:
@@ -1261,7 +1315,7 @@ class _Reader:
     # -- assembling
 
     def add(self, kind: str, n: int, columns: dict[str, AnyArray], meta: dict[str, str]) -> None:
-        if kind == "onboard_estimate" and all(
+        if kind in ("onboard_estimate", "truth") and all(
             np.all(np.isnan(columns.get(c, np.zeros(1))))
             for c in ("lat_deg", "lon_deg", "height_m")
         ):
@@ -1290,6 +1344,7 @@ class _Reader:
             for n, part in enumerate(parts):
                 self.add(stream_kind, n, part.columns[stream_kind], part.meta)
         self.estimates()
+        self.truth()
         for n, (columns, meta) in enumerate(self.innovations()):
             self.add("onboard_innovation", n, columns, meta)
         self.vehicle_facts(has_radar_only=bool(ranges["radar"]) and not ranges["sonar"])

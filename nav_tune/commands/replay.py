@@ -120,12 +120,18 @@ def render(result: dict[str, Any], console: Console) -> None:
     for col in ("against", "position m", "horizontal m", "vertical m", "velocity m/s",
                 "attitude °", "within 3σ (pos/vel/att)"):  # fmt: skip
         errors.add_column(col, justify="left" if col == "against" else "right")
-    for label, key in (("truth", "truth"), ("onboard", "vs_onboard")):
-        e = result.get(key)
+    truth = result.get("truth") or {}
+    # Side by side: nav_tune's filter and the autopilot's against the same truth, then
+    # nav_tune's against the autopilot's.
+    for label, e in (
+        ("truth", result.get("truth")),
+        ("onboard vs truth", truth.get("onboard")),
+        ("onboard", result.get("vs_onboard")),
+    ):
         if e is None:
             continue
         within = "/".join(
-            _fmt(e[f"{g}_within_3sigma"], 2) for g in ("position", "velocity", "attitude")
+            _fmt(e.get(f"{g}_within_3sigma"), 2) for g in ("position", "velocity", "attitude")
         )
         errors.add_row(
             label, _fmt(e["position_rms_m"]), _fmt(e["horizontal_rms_m"]),
@@ -134,6 +140,9 @@ def render(result: dict[str, Any], console: Console) -> None:
         )  # fmt: skip
     if errors.row_count:
         console.print(errors)
+    for label, e in (("truth", truth), ("onboard vs truth", truth.get("onboard") or {})):
+        if "position" in e:  # the positions' frames are not known: no number is given
+            say(console, f"{label}: {e['position']}")
     for warning in result.get("warnings", []):
         say(console, Text.assemble(("warning:", "yellow"), f" {warning}"))
     for key in ("output", "config_written"):
