@@ -135,6 +135,10 @@ class ReplayInputs:
     sonar: RangeColumns = field(default_factory=RangeColumns)
     radar: RangeColumns = field(default_factory=RangeColumns)
     baro: ScalarColumns = field(default_factory=ScalarColumns)
+    # What the log holds that these inputs leave out, in words with the count and the
+    # reason (a stream whose every sample is unusable, a disabled sensor): the summary's
+    # warnings, so that nothing is dropped silently.
+    unused: list[str] = field(default_factory=list)
 
     @classmethod
     def of(cls, t0_ns: int, imu: ImuColumns, aids: Mapping[str, AidColumns]) -> ReplayInputs:
@@ -167,7 +171,8 @@ class InitialState:
     (17×17); IMU samples before ``t_s`` are skipped.
 
     ``source`` names the start as ``[init] mode`` does (``static``, ``onboard`` or
-    ``truth``; empty for a state built by hand) and ``chosen_by_auto`` says whether
+    ``truth``; ``gps_velocity`` for the fallback that takes the heading from the GPS
+    course; empty for a state built by hand) and ``chosen_by_auto`` says whether
     ``mode = "auto"`` picked it: what the summaries tell the user.
     """
 
@@ -178,6 +183,9 @@ class InitialState:
     p: F64 = field(default_factory=lambda: np.zeros((NUM_STATES, NUM_STATES)))
     source: str = ""
     chosen_by_auto: bool = False
+    # Why the start is not the one ``[init] mode`` asked for (the onboard estimate could not
+    # give a state, so a fallback was taken); empty when it is.
+    fallback: str = ""
 
 
 @dataclass

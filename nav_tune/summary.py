@@ -132,6 +132,7 @@ def input_warnings(inputs: ReplayInputs, *, log: bool = True) -> list[str]:
         )
     if len(inputs.gps_position.t_s) == 0:
         out.append("no usable GPS position: the estimate is dead reckoning")
+    out.extend(inputs.unused)
     for w in out if log else ():
         logger.warning("%s", w)
     return out
@@ -147,7 +148,7 @@ def summarize(
     t = inputs.imu.t_s
     duration_s = float(t[-1] - t[0]) if len(t) > 1 else 0.0
     summary: dict[str, Any] = {
-        "warnings": input_warnings(inputs),
+        "warnings": [*input_warnings(inputs), *([init.fallback] if init.fallback else [])],
         "duration_s": duration_s,
         # The IMU samples of the log from the initialisation on: the same count for the
         # EKF and the smoother of one log (their outputs end differently: the smoother's
@@ -162,6 +163,7 @@ def summarize(
             "source": init.source,
             "chosen_by_auto": init.chosen_by_auto,
             "t_s": result.init_t_s,
+            **({"fallback": init.fallback} if init.fallback else {}),
         },
         "sensors": {
             name: sensor_summary(innov)

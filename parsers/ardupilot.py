@@ -47,6 +47,9 @@ for the documented one. Fields used, after conversion:
   rangefinder is ``radar`` when its ``RNGFNDn_TYPE`` is a radar driver (uLanding/USD1,
   NRA24, JRE, Ainstein LR-D1, RDS02UF, Hexsoon), else ``sonar`` (sonars, lidars and
   unknown types: the range-to-ground sensors the filter fuses like the thesis' sonar).
+  Orientation: RFND ``Orient`` where logged, else ``RNGFNDn_ORIENT``, else ArduPilot's
+  default 25 (down; meta ``orientation`` says which); a rangefinder facing elsewhere is
+  not a height sensor and gives no stream (a warning with its sample count).
 
 Onboard estimate (``onboard_estimate[.N]``, one stream per EKF core, the active filter
 of ``AHRS_EKF_TYPE`` first): EKF3 ``XKF1``/``XKF2``/``XKQ`` (instance ``C``; 3.6–4.0
@@ -1004,6 +1007,20 @@ def range_kind(params: Mapping[str, float], n: int) -> str:
     return "radar" if kind is not None and int(kind) in RADAR_TYPES else "sonar"
 
 
+_ROTATION_PITCH_270 = 25  # MAV_SENSOR_ORIENTATION: facing down; RNGFNDn_ORIENT's default
+
+
+def _range_orientation(params: Mapping[str, float], n: int, logged: F64) -> tuple[int, str]:
+    """Which way rangefinder ``n`` faces and what says so: the RFND Orient field where the
+    log has it, else the RNGFNDn_ORIENT parameter, else ArduPilot's default (25, down)."""
+    if np.isfinite(logged).any():
+        return int(np.nanmedian(logged)), "RFND Orient"
+    param = _range_param(params, n, "ORIENT")
+    if param is not None:
+        return int(param), f"RNGFND{n}_ORIENT"
+    return _ROTATION_PITCH_270, "not logged: ArduPilot's default"
+
+
 def _orientation(t: _Table, column: str) -> F64:
     return t.col(column).astype(np.float64) if t.has(column) else np.full(len(t), np.nan)
 
@@ -1049,8 +1066,21 @@ def _range_streams(dfl: _DataFlash, params: Mapping[str, float]) -> list[Stream]
         kind = range_kind(params, n)
         cols: dict[str, AnyArray] = {"t_ns": rows.t_ns(), "range_m": dist, "valid": valid}
         meta = {"rangefinder": str(n)}
-        if np.isfinite(orient).any():
-            meta["orientation"] = f"{int(np.nanmedian(orient))} (MAV_SENSOR_ORIENTATION; 25 = down)"
+        facing, said_by = _range_orientation(params, n, orient)
+        meta["orientation"] = f"{facing} (MAV_SENSOR_ORIENTATION, {said_by}; 25 = down)"
+        if facing != _ROTATION_PITCH_270:
+            # nav_tune's range sensors measure height above the terrain: a rangefinder that
+            # faces elsewhere (obstacle avoidance, a forward lidar) is not one
+            log.warning(
+                "%s: rangefinder %d (%d RFND samples) faces orientation %d (%s), not down "
+                "(25): not used",
+                dfl.path.name,
+                n,
+                len(rows),
+                facing,
+                said_by,
+            )
+            continue
         kind_param = _range_param(params, n, "TYPE")
         if kind_param is not None:
             meta["rangefinder_type"] = f"{int(kind_param)}"

@@ -995,6 +995,20 @@ class _Reader:
         t, ref = _sample_time_us(d)
         down = d["orientation"] == _ROTATION_DOWNWARD_FACING
         ok = self.keep(t, down)
+        elsewhere = self.keep(t, ~down)
+        if elsewhere.any():
+            # nav_tune's range sensors measure height above the terrain: a distance sensor
+            # facing elsewhere (obstacle avoidance) is not one, but it is not hidden either
+            facing = np.unique(d["orientation"][elsewhere].astype(np.int64)).tolist()
+            log_.warning(
+                "%s: distance_sensor[%d]: %d samples facing orientation %s, not down (%d): "
+                "not used",
+                self.path.name,
+                k,
+                int(elsewhere.sum()),
+                "/".join(map(str, facing)),
+                _ROTATION_DOWNWARD_FACING,
+            )
         if not ok.any():
             return None
         sensor_type = int(np.bincount(d["type"][ok].astype(np.int64)).argmax())

@@ -12,11 +12,12 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Final
 
 import numpy as np
 import numpy.typing as npt
+from scipy.spatial.transform import Rotation
 
 from nav_tune import _native
 from nav_tune.aiding import AID_SOURCES, AidSource
@@ -190,14 +191,28 @@ def _aid_columns(
     return _vector(stream, clock, names, (sigma[0], sigma[1], sigma[2]) if sigma else None, keep)
 
 
-def replay_inputs(log_: Log, config: FilterConfig) -> ReplayInputs:
+# Where a disabled sensor's ``enabled = false`` came from, in words (ResolvedConfig.sources).
+_DISABLED_BY = {
+    "file": "set by the configuration file",
+    "vehicle": "from the log's vehicle facts: the onboard filter did not fuse it",
+}
+
+
+def replay_inputs(
+    log_: Log, config: FilterConfig, sources: Mapping[str, str] | None = None
+) -> ReplayInputs:
     """The columns a replay consumes, from the streams ``config.replay`` names (instance
     0 of each kind by default): IMU, GPS position with a fix of at least
     ``config.gps.min_fix_type`` (3-D by default), GPS velocity, magnetometer
     (calibrated), sonar and radar. Rows with non-finite values are dropped. Time zero
     is the first sample of the log; samples are timed by ``config.replay.time_source``,
     IMU samples less ``config.imu_latency_s``. Which stream feeds which aid source and
-    which of its columns are read: the rows of :data:`nav_tune.aiding.AID_SOURCES`."""
+    which of its columns are read: the rows of :data:`nav_tune.aiding.AID_SOURCES`.
+
+    A stream of the log the inputs leave out — every sample unusable, or its sensor
+    disabled — is named in ``ReplayInputs.unused`` with its count and the reason
+    (``sources``: where each configuration value came from, to say why a sensor is
+    disabled)."""
     imu = _imu_stream(log_, config.replay.imu_stream)
     span = log_.time_span_ns
     t0_ns = span[0] if span else int(imu.t_ns[0])
@@ -225,7 +240,57 @@ def replay_inputs(log_: Log, config: FilterConfig) -> ReplayInputs:
         },
     )
     inputs.mag = _calibrated(inputs.mag, config)
+    inputs.unused = [
+        note
+        for row in AID_SOURCES
+        if (note := _unused(row, streams[row.name], inputs.aid(row.name), config, sources or {}))
+        is not None
+    ]
     return inputs
+
+
+def _usable(columns: AidColumns) -> int:
+    """Samples of an aid source the filter can fuse (a range sensor's: valid echoes)."""
+    if isinstance(columns, RangeColumns):
+        return int(np.count_nonzero(columns.valid))
+    return len(columns.t_s)
+
+
+def _unused(
+    row: AidSource,
+    stream: Stream | None,
+    columns: AidColumns,
+    config: FilterConfig,
+    sources: Mapping[str, str],
+) -> str | None:
+    """Why the log's stream for ``row`` gives the replay no measurement, in words with the
+    count (None: it gives some, or the log has none to give)."""
+    if stream is None or len(stream) == 0:
+        return None
+    n = len(stream)
+    where = f"{stream.name} ({n:,} samples)"
+    if not getattr(config, row.section).enabled:
+        by = _DISABLED_BY.get(sources.get(f"{row.section}.enabled", ""))
+        return f"{where} not used: [{row.section}] enabled = false" + (f" ({by})" if by else "")
+    if _usable(columns) > 0:
+        return None
+    reasons = []
+    if row.name == "gps_position":
+        low = int(np.count_nonzero(~_fix_ok(stream, config)))
+        if low:
+            reasons.append(
+                f"{low:,} below the fix type {config.gps.min_fix_type} that [gps] min_fix_type "
+                "asks for"
+            )
+    for c in row.value_columns:
+        bad = int(np.count_nonzero(~np.isfinite(np.asarray(stream[c], dtype=np.float64))))
+        if bad:
+            reasons.append(f"{bad:,} without a finite {c}")
+    if row.valid_column:
+        invalid = int(np.count_nonzero(~np.asarray(stream[row.valid_column], dtype=bool)))
+        if invalid:
+            reasons.append(f"{invalid:,} flagged invalid by the sensor")
+    return f"{where} not used: no sample is usable ({'; '.join(reasons) or 'none usable'})"
 
 
 def _fix_ok(gps: Stream, config: FilterConfig) -> np.ndarray:
@@ -245,10 +310,14 @@ def _looks_static(inputs: ReplayInputs, duration_s: float) -> bool:
     )
 
 
+class NoGivenStateError(NavTuneError):
+    """The onboard estimate (or the truth) gives no state to start from."""
+
+
 def _state_stream(log_: Log, mode: str) -> Stream:
     name = "truth" if mode == "truth" else "onboard_estimate"
     if name not in log_ or len(log_[name]) == 0:
-        raise NavTuneError(f"[init] mode = {mode!r} but the log has no {name!r} stream")
+        raise NoGivenStateError(f"[init] mode = {mode!r} but the log has no {name!r} stream")
     return log_[name]
 
 
@@ -265,7 +334,7 @@ def _given_state(log_: Log, inputs: ReplayInputs, config: FilterConfig, mode: st
         )
     )
     if not usable.any():
-        raise NavTuneError(
+        raise NoGivenStateError(
             f"the {ref.name!r} stream has no complete position and attitude inside the IMU data"
         )
     k = int(np.flatnonzero(usable)[0])
@@ -275,15 +344,7 @@ def _given_state(log_: Log, inputs: ReplayInputs, config: FilterConfig, mode: st
         if n in ref.columns and math.isfinite(float(ref[n][k])):
             x[i] = float(ref[n][k])
     x[16] = _terrain_guess(inputs, float(t_ref[k]), x[2])
-    c = config.init
-    sigma = np.array(
-        [c.position_sigma_m] * 3
-        + [c.velocity_sigma_mps] * 3
-        + [c.quat_sigma] * 4
-        + [c.accel_bias_sigma_mps2] * 3
-        + [c.gyro_bias_sigma_radps] * 3
-        + [c.terrain_sigma_m]
-    )
+    sigma = _init_sigma(config)
     return InitialState(mode="given", t_s=float(t_ref[k]), x=x, p=np.diag(sigma**2), source=mode)
 
 
@@ -300,7 +361,10 @@ def _terrain_guess(inputs: ReplayInputs, t_s: float, pd_m: float) -> float:
 def initial_state(log_: Log, inputs: ReplayInputs, config: FilterConfig) -> InitialState:
     """How the filter starts, by ``config.init.mode``: "static" alignment over the first
     ``static_duration_s``; "onboard" or "truth" state at the first sample; "auto":
-    static when the data start at rest, else the onboard estimate, else the truth."""
+    static when the data start at rest, else the onboard estimate, else the truth. When
+    the onboard estimate (or the truth) gives no state — incomplete, or outside the IMU
+    data — the start falls back (:func:`_fallback`) and says so (``InitialState.fallback``,
+    a warning)."""
     mode = config.init.mode
     auto = mode == "auto"
     if auto:
@@ -311,19 +375,104 @@ def initial_state(log_: Log, inputs: ReplayInputs, config: FilterConfig) -> Init
         elif "truth" in log_:
             mode = "truth"
         else:
-            raise NavTuneError(
-                "the log does not start at rest and has no onboard estimate to start from; "
-                'set [init] mode = "static" to align anyway'
-            )
-        log.info("initialisation: %s", mode)
+            mode = ""
+        log.info("initialisation: %s", mode or "fallback")
     if mode == "static":
-        state = InitialState(
-            mode="static", static_duration_s=config.init.static_duration_s, source="static"
-        )
+        state = _static(config)
+    elif not mode:
+        why = "the log does not start at rest and has no onboard estimate to start from"
+        state = _fallback(inputs, config, why)
     else:
-        state = _given_state(log_, inputs, config, mode)
+        try:
+            state = _given_state(log_, inputs, config, mode)
+        except NoGivenStateError as exc:
+            state = _fallback(inputs, config, str(exc))
     state.chosen_by_auto = auto
     return state
+
+
+def _static(config: FilterConfig) -> InitialState:
+    return InitialState(
+        mode="static", static_duration_s=config.init.static_duration_s, source="static"
+    )
+
+
+# The GPS course is the heading of a vehicle flying nose first: trusted from this speed on.
+GPS_HEADING_MIN_SPEED_MPS: Final = 5.0
+
+
+def _fallback(inputs: ReplayInputs, config: FilterConfig, why: str) -> InitialState:
+    """The start when the onboard estimate (or the truth) gives none (``why``): static
+    alignment when the data start at rest; else a state from the first GPS fix while the
+    vehicle moves at :data:`GPS_HEADING_MIN_SPEED_MPS` or more (heading = course over
+    ground, roll and pitch from the IMU's specific force); else static alignment anyway."""
+    if _looks_static(inputs, config.init.static_duration_s):
+        state, how = _static(config), "static alignment (the data start at rest)"
+    else:
+        gps_state = _gps_velocity_state(inputs, config)
+        if gps_state is not None:
+            state = gps_state
+            how = (
+                f"the GPS velocity at {gps_state.t_s:.2f} s: heading from the course over "
+                "ground (assumes the vehicle flies nose first), roll and pitch from the "
+                "accelerometers"
+            )
+        else:
+            state = _static(config)
+            how = (
+                "static alignment although the data do not start at rest and the GPS "
+                f"never shows {GPS_HEADING_MIN_SPEED_MPS:g} m/s: expect a poor start"
+            )
+    state.fallback = f"{why}: initialised by {how} instead"
+    log.warning("%s", state.fallback)
+    return state
+
+
+def _gps_velocity_state(inputs: ReplayInputs, config: FilterConfig) -> InitialState | None:
+    """A start at the first GPS velocity inside the IMU span with horizontal speed ≥
+    :data:`GPS_HEADING_MIN_SPEED_MPS` and a GPS position within 0.5 s of it: position the
+    GPS's (antenna, lever arm below the 1σ), velocity the GPS's, yaw atan2(v_E, v_N), roll
+    atan2(−f_y, −f_z) and pitch atan2(f_x, √(f_y² + f_z²)) from the mean specific force of
+    the IMU samples within 0.25 s (f = −g in body axes when unaccelerated). Times are
+    validity times (arrival − the configured latency). None when there is no such sample."""
+    vel, pos, imu = inputs.gps_velocity, inputs.gps_position, inputs.imu
+    if len(vel.t_s) == 0 or len(pos.t_s) == 0:
+        return None
+    t_v = vel.t_s - config.gps.velocity_latency_s
+    t_p = pos.t_s - config.gps.position_latency_s
+    speed = np.hypot(vel.value[0], vel.value[1])
+    for k in np.flatnonzero((speed >= GPS_HEADING_MIN_SPEED_MPS) & (t_v >= imu.t_s[0])):
+        j = int(np.argmin(np.abs(t_p - t_v[k])))
+        near = np.abs(imu.t_s - t_v[k]) <= 0.25
+        if abs(t_p[j] - t_v[k]) > 0.5 or not near.any():
+            continue
+        f = [float(np.mean(a[near])) for a in imu.accel]
+        roll = math.atan2(-f[1], -f[2])
+        pitch = math.atan2(f[0], math.hypot(f[1], f[2]))
+        yaw = math.atan2(float(vel.value[1][k]), float(vel.value[0][k]))
+        q = Rotation.from_euler("ZYX", [yaw, pitch, roll]).as_quat()  # x, y, z, w
+        x = np.zeros(NUM_STATES)
+        x[0:3] = [float(pos.value[i][j]) for i in range(3)]
+        x[3:6] = [float(vel.value[i][k]) for i in range(3)]
+        x[6:10] = [q[3], q[0], q[1], q[2]]
+        x[16] = _terrain_guess(inputs, float(t_v[k]), x[2])
+        return InitialState(
+            mode="given", t_s=float(t_v[k]), x=x, p=np.diag(_init_sigma(config) ** 2),
+            source="gps_velocity",
+        )  # fmt: skip
+    return None
+
+
+def _init_sigma(config: FilterConfig) -> F64:
+    c = config.init
+    return np.array(
+        [c.position_sigma_m] * 3
+        + [c.velocity_sigma_mps] * 3
+        + [c.quat_sigma] * 4
+        + [c.accel_bias_sigma_mps2] * 3
+        + [c.gyro_bias_sigma_radps] * 3
+        + [c.terrain_sigma_m]
+    )
 
 
 def _aid_series(native: kernel.NativeModule, aid: AidColumns) -> _native.AidSeries:

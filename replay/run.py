@@ -107,7 +107,7 @@ def run_replay(
     engine = engine_name(engine)
     resolved = resolve_for_log(log, config_path)
     cfg = resolved.config
-    inputs = driver.replay_inputs(log, cfg)
+    inputs = driver.replay_inputs(log, cfg, resolved.sources)
     if progress_total is not None:
         progress_total(len(inputs.imu.t_s))
     init = driver.initial_state(log, inputs, cfg)

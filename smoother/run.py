@@ -81,7 +81,7 @@ def run_smoother(
     resolved = resolved or resolve_for_log(log, config_path)
     cfg = resolved.config
     start = time.perf_counter()
-    inputs = driver.replay_inputs(log, cfg)
+    inputs = driver.replay_inputs(log, cfg, resolved.sources)
     init = driver.initial_state(log, inputs, cfg)
     if progress is not None:
         progress("EKF replay (initial guess)", 0, 1)

@@ -31,6 +31,7 @@ INIT_WORDING = {
     "static": "by static alignment",
     "onboard": "from the onboard estimate",
     "truth": "from the simulated truth",
+    "gps_velocity": "from the GPS velocity (heading = course over ground)",
 }
 
 
