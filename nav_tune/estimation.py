@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Final
+from typing import Any, Final
 
 import numpy as np
 import numpy.typing as npt
@@ -75,6 +75,12 @@ class ImuColumns:
     t_s: F64 = field(default_factory=_empty)
     accel: tuple[F64, F64, F64] = (_empty(), _empty(), _empty())
     gyro: tuple[F64, F64, F64] = (_empty(), _empty(), _empty())
+
+    @property
+    def rate_hz(self) -> float:
+        """Mean sample rate, Hz: (samples − 1) / their span (0 when undefined)."""
+        t = self.t_s
+        return (len(t) - 1) / float(t[-1] - t[0]) if len(t) > 1 and t[-1] > t[0] else 0.0
 
 
 @dataclass
@@ -139,6 +145,10 @@ class ReplayInputs:
     # reason (a stream whose every sample is unusable, a disabled sensor): the summary's
     # warnings, so that nothing is dropped silently.
     unused: list[str] = field(default_factory=list)
+    # Which IMU stream feeds the replay and why (the summary's ``imu_stream``), and, when it
+    # is too slow for a faithful replay, the log setting that would fix that (a warning).
+    imu_stream: dict[str, Any] = field(default_factory=dict)
+    imu_fix: str = ""
 
     @classmethod
     def of(cls, t0_ns: int, imu: ImuColumns, aids: Mapping[str, AidColumns]) -> ReplayInputs:

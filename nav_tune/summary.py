@@ -123,8 +123,7 @@ def input_warnings(inputs: ReplayInputs, *, log: bool = True) -> list[str]:
     """What makes this estimate weaker than the filter can do (``log``: logged; in the
     summary, and in ``nav-tune tune``'s warnings: a tuning of such inputs is as weak)."""
     out = []
-    t = inputs.imu.t_s
-    rate = (len(t) - 1) / (t[-1] - t[0]) if len(t) > 1 and t[-1] > t[0] else 0.0
+    rate = inputs.imu.rate_hz
     if rate < MIN_INERTIAL_RATE_HZ:
         out.append(
             f"the IMU stream runs at {rate:.1f} Hz, too slow to integrate motion "
@@ -132,6 +131,8 @@ def input_warnings(inputs: ReplayInputs, *, log: bool = True) -> list[str]:
         )
     if len(inputs.gps_position.t_s) == 0:
         out.append("no usable GPS position: the estimate is dead reckoning")
+    if inputs.imu_fix:
+        out.append(inputs.imu_fix)
     out.extend(inputs.unused)
     for w in out if log else ():
         logger.warning("%s", w)
@@ -150,6 +151,7 @@ def summarize(
     summary: dict[str, Any] = {
         "warnings": [*input_warnings(inputs), *([init.fallback] if init.fallback else [])],
         "duration_s": duration_s,
+        "imu_stream": inputs.imu_stream,
         # The IMU samples of the log from the initialisation on: the same count for the
         # EKF and the smoother of one log (their outputs end differently: the smoother's
         # at its last keyframe). The EKF propagated one step fewer than it used.

@@ -16,8 +16,9 @@ keys renamed to carry their unit (``process.accel_bias_var`` → ``accel_bias_va
 schema engine (fields, parsing, suggestions, TOML output) is :mod:`nav_tune.schema`.
 
 :func:`resolve_config` takes each value from, in this order, the file, the log's vehicle facts
-(:mod:`nav_tune.vehicle`), and the default; the magnetic declination falls back to the World
-Magnetic Model (``pygeomag``) at the log origin and date before the default 0. Every source is
+(:mod:`nav_tune.vehicle`), the log's data (the IMU stream: its highest-rate usable one), and the
+default; the magnetic declination falls back to the World Magnetic Model (``pygeomag``) at the
+log origin and date before the default 0. Every source is
 recorded under the value's dotted key (``"gps.position_var_m2"``, ``"filter.gravity_mps2"``).
 :func:`config_to_toml` writes a resolved configuration back as a commented file that reads back
 to the identical :class:`FilterConfig`.
@@ -84,7 +85,7 @@ ROTATION_TOLERANCE: Final = 1e-6  # max |RᵀR − I| element accepted as orthon
 SECTIONS: Final = ("filter", "process", *aiding.sections(), "init", "replay")
 # Sections of the same file that other stages read (nav_tune.smoother.config: [smoother]).
 OTHER_SECTIONS: Final = ("smoother",)
-Source = str  # "file" | "vehicle" | "default" | "wmm"
+Source = str  # "file" | "vehicle" | "log" (the log's data chose it) | "default" | "wmm"
 
 
 def _leaf(
@@ -738,23 +739,35 @@ def resolve_config(
     origin: Origin | Mapping[str, Any] | None = None,
     date: dt.date | dt.datetime | float | None = None,
     imu_rates_hz: Mapping[str, float] | None = None,
+    imu_stream: str | None = None,
 ) -> ResolvedConfig:
     """The filter configuration of a replay: each value from the file at ``path`` (if given),
-    else the vehicle facts, else the default; the declination, when neither gives it, from the
-    World Magnetic Model at ``origin`` (geodetic, height above the ellipsoid) on ``date`` (a
-    date, datetime or decimal year; None: today), or 0 without an origin.
+    else the vehicle facts, else the log's data (``imu_stream``), else the default; the
+    declination, when neither gives it, from the World Magnetic Model at ``origin``
+    (geodetic, height above the ellipsoid) on ``date`` (a date, datetime or decimal year;
+    None: today), or 0 without an origin.
 
     ``imu_rates_hz``, the rates of the log's streams by name: the rate of the IMU stream
     the configuration replays (``[replay] imu_stream``) decides whether the onboard filter's
     IMU noise facts apply (not when the log's IMU is far slower than the onboard filter's
     prediction rate).
 
+    ``imu_stream``, the IMU stream the log's data choose (the highest-rate usable one:
+    :func:`nav_tune.replay.driver.choose_imu_stream`), is ``[replay] imu_stream`` (source
+    ``"log"``) unless the file names one.
+
     Raises :class:`~nav_tune.errors.ConfigError` naming the offending key or vehicle fact.
     """
     where = f"{path}: " if path is not None else ""
     file_values = SCHEMA.read_document(read_toml(path), where, OTHER_SECTIONS) if path else {}
-    imu_stream = file_values.get("replay.imu_stream", SPECS["replay.imu_stream"].default)
-    imu_rate_hz = (imu_rates_hz or {}).get(imu_stream)
+    # The log's own choice of IMU stream: under the vehicle facts and the file (source "log").
+    log_values: dict[str, Any] = {}
+    if imu_stream is not None:
+        what = "the log's highest-rate IMU stream"
+        log_values["replay.imu_stream"] = SPECS["replay.imu_stream"].parse(imu_stream, what)
+    chosen = {**log_values, **file_values}
+    replayed = chosen.get("replay.imu_stream", SPECS["replay.imu_stream"].default)
+    imu_rate_hz = (imu_rates_hz or {}).get(replayed)
     # A vehicle fact is checked only where the file does not override it.
     vehicle_values = {
         dotted: SPECS[dotted].parse(raw, label)
@@ -767,7 +780,8 @@ def resolve_config(
         o = _origin(origin)
         wmm[declination] = wmm_declination_rad(o.lat_deg, o.lon_deg, o.height_m, decimal_year(date))
     values, sources = schema.layered(
-        FIELDS, [("wmm", wmm), ("vehicle", vehicle_values), ("file", file_values)]
+        FIELDS,
+        [("wmm", wmm), ("log", log_values), ("vehicle", vehicle_values), ("file", file_values)],
     )
     config = _build(values)
     _cross_check(config, sources, where)

@@ -13,7 +13,8 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable, Mapping
-from typing import Final
+from dataclasses import dataclass
+from typing import Any, Final
 
 import numpy as np
 import numpy.typing as npt
@@ -89,6 +90,115 @@ def _times(stream: Stream, t0_ns: int, config: FilterConfig) -> F64:
         if mapped is not None:
             return (mapped - t0_ns).astype(np.float64) * 1e-9
     return _seconds(stream, t0_ns)
+
+
+_IMU_COLUMNS: Final = (*(f"accel_{a}_mps2" for a in "xyz"), *(f"gyro_{a}_radps" for a in "xyz"))
+# Streams whose rates differ by less than this fraction are as fast (timing jitter, not a
+# better IMU): of those the first, the autopilot's primary IMU (instance 0), is kept.
+_SAME_RATE: Final = 0.01
+
+
+@dataclass(frozen=True)
+class ImuChoice:
+    """The IMU stream a log's data choose: ``stream`` (its name), ``rate_hz`` (its rate,
+    Hz), ``why`` (in words), and every IMU stream of the log with what it offers
+    (``candidates``: name → words)."""
+
+    stream: str
+    rate_hz: float
+    why: str
+    candidates: dict[str, str]
+
+
+def _imu_offer(stream: Stream) -> tuple[str, float | None]:
+    """What an IMU stream offers a replay, in words, and its rate (Hz) over the samples
+    whose accelerometer and gyro are both finite (None: not usable)."""
+    source = stream.meta.get("source", stream.name)
+    if stream.meta.get("segment") == "batch":
+        # ArduPilot's ISBH/ISBD: accelerometer and gyro in separate bursts, never one row
+        # with both, and gaps between the bursts: nothing to integrate.
+        rate = stream.meta.get("sample_rate_hz", "?")
+        words = f"{len(stream):,} samples in batches at {rate} Hz ({source})"
+        return f"{words}: bursts, not a continuous series", None
+    t = stream.t_ns[_finite_rows(*(stream[c] for c in _IMU_COLUMNS))]
+    if len(t) < 2 or t[-1] <= t[0]:
+        return f"{len(t)} usable samples", None
+    rate_hz = (len(t) - 1) / ((t[-1] - t[0]) * 1e-9)
+    return f"{rate_hz:.1f} Hz ({source})", rate_hz
+
+
+def choose_imu_stream(log_: Log) -> ImuChoice | None:
+    """The highest-rate usable IMU stream of ``log_`` (None: the log has none). Usable: a
+    continuous series (not ArduPilot's ISBH/ISBD batches) with at least two samples whose
+    accelerometer and gyro are both finite; of rates within 1 % the first stream."""
+    offers = {stream.name: _imu_offer(stream) for stream in log_.of_kind("imu")}
+    rates = {name: rate for name, (_, rate) in offers.items() if rate is not None}
+    if not rates:
+        return None
+    best = max(rates.values())
+    name = next(n for n, rate in rates.items() if rate >= best * (1 - _SAME_RATE))
+    candidates = {n: words for n, (words, _) in offers.items()}
+    others = "; ".join(f"{n} {words}" for n, words in candidates.items() if n != name)
+    why = f"the highest-rate continuous IMU stream ({rates[name]:.1f} Hz"
+    why += f"; the others: {others})" if others else ")"
+    return ImuChoice(name, rates[name], why, candidates)
+
+
+# A replay is faithful when it integrates the IMU near the rate the onboard filter did; below
+# this the log's IMU is a decimated copy (ArduPilot logs IMU at 25 Hz by default).
+FAITHFUL_IMU_RATE_HZ: Final = 100.0
+# What makes each autopilot log its IMU at full rate (vehicle fact autopilot.type).
+IMU_LOG_SETTINGS: Final = {
+    "ArduPilot": (
+        "LOG_BITMASK bit 18 (IMU_FAST) logs IMU at the main loop rate (SCHED_LOOP_RATE); "
+        "INS_LOG_BAT_MASK/INS_LOG_BAT_OPT add full-rate ISBH/ISBD batches, but those are "
+        "bursts a replay cannot integrate, and LOG_REPLAY = 1 logs ArduPilot's own Replay "
+        "messages, which nav_tune does not read"
+    ),
+    "PX4": (
+        "SDLOG_PROFILE bit 1 (estimator replay, +2) logs sensor_combined at the rate EKF2 "
+        "consumed it"
+    ),
+}
+
+
+def _imu_note(log_: Log, name: str, rate_hz: float, sources: Mapping[str, str]) -> dict[str, Any]:
+    """Which IMU stream feeds the replay and why (the summary's ``imu_stream``): ``name``,
+    ``rate_hz`` (Hz, of the samples replayed), ``source`` of the choice (``file``:
+    ``[replay] imu_stream``; ``log``: the highest-rate usable stream; ``default``), ``why``
+    in words, and ``streams``: every IMU stream of the log with what it offers."""
+    source = sources.get("replay.imu_stream", "default")
+    choice = choose_imu_stream(log_)
+    if source == "file":
+        why = "named by [replay] imu_stream"
+        if choice is not None and choice.stream != name:  # the override costs rate: say so
+            why += f" (the highest-rate continuous one: {choice.stream}, {choice.rate_hz:.1f} Hz)"
+    elif choice is not None and choice.stream == name:
+        why = choice.why
+    else:
+        why = "[replay] imu_stream's default"
+    return {
+        "name": name,
+        "rate_hz": rate_hz,
+        "source": source,
+        "why": why,
+        "streams": choice.candidates if choice is not None else {},
+    }
+
+
+def _imu_fix(log_: Log, rate_hz: float) -> str:
+    """The warning naming the log setting that would give a faithful replay when the
+    replayed IMU (``rate_hz``, Hz) is too slow for one; "" when it is not, or when the log
+    is no autopilot's (a simulated capture has no log setting to change)."""
+    autopilot = log_.vehicle.get("autopilot")
+    kind = autopilot.get("type") if isinstance(autopilot, dict) else None
+    if rate_hz >= FAITHFUL_IMU_RATE_HZ or kind not in IMU_LOG_SETTINGS:
+        return ""
+    return (
+        f"the log's IMU runs at {rate_hz:.1f} Hz, below the {FAITHFUL_IMU_RATE_HZ:.0f} Hz a "
+        f"faithful replay of the onboard filter needs: log it at full rate next time "
+        f"({kind}: {IMU_LOG_SETTINGS[kind]})"
+    )
 
 
 def _imu_stream(log_: Log, name: str) -> Stream:
@@ -212,7 +322,8 @@ def replay_inputs(
     A stream of the log the inputs leave out — every sample unusable, or its sensor
     disabled — is named in ``ReplayInputs.unused`` with its count and the reason
     (``sources``: where each configuration value came from, to say why a sensor is
-    disabled)."""
+    disabled). Which IMU stream feeds it and why: ``ReplayInputs.imu_stream``; the log
+    setting an IMU too slow for a faithful replay needs: ``ReplayInputs.imu_fix``."""
     imu = _imu_stream(log_, config.replay.imu_stream)
     span = log_.time_span_ns
     t0_ns = span[0] if span else int(imu.t_ns[0])
@@ -240,6 +351,8 @@ def replay_inputs(
         },
     )
     inputs.mag = _calibrated(inputs.mag, config)
+    inputs.imu_stream = _imu_note(log_, imu.name, inputs.imu.rate_hz, sources or {})
+    inputs.imu_fix = _imu_fix(log_, inputs.imu.rate_hz)
     inputs.unused = [
         note
         for row in AID_SOURCES

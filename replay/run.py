@@ -67,13 +67,15 @@ def resolve_for_log(log: Log, config_path: Path | None) -> ResolvedConfig:
     """The filter configuration a replay or a smoothing of ``log`` runs with: the file,
     else the log's vehicle facts, else Table 2; the declination from the World Magnetic
     Model at the log's origin and date; the onboard IMU noise only for an IMU near the
-    onboard filter's rate."""
+    onboard filter's rate; the highest-rate usable IMU stream unless the file names one."""
+    choice = driver.choose_imu_stream(log)
     return resolve_config(
         config_path,
         log.vehicle,
         origin=log.origin,
         date=log_date(log),
         imu_rates_hz={name: stream.rate_hz for name, stream in log.streams.items()},
+        imu_stream=choice.stream if choice is not None else None,
     )
 
 

@@ -85,7 +85,8 @@ def test_stream_columns_exist_in_the_log_schema() -> None:
 
 
 def test_replay_inputs_hold_one_attribute_per_row_of_its_layout() -> None:
-    fields = {f.name for f in dataclasses.fields(ReplayInputs)} - {"t0_ns", "imu", "unused"}
+    notes = {"unused", "imu_stream", "imu_fix"}  # what the summary says of the inputs
+    fields = {f.name for f in dataclasses.fields(ReplayInputs)} - {"t0_ns", "imu", *notes}
     assert fields == set(aiding.NAMES)
     inputs = ReplayInputs(0, ImuColumns())
     for row in AID_SOURCES:

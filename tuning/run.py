@@ -222,6 +222,16 @@ def _validation_warnings(validation: Mapping[str, Any]) -> list[str]:
 PRE_FIT_ITERATIONS: Final = 4
 
 
+def for_other_log(config: FilterConfig, resolved: ResolvedConfig, other: Log) -> FilterConfig:
+    """``config`` (resolved for one log as ``resolved``) for a replay of ``other``: with
+    ``other``'s own highest-rate usable IMU stream unless the file named one. The stream the
+    first log chose need not exist in another, nor be its best."""
+    if resolved.sources.get("replay.imu_stream") == "file":
+        return config
+    choice = driver.choose_imu_stream(other)
+    return config if choice is None else config.with_values({"replay.imu_stream": choice.stream})
+
+
 def global_start(
     problem: lk.LikelihoodProblem, held: Mapping[int, str]
 ) -> tuple[F64, list[int], XcorrLatency | None]:
@@ -265,7 +275,7 @@ def run_tune(
     start = time.perf_counter()
     resolved = resolve_for_log(log, config_path)
     cfg = resolved.config
-    inputs = driver.replay_inputs(log, cfg)
+    inputs = driver.replay_inputs(log, cfg, resolved.sources)
     init = driver.initial_state(log, inputs, cfg)
     # The IMU's own noise, from its longest static stretch, is the prior of the process
     # noise (allan.likelihood_priors says why); without one, the configuration's.
@@ -305,8 +315,8 @@ def run_tune(
         }
     for name, other in validate_logs:
         validation[name] = {
-            "before": validate_log(other, cfg),
-            "after": validate_log(other, tuned.config),
+            "before": validate_log(other, for_other_log(cfg, resolved, other)),
+            "after": validate_log(other, for_other_log(tuned.config, resolved, other)),
         }
     smoother_lines = list(smoother_toml_lines(resolve_smoother_config(config_path)))
     return TuneOutcome(

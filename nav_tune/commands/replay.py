@@ -107,6 +107,9 @@ def summary_line(result: dict[str, Any]) -> str:
 
 def render(result: dict[str, Any], console: Console) -> None:
     say(console, summary_line(result))
+    imu = result.get("imu_stream") or {}
+    if len(imu.get("streams", {})) > 1 or imu.get("source") == "file":  # there was a choice
+        say(console, f"IMU stream {imu['name']} at {imu['rate_hz']:.1f} Hz: {imu['why']}")
     table = Table(title="updates", title_justify="left")
     for col in ("sensor", "updates", "accepted", "rejected", "other", "mean NIS", "dof"):
         table.add_column(col, justify="left" if col in ("sensor", "other") else "right")
