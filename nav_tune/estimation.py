@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Final
+from typing import Any, Final
 
 import numpy as np
 import numpy.typing as npt
@@ -75,6 +75,12 @@ class ImuColumns:
     t_s: F64 = field(default_factory=_empty)
     accel: tuple[F64, F64, F64] = (_empty(), _empty(), _empty())
     gyro: tuple[F64, F64, F64] = (_empty(), _empty(), _empty())
+
+    @property
+    def rate_hz(self) -> float:
+        """Mean sample rate, Hz: (samples − 1) / their span (0 when undefined)."""
+        t = self.t_s
+        return (len(t) - 1) / float(t[-1] - t[0]) if len(t) > 1 and t[-1] > t[0] else 0.0
 
 
 @dataclass
@@ -135,6 +141,14 @@ class ReplayInputs:
     sonar: RangeColumns = field(default_factory=RangeColumns)
     radar: RangeColumns = field(default_factory=RangeColumns)
     baro: ScalarColumns = field(default_factory=ScalarColumns)
+    # What the log holds that these inputs leave out, in words with the count and the
+    # reason (a stream whose every sample is unusable, a disabled sensor): the summary's
+    # warnings, so that nothing is dropped silently.
+    unused: list[str] = field(default_factory=list)
+    # Which IMU stream feeds the replay and why (the summary's ``imu_stream``), and, when it
+    # is too slow for a faithful replay, the log setting that would fix that (a warning).
+    imu_stream: dict[str, Any] = field(default_factory=dict)
+    imu_fix: str = ""
 
     @classmethod
     def of(cls, t0_ns: int, imu: ImuColumns, aids: Mapping[str, AidColumns]) -> ReplayInputs:
@@ -167,7 +181,8 @@ class InitialState:
     (17×17); IMU samples before ``t_s`` are skipped.
 
     ``source`` names the start as ``[init] mode`` does (``static``, ``onboard`` or
-    ``truth``; empty for a state built by hand) and ``chosen_by_auto`` says whether
+    ``truth``; ``gps_velocity`` for the fallback that takes the heading from the GPS
+    course; empty for a state built by hand) and ``chosen_by_auto`` says whether
     ``mode = "auto"`` picked it: what the summaries tell the user.
     """
 
@@ -178,6 +193,9 @@ class InitialState:
     p: F64 = field(default_factory=lambda: np.zeros((NUM_STATES, NUM_STATES)))
     source: str = ""
     chosen_by_auto: bool = False
+    # Why the start is not the one ``[init] mode`` asked for (the onboard estimate could not
+    # give a state, so a fallback was taken); empty when it is.
+    fallback: str = ""
 
 
 @dataclass
