@@ -59,8 +59,8 @@ def _nav_tune(protocol: str, data: bytes) -> Callable[[], int]:
     def run() -> int:
         dec: Decoder = registry.get(protocol).decoder()
         for i in range(0, len(data), CHUNK):
-            dec.feed(data[i : i + CHUNK], i)
-        dec.finish()
+            dec.feed_columns(data[i : i + CHUNK], i)
+        dec.finish_columns()
         return dec.stats.frames
 
     return run
@@ -132,8 +132,8 @@ def _decode_port(protocol: str, options: dict[str, str], reads: list[Any]) -> Ca
     def run() -> int:
         dec = registry.get(protocol).decoder(options)
         for t_ns, data in reads:
-            dec.feed(data, t_ns)
-        dec.finish()
+            dec.feed_columns(data, t_ns)
+        dec.finish_columns()
         return dec.stats.frames
 
     return run

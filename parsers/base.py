@@ -13,6 +13,15 @@ measurement records (:mod:`nav_tune.parsers.records`). Contract:
 * the only exception ``feed``/``finish`` may raise is
   :class:`nav_tune.errors.FormatError`, and only for misuse (e.g. feeding after
   ``finish``) — never because of the bytes.
+
+Two ways to read a decoder's output, with the same content: ``feed``/``finish``
+return records as soon as a chunk completes them (a live monitor, tests);
+``feed_columns``/``finish_columns`` (ingest) may hold up to :data:`BATCH_BYTES` of
+input before decoding it, and return :class:`~nav_tune.parsers.records.Decoded`
+items — records, or many records of one stream as
+:class:`~nav_tune.parsers.records.Columns` (a decoder that decodes frames in bulk:
+MAVLink). :func:`~nav_tune.parsers.records.records_of` turns the latter into the
+former.
 """
 
 from __future__ import annotations
@@ -24,9 +33,18 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import ClassVar
 
+import numpy as np
+import numpy.typing as npt
+
 from nav_tune.errors import FormatError
 from nav_tune.log import PortStats
-from nav_tune.parsers.records import Record
+from nav_tune.parsers.records import Decoded, Record, records_of
+
+IntArray = npt.NDArray[np.int64]
+
+BATCH_BYTES = 1 << 16
+"""Input (bytes) ``feed_columns`` may hold before decoding it: enough frames per decode
+call that a bulk decoder's fixed cost per call is small, little memory."""
 
 _log = logging.getLogger(__name__)
 
@@ -59,23 +77,40 @@ class Decoder(abc.ABC):
 
     def feed(self, data: bytes, t_ns: int) -> list[Record]:
         """Decode one chunk received at host time ``t_ns``; return the records it completed."""
-        if self._finished:
-            raise FormatError(f"{self.protocol} decoder fed after finish()")
-        self.stats.bytes += len(data)
-        return self._feed(data, t_ns)
+        self._check_fed(data)
+        return records_of(self._feed(data, t_ns))
 
     def finish(self) -> list[Record]:
         """End of stream: decode what can still be decoded and count a truncated frame."""
+        return records_of(self.finish_columns())
+
+    def feed_columns(self, data: bytes, t_ns: int) -> list[Decoded]:
+        """As :meth:`feed`, but the records may come as columns and later (up to
+        :data:`BATCH_BYTES` of input later, or at :meth:`finish_columns`)."""
+        self._check_fed(data)
+        return list(self._feed_batched(data, t_ns))
+
+    def finish_columns(self) -> list[Decoded]:
+        """As :meth:`finish`, the records as :meth:`feed_columns` gives them."""
         if self._finished:
             return []
         self._finished = True
-        return self._finish()
+        return list(self._finish())
+
+    def _check_fed(self, data: bytes) -> None:
+        if self._finished:
+            raise FormatError(f"{self.protocol} decoder fed after finish()")
+        self.stats.bytes += len(data)
 
     @abc.abstractmethod
-    def _feed(self, data: bytes, t_ns: int) -> list[Record]: ...
+    def _feed(self, data: bytes, t_ns: int) -> Sequence[Decoded]: ...
+
+    def _feed_batched(self, data: bytes, t_ns: int) -> Sequence[Decoded]:
+        """:meth:`_feed`, allowed to hold input back (see :meth:`feed_columns`)."""
+        return self._feed(data, t_ns)
 
     @abc.abstractmethod
-    def _finish(self) -> list[Record]: ...
+    def _finish(self) -> Sequence[Decoded]: ...
 
 
 @dataclass(frozen=True)
@@ -84,7 +119,7 @@ class Scan:
     checksum failures, bytes skipped, how many leading bytes may be dropped, and
     (final scans only) whether the stream ended inside a frame."""
 
-    frames: Sequence[tuple[int, int]]
+    frames: Sequence[tuple[int, int]] | IntArray  # an array: shape (n, 2)
     crc_errors: int
     skipped: int
     consumed: int
@@ -115,7 +150,18 @@ class FramedDecoder(Decoder):
         """Records of one verified frame; count it in ``stats.messages``. May reject an
         implausible frame by counting ``stats.implausible`` and returning []."""
 
-    def _feed(self, data: bytes, t_ns: int) -> list[Record]:
+    def _decode_frames(
+        self, buffer: bytes, frames: IntArray, times: IntArray
+    ) -> Sequence[Decoded]:
+        """What the verified ``frames`` of ``buffer`` (rows of start, length) decode to,
+        each frame received at ``times`` (host ns). By default :meth:`_decode_frame` per
+        frame; a decoder that decodes frames in bulk overrides this."""
+        records: list[Record] = []
+        for (start, length), t_ns in zip(frames.tolist(), times.tolist(), strict=True):
+            records.extend(self._decode_frame(buffer[start : start + length], t_ns))
+        return records
+
+    def _feed(self, data: bytes, t_ns: int) -> Sequence[Decoded]:
         if not data:
             return []
         self._buffer += data
@@ -123,24 +169,36 @@ class FramedDecoder(Decoder):
         self._chunk_times.append(t_ns)
         return self._process(final=False)
 
-    def _finish(self) -> list[Record]:
+    def _feed_batched(self, data: bytes, t_ns: int) -> Sequence[Decoded]:
+        if not data:
+            return []
+        self._buffer += data
+        self._chunk_ends.append(len(self._buffer))
+        self._chunk_times.append(t_ns)
+        # Chunking never changes what is decoded, so decoding later in bigger pieces
+        # only changes when the records come out.
+        return self._process(final=False) if len(self._buffer) >= BATCH_BYTES else []
+
+    def _finish(self) -> Sequence[Decoded]:
         return self._process(final=True)
 
     def _time_of(self, end: int) -> int:
         """Host time of the chunk holding buffer byte ``end - 1``."""
         return self._chunk_times[bisect.bisect_left(self._chunk_ends, end)]
 
-    def _process(self, final: bool) -> list[Record]:
+    def _process(self, final: bool) -> Sequence[Decoded]:
         if not self._buffer:
             return []
         buffer = bytes(self._buffer)
         scan = self._scan(buffer, final)
-        records: list[Record] = []
-        for start, length in scan.frames:
-            self.stats.frames += 1
-            records.extend(
-                self._decode_frame(buffer[start : start + length], self._time_of(start + length))
-            )
+        frames = np.asarray(scan.frames, dtype=np.int64).reshape(-1, 2)
+        # Host time of the chunk holding each frame's last byte (see _time_of).
+        chunk = np.searchsorted(
+            np.asarray(self._chunk_ends, dtype=np.int64), frames[:, 0] + frames[:, 1], "left"
+        )
+        times = np.asarray(self._chunk_times, dtype=np.int64)[chunk]
+        self.stats.frames += len(frames)
+        records = self._decode_frames(buffer, frames, times) if len(frames) else []
         self.stats.crc_errors += scan.crc_errors
         self.stats.skipped_bytes += scan.skipped
         if final:

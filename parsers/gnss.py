@@ -129,7 +129,7 @@ from pyubx2 import UBXReader
 from nav_tune.log import FIX_2D, FIX_3D, FIX_DGPS, FIX_NONE, FIX_RTK_FIXED, FIX_RTK_FLOAT
 from nav_tune.parsers import registry
 from nav_tune.parsers.base import FramedDecoder, ProtocolSpec, Scan
-from nav_tune.parsers.records import NAN, GpsPosition, GpsVelocity, ImuSample, Record
+from nav_tune.parsers.records import NAN, Decoded, GpsPosition, GpsVelocity, ImuSample, Record
 
 logger = logging.getLogger(__name__)
 
@@ -528,8 +528,8 @@ class GnssDecoder(FramedDecoder):
         end = n - 1 if not final and pos < n and buffer[-1] == 0xB5 else n
         return Scan(frames, crc_errors, skipped + end - pos, consumed=end, truncated=truncated)
 
-    def _finish(self) -> list[Record]:
-        return super()._finish() + self._flush_held()
+    def _finish(self) -> list[Decoded]:
+        return [*super()._finish(), *self._flush_held()]
 
     def _decode_frame(self, frame: bytes, t_ns: int) -> list[Record]:
         kind = "ubx" if frame[0] == 0xB5 else "rtcm" if frame[0] == 0xD3 else "nmea"

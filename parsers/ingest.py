@@ -31,7 +31,7 @@ from nav_tune.parsers import capture, pcap, registry
 from nav_tune.parsers.assemble import StreamAssembler
 from nav_tune.parsers.base import Decoder, warn_damage
 from nav_tune.parsers.detect import InputFormat, detect_input, read_head, sniff_protocol
-from nav_tune.parsers.records import RadarRange, Record, SonarRange
+from nav_tune.parsers.records import Columns, Decoded, RadarRange, Record, SonarRange
 from nav_tune.progress import Advance, progress_bar
 
 log_ = logging.getLogger(__name__)
@@ -44,10 +44,17 @@ def _ns_per_byte(baud: int) -> float:
     return 10 * 1e9 / baud
 
 
-def _range_role(records: Iterable[Record], sensor: str) -> Iterator[Record]:
+def _range_role(records: Iterable[Decoded], sensor: str) -> Iterator[Decoded]:
     """A port declared as ``radar`` (or ``sonar``) makes its range records that kind."""
     for r in records:
-        if sensor == "radar" and isinstance(r, SonarRange):
+        if isinstance(r, Columns):
+            if sensor == "radar" and r.record_type is SonarRange:
+                yield dataclasses.replace(r, record_type=RadarRange)
+            elif sensor == "sonar" and r.record_type is RadarRange:
+                yield dataclasses.replace(r, record_type=SonarRange)
+            else:
+                yield r
+        elif sensor == "radar" and isinstance(r, SonarRange):
             yield RadarRange(r.t_ns, r.range_m, r.valid, r.sensor_time_ns, r.instance)
         elif sensor == "sonar" and isinstance(r, RadarRange):
             yield SonarRange(r.t_ns, r.range_m, r.valid, r.sensor_time_ns, r.instance)
@@ -75,17 +82,17 @@ class _Ingest:
         self, key: str, decoder: Decoder, chunks: Iterable[tuple[int, bytes]], meta: dict[str, str]
     ) -> None:
         """Feed a whole port through ``decoder`` and collect what it decoded."""
-        records: list[Record] = []
+        records: list[Decoded] = []
         for t_ns, data in chunks:
-            records.extend(decoder.feed(data, t_ns))
+            records.extend(decoder.feed_columns(data, t_ns))
             self.advance(len(data))
         self.collect(key, decoder, records, meta)
 
     def collect(
-        self, key: str, decoder: Decoder, records: list[Record], meta: dict[str, str]
+        self, key: str, decoder: Decoder, records: list[Decoded], meta: dict[str, str]
     ) -> None:
         """Finish ``decoder`` and add its records and statistics under port ``key``."""
-        records.extend(decoder.finish())
+        records.extend(decoder.finish_columns())
         meta = {**meta, **decoder.stream_meta}
         self.assembler.add(key, _range_role(records, decoder.options.get("sensor", "")), meta)
         self.ports[key] = decoder.stats
@@ -103,9 +110,9 @@ class _Ingest:
             decoders[port.name] = spec.decoder(port.metadata)
         # Ports are interleaved in the file: decode them side by side in file order (each
         # port's bytes in the order they were read; no merge across ports is needed).
-        per_port: dict[str, list[Record]] = {name: [] for name in decoders}
+        per_port: dict[str, list[Decoded]] = {name: [] for name in decoders}
         for port, t_ns, data in cap.chunks():
-            per_port[port.name].extend(decoders[port.name].feed(data, t_ns))
+            per_port[port.name].extend(decoders[port.name].feed_columns(data, t_ns))
             self.advance(len(data))
         for port in cap.ports:
             key = self.port_key(path, port.topic)
@@ -165,7 +172,7 @@ class _Ingest:
             records = timed
             reference = "sensor time tags; records without one placed by byte position"
         meta = {"protocol": name, "time_reference": reference}
-        self.collect(self.port_key(path, path.name), decoder, records, meta)
+        self.collect(self.port_key(path, path.name), decoder, list(records), meta)
 
 
 def _sensor_timed(records: list[Record]) -> list[Record] | None:

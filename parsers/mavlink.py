@@ -105,12 +105,29 @@ from typing import Any, NamedTuple
 
 from pymavlink.dialects.v20 import ardupilotmega as dialect
 
+import numpy as np
+
 from nav_tune import _native
-from nav_tune.parsers import registry
-from nav_tune.parsers.base import FramedDecoder, ProtocolSpec, Scan, sniff_by_decoding
+from nav_tune.parsers import mavlink_columns, registry
+from nav_tune.parsers.base import FramedDecoder, IntArray, ProtocolSpec, Scan, sniff_by_decoding
+from nav_tune.parsers.mavlink_columns import (
+    _IMU_BITS,
+    _MAG_BITS,
+    _PRESS_BIT,
+    _SIGNAL_INVALID,
+    _TEMP_BIT,
+    GAUSS_T,
+    GRAVITY_MSS,
+    HEIGHT_MSL_ESTIMATE,
+    HEIGHT_MSL_GPS,
+    LOCAL_ORIGIN,
+    UINT16_MAX,
+    euler_to_quaternion,
+)
 from nav_tune.parsers.records import (
     NAN,
     BaroSample,
+    Decoded,
     GpsPosition,
     GpsVelocity,
     ImuSample,
@@ -123,19 +140,6 @@ from nav_tune.parsers.records import (
 
 log = logging.getLogger(__name__)
 
-GRAVITY_MSS = 9.80665  # m/s² per g, as ArduPilot's GRAVITY_MSS and MAVLink's mG unit
-GAUSS_T = 1e-4
-UINT16_MAX = 0xFFFF
-
-_IMU_BITS = 0x3F  # HIGHRES_IMU_UPDATED_XACC … ZGYRO
-_MAG_BITS = 0x1C0  # HIGHRES_IMU_UPDATED_XMAG … ZMAG
-_PRESS_BIT = 0x200  # HIGHRES_IMU_UPDATED_ABS_PRESSURE
-_TEMP_BIT = 0x1000  # HIGHRES_IMU_UPDATED_TEMPERATURE
-_SIGNAL_INVALID = 1  # DISTANCE_SENSOR.signal_quality: "1 = invalid signal"
-
-HEIGHT_MSL_GPS = "MSL, not ellipsoidal, where GPS_RAW_INT/GPS2_RAW had no alt_ellipsoid"
-HEIGHT_MSL_ESTIMATE = "MSL, not ellipsoidal (GLOBAL_POSITION_INT.alt)"
-LOCAL_ORIGIN = "pn/pe/pd about the autopilot's EKF origin (LOCAL_POSITION_NED), not the log origin"
 
 ENCODE_SYSTEM = 1
 ENCODE_COMPONENT = 1  # MAV_COMP_ID_AUTOPILOT1
@@ -185,14 +189,38 @@ class MavlinkState:
 
     def claim(self, msg: Any, part: str, instance: int, family: str) -> bool:
         """Whether ``msg`` may fill (``part``, ``instance``); the first source to ask owns it."""
-        source = (int(msg.get_srcSystem()), int(msg.get_srcComponent()), family)
+        return self.claim_source(
+            int(msg.get_srcSystem()),
+            int(msg.get_srcComponent()),
+            family,
+            str(msg.get_type()),
+            part,
+            instance,
+        )
+
+    def claim_source(
+        self,
+        system: int,
+        component: int,
+        family: str,
+        name: str,
+        part: str,
+        instance: int,
+        seen: Callable[[int, int], int] | None = None,
+    ) -> bool:
+        """:meth:`claim` for a message ``name`` of family ``family`` from (``system``,
+        ``component``); ``seen`` (default: ``self.seen``) counts a source's messages so
+        far, for a caller that updates ``self.seen`` only after a batch of messages."""
+        source = (system, component, family)
         owner = self.owners.setdefault((part, instance), source)
         if owner == source:
             return True
-        if self.seen.get(owner[:2], 0) <= 1 and source[:2] != owner[:2]:
+        owner_seen = (
+            self.seen.get(owner[:2], 0) if seen is None else seen(owner[0], owner[1])
+        )
+        if owner_seen <= 1 and source[:2] != owner[:2]:
             self.owners[(part, instance)] = source
             return True
-        name = str(msg.get_type())
         if name not in self.dropped:
             log.info(
                 "MAVLink %s from system %d component %d dropped: %s %d already comes from %s",
@@ -236,20 +264,6 @@ def _latlon(lat_e7: int, lon_e7: int) -> tuple[float, float]:
 def _accuracy(mm: int) -> float:
     """An accuracy field (mm or mm/s) in m or m/s; 0 means "not reported"."""
     return mm / 1000.0 if mm > 0 else NAN
-
-
-def euler_to_quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    """Hamilton quaternion (w, x, y, z), body→NED, of ZYX Euler angles (rad):
-    q = q_z(yaw)·q_y(pitch)·q_x(roll)."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    )
 
 
 def _field(msg: Any, name: str, default: int) -> Any:
@@ -636,9 +650,45 @@ class MavlinkDecoder(FramedDecoder):
         self.stream_meta = self.state.stream_meta  # filled as messages are mapped
 
     def _scan(self, buffer: bytes, final: bool) -> Scan:
-        return scan(buffer, final)
+        starts, lengths, crc_errors, skipped, consumed, truncated = _native.scan_mavlink(
+            buffer, _CRC_TABLE, final
+        )
+        return Scan(
+            frames=np.stack([starts, lengths], axis=1),
+            crc_errors=int(crc_errors),
+            skipped=int(skipped),
+            consumed=int(consumed),
+            truncated=bool(truncated),
+        )
+
+    def _decode_frames(self, buffer: bytes, frames: IntArray, times: IntArray) -> list[Decoded]:
+        """Mapped messages in bulk (:mod:`~nav_tune.parsers.mavlink_columns`), every other
+        frame by pymavlink (counted; it fills no stream)."""
+        buf = np.frombuffer(buffer, dtype=np.uint8)
+        head = mavlink_columns.headers(buf, frames[:, 0])
+        mapped = np.isin(head.msgid, mavlink_columns.MAPPED_IDS)
+        noted = mapped.copy()  # frames that count as a message of their source
+        for i in np.flatnonzero(~mapped).tolist():
+            start, length = frames[i].tolist()
+            try:
+                msg = decode_frame(buffer[start : start + length])
+            except Exception as exc:  # a checksum-valid frame pymavlink cannot decode
+                log.debug("pymavlink rejected a verified frame: %s", exc)
+                self.stats.implausible += 1
+                continue
+            self.stats.count(str(msg.get_type()))
+            noted[i] = True
+        columns, counts, implausible = mavlink_columns.decode_columns(
+            buf, head, np.flatnonzero(mapped), times, noted, self.state
+        )
+        for name, n in counts.items():
+            self.stats.count(name, n)
+        self.stats.implausible += implausible
+        return list(columns)
 
     def _decode_frame(self, frame: bytes, t_ns: int) -> list[Record]:
+        """One frame through pymavlink and :func:`records_from_message` (the per-message
+        reference path; the decoder itself uses :meth:`_decode_frames`)."""
         try:
             msg = decode_frame(frame)
         except Exception as exc:  # a checksum-valid frame pymavlink cannot decode

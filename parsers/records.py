@@ -12,8 +12,12 @@ records carry one.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import ClassVar
+from collections.abc import Sequence
+from dataclasses import MISSING, dataclass, fields
+from typing import Any, ClassVar
+
+import numpy as np
+import numpy.typing as npt
 
 NAN = math.nan
 
@@ -172,3 +176,93 @@ def record_kind(record: Record) -> str:
     if isinstance(record, NavState) and record.truth:
         return "truth"
     return record.KIND
+
+
+@dataclass(frozen=True)
+class Columns:
+    """Records of one type and instance held as columns: what a decoder that decodes many
+    frames at once (MAVLink) hands the assembler instead of one object per record.
+
+    ``columns`` holds one 1-D NumPy array per field of ``record_type`` except
+    ``instance`` (one row per record, each in the field's unit); ``sensor_time_ns``
+    is absent when the records carry none. ``order`` (int64, one per row) places each
+    row among the other records the same decoder call returned (ascending = the order
+    the records would have been emitted in one by one); it is not kept in streams.
+    """
+
+    record_type: type[Record]
+    instance: int
+    columns: dict[str, npt.NDArray[Any]]
+    order: npt.NDArray[np.int64]
+
+    def __len__(self) -> int:
+        return len(self.order)
+
+    @property
+    def kind(self) -> str:
+        """The stream kind the rows fill (as :func:`record_kind`)."""
+        truth = self.columns.get("truth")
+        if truth is not None and len(truth) and bool(truth[0]):
+            return "truth"
+        return self.record_type.KIND
+
+    @classmethod
+    def of(
+        cls,
+        record_type: type[Record],
+        instance: int,
+        order: npt.NDArray[np.int64],
+        **given: npt.NDArray[Any],
+    ) -> Columns:
+        """Columns of ``record_type`` from the ``given`` fields; every other field (but
+        ``sensor_time_ns``, absent unless given) gets its default on every row."""
+        n = len(order)
+        columns: dict[str, npt.NDArray[Any]] = {}
+        for f in fields(record_type):
+            if f.name == "instance":
+                continue
+            if f.name in given:
+                columns[f.name] = given[f.name]
+            elif f.name != "sensor_time_ns":
+                if f.default is MISSING:
+                    raise TypeError(f"{record_type.__name__}.{f.name} must be given")
+                columns[f.name] = np.full(n, f.default)
+        unknown = set(given) - set(columns)
+        if unknown:
+            raise TypeError(f"{record_type.__name__} has no fields {sorted(unknown)}")
+        return cls(record_type, instance, columns, order)
+
+    def records(self) -> list[Record]:
+        """The rows as records (Python ints and floats, as a decoder emits them)."""
+        names = [f.name for f in fields(self.record_type)]
+        lists = [
+            self.columns[n].tolist()
+            if n in self.columns
+            else [self.instance] * len(self)
+            if n == "instance"
+            else [None] * len(self)
+            for n in names
+        ]
+        make = self.record_type
+        return [make(*row) for row in zip(*lists, strict=True)]  # type: ignore[arg-type]
+
+
+Decoded = Record | Columns
+"""One item of a decoder's output: a record, or many records of one stream as columns."""
+
+
+def records_of(items: Sequence[Decoded]) -> list[Record]:
+    """The records of a decoder's output, in the order they would be emitted one by one
+    (the rows of its :class:`Columns` merged by their ``order``)."""
+    if not any(isinstance(i, Columns) for i in items):
+        return list(items)  # type: ignore[arg-type]
+    keyed: list[tuple[int, int, Record]] = []
+    plain: list[Record] = []
+    for item in items:
+        if isinstance(item, Columns):
+            for k, r in zip(item.order.tolist(), item.records(), strict=True):
+                keyed.append((k, len(keyed), r))
+        else:
+            plain.append(item)
+    keyed.sort(key=lambda e: (e[0], e[1]))
+    return plain + [r for _, _, r in keyed]

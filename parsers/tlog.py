@@ -49,7 +49,7 @@ from nav_tune.parsers import logformats, mavlink
 from nav_tune.parsers.ardupilot import FIRMWARE_PATTERN, param_value, vehicle_facts
 from nav_tune.parsers.assemble import StreamAssembler
 from nav_tune.parsers.base import warn_damage
-from nav_tune.parsers.records import Record
+from nav_tune.parsers.records import Decoded
 from nav_tune.progress import Advance
 
 log = logging.getLogger(__name__)
@@ -205,15 +205,15 @@ class _Info:
 
 def _decode(
     buf: bytes, records: Sequence[tuple[int, int, int]], advance: Advance
-) -> tuple[list[Record], mavlink.MavlinkDecoder, _Info]:
+) -> tuple[list[Decoded], mavlink.MavlinkDecoder, _Info]:
     decoder = mavlink.MavlinkDecoder()
     info = _Info()
-    out: list[Record] = []
+    out: list[Decoded] = []
     done = 0
     for stamp_us, start, length in records:
         frame = buf[start : start + length]
         t_ns = stamp_us * 1000
-        out.extend(decoder.feed(frame, t_ns))
+        out.extend(decoder.feed_columns(frame, t_ns))
         if _msgid(frame) in _INFO:
             try:
                 info.add(mavlink.decode_frame(frame), t_ns)
@@ -222,7 +222,7 @@ def _decode(
         if start + length - done >= 1 << 20:
             advance(start + length - done)
             done = start + length
-    out.extend(decoder.finish())
+    out.extend(decoder.finish_columns())
     advance(len(buf) - done)
     return out, decoder, info
 
