@@ -125,7 +125,7 @@ from nav_tune.log import (
 )
 from nav_tune.parsers import logformats
 from nav_tune.parsers.base import warn_damage
-from nav_tune.parsers.mavlink import euler_to_quaternion
+from nav_tune.parsers.mavlink_columns import euler_to_quaternion
 from nav_tune.progress import Advance
 
 log = logging.getLogger(__name__)

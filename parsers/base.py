@@ -150,9 +150,7 @@ class FramedDecoder(Decoder):
         """Records of one verified frame; count it in ``stats.messages``. May reject an
         implausible frame by counting ``stats.implausible`` and returning []."""
 
-    def _decode_frames(
-        self, buffer: bytes, frames: IntArray, times: IntArray
-    ) -> Sequence[Decoded]:
+    def _decode_frames(self, buffer: bytes, frames: IntArray, times: IntArray) -> Sequence[Decoded]:
         """What the verified ``frames`` of ``buffer`` (rows of start, length) decode to,
         each frame received at ``times`` (host ns). By default :meth:`_decode_frame` per
         frame; a decoder that decodes frames in bulk overrides this."""

@@ -103,9 +103,8 @@ from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any, NamedTuple
 
-from pymavlink.dialects.v20 import ardupilotmega as dialect
-
 import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as dialect
 
 from nav_tune import _native
 from nav_tune.parsers import mavlink_columns, registry
@@ -192,16 +191,17 @@ class MavlinkState:
         return self.claim_source(
             int(msg.get_srcSystem()),
             int(msg.get_srcComponent()),
-            family,
-            str(msg.get_type()),
-            part,
-            instance,
+            family=family,
+            name=str(msg.get_type()),
+            part=part,
+            instance=instance,
         )
 
     def claim_source(
         self,
         system: int,
         component: int,
+        *,
         family: str,
         name: str,
         part: str,
@@ -215,9 +215,7 @@ class MavlinkState:
         owner = self.owners.setdefault((part, instance), source)
         if owner == source:
             return True
-        owner_seen = (
-            self.seen.get(owner[:2], 0) if seen is None else seen(owner[0], owner[1])
-        )
+        owner_seen = self.seen.get(owner[:2], 0) if seen is None else seen(owner[0], owner[1])
         if owner_seen <= 1 and source[:2] != owner[:2]:
             self.owners[(part, instance)] = source
             return True
@@ -679,7 +677,13 @@ class MavlinkDecoder(FramedDecoder):
             self.stats.count(str(msg.get_type()))
             noted[i] = True
         columns, counts, implausible = mavlink_columns.decode_columns(
-            buf, head, np.flatnonzero(mapped), times, noted, self.state
+            buf,
+            head,
+            np.flatnonzero(mapped),
+            times,
+            noted=noted,
+            state=self.state,
+            first_frame=self.stats.frames - len(frames),  # stats.frames counts this batch
         )
         for name, n in counts.items():
             self.stats.count(name, n)

@@ -128,7 +128,9 @@ def payload_dtype(cls: Any) -> np.dtype[Any]:
         offset += np.dtype(fmt).itemsize
     dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets})
     if dtype.itemsize != cls.unpacker.size:
-        raise ValueError(f"{cls.msgname}: dtype {dtype.itemsize} bytes, pymavlink {cls.unpacker.size}")
+        raise ValueError(
+            f"{cls.msgname}: dtype {dtype.itemsize} bytes, pymavlink {cls.unpacker.size}"
+        )
     return dtype
 
 
@@ -182,17 +184,22 @@ class _Rows:
 
     def part(
         self,
+        record_type: type[Record],
+        rows: npt.NDArray[np.bool_] | None,
+        *,
         part: str,
         order: int,
         family: str,
-        rows: npt.NDArray[np.bool_] | None,
-        record_type: type[Record],
         instance: Array | int,
         meta: tuple[str, str] | None = None,
         meta_rows: npt.NDArray[np.bool_] | None = None,
         **columns: Array,
     ) -> None:
-        """A candidate part of the ``rows`` (None: all) where they are plausible."""
+        """Candidate records of ``record_type`` from the ``rows`` (None: all) that are
+        plausible, for stream (``part``, ``instance``); ``order``: their place among the
+        message's records; ``family``: the message family owning a stream; ``meta``: the
+        stream metadata they imply (on ``meta_rows`` only, when given); ``columns``: the
+        record fields (one value per row)."""
         n = len(self.p)
         self.parts.append(
             _Part(
@@ -236,7 +243,8 @@ def _finite_sum(*values: npt.NDArray[np.float64]) -> npt.NDArray[np.bool_]:
 def _usec(rows: _Rows) -> Array:
     t = rows.p["time_usec"]
     if len(t) and int(t.max()) > _USEC_INT64:  # beyond int64 ns: Python ints, as records hold
-        return t.astype(object) * 1000
+        big: Array = t.astype(object) * 1000
+        return big
     return t.astype(np.int64) * 1000
 
 
@@ -270,17 +278,37 @@ def _highres_imu(r: _Rows) -> None:
     ax, ay, az, gx, gy, gz = r.f64("xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro")
     r.bad |= imu_rows & ~_finite_sum(ax, ay, az, gx, gy, gz)
     r.part(
-        "imu", 0, "HIGHRES_IMU", imu_rows, ImuSample, inst,
-        t_ns=t, accel_x_mps2=ax, accel_y_mps2=ay, accel_z_mps2=az,
-        gyro_x_radps=gx, gyro_y_radps=gy, gyro_z_radps=gz, sensor_time_ns=ts,
-    )  # fmt: skip
+        ImuSample,
+        imu_rows,
+        part="imu",
+        order=0,
+        family="HIGHRES_IMU",
+        instance=inst,
+        t_ns=t,
+        accel_x_mps2=ax,
+        accel_y_mps2=ay,
+        accel_z_mps2=az,
+        gyro_x_radps=gx,
+        gyro_y_radps=gy,
+        gyro_z_radps=gz,
+        sensor_time_ns=ts,
+    )
     mag_rows = bits & _MAG_BITS == _MAG_BITS
     mx, my, mz = (v * GAUSS_T for v in r.f64("xmag", "ymag", "zmag"))
     r.bad |= mag_rows & ~_finite_sum(mx, my, mz)
     r.part(
-        "mag", 1, "HIGHRES_IMU", mag_rows, MagSample, inst,
-        t_ns=t, mag_x_t=mx, mag_y_t=my, mag_z_t=mz, sensor_time_ns=ts,
-    )  # fmt: skip
+        MagSample,
+        mag_rows,
+        part="mag",
+        order=1,
+        family="HIGHRES_IMU",
+        instance=inst,
+        t_ns=t,
+        mag_x_t=mx,
+        mag_y_t=my,
+        mag_z_t=mz,
+        sensor_time_ns=ts,
+    )
     baro_rows = (bits & _PRESS_BIT) != 0
     (hpa,) = r.f64("abs_pressure")
     pressure = hpa * 100.0
@@ -288,9 +316,17 @@ def _highres_imu(r: _Rows) -> None:
     (temperature,) = r.f64("temperature")
     temperature = np.where((bits & _TEMP_BIT) != 0, temperature, np.nan)
     r.part(
-        "baro", 2, "HIGHRES_IMU", baro_rows, BaroSample, inst,
-        t_ns=t, pressure_pa=pressure, temperature_c=temperature, sensor_time_ns=ts,
-    )  # fmt: skip
+        BaroSample,
+        baro_rows,
+        part="baro",
+        order=2,
+        family="HIGHRES_IMU",
+        instance=inst,
+        t_ns=t,
+        pressure_pa=pressure,
+        temperature_c=temperature,
+        sensor_time_ns=ts,
+    )
 
 
 _SCALED_IMU_INSTANCE = {"SCALED_IMU": 0, "SCALED_IMU2": 1, "SCALED_IMU3": 2}
@@ -305,16 +341,36 @@ def _scaled_imu(r: _Rows) -> None:
     ax, ay, az = (v * GRAVITY_MSS / 1000.0 for v in r.f64("xacc", "yacc", "zacc"))
     gx, gy, gz = (v / 1000.0 for v in r.f64("xgyro", "ygyro", "zgyro"))
     r.part(
-        "imu", 0, family, None, ImuSample, inst,
-        t_ns=r.t_ns, accel_x_mps2=ax, accel_y_mps2=ay, accel_z_mps2=az,
-        gyro_x_radps=gx, gyro_y_radps=gy, gyro_z_radps=gz, sensor_time_ns=ts,
-    )  # fmt: skip
+        ImuSample,
+        None,
+        part="imu",
+        order=0,
+        family=family,
+        instance=inst,
+        t_ns=r.t_ns,
+        accel_x_mps2=ax,
+        accel_y_mps2=ay,
+        accel_z_mps2=az,
+        gyro_x_radps=gx,
+        gyro_y_radps=gy,
+        gyro_z_radps=gz,
+        sensor_time_ns=ts,
+    )
     mx, my, mz = r.f64("xmag", "ymag", "zmag")
     compass = (mx != 0) | (my != 0) | (mz != 0)  # (0, 0, 0): no compass
     r.part(
-        "mag", 1, family, compass, MagSample, inst,
-        t_ns=r.t_ns, mag_x_t=mx / 1e7, mag_y_t=my / 1e7, mag_z_t=mz / 1e7, sensor_time_ns=ts,
-    )  # fmt: skip
+        MagSample,
+        compass,
+        part="mag",
+        order=1,
+        family=family,
+        instance=inst,
+        t_ns=r.t_ns,
+        mag_x_t=mx / 1e7,
+        mag_y_t=my / 1e7,
+        mag_z_t=mz / 1e7,
+        sensor_time_ns=ts,
+    )
 
 
 def _per_row(fn: Callable[[float], float], values: Array) -> npt.NDArray[np.float64]:
@@ -331,12 +387,25 @@ def _gps_raw(r: _Rows) -> None:
     fix = r.p["fix_type"].astype(np.int64)
     ts = _usec(r)
     r.part(
-        "gps", 0, r.name, None, GpsPosition, inst,
-        ("gps_height_reference", HEIGHT_MSL_GPS), ellipsoid == 0,
-        t_ns=r.t_ns, lat_deg=lat, lon_deg=lon, height_m=height,
-        sigma_n_m=sigma_h, sigma_e_m=sigma_h, sigma_d_m=_accuracy(r.get("v_acc")),
-        fix_type=fix, satellites=np.where(sats == 255, -1, sats), sensor_time_ns=ts,
-    )  # fmt: skip
+        GpsPosition,
+        None,
+        part="gps",
+        order=0,
+        family=r.name,
+        instance=inst,
+        meta=("gps_height_reference", HEIGHT_MSL_GPS),
+        meta_rows=ellipsoid == 0,
+        t_ns=r.t_ns,
+        lat_deg=lat,
+        lon_deg=lon,
+        height_m=height,
+        sigma_n_m=sigma_h,
+        sigma_e_m=sigma_h,
+        sigma_d_m=_accuracy(r.get("v_acc")),
+        fix_type=fix,
+        satellites=np.where(sats == 255, -1, sats),
+        sensor_time_ns=ts,
+    )
     vel, cog = r.p["vel"].astype(np.int64), r.p["cog"].astype(np.int64)
     moving = (fix >= 2) & (vel != UINT16_MAX) & (cog != UINT16_MAX)
     speed = vel / 100.0
@@ -347,10 +416,20 @@ def _gps_raw(r: _Rows) -> None:
     ve[moving] = speed[moving] * _per_row(math.sin, course)
     sigma_v = _accuracy(r.get("vel_acc"))
     r.part(
-        "gps", 1, r.name, moving, GpsVelocity, inst,
-        t_ns=r.t_ns, vn_mps=vn, ve_mps=ve, vd_mps=np.full(len(vel), np.nan),
-        sigma_vn_mps=sigma_v, sigma_ve_mps=sigma_v, sensor_time_ns=ts,
-    )  # fmt: skip
+        GpsVelocity,
+        moving,
+        part="gps",
+        order=1,
+        family=r.name,
+        instance=inst,
+        t_ns=r.t_ns,
+        vn_mps=vn,
+        ve_mps=ve,
+        vd_mps=np.full(len(vel), np.nan),
+        sigma_vn_mps=sigma_v,
+        sigma_ve_mps=sigma_v,
+        sensor_time_ns=ts,
+    )
 
 
 def euler_to_quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
@@ -376,9 +455,19 @@ def _attitude(r: _Rows) -> None:
     if ok.any():
         q[ok] = [euler_to_quaternion(*a) for a in angles]
     r.part(
-        "attitude", 0, "ATTITUDE", None, NavState, 0,
-        t_ns=r.t_ns, qw=q[:, 0], qx=q[:, 1], qy=q[:, 2], qz=q[:, 3], sensor_time_ns=_boot_ms(r),
-    )  # fmt: skip
+        NavState,
+        None,
+        part="attitude",
+        order=0,
+        family="ATTITUDE",
+        instance=0,
+        t_ns=r.t_ns,
+        qw=q[:, 0],
+        qx=q[:, 1],
+        qy=q[:, 2],
+        qz=q[:, 3],
+        sensor_time_ns=_boot_ms(r),
+    )
 
 
 def _attitude_quaternion(r: _Rows) -> None:
@@ -388,20 +477,41 @@ def _attitude_quaternion(r: _Rows) -> None:
         norm = np.sqrt(q1 * q1 + q2 * q2 + q3 * q3 + q4 * q4)
         r.bad |= np.abs(norm - 1.0) > 0.01
     r.part(
-        "attitude", 0, "ATTITUDE_QUATERNION", None, NavState, 0,
-        t_ns=r.t_ns, qw=q1, qx=q2, qy=q3, qz=q4, sensor_time_ns=_boot_ms(r),
-    )  # fmt: skip
+        NavState,
+        None,
+        part="attitude",
+        order=0,
+        family="ATTITUDE_QUATERNION",
+        instance=0,
+        t_ns=r.t_ns,
+        qw=q1,
+        qx=q2,
+        qy=q3,
+        qz=q4,
+        sensor_time_ns=_boot_ms(r),
+    )
 
 
 def _local_position(r: _Rows) -> None:
     x, y, z, vx, vy, vz = r.f64("x", "y", "z", "vx", "vy", "vz")
     r.bad |= ~_finite_sum(x, y, z, vx, vy, vz)
     r.part(
-        "local_position", 0, "LOCAL_POSITION_NED", None, NavState, 0,
-        ("onboard_estimate_ned_origin", LOCAL_ORIGIN),
-        t_ns=r.t_ns, pn_m=x, pe_m=y, pd_m=z, vn_mps=vx, ve_mps=vy, vd_mps=vz,
+        NavState,
+        None,
+        part="local_position",
+        order=0,
+        family="LOCAL_POSITION_NED",
+        instance=0,
+        meta=("onboard_estimate_ned_origin", LOCAL_ORIGIN),
+        t_ns=r.t_ns,
+        pn_m=x,
+        pe_m=y,
+        pd_m=z,
+        vn_mps=vx,
+        ve_mps=vy,
+        vd_mps=vz,
         sensor_time_ns=_boot_ms(r),
-    )  # fmt: skip
+    )
 
 
 def _global_position(r: _Rows) -> None:
@@ -410,11 +520,22 @@ def _global_position(r: _Rows) -> None:
     r.bad &= known  # a row without a position is not checked
     vn, ve, vd = (v / 100.0 for v in r.f64("vx", "vy", "vz"))
     r.part(
-        "global_position", 0, "GLOBAL_POSITION_INT", known, NavState, 0,
-        ("onboard_estimate_height_reference", HEIGHT_MSL_ESTIMATE),
-        t_ns=r.t_ns, lat_deg=lat, lon_deg=lon, height_m=r.p["alt"].astype(np.int64) / 1000.0,
-        vn_mps=vn, ve_mps=ve, vd_mps=vd, sensor_time_ns=_boot_ms(r),
-    )  # fmt: skip
+        NavState,
+        known,
+        part="global_position",
+        order=0,
+        family="GLOBAL_POSITION_INT",
+        instance=0,
+        meta=("onboard_estimate_height_reference", HEIGHT_MSL_ESTIMATE),
+        t_ns=r.t_ns,
+        lat_deg=lat,
+        lon_deg=lon,
+        height_m=r.p["alt"].astype(np.int64) / 1000.0,
+        vn_mps=vn,
+        ve_mps=ve,
+        vd_mps=vd,
+        sensor_time_ns=_boot_ms(r),
+    )
 
 
 _PRESSURE_INSTANCE = {"SCALED_PRESSURE": 0, "SCALED_PRESSURE2": 1, "SCALED_PRESSURE3": 2}
@@ -426,9 +547,17 @@ def _scaled_pressure(r: _Rows) -> None:
     r.bad |= ~_pressure_ok(pressure)
     temperature = r.p["temperature"].astype(np.int64) / 100.0
     r.part(
-        "baro", 0, "SCALED_PRESSURE", None, BaroSample, _PRESSURE_INSTANCE[r.name],
-        t_ns=r.t_ns, pressure_pa=pressure, temperature_c=temperature, sensor_time_ns=_boot_ms(r),
-    )  # fmt: skip
+        BaroSample,
+        None,
+        part="baro",
+        order=0,
+        family="SCALED_PRESSURE",
+        instance=_PRESSURE_INSTANCE[r.name],
+        t_ns=r.t_ns,
+        pressure_pa=pressure,
+        temperature_c=temperature,
+        sensor_time_ns=_boot_ms(r),
+    )
 
 
 def _distance_sensor(r: _Rows) -> None:
@@ -439,9 +568,17 @@ def _distance_sensor(r: _Rows) -> None:
     inst = r.p["id"].astype(np.int64)
     for is_radar, cls, part in ((True, RadarRange, "radar"), (False, SonarRange, "sonar")):
         r.part(
-            part, 0, "DISTANCE_SENSOR", radar == is_radar, cls, inst,
-            t_ns=r.t_ns, range_m=d / 100.0, valid=valid, sensor_time_ns=_boot_ms(r),
-        )  # fmt: skip
+            cls,
+            radar == is_radar,
+            part=part,
+            order=0,
+            family="DISTANCE_SENSOR",
+            instance=inst,
+            t_ns=r.t_ns,
+            range_m=d / 100.0,
+            valid=valid,
+            sensor_time_ns=_boot_ms(r),
+        )
 
 
 MAPPERS: dict[str, Callable[[_Rows], None]] = {
@@ -490,10 +627,12 @@ class Headers:
 def headers(buf: npt.NDArray[np.uint8], starts: IntArray) -> Headers:
     """Header fields of verified frames starting at ``starts`` in ``buf`` (v1 or v2)."""
     v2 = buf[starts] == _V2_MARKER
-    b = [buf[starts + k].astype(np.int64) for k in range(10 if len(starts) else 0)]
-    if not b:
+    if not len(starts):
         empty = np.zeros(0, dtype=np.int64)
         return Headers(empty, empty, empty, empty, empty)
+    # A v1 frame may be shorter than a v2 header: its bytes past 6 are read clipped, unused.
+    last = len(buf) - 1
+    b = [buf[np.minimum(starts + k, last)].astype(np.int64) for k in range(10)]
     return Headers(
         msgid=np.where(v2, b[7] | (b[8] << 8) | (b[9] << 16), b[5]),
         system=np.where(v2, b[5], b[3]),
@@ -525,8 +664,10 @@ def decode_columns(
     head: Headers,
     frame_index: IntArray,
     times: IntArray,
+    *,
     noted: npt.NDArray[np.bool_],
     state: Any,
+    first_frame: int = 0,
 ) -> tuple[list[Columns], dict[str, int], int]:
     """The mapped frames among a batch's (``frame_index`` into ``head``/``times``) as
     columns, the message counts by name and the number of implausible messages.
@@ -534,7 +675,9 @@ def decode_columns(
     ``noted``: every frame of the batch that counts as a message of its source (mapped
     frames and the unmapped frames pymavlink decoded), in frame order, for the ownership
     rule; ``state`` is the link's ``MavlinkState`` (claims and ``seen`` updated here).
-    Row ``order`` keys: frame index × 4 + the part's place in its message.
+    Row ``order`` keys: (``first_frame`` + frame index) × 4 + the part's place in its
+    message, so that keys of successive batches of a port (``first_frame`` the number of
+    frames before this batch) keep ascending.
     """
     counts: dict[str, int] = {}
     implausible = 0
@@ -558,7 +701,7 @@ def decode_columns(
             p.rows = p.rows & ~rows.bad
             parts.append(p)
     _claim(parts, head, noted, state)
-    return [c for p in parts for c in _columns(p)], counts, implausible
+    return [c for p in parts for c in _columns(p, first_frame)], counts, implausible
 
 
 def _source_key(system: IntArray, component: IntArray) -> IntArray:
@@ -589,9 +732,16 @@ def _claim(parts: list[_Part], head: Headers, noted: npt.NDArray[np.bool_], stat
     noted_index = np.flatnonzero(noted)
     noted_source = _source_key(head.system[noted_index], head.component[noted_index])
     if contested:
-        _claim_in_order(parts, contested, base_seen, noted_index, noted_source, state)
-    sources, n = np.unique(noted_source, return_counts=True)
-    for key, count in zip(sources.tolist(), n.tolist(), strict=True):
+        _claim_in_order(
+            parts,
+            contested,
+            base_seen=base_seen,
+            noted_index=noted_index,
+            noted_source=noted_source,
+            state=state,
+        )
+    keys, n = np.unique(noted_source, return_counts=True)
+    for key, count in zip(keys.tolist(), n.tolist(), strict=True):
         source = (key >> 8, key & 0xFF)
         state.seen[source] = state.seen.get(source, 0) + count
     for p in parts:
@@ -604,6 +754,7 @@ def _claim(parts: list[_Part], head: Headers, noted: npt.NDArray[np.bool_], stat
 def _claim_in_order(
     parts: list[_Part],
     contested: set[tuple[str, int]],
+    *,
     base_seen: dict[tuple[int, int], int],
     noted_index: IntArray,
     noted_source: IntArray,
@@ -631,26 +782,26 @@ def _claim_in_order(
         ok = state.claim_source(
             system,
             component,
-            p.family,
-            p.of.name,
-            p.part,
-            int(p.instance[i]),
-            lambda s, c, f=frame: seen_at(s, c, f),
+            family=p.family,
+            name=p.of.name,
+            part=p.part,
+            instance=int(p.instance[i]),
+            seen=lambda s, c, f=frame: seen_at(s, c, f),
         )
         if not ok:
             p.rows = p.rows.copy()
             p.rows[i] = False
 
 
-def _columns(p: _Part) -> list[Columns]:
+def _columns(p: _Part, first_frame: int) -> list[Columns]:
     """A part's claimed rows as columns, one per instance."""
-    out = []
+    out: list[Columns] = []
     rows = p.rows
     if not rows.any():
         return out
     for inst in np.unique(p.instance[rows]).tolist():
         sel = rows & (p.instance == inst)
-        order = p.of.frame[sel] * 4 + p.order
+        order = (first_frame + p.of.frame[sel]) * 4 + p.order
         given = {k: np.asarray(v)[sel] for k, v in p.columns.items()}
         out.append(Columns.of(p.record_type, int(inst), order.astype(np.int64), **given))
     return out

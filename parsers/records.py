@@ -186,8 +186,8 @@ class Columns:
     ``columns`` holds one 1-D NumPy array per field of ``record_type`` except
     ``instance`` (one row per record, each in the field's unit); ``sensor_time_ns``
     is absent when the records carry none. ``order`` (int64, one per row) places each
-    row among the other records the same decoder call returned (ascending = the order
-    the records would have been emitted in one by one); it is not kept in streams.
+    row among the other rows its decoder returned, over the whole port (ascending = the
+    order the records would have been emitted in one by one); it is not kept in streams.
     """
 
     record_type: type[Record]
@@ -236,7 +236,7 @@ class Columns:
         """The rows as records (Python ints and floats, as a decoder emits them)."""
         names = [f.name for f in fields(self.record_type)]
         lists = [
-            self.columns[n].tolist()
+            _values(self.columns[n])
             if n in self.columns
             else [self.instance] * len(self)
             if n == "instance"
@@ -244,7 +244,21 @@ class Columns:
             for n in names
         ]
         make = self.record_type
-        return [make(*row) for row in zip(*lists, strict=True)]  # type: ignore[arg-type]
+        return [make(*row) for row in zip(*lists, strict=True)]
+
+
+def _values(column: npt.NDArray[Any]) -> list[Any]:
+    """A column as Python values; NaN as :data:`NAN` itself, as decoders write it, so that
+    records compare equal as one by one decoded records do (tuples compare NaN by identity)."""
+    values: list[Any] = column.tolist()
+    if column.dtype == np.float64 and np.isnan(column).any():
+        # Only NaNs of NAN's own bits: another NaN (a payload's) is a different value.
+        same = (column.view(np.uint64) == _NAN_BITS).tolist()
+        values = [NAN if s else v for v, s in zip(values, same, strict=True)]
+    return values
+
+
+_NAN_BITS = np.array([NAN]).view(np.uint64)[0]
 
 
 Decoded = Record | Columns

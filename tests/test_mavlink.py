@@ -372,12 +372,15 @@ def test_implausible_fields_are_counted_not_emitted() -> None:
 
 
 def test_pymavlink_rejection_is_implausible(monkeypatch: pytest.MonkeyPatch) -> None:
+    # Unmapped messages go through pymavlink; mapped ones are decoded in bulk, unaffected.
     def reject(frame: bytes) -> None:
         raise dialect.MAVError("unable to unpack")
 
     monkeypatch.setattr(mavlink, "decode_frame", reject)
-    records, dec = decode(mavlink.encode(BaroSample(0, 90000.0, 10.0)))
-    assert records == [] and dec.stats.implausible == 1 and dec.stats.frames == 1
+    heartbeat = frame_v2(0, bytes(9))
+    records, dec = decode(heartbeat + mavlink.encode(BaroSample(0, 90000.0, 10.0)))
+    assert len(records) == 1 and dec.stats.implausible == 1 and dec.stats.frames == 2
+    assert dec.stats.messages == {"SCALED_PRESSURE": 1}
 
 
 # ------------------------------------------------------------------ pymavlink agreement
