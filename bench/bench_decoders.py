@@ -1,7 +1,9 @@
 """Decoder throughput against widely used reference parsers, measured in one run.
 
-* MAVLink: nav_tune's decoder (C++ frame scan + CRC, pymavlink field decode,
-  records out) against pymavlink's own ``MAVLink.parse_buffer`` on the same bytes.
+* MAVLink: nav_tune's decoder as ingest runs it (``feed_columns``: C++ frame scan +
+  CRC, the mapped messages decoded in bulk with NumPy into columns) against pymavlink's
+  own ``MAVLink.parse_buffer`` on the same bytes (frames/s; every frame is a mapped
+  message).
 * NovAtel OEM4: nav_tune's decoder against pyubx2's ``UBXReader`` on a UBX
   NAV-PVT stream of similar size (no comparably used NovAtel parser exists
   on PyPI, so the reference is the same job for the other common receiver).

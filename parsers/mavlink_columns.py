@@ -648,11 +648,13 @@ def payloads(
     """The payloads at ``start`` (``length`` bytes each) as rows of ``dtype``, each cut or
     zero-filled to the dtype's size (MAVLink 2 truncates trailing zeros)."""
     size = dtype.itemsize
-    out = np.zeros((len(start), size), dtype=np.uint8)
     col = np.arange(size, dtype=np.int64)
-    keep = col[None, :] < np.minimum(length, size)[:, None]
     index = start[:, None] + col[None, :]
-    out[keep] = buf[index[keep]]
+    # Bytes past a payload's end are read clipped to the buffer, then zeroed.
+    out = buf[np.minimum(index, len(buf) - 1)]
+    short = length < size
+    if short.any():
+        out[col[None, :] >= length[:, None]] = 0
     return out.view(dtype).reshape(len(start))
 
 
@@ -704,6 +706,19 @@ def decode_columns(
     return [c for p in parts for c in _columns(p, first_frame)], counts, implausible
 
 
+def _single(values: IntArray) -> bool:
+    return len(values) == 0 or int(values.min()) == int(values.max())
+
+
+def _distinct(values: IntArray) -> list[int]:
+    """The distinct values, ascending (cheap when there is one, the usual case)."""
+    if not len(values):
+        return []
+    if _single(values):
+        return [int(values[0])]
+    return [int(v) for v in np.unique(values).tolist()]
+
+
 def _source_key(system: IntArray, component: IntArray) -> IntArray:
     return system * 256 + component
 
@@ -716,11 +731,11 @@ def _claim(parts: list[_Part], head: Headers, noted: npt.NDArray[np.bool_], stat
         r = p.rows
         if not r.any():
             continue
-        keys = np.unique(
-            np.stack([p.instance[r], p.of.system[r], p.of.component[r]], axis=1), axis=0
-        )
-        for inst, system, component in keys.tolist():
-            askers.setdefault((p.part, inst), set()).add((system, component, p.family))
+        # (instance, system, component) in one int: all three are 8-bit fields.
+        keys = (p.instance[r] << 16) | (p.of.system[r] << 8) | p.of.component[r]
+        for key in _distinct(keys):
+            stream = (p.part, key >> 16)
+            askers.setdefault(stream, set()).add(((key >> 8) & 0xFF, key & 0xFF, p.family))
     contested = set()
     for key, sources in askers.items():
         owner = state.owners.get(key)
@@ -799,8 +814,8 @@ def _columns(p: _Part, first_frame: int) -> list[Columns]:
     rows = p.rows
     if not rows.any():
         return out
-    for inst in np.unique(p.instance[rows]).tolist():
-        sel = rows & (p.instance == inst)
+    for inst in _distinct(p.instance[rows]):
+        sel = rows if len(out) == 0 and _single(p.instance[rows]) else rows & (p.instance == inst)
         order = (first_frame + p.of.frame[sel]) * 4 + p.order
         given = {k: np.asarray(v)[sel] for k, v in p.columns.items()}
         out.append(Columns.of(p.record_type, int(inst), order.astype(np.int64), **given))
