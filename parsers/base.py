@@ -41,6 +41,7 @@ from nav_tune.log import PortStats
 from nav_tune.parsers.records import Decoded, Record, records_of
 
 IntArray = npt.NDArray[np.int64]
+_FEW = 16  # frames below which per-frame Python beats NumPy's fixed cost per call
 
 BATCH_BYTES = 1 << 16
 """Input (bytes) ``feed_columns`` may hold before decoding it: enough frames per decode
@@ -191,10 +192,16 @@ class FramedDecoder(Decoder):
         scan = self._scan(buffer, final)
         frames = np.asarray(scan.frames, dtype=np.int64).reshape(-1, 2)
         # Host time of the chunk holding each frame's last byte (see _time_of).
-        chunk = np.searchsorted(
-            np.asarray(self._chunk_ends, dtype=np.int64), frames[:, 0] + frames[:, 1], "left"
-        )
-        times = np.asarray(self._chunk_times, dtype=np.int64)[chunk]
+        if len(frames) < _FEW or len(self._chunk_ends) == 1:
+            times = np.array(
+                [self._time_of(int(e)) for e in (frames[:, 0] + frames[:, 1]).tolist()],
+                dtype=np.int64,
+            )
+        else:
+            chunk = np.searchsorted(
+                np.asarray(self._chunk_ends, dtype=np.int64), frames[:, 0] + frames[:, 1], "left"
+            )
+            times = np.asarray(self._chunk_times, dtype=np.int64)[chunk]
         self.stats.frames += len(frames)
         records = self._decode_frames(buffer, frames, times) if len(frames) else []
         self.stats.crc_errors += scan.crc_errors

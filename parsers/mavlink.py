@@ -637,6 +637,10 @@ def iter_mavlink_messages(buffer: bytes) -> Iterator[MavlinkFrame]:
         yield MavlinkFrame(start, length, message)
 
 
+BULK_MIN_FRAMES = 16
+"""Frames in one decode call from which the bulk decode is used (see ``_decode_frames``)."""
+
+
 class MavlinkDecoder(FramedDecoder):
     """Streaming MAVLink decoder of one port."""
 
@@ -661,7 +665,12 @@ class MavlinkDecoder(FramedDecoder):
 
     def _decode_frames(self, buffer: bytes, frames: IntArray, times: IntArray) -> list[Decoded]:
         """Mapped messages in bulk (:mod:`~nav_tune.parsers.mavlink_columns`), every other
-        frame by pymavlink (counted; it fills no stream)."""
+        frame by pymavlink (counted; it fills no stream). Fewer than
+        :data:`BULK_MIN_FRAMES` frames (a live monitor fed one read at a time) go frame by
+        frame through pymavlink: the same output (tested), without the bulk path's fixed
+        cost per call (tens of NumPy calls, ~0.5 ms)."""
+        if len(frames) < BULK_MIN_FRAMES:
+            return super()._decode_frames(buffer, frames, times)
         buf = np.frombuffer(buffer, dtype=np.uint8)
         head = mavlink_columns.headers(buf, frames[:, 0])
         mapped = np.isin(head.msgid, mavlink_columns.MAPPED_IDS)

@@ -266,17 +266,25 @@ Decoded = Record | Columns
 
 
 def records_of(items: Sequence[Decoded]) -> list[Record]:
-    """The records of a decoder's output, in the order they would be emitted one by one
-    (the rows of its :class:`Columns` merged by their ``order``)."""
+    """The records of a decoder's output (one call's or several calls' in order), in the
+    order they would be emitted one by one: each run of :class:`Columns` has its rows
+    merged by their ``order``; records stay where they are."""
     if not any(isinstance(i, Columns) for i in items):
         return list(items)  # type: ignore[arg-type]
-    keyed: list[tuple[int, int, Record]] = []
-    plain: list[Record] = []
+    out: list[Record] = []
+    run: list[tuple[int, int, Record]] = []
+
+    def close() -> None:
+        run.sort(key=lambda e: (e[0], e[1]))
+        out.extend(r for _, _, r in run)
+        run.clear()
+
     for item in items:
         if isinstance(item, Columns):
             for k, r in zip(item.order.tolist(), item.records(), strict=True):
-                keyed.append((k, len(keyed), r))
+                run.append((k, len(run), r))
         else:
-            plain.append(item)
-    keyed.sort(key=lambda e: (e[0], e[1]))
-    return plain + [r for _, _, r in keyed]
+            close()
+            out.append(item)
+    close()
+    return out

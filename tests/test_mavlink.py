@@ -7,6 +7,7 @@ import dataclasses
 import math
 import random
 import struct
+from typing import Any
 
 import numpy as np
 import pytest
@@ -371,16 +372,20 @@ def test_implausible_fields_are_counted_not_emitted() -> None:
     assert records == [] and dec.stats.implausible == 3 and dec.stats.frames == 3
 
 
-def test_pymavlink_rejection_is_implausible(monkeypatch: pytest.MonkeyPatch) -> None:
-    # Unmapped messages go through pymavlink; mapped ones are decoded in bulk, unaffected.
-    def reject(frame: bytes) -> None:
-        raise dialect.MAVError("unable to unpack")
-
-    monkeypatch.setattr(mavlink, "decode_frame", reject)
+@pytest.mark.parametrize("n", [1, mavlink.BULK_MIN_FRAMES])  # frame by frame; in bulk
+def test_pymavlink_rejection_is_implausible(monkeypatch: pytest.MonkeyPatch, n: int) -> None:
     heartbeat = frame_v2(0, bytes(9))
-    records, dec = decode(heartbeat + mavlink.encode(BaroSample(0, 90000.0, 10.0)))
-    assert len(records) == 1 and dec.stats.implausible == 1 and dec.stats.frames == 2
-    assert dec.stats.messages == {"SCALED_PRESSURE": 1}
+    real = mavlink.decode_frame
+
+    def reject_heartbeats(frame: bytes) -> Any:
+        if bytes(frame) == heartbeat:
+            raise dialect.MAVError("unable to unpack")
+        return real(frame)
+
+    monkeypatch.setattr(mavlink, "decode_frame", reject_heartbeats)
+    records, dec = decode(heartbeat + mavlink.encode(BaroSample(0, 90000.0, 10.0)) * n)
+    assert len(records) == n and dec.stats.implausible == 1 and dec.stats.frames == n + 1
+    assert dec.stats.messages == {"SCALED_PRESSURE": n}
 
 
 # ------------------------------------------------------------------ pymavlink agreement
