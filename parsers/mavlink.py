@@ -670,7 +670,7 @@ class MavlinkDecoder(FramedDecoder):
         frame through pymavlink: the same output (tested), without the bulk path's fixed
         cost per call (tens of NumPy calls, ~0.5 ms)."""
         if len(frames) < BULK_MIN_FRAMES:
-            return super()._decode_frames(buffer, frames, times)
+            return list(super()._decode_frames(buffer, frames, times))
         buf = np.frombuffer(buffer, dtype=np.uint8)
         head = mavlink_columns.headers(buf, frames[:, 0])
         mapped = np.isin(head.msgid, mavlink_columns.MAPPED_IDS)

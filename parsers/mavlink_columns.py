@@ -655,7 +655,8 @@ def payloads(
     short = length < size
     if short.any():
         out[col[None, :] >= length[:, None]] = 0
-    return out.view(dtype).reshape(len(start))
+    rows: Array = out.view(dtype).reshape(len(start))
+    return rows
 
 
 # ------------------------------------------------------------------ the batch
@@ -736,13 +737,13 @@ def _claim(parts: list[_Part], head: Headers, noted: npt.NDArray[np.bool_], stat
         for key in _distinct(keys):
             stream = (p.part, key >> 16)
             askers.setdefault(stream, set()).add(((key >> 8) & 0xFF, key & 0xFF, p.family))
-    contested = set()
-    for key, sources in askers.items():
-        owner = state.owners.get(key)
+    contested: set[tuple[str, int]] = set()
+    for stream, sources in askers.items():
+        owner = state.owners.get(stream)
         if len(sources) == 1 and (owner is None or owner in sources):
-            state.owners.setdefault(key, next(iter(sources)))
+            state.owners.setdefault(stream, next(iter(sources)))
         else:
-            contested.add(key)
+            contested.add(stream)
     base_seen = dict(state.seen)
     noted_index = np.flatnonzero(noted)
     noted_source = _source_key(head.system[noted_index], head.component[noted_index])

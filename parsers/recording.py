@@ -5,7 +5,7 @@ Threads, so that nothing waits on anything slower than itself:
 * one reader per port (:func:`_read_port`) stamps each read with the host clock the
   moment it returns and queues it, twice: for the writer and for the monitor;
 * one writer (:class:`_Writer`), the only thread that touches the disk: a slow or full
-  disk never delays a read (the queue takes up the slack);
+  disk never delays a read (the queue takes up the slack, up to a bound: see below);
 * one monitor (:class:`_Monitor`) feeds every read to the decoder the port's protocol
   registers, for the live status (bytes, frames, CRC errors, rate): decoding never
   delays the writer either;
@@ -20,6 +20,17 @@ clean stop writes the summary. A port that goes away is a warning, reopened each
 :data:`REOPEN_S` until it is back, and the others go on;
 a disk that refuses a write ends the recording with an error, the file so far kept.
 
+Memory is bounded: each queue (:class:`ReadQueue`) holds at most :data:`QUEUE_BYTES`
+(the writer's; about 12 minutes of a 921600-baud port) or :data:`MONITOR_QUEUE_BYTES`
+(the monitor's) of reads. Policy when a queue is full (a disk stalled that long): the
+new read is dropped from that queue — never one already queued, so what reaches the file
+is every read up to the stall and every read after it, each intact — counted per port
+(``dropped_reads``/``dropped_bytes`` in the summary and the status) and warned about
+once when the dropping starts and once when it ends. The reader is never blocked:
+blocking it would leave the bytes in the serial driver's buffer (a few KiB, full within
+milliseconds at a high baud rate), lost there without a count. Reads dropped only from
+the monitor's queue are still recorded; the live status then undercounts.
+
 Host time: ``time.time_ns()`` (UTC) is paired with ``time.monotonic_ns()`` once, at the
 start (:class:`HostClock`, kept in the ``recording`` record); each read is stamped UTC at
 start + monotonic time since, so a clock step during the flight (NTP) bends no interval.
@@ -27,6 +38,7 @@ start + monotonic time since, so a clock step during the flight (NTP) bends no i
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import datetime
 import logging
@@ -56,7 +68,79 @@ DRAIN_S = 0.5  # s: at most this long, at a stop, to take what the ports already
 RECORD = "recording"  # metadata record: the host clock pairing, ports, part number
 _NS = 1_000_000_000
 
+QUEUE_BYTES = 64 << 20  # bytes of reads the writer's queue holds at most
+MONITOR_QUEUE_BYTES = 16 << 20  # bytes of reads the monitor's queue holds at most
+
 Read = tuple[str, int, bytes]  # (port name, host time ns, bytes of one read)
+
+
+class ReadQueue:
+    """A FIFO of reads holding at most ``limit_bytes`` of data (see the module docstring
+    for the policy): :meth:`put` drops, counts and warns about a read that does not fit;
+    :meth:`end` queues the end mark, always accepted. ``name`` says whose queue it is in
+    the warnings."""
+
+    def __init__(self, limit_bytes: int, name: str) -> None:
+        self.limit_bytes, self.name = limit_bytes, name
+        self.dropped: dict[str, list[int]] = {}  # port → [reads, bytes] dropped
+        self._items: collections.deque[Read | None] = collections.deque()
+        self._bytes = 0
+        self._dropping: dict[str, int] = {}  # port → reads dropped in the current overflow
+        self._ready = threading.Condition()
+
+    @property
+    def queued_bytes(self) -> int:
+        """Bytes of reads waiting in the queue now."""
+        with self._ready:
+            return self._bytes
+
+    def put(self, item: Read) -> bool:
+        """Queue a read; False (the read dropped and counted) when it does not fit."""
+        port, _, data = item
+        with self._ready:
+            if self._bytes + len(data) > self.limit_bytes:
+                counts = self.dropped.setdefault(port, [0, 0])
+                counts[0] += 1
+                counts[1] += len(data)
+                if port not in self._dropping:
+                    log_.warning(
+                        "port %s: the %s is %d MiB behind: dropping reads until it catches up",
+                        port, self.name, self.limit_bytes >> 20,
+                    )  # fmt: skip
+                self._dropping[port] = self._dropping.get(port, 0) + 1
+                return False
+            if port in self._dropping:
+                log_.warning(
+                    "port %s: the %s caught up; %d reads were dropped",
+                    port, self.name, self._dropping.pop(port),
+                )  # fmt: skip
+            self._items.append(item)
+            self._bytes += len(data)
+            self._ready.notify()
+            return True
+
+    def end(self) -> None:
+        """Queue the end mark (after every read already queued)."""
+        with self._ready:
+            self._items.append(None)
+            self._ready.notify()
+
+    def get(self, timeout: float | None = None) -> Read | None:
+        """The oldest read, or None for the end mark; :class:`queue.Empty` when nothing
+        came within ``timeout`` s (None: wait as long as it takes)."""
+        with self._ready:
+            if not self._ready.wait_for(lambda: bool(self._items), timeout):
+                raise queue.Empty
+            item = self._items.popleft()
+            if item is not None:
+                self._bytes -= len(item[2])
+            return item
+
+    def dropped_counts(self, port: str) -> tuple[int, int]:
+        """(reads, bytes) of ``port`` dropped so far."""
+        with self._ready:
+            reads, size = self.dropped.get(port, (0, 0))
+            return reads, size
 
 
 @dataclass(frozen=True)
@@ -118,11 +202,12 @@ class _Writer(threading.Thread):
         clock: HostClock,
         split_ns: int | None,
         stop: threading.Event,
+        queue_bytes: int = QUEUE_BYTES,
     ) -> None:
         super().__init__(name="nav-tune record writer", daemon=True)
         self.output, self.ports, self.vehicle = output, ports, dict(vehicle)
         self.clock, self.split_ns, self.stop = clock, split_ns, stop
-        self.queue: queue.SimpleQueue[Read | None] = queue.SimpleQueue()
+        self.queue = ReadQueue(queue_bytes, "writer")
         self.files: list[Path] = []
         self.reads = dict.fromkeys((p.name for p in ports), 0)
         self.error: str | None = None  # why the disk refused, when it did
@@ -231,20 +316,23 @@ class _Writer(threading.Thread):
 @dataclass(frozen=True)
 class PortStatus:
     """A port's counts so far: ``reads``; the decoder's ``stats``; ``lost``: why the port
-    went away (None while it is there)."""
+    went away (None while it is there); ``dropped_reads``/``dropped_bytes``: reads the
+    writer's full queue dropped (see the module docstring)."""
 
     name: str
     reads: int
     stats: PortStats
     lost: str | None
+    dropped_reads: int = 0
+    dropped_bytes: int = 0
 
 
 class _Monitor(threading.Thread):
     """Decodes a copy of every read with the port's registered decoder, for the status."""
 
-    def __init__(self, ports: list[RecordPort]) -> None:
+    def __init__(self, ports: list[RecordPort], queue_bytes: int = MONITOR_QUEUE_BYTES) -> None:
         super().__init__(name="nav-tune record monitor", daemon=True)
-        self.queue: queue.SimpleQueue[Read | None] = queue.SimpleQueue()
+        self.queue = ReadQueue(queue_bytes, "live status decoder")
         self.decoders: dict[str, Decoder] = {
             p.name: registry.get(p.protocol).decoder(p.metadata()) for p in ports
         }
@@ -303,7 +391,7 @@ class _Reader:
         source: Source,
         *,
         clock: HostClock,
-        queues: tuple[queue.SimpleQueue[Read | None], ...],
+        queues: tuple[ReadQueue, ...],
         stop: threading.Event,
     ) -> None:
         self.port, self.clock, self.queues, self.stop = port, clock, queues, stop
@@ -410,7 +498,12 @@ class _Run:
         return (self.clock.now_ns() - self.clock.utc_ns) / _NS
 
     def snapshot(self) -> list[PortStatus]:
-        return self.monitor.snapshot({r.port.name: r.lost for r in self.readers})
+        ports = self.monitor.snapshot({r.port.name: r.lost for r in self.readers})
+        out = []
+        for p in ports:
+            reads, size = self.writer.queue.dropped_counts(p.name)
+            out.append(dataclasses.replace(p, dropped_reads=reads, dropped_bytes=size))
+        return out
 
     def wait(self, duration_s: float | None, status: Status | None, period_s: float) -> str:
         """Wait for the end; why it came ("duration", "stopped" or "disk"). A port that
@@ -435,8 +528,8 @@ class _Run:
         self.stop.set()
         for t in self.threads:
             t.join()
-        self.writer.queue.put(None)
-        self.monitor.queue.put(None)
+        self.writer.queue.end()
+        self.monitor.queue.end()
         self.writer.join()
         self.monitor.join()
 
@@ -452,12 +545,14 @@ def record(
     status: Status | None = None,
     status_period_s: float = 1.0,
     started: Callable[[list[Path]], None] | None = None,
+    queue_bytes: int = QUEUE_BYTES,
 ) -> dict[str, Any]:
     """Record ``ports`` into ``output`` (or its parts, a new one each ``split_s`` s of host
     time) until ``duration_s`` s have passed or ``stop`` is set (a port that goes away is
     reopened until it is back);
     ``status(ports, seconds)`` is called every ``status_period_s`` s and ``started(files)``
-    once every port is open and being read. Returns the summary
+    once every port is open and being read; ``queue_bytes`` bounds the reads waiting for
+    the disk (see the module docstring for what a full queue does). Returns the summary
     ``nav-tune record --json`` prints; a disk error is a :class:`NavTuneError` after the
     recording so far has been kept."""
     stop = stop if stop is not None else threading.Event()
@@ -465,7 +560,13 @@ def record(
     sources = open_sources(ports)
     clock = HostClock.start()
     writer = _Writer(
-        output, ports, vehicle=vehicle or {}, clock=clock, split_ns=split_ns, stop=stop
+        output,
+        ports,
+        vehicle=vehicle or {},
+        clock=clock,
+        split_ns=split_ns,
+        stop=stop,
+        queue_bytes=queue_bytes,
     )
     try:
         monitor = _Monitor(ports)
@@ -520,6 +621,8 @@ def _summary(run: _Run, reason: str) -> dict[str, Any]:
             **s.stats.as_dict(),
             "lost": s.lost,
             "outages": outages[p.name],
+            "dropped_reads": s.dropped_reads,
+            "dropped_bytes": s.dropped_bytes,
         }
     return {
         "output": str(run.writer.output),

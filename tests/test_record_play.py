@@ -43,7 +43,14 @@ from nav_tune.logfile import load_log
 from nav_tune.parsers import registry
 from nav_tune.parsers.capture import RawCapture
 from nav_tune.parsers.ports import parse_play_port, parse_record_port
-from nav_tune.parsers.recording import FLUSH_S, REOPEN_S, PortStatus, parse_duration, record
+from nav_tune.parsers.recording import (
+    FLUSH_S,
+    REOPEN_S,
+    PortStatus,
+    ReadQueue,
+    parse_duration,
+    record,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / "examples" / "sample_capture.mcap"
@@ -758,3 +765,78 @@ def test_port_and_duration_grammar() -> None:
     ]  # fmt: skip
     with pytest.raises(NavTuneError, match="more than 0"):
         parse_duration("0s", "--split")
+
+
+# ------------------------------------------------------------------ bounded queues
+
+
+def test_a_stalled_consumer_bounds_the_queue_and_the_drops_are_counted(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """A writer that stops taking reads (a disk stall): the queue keeps at most its bound,
+    drops the newest reads, not the queued ones, counts them per port and warns once when
+    the dropping starts and once when it ends; then it takes reads again."""
+    q = ReadQueue(10_000, "writer")
+    stalled = threading.Event()
+    got: list[tuple[str, int, bytes]] = []
+
+    def consume() -> None:
+        stalled.wait()
+        while (item := q.get(timeout=TIMEOUT_S)) is not None:
+            got.append(item)
+
+    consumer = threading.Thread(target=consume)
+    consumer.start()
+    caplog.set_level(logging.WARNING, logger="nav_tune.parsers.recording")
+    accepted = [
+        (port, i, bytes([i % 256]) * 100)
+        for i in range(1000)
+        for port in ("imu", "gps")
+        if q.put((port, i, bytes([i % 256]) * 100))
+    ]
+    assert q.queued_bytes <= 10_000 and len(accepted) == 100
+    assert [a[1] for a in accepted] == [i for i in range(50) for _ in (0, 1)]  # the oldest
+    assert q.dropped_counts("imu") == (950, 95_000) and q.dropped_counts("gps") == (950, 95_000)
+    stalled.set()
+    while q.queued_bytes:
+        time.sleep(0.01)
+    assert q.put(("imu", 5000, b"after")) and q.dropped_counts("imu") == (950, 95_000)
+    q.end()
+    consumer.join(TIMEOUT_S)
+    assert got == [*accepted, ("imu", 5000, b"after")]
+    messages = [r.getMessage() for r in caplog.records]
+    assert sum("imu: the writer is 0 MiB behind" in m for m in messages) == 1
+    assert sum("gps: the writer is 0 MiB behind" in m for m in messages) == 1
+    assert [m for m in messages if "caught up" in m] == [
+        "port imu: the writer caught up; 950 reads were dropped"
+    ]  # gps has not put a read since
+
+
+def test_record_counts_the_reads_a_full_queue_drops(tmp_path: Path) -> None:
+    """``record`` with a writer queue smaller than any read: every read is dropped from the
+    file, and the summary says how many and how many bytes; the live status still counts
+    them (the monitor's own queue has room)."""
+    datagrams = [bytes([i]) * (20 + i) for i in range(30)]
+    port = free_port(socket.SOCK_DGRAM)
+    stop = threading.Event()
+    sent = threading.Event()
+
+    def status(ports: list[PortStatus], _elapsed_s: float) -> None:
+        if sent.is_set() and ports[0].reads == len(datagrams):
+            stop.set()
+
+    def send(_files: list[Path]) -> None:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            for d in datagrams:
+                s.sendto(d, ("127.0.0.1", port))
+        sent.set()
+
+    result = record(
+        [parse_record_port(f"imu=udp://127.0.0.1:{port}:mavlink")], tmp_path / "q.mcap",
+        stop=stop, status=status, status_period_s=0.02, started=send, duration_s=TIMEOUT_S,
+        queue_bytes=19,
+    )  # fmt: skip
+    imu = result["ports"]["imu"]
+    assert (imu["dropped_reads"], imu["dropped_bytes"]) == (30, sum(map(len, datagrams)))
+    assert imu["reads"] == 0 and imu["bytes"] == sum(map(len, datagrams))
+    assert reads_by_port(tmp_path / "q.mcap").get("imu", []) == []

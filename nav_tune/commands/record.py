@@ -105,10 +105,13 @@ class StatusLines:
                     f"{(p.stats.frames - before.stats.frames) / dt:,.1f} frames/s"
                 )
             lost = f", LOST: {p.lost}" if p.lost else ""
+            dropped = (
+                f", {p.dropped_reads:,} reads DROPPED (disk behind)" if p.dropped_reads else ""
+            )
             lines.append(
                 Text(
                     f"{p.name} ({p.stats.protocol}): {p.stats.bytes:,} B, {p.stats.frames:,} "
-                    f"frames, {p.stats.crc_errors:,} CRC errors{rate}{lost}"
+                    f"frames, {p.stats.crc_errors:,} CRC errors{rate}{lost}{dropped}"
                 )
             )
         self.live.update(Group(*lines), refresh=True)
