@@ -27,7 +27,7 @@ import numpy as np
 
 from nav_tune.errors import NavTuneError
 from nav_tune.parsers.capture import RawCapture
-from nav_tune.parsers.ports import Endpoint, PortLostError, Sink, TcpSink, open_sink
+from nav_tune.parsers.ports import Endpoint, PortLostError, PtySink, Sink, TcpSink, open_sink
 
 log_ = logging.getLogger(__name__)
 
@@ -123,7 +123,7 @@ def open_sinks(
             except NavTuneError as exc:
                 raise NavTuneError(f"port {name}: {exc}") from None
         for name, sink in sinks.items():
-            if isinstance(sink, TcpSink):
+            if isinstance(sink, TcpSink | PtySink):
                 if waiting is not None:
                     waiting(name, sink.endpoint)
                 if not sink.accept(stop):
@@ -165,6 +165,9 @@ def play(
     if not any(p.t_ns for p in plays.values()):
         raise NavTuneError(f"{path}: the ports {', '.join(targets)} hold no reads")
     sinks = open_sinks(targets, bauds, stop, waiting)
+    targets = {  # a pty is named by the slave path it got
+        n: s.endpoint if isinstance(s, PtySink) else targets[n] for n, s in sinks.items()
+    }
     t0 = min(p.t_ns[0] for p in plays.values() if p.t_ns)
     period = _loop_period_ns(plays) if loop else None
     start = time.monotonic_ns() + round(LEAD_S * _NS)

@@ -8,9 +8,11 @@ A port is named on the command line as ``NAME=WHERE``:
   u-blox receiver's TCP output), each optionally followed by ``,KEY=VALUE`` channel
   metadata (``sensor=radar``, ``range_unit=cm``…; :func:`parse_record_port`);
 * ``play``: ``NAME=DEVICE[:BAUD]`` (a serial port or a pty; the baud defaults to the
-  recorded port's), ``NAME=udp://HOST:PORT`` (send datagrams there) or
+  recorded port's), ``NAME=udp://HOST:PORT`` (send datagrams there),
   ``NAME=tcp://HOST:PORT`` (listen there and serve the first client that connects, as a
-  receiver's TCP port would; :func:`parse_play_port`).
+  receiver's TCP port would) or ``NAME=pty`` (a new pseudo-terminal pair, in raw mode:
+  play prints the slave's path, e.g. ``/dev/pts/7``, for the flight code to open as
+  its serial port, and starts once it is open; :func:`parse_play_port`).
 
 A :class:`Source` returns what one read of the port returned (one ``os.read`` of a
 serial device, one datagram, one ``recv``), which is what the raw-capture profile
@@ -29,6 +31,7 @@ import select
 import socket
 import termios
 import threading
+import tty
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -49,7 +52,9 @@ class PortLostError(Exception):
 @dataclass(frozen=True)
 class Endpoint:
     """Where a port is: ``kind`` ``serial`` (``address`` the device, ``baud`` bit/s or
-    None when not given), ``udp`` or ``tcp`` (``address`` the host, ``port`` its number)."""
+    None when not given), ``udp`` or ``tcp`` (``address`` the host, ``port`` its number),
+    ``pty`` (a pseudo-terminal pair ``play`` makes: ``address`` the slave's path once
+    made, "" before)."""
 
     kind: str
     address: str
@@ -59,6 +64,8 @@ class Endpoint:
     def __str__(self) -> str:
         if self.kind == "serial":
             return self.address
+        if self.kind == "pty":
+            return self.address or "pty"
         host = f"[{self.address}]" if ":" in self.address else self.address
         return f"{self.kind}://{host}:{self.port}"
 
@@ -154,7 +161,11 @@ def parse_record_port(spec: str) -> RecordPort:
 
 def parse_play_port(spec: str) -> tuple[str, Endpoint]:
     """A ``play --port`` argument: (name, where to write it) (module docstring)."""
-    name, where = _split_name(spec, "NAME=DEVICE[:BAUD], NAME=udp://HOST:PORT or tcp://HOST:PORT")
+    name, where = _split_name(
+        spec, "NAME=DEVICE[:BAUD], NAME=udp://HOST:PORT, tcp://HOST:PORT or NAME=pty"
+    )
+    if where == "pty":
+        return name, Endpoint("pty", "")
     scheme, url, rest = where.partition("://")
     if url:
         if scheme not in _SCHEMES:
@@ -402,8 +413,60 @@ class TcpSink:
         self._server.close()
 
 
+class PtySink:
+    """A new pseudo-terminal pair: play writes the master, a program opens the slave
+    (``endpoint.address``) as its serial port. Raw mode (no echo, no newline translation:
+    the bytes arrive as recorded); no baud rate (a pty has no line rate).
+
+    Written by hand (``os.openpty``, ``termios`` via ``tty``; pyserial opens ports, it
+    makes none). While no program has the slave open, the master polls as hung up
+    (Linux): :meth:`accept` waits for the program as :class:`TcpSink` waits for its
+    client, and a write after the program closed it is a lost port."""
+
+    def __init__(self) -> None:
+        try:
+            self._master, slave = os.openpty()
+        except OSError as exc:
+            raise NavTuneError(f"cannot make a pseudo-terminal: {exc.strerror}") from None
+        try:
+            tty.setraw(slave)
+            self.endpoint = Endpoint("pty", os.ttyname(slave))
+        finally:
+            os.close(slave)  # the program opens its own; ours would hide its open/close
+        self._poll = select.poll()
+        self._poll.register(self._master, select.POLLOUT | select.POLLHUP)
+
+    def _open_by_someone(self, timeout_s: float) -> bool:
+        events = self._poll.poll(max(timeout_s, 0.0) * 1000)
+        return bool(events) and not any(e & select.POLLHUP for _, e in events)
+
+    def accept(self, stop: threading.Event, poll_s: float = 0.2) -> bool:
+        """Wait until a program opens the slave (True), or for ``stop`` (False)."""
+        while not stop.is_set():
+            if self._open_by_someone(0.0):
+                return True
+            stop.wait(min(poll_s, 0.05))
+        return False
+
+    def write(self, data: bytes) -> None:
+        view = memoryview(data)
+        while view:
+            if not self._open_by_someone(0.0) and not self._open_by_someone(0.05):
+                raise PortLostError(f"the program reading {self.endpoint} closed it")
+            try:
+                view = view[os.write(self._master, view) :]
+            except OSError as exc:
+                raise PortLostError(f"write failed: {exc.strerror}") from None
+
+    def close(self) -> None:
+        with contextlib.suppress(OSError):
+            os.close(self._master)
+
+
 def open_sink(endpoint: Endpoint, default_baud: int) -> Sink:
     """Open a port for writing (:class:`NavTuneError` naming it when it cannot be)."""
+    if endpoint.kind == "pty":
+        return PtySink()
     if endpoint.kind == "udp":
         return UdpSink(endpoint)
     if endpoint.kind == "tcp":

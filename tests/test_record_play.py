@@ -356,6 +356,34 @@ def test_play_then_record_is_byte_identical_per_port(tmp_path: Path) -> None:
     assert "the other end closed the connection" in json.loads(stdout)["ports"]["gps"]["lost"]
 
 
+def test_play_into_its_own_pty_pair(tmp_path: Path) -> None:
+    """``--port NAME=pty``: play makes a pseudo-terminal pair, prints the slave's path,
+    starts once a program opens it, and the program reads the port's bytes unchanged
+    (raw mode: no newline translation, no echo)."""
+    original = b"".join(reads_by_port(SAMPLE)["mag"])
+    play = Proc("play", SAMPLE, "--speed", "20", "--json", "--port", "mag=pty")
+    play.wait_for("waiting for a program to open it")
+    line = next(x for x in play.err if "port mag: pty " in x)
+    path = line.split("port mag: pty ", 1)[1].split(":", 1)[0]
+    assert path.startswith("/dev/")
+    fd = os.open(path, os.O_RDWR | os.O_NOCTTY)
+    got = bytearray()
+    try:
+        deadline = time.monotonic() + TIMEOUT_S
+        while len(got) < len(original) and time.monotonic() < deadline:
+            ready, _, _ = select.select([fd], [], [], 1.0)
+            if ready:
+                got += os.read(fd, 65536)
+        rc, stdout, err = play.finish()
+    finally:
+        os.close(fd)
+    assert rc == 0, err
+    assert bytes(got) == original and b"\r" in original  # a CR would show a translation
+    result = json.loads(stdout)
+    assert result["complete"] and result["ports"]["mag"]["target"] == path
+    assert result["ports"]["mag"]["bytes"] == len(original)
+
+
 def test_play_loops_until_stopped(tmp_path: Path) -> None:
     """``--loop`` starts the capture again; SIGTERM stops it cleanly with a report."""
     port = free_port(socket.SOCK_DGRAM)
@@ -760,6 +788,7 @@ def test_port_and_duration_grammar() -> None:
     assert parse_record_port("x=COM3:115200:novatel-oem").sensor == "gps"  # the protocol's first
     assert parse_play_port("imu=/dev/pts/7") == ("imu", parse_play_port("imu=/dev/pts/7")[1])
     assert parse_play_port("imu=/dev/ttyUSB0:921600")[1].baud == 921600
+    assert parse_play_port("imu=pty")[1].kind == "pty" and str(parse_play_port("a=pty")[1]) == "pty"
     assert [parse_duration(t, "--split") for t in ("600", "90s", "10min", "2h", "1.5s")] == [
         600.0, 90.0, 600.0, 7200.0, 1.5,
     ]  # fmt: skip

@@ -2,7 +2,8 @@
 
 ``nav-tune play CAPTURE --port imu=/dev/pts/7 --port gps=tcp://127.0.0.1:3001 [--speed 1.0]
 [--loop]`` writes each named port's recorded reads, unmodified, to a serial port or pty,
-a UDP destination or the client of a TCP server it opens, at ``--speed`` × the recorded
+a UDP destination, the client of a TCP server it opens or a pseudo-terminal pair it makes
+(``--port imu=pty``: the slave's path is printed on stderr), at ``--speed`` × the recorded
 timing, so that flight code or a ground station can be fed a recorded or simulated
 flight (hardware in the loop). It ends when the capture does (with ``--loop``, at
 SIGINT/SIGTERM) and reports how late the writes were: p50, p99 and max
@@ -38,8 +39,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="NAME=WHERE",
         help="where to write the capture's port NAME, repeatable: NAME=DEVICE[:BAUD] (a serial "
         "port or pty; the baud defaults to the recorded one), NAME=udp://HOST:PORT (one "
-        "datagram per recorded read) or NAME=tcp://HOST:PORT (listen there; play starts when "
-        "every TCP port has its client)",
+        "datagram per recorded read), NAME=tcp://HOST:PORT (listen there; play starts when "
+        "every TCP port has its client) or NAME=pty (a new pseudo-terminal pair: its slave "
+        "path is printed; play starts when a program has it open)",
     )
     parser.add_argument(
         "--speed", type=float, default=1.0, help="times the recorded rate (default 1.0)"
@@ -48,7 +50,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _waiting(name: str, endpoint: Endpoint) -> None:
-    print(f"nav-tune play: port {name}: waiting for a client on {endpoint}", file=sys.stderr)
+    if endpoint.kind == "pty":
+        where = f"pty {endpoint}: waiting for a program to open it"
+    else:
+        where = f"waiting for a client on {endpoint}"
+    print(f"nav-tune play: port {name}: {where}", file=sys.stderr)
     sys.stderr.flush()
 
 
