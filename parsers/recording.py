@@ -215,6 +215,7 @@ class _Writer(threading.Thread):
         self._cap: CaptureWriter | None = None
         self._boundary: int | None = None
         self._last_ns: int | None = None
+        self._part_reads = 0  # reads in the current file
         self._ended = False  # the end of the queue was taken
 
     def open_first(self) -> None:
@@ -236,6 +237,7 @@ class _Writer(threading.Thread):
             cap.__exit__(type(exc), exc, exc.__traceback__)
             raise
         self._cap = cap
+        self._part_reads = 0  # reads in this file
         self.files.append(path)
 
     def _record(self, part: int) -> dict[str, Any]:
@@ -281,14 +283,21 @@ class _Writer(threading.Thread):
         assert self._cap is not None
         self._cap.write(port, t_ns, data)
         self.reads[port] += 1
+        self._part_reads += 1
         self._last_ns = t_ns
 
     def _rotate(self, t_ns: int) -> None:
-        """Close this file and open the next: the read at ``t_ns`` is the new file's first,
-        so every read is in exactly one file and none is lost between two."""
+        """Past a boundary of the host-time grid (start + k × split): close this file and
+        open the next, the read at ``t_ns`` the new file's first, so every read is in
+        exactly one file and none is lost between two. Rotation happens on a read, and
+        only out of a file that holds reads: a silent period (no port sent anything for
+        one or more parts' time) makes no empty part; its reads, when they come, start
+        the next part (or go on in the current one if it has none yet). The boundary
+        moves to the next grid line after ``t_ns``."""
         assert self._boundary is not None and self.split_ns is not None
-        self._close()
-        self._open(len(self.files) + 1)
+        if self._part_reads:
+            self._close()
+            self._open(len(self.files) + 1)
         periods = (t_ns - self._boundary) // self.split_ns + 1
         self._boundary += periods * self.split_ns
 

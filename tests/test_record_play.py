@@ -576,6 +576,37 @@ def test_split_rotates_files_without_a_gap(tmp_path: Path) -> None:
     assert together == {"imu": original["imu"], "gps": original["gps"]}
 
 
+def test_split_makes_no_empty_part_for_a_silent_period(tmp_path: Path) -> None:
+    """``--split`` 0.25 s, a burst, more than four parts' time of silence, a burst: two
+    parts, each holding one burst (silence before the first read makes no empty first
+    part either), every read in exactly one of them."""
+    port = free_port(socket.SOCK_DGRAM)
+    bursts = [[bytes([b, i]) * 10 for i in range(20)] for b in (1, 2)]
+    stop = threading.Event()
+
+    def send(_files: list[Path]) -> None:
+        def run() -> None:
+            time.sleep(0.6)  # silence first: the first part must not be left empty
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                for i, burst in enumerate(bursts):
+                    if i:
+                        time.sleep(1.2)
+                    for d in burst:
+                        s.sendto(d, ("127.0.0.1", port))
+            time.sleep(0.3)
+            stop.set()
+
+        threading.Thread(target=run, daemon=True).start()
+
+    result = record(
+        [parse_record_port(f"imu=udp://127.0.0.1:{port}:mavlink")], tmp_path / "f.mcap",
+        split_s=0.25, stop=stop, started=send, duration_s=TIMEOUT_S,
+    )  # fmt: skip
+    files = [Path(f) for f in result["files"]]
+    assert [reads_by_port(f).get("imu", []) for f in files] == bursts
+    assert [f.name for f in files] == ["f-001.mcap", "f-002.mcap"]
+
+
 def test_a_port_that_comes_back_is_reopened(
     tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:

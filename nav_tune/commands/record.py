@@ -63,7 +63,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--split",
         metavar="DURATION",
         help="start a new file every DURATION of host time (600, 90s, 10min, 2h): "
-        "OUTPUT-001.mcap, OUTPUT-002.mcap, …; no read is lost between two",
+        "OUTPUT-001.mcap, OUTPUT-002.mcap, …; no read is lost between two, and a silent "
+        "period makes no empty file (the next read starts the next one)",
     )
     parser.add_argument(
         "--duration", type=float, metavar="S", help="stop after S seconds (default: at SIGINT)"
