@@ -8,16 +8,17 @@ the local NED tangent plane about the log origin with pymap3d.
 
 from __future__ import annotations
 
-import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import fields
+from itertools import groupby
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import pymap3d
 
 from nav_tune.log import FIX_2D, KINDS, AnyArray, Log, Origin, Stream, instance_name, sorted_stream
-from nav_tune.parsers.records import Columns, Decoded, GpsPosition, NavState, Record, record_kind
+from nav_tune.parsers.records import Columns, Decoded, Record, record_kind
 
 _GEODETIC_KINDS = ("gps_position", "onboard_estimate", "truth")
 _NOT_COLUMNS = ("instance", "truth")
@@ -52,13 +53,15 @@ class StreamAssembler:
             group.append(r)
 
     def first_fix(self) -> Origin | None:
-        """The earliest position with at least a 2-D fix (GPS first, then estimates), as an origin."""
-        candidates: list[tuple[int, int, Origin]] = []
-        for (_, kind, _), items in self._groups.items():
-            found = _first_position(kind, items)
+        """The earliest position with at least a 2-D fix (GPS first, then estimates), as an
+        origin; of positions at the same host time, the first port's, then the lowest
+        instance's (an order that does not depend on how a decoder grouped its output)."""
+        candidates: list[tuple[int, int, tuple[int, str, int], Origin]] = []
+        for key, items in self._groups.items():
+            found = _first_position(key[1], items)
             if found is not None:
-                candidates.append(found)
-        return min(candidates, key=lambda c: (c[0], c[1]))[2] if candidates else None
+                candidates.append((found[0], found[1], key, found[2]))
+        return min(candidates, key=lambda c: c[:3])[3] if candidates else None
 
     def build(self, log: Log) -> None:
         """Add every assembled stream to ``log`` (its origin must already be set if needed)."""
@@ -76,61 +79,82 @@ class StreamAssembler:
             )
 
 
+_ORIGIN_RANK = {"gps_position": 0, "onboard_estimate": 1}  # GPS first, then estimates
+# (not "truth": a simulator's truth is no measurement to take an origin from)
+
+
 def _first_position(kind: str, items: list[Record | Columns]) -> tuple[int, int, Origin] | None:
-    """A group's first position usable as an origin: (GPS 0 / estimate 1, t_ns, origin)."""
-    for item in items:
-        if isinstance(item, Columns):
-            c = item.columns
-            if item.record_type is GpsPosition:
-                hits = np.flatnonzero(c["fix_type"] >= FIX_2D)
-                rank = 0
-            elif item.record_type is NavState and kind != "truth":
-                hits = np.flatnonzero(np.isfinite(c["lat_deg"]))
-                rank = 1
-            else:
-                return None
-            if len(hits):
-                i = int(hits[0])
-                where = Origin(
-                    float(c["lat_deg"][i]), float(c["lon_deg"][i]), float(c["height_m"][i])
-                )
-                return rank, int(c["t_ns"][i]), where
-            continue
-        if isinstance(item, GpsPosition) and item.fix_type >= FIX_2D:
-            return 0, item.t_ns, Origin(item.lat_deg, item.lon_deg, item.height_m)
-        if isinstance(item, NavState) and kind != "truth" and math.isfinite(item.lat_deg):
-            return 1, item.t_ns, Origin(item.lat_deg, item.lon_deg, item.height_m)
+    """A group's first position (in record order) usable as an origin: (GPS 0 / estimate 1,
+    host time t_ns in ns, origin: degrees and metres above the ellipsoid)."""
+    rank = _ORIGIN_RANK.get(kind)
+    if rank is None:
+        return None
+    for block in _iter_blocks(items):  # lazily: the first block with a fix ends the search
+        hits = np.flatnonzero(_usable(kind, block))
+        if len(hits):
+            i = int(hits[0])
+            lat, lon, h = (float(block[k][i]) for k in ("lat_deg", "lon_deg", "height_m"))
+            return rank, int(block["t_ns"][i]), Origin(lat, lon, h)
     return None
 
 
-def _blocks(items: list[Record | Columns]) -> list[dict[str, Any]]:
-    """A group's items as column blocks in arrival order (a run of records becomes one)."""
-    blocks: list[dict[str, Any]] = []
-    run: list[Record] = []
+def _usable(kind: str, block: dict[str, Any]) -> npt.NDArray[np.bool_]:
+    """Per row of a block, whether it can be the origin: a GPS fix of at least 2-D, an
+    estimate with a latitude."""
+    if kind == "gps_position":
+        usable: npt.NDArray[np.bool_] = np.asarray(block["fix_type"]) >= FIX_2D
+    else:
+        usable = np.isfinite(np.asarray(block["lat_deg"], dtype=float))
+    return usable
 
-    def close() -> None:
-        if run:
-            names = [f.name for f in fields(run[0]) if f.name not in _NOT_COLUMNS]
-            blocks.append({n: [getattr(r, n) for r in run] for n in names})
-            run.clear()
 
-    for item in items:
-        if isinstance(item, Columns):
-            close()
-            block: dict[str, Any] = {k: v for k, v in item.columns.items() if k != "truth"}
-            block.setdefault("sensor_time_ns", [None] * len(item))
-            blocks.append(block)
+def _iter_blocks(items: list[Record | Columns]) -> Iterator[dict[str, Any]]:
+    """A group's items as column blocks (one sequence per column, each in its field's
+    unit), in record order: each run of records becomes one block, and so does each run of
+    :class:`Columns`. A stream may be filled by several messages of one port (ATTITUDE and
+    LOCAL_POSITION_NED both fill the onboard estimate), each decoded in bulk into its own
+    Columns: their rows are merged by ``order`` so that the stream's rows (and so its
+    stable sort by t_ns, where rows share a host time) are those the records make."""
+    for columns, run in groupby(items, key=lambda item: isinstance(item, Columns)):
+        group = list(run)
+        if columns:
+            yield _columns_block([c for c in group if isinstance(c, Columns)])
         else:
-            run.append(item)
-    close()
-    return blocks
+            yield _records_block([r for r in group if not isinstance(r, Columns)])
+
+
+def _records_block(run: list[Record]) -> dict[str, Any]:
+    """A run of records (all of one type) as a block of Python lists."""
+    names = [f.name for f in fields(run[0]) if f.name not in _NOT_COLUMNS]
+    return {n: [getattr(r, n) for r in run] for n in names}
+
+
+def _columns_block(batch: list[Columns]) -> dict[str, Any]:
+    """A run of :class:`Columns` (all of one record type) as one block, rows merged by
+    ``order``. ``sensor_time_ns`` is a column only when every Columns has it; otherwise
+    it is None on every row, as in a record run where some record carries none (then
+    the stream gets no such column either way)."""
+    names = [k for k in batch[0].columns if k not in _NOT_COLUMNS and k != "sensor_time_ns"]
+    if all("sensor_time_ns" in c.columns for c in batch):
+        names.append("sensor_time_ns")
+    if len(batch) == 1:
+        block: dict[str, Any] = {n: batch[0].columns[n] for n in names}
+    else:
+        # The rows in the order the records would have come one by one.
+        rows = np.argsort(np.concatenate([c.order for c in batch]), kind="stable")
+        block = {n: np.concatenate([c.columns[n] for c in batch])[rows] for n in names}
+    if "sensor_time_ns" not in block:
+        block["sensor_time_ns"] = [None] * sum(len(c) for c in batch)
+    return block
 
 
 def _to_stream(
     name: str, items: list[Record | Columns], origin: Origin | None, meta: dict[str, str]
 ) -> Stream:
+    """One group's stream: its blocks concatenated (each column cast to its declared
+    dtype by :class:`Stream`), pn/pe/pd (m) about ``origin``, sorted by t_ns."""
     kind = name.split(".", 1)[0]
-    blocks = _blocks(items)
+    blocks = list(_iter_blocks(items))
     columns: dict[str, Any] = {}
     for n in [*(k for k in blocks[0] if k != "sensor_time_ns"), "sensor_time_ns"]:
         parts = [b[n] for b in blocks]

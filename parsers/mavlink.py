@@ -7,8 +7,8 @@ each verified frame is decoded by pymavlink (``MAVLink.decode``), which zero-fil
 MAVLink 2 payloads truncated of their trailing zeros and ignores signatures (no key
 is configured: a log reader cannot check a signature, and the CRC has already
 protected the frame). A checksum-valid frame pymavlink rejects, or whose fields are
-not physically possible (non-finite, latitude beyond ±90°, zero quaternion…), is
-counted in ``stats.implausible`` and emits nothing.
+not physically possible (non-finite, latitude beyond ±90°, zero quaternion, a
+``time_usec`` past the year 2262…), is counted in ``stats.implausible`` and emits nothing.
 
 :func:`records_from_message` maps one pymavlink message onto records; the decoder
 and the ``.tlog`` reader both use it. Units and frames of the records (SI, body FRD,
@@ -271,8 +271,16 @@ def _field(msg: Any, name: str, default: int) -> Any:
     return getattr(msg, name) if name in type(msg).fieldnames else default
 
 
+_INT64_MAX = 2**63 - 1
+
+
 def _usec(msg: Any) -> int:
-    return int(msg.time_usec) * 1000
+    """``time_usec`` (µs) in ns; implausible after the year 2262, where no int64 ns
+    column (``sensor_time_ns``) can hold it."""
+    t_ns = int(msg.time_usec) * 1000
+    if t_ns > _INT64_MAX:
+        raise ImplausibleMessageError(f"time_usec {msg.time_usec}")
+    return t_ns
 
 
 def _boot_ms(msg: Any) -> int:

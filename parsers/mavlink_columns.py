@@ -64,7 +64,7 @@ _PRESS_BIT = 0x200  # HIGHRES_IMU_UPDATED_ABS_PRESSURE
 _TEMP_BIT = 0x1000  # HIGHRES_IMU_UPDATED_TEMPERATURE
 _SIGNAL_INVALID = 1  # DISTANCE_SENSOR.signal_quality: "1 = invalid signal"
 _SQRT2 = math.sqrt(2.0)
-# time_usec × 1000 no longer fits an int64 beyond this: such rows keep Python ints.
+# time_usec × 1000 no longer fits an int64 beyond this (µs).
 _USEC_INT64 = (2**63 - 1) // 1000
 
 HEIGHT_MSL_GPS = "MSL, not ellipsoidal, where GPS_RAW_INT/GPS2_RAW had no alt_ellipsoid"
@@ -241,11 +241,11 @@ def _finite_sum(*values: npt.NDArray[np.float64]) -> npt.NDArray[np.bool_]:
 
 
 def _usec(rows: _Rows) -> Array:
+    """``time_usec`` in ns; beyond int64 ns (after the year 2262) the row is implausible."""
     t = rows.p["time_usec"]
-    if len(t) and int(t.max()) > _USEC_INT64:  # beyond int64 ns: Python ints, as records hold
-        big: Array = t.astype(object) * 1000
-        return big
-    return t.astype(np.int64) * 1000
+    late = t > _USEC_INT64
+    rows.bad |= late
+    return np.where(late, 0, t).astype(np.int64) * 1000
 
 
 def _boot_ms(rows: _Rows) -> Array:

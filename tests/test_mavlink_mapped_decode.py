@@ -1,5 +1,6 @@
 """The mapped-message decode (``mavlink._decode_mapped``) returns what pymavlink's own
-``MAVLink.decode`` returns, frame by frame, and the decoder's records are unchanged.
+``MAVLink.decode`` returns, frame by frame, the decoder's records are unchanged, and the
+assembler builds bit-identical streams of the bulk path's columns and of the records.
 
 The reference is pymavlink itself, on random payloads of every mapped message: any
 length from empty to longer than the message (MAVLink 2 truncation, v1 frames, extra
@@ -21,7 +22,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as dialect
 
-from nav_tune.parsers import mavlink, mavlink_columns, registry
+from nav_tune.log import Log, Origin
+from nav_tune.parsers import mavlink, mavlink_columns, registry, tlog
+from nav_tune.parsers.assemble import StreamAssembler
 from nav_tune.parsers.base import FramedDecoder
 from nav_tune.parsers.records import Decoded, Record, records_of
 
@@ -149,34 +152,74 @@ class _Reference(mavlink.MavlinkDecoder):
     _decode_frames = FramedDecoder._decode_frames  # type: ignore[assignment]
 
 
-def _decode_all(
-    cls: type[mavlink.MavlinkDecoder], data: bytes, cuts: list[int], columns: bool = False
-) -> tuple[list[Record], Any, Any]:
+def _feed_all(
+    cls: type[mavlink.MavlinkDecoder], reads: list[tuple[bytes, int]], columns: bool
+) -> tuple[list[Decoded], mavlink.MavlinkDecoder]:
+    """``reads`` (bytes, host time in ns) fed one by one through ``feed`` (records) or
+    ``feed_columns`` (records and Columns): the decoder's output and the decoder."""
     dec = cls()
     out: list[Decoded] = []
-    points = sorted({c % (len(data) + 1) for c in cuts})
-    for i, (a, b) in enumerate(zip([0, *points], [*points, len(data)], strict=True)):
-        if columns:
-            out.extend(dec.feed_columns(data[a:b], i * 1000))
-        else:
-            out.extend(dec.feed(data[a:b], i * 1000))
+    for data, t_ns in reads:
+        out.extend(dec.feed_columns(data, t_ns) if columns else dec.feed(data, t_ns))
     out.extend(dec.finish_columns() if columns else dec.finish())
-    state = dec.state
-    return records_of(out), dec.stats, (state.owners, state.seen, state.dropped, state.stream_meta)
+    return out, dec
+
+
+def _link_state(dec: mavlink.MavlinkDecoder) -> tuple[Any, ...]:
+    s = dec.state
+    return s.owners, s.seen, s.dropped, s.stream_meta
 
 
 def _record_key(r: Record) -> tuple[Any, ...]:
     return (type(r), [_value_key(v) for v in dataclasses.astuple(r)])
 
 
-def _assert_same(data: bytes, cuts: list[int]) -> int:
-    want = _decode_all(_Reference, data, cuts)
+def _streams(items: list[Decoded], meta: dict[str, str]) -> Log:
+    """The log the assembler builds of one port's decoder output (origin: its first fix)."""
+    assembler = StreamAssembler()
+    assembler.add("port", items, meta)
+    log_ = Log(origin=assembler.first_fix())
+    assembler.build(log_)
+    return log_
+
+
+def _origin_key(origin: Origin | None) -> Any:
+    return None if origin is None else [_value_key(v) for v in dataclasses.astuple(origin)]
+
+
+def _assert_same_streams(want: Log, got: Log) -> None:
+    """Same origin (bit for bit), stream names, meta and columns: names, order, dtypes
+    and every value's bits (NaN positions and payloads included)."""
+    assert _origin_key(got.origin) == _origin_key(want.origin)
+    assert [s.name for s in got] == [s.name for s in want]
+    for a, b in zip(want, got, strict=True):
+        assert b.meta == a.meta, a.name
+        assert list(b.columns) == list(a.columns), a.name
+        for name, column in a.columns.items():
+            assert b.columns[name].dtype == column.dtype, (a.name, name)
+            assert b.columns[name].tobytes() == column.tobytes(), (a.name, name)
+
+
+def _assert_same_reads(reads: list[tuple[bytes, int]]) -> int:
+    """The bulk decoder, fed ``reads`` through ``feed`` and through ``feed_columns``, gives
+    the per-message path's records, statistics and link state, and the assembler builds
+    the same streams of its records and of its columns. Returns the number of records."""
+    want, ref = _feed_all(_Reference, reads, False)
     for columns in (False, True):
-        got = _decode_all(mavlink.MavlinkDecoder, data, cuts, columns)
-        assert [_record_key(r) for r in got[0]] == [_record_key(r) for r in want[0]]
-        assert got[1] == want[1]
-        assert got[2] == want[2]
-    return len(want[0])
+        got, dec = _feed_all(mavlink.MavlinkDecoder, reads, columns)
+        assert [_record_key(r) for r in records_of(got)] == [_record_key(r) for r in want]
+        assert dec.stats == ref.stats
+        assert _link_state(dec) == _link_state(ref)
+        if columns:
+            _assert_same_streams(_streams(want, ref.stream_meta), _streams(got, dec.stream_meta))
+    return len(want)
+
+
+def _assert_same(data: bytes, cuts: list[int]) -> int:
+    """:func:`_assert_same_reads` of ``data`` cut at ``cuts``."""
+    points = sorted({c % (len(data) + 1) for c in cuts})
+    pieces = zip([0, *points], [*points, len(data)], strict=True)
+    return _assert_same_reads([(data[a:b], i * 1000) for i, (a, b) in enumerate(pieces)])
 
 
 def _random_frame(rng: random.Random, systems: list[int]) -> bytes:
@@ -244,11 +287,53 @@ def _shared_files() -> list[Path]:
 @pytest.mark.parametrize("path", _shared_files(), ids=lambda p: p.name)
 def test_every_shared_capture_decodes_as_before(path: Path) -> None:
     """Every file in ../shared/data fed as a MAVLink port (none is a MAVLink capture; a
-    binary log holds chance frames whose CRC happens to verify): the same frames, records
-    and statistics as the per-message path, in 4 KiB reads."""
+    binary log holds chance frames whose CRC happens to verify): the same frames, records,
+    statistics and streams as the per-message path, in 4 KiB reads."""
     data = path.read_bytes()
     _assert_same(data, list(range(4096, len(data), 4096)))
 
 
 def test_shared_data_is_there() -> None:
     assert len(_shared_files()) >= 20 or not SHARED_DATA.is_dir()
+
+
+def _is_tlog(path: Path) -> bool:
+    with path.open("rb") as f:
+        return path.suffix == ".tlog" or tlog.sniff_tlog(f.read(1 << 12), path)
+
+
+def _shared_tlogs() -> list[Any]:
+    """The MAVLink tlogs in ../shared/data; when there is none, one skipped case saying so
+    (so that the test's absence shows in the report rather than passing unseen)."""
+    found = [p for p in _shared_files() if _is_tlog(p)]
+    if found:
+        return found
+    where = "is absent" if not SHARED_DATA.is_dir() else "holds no MAVLink tlog"
+    reason = f"{SHARED_DATA} {where}: no real tlog to compare streams on"
+    return [pytest.param(None, marks=pytest.mark.skip(reason=reason), id="no-shared-tlog")]
+
+
+def _tlog_reads(buf: bytes) -> list[tuple[bytes, int]]:
+    """A tlog's frames, one per read at its tlog time (ns), as the tlog reader feeds them."""
+    return [(buf[s : s + n], stamp_us * 1000) for stamp_us, s, n in tlog.walk(buf).records]
+
+
+@pytest.mark.parametrize("path", _shared_tlogs(), ids=lambda p: getattr(p, "name", p))
+def test_every_shared_tlog_gives_the_same_streams(path: Path) -> None:
+    """A real tlog: records, statistics and every column of every stream as the
+    per-message path's."""
+    assert _assert_same_reads(_tlog_reads(path.read_bytes())) > 0
+
+
+def test_a_generated_tlog_gives_the_same_streams() -> None:
+    """What the shared-tlog test checks, on a tlog of every record kind the encoder writes
+    (several frames per timestamp, so rows of one stream share host times and their order
+    decides the stable sort), while ../shared/data holds no tlog."""
+    rng = random.Random(3)
+    frames = [
+        registry.get("mavlink").encode(r)
+        for r in registry.get("mavlink").example_records(rng, 3000)
+    ]
+    stamp_us = [1_700_000_000_000_000 + 2500 * (i // 3) for i in range(len(frames))]
+    buf = b"".join(struct.pack(">Q", t) + f for t, f in zip(stamp_us, frames, strict=True))
+    assert _assert_same_reads(_tlog_reads(buf)) == len(frames)
