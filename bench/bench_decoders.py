@@ -1,7 +1,9 @@
 """Decoder throughput against widely used reference parsers, measured in one run.
 
-* MAVLink: nav_tune's decoder (C++ frame scan + CRC, pymavlink field decode,
-  records out) against pymavlink's own ``MAVLink.parse_buffer`` on the same bytes.
+* MAVLink: nav_tune's decoder as ingest runs it (``feed_columns``: C++ frame scan +
+  CRC, the mapped messages decoded in bulk with NumPy into columns) against pymavlink's
+  own ``MAVLink.parse_buffer`` on the same bytes (frames/s; every frame is a mapped
+  message).
 * NovAtel OEM4: nav_tune's decoder against pyubx2's ``UBXReader`` on a UBX
   NAV-PVT stream of similar size (no comparably used NovAtel parser exists
   on PyPI, so the reference is the same job for the other common receiver).
@@ -59,8 +61,8 @@ def _nav_tune(protocol: str, data: bytes) -> Callable[[], int]:
     def run() -> int:
         dec: Decoder = registry.get(protocol).decoder()
         for i in range(0, len(data), CHUNK):
-            dec.feed(data[i : i + CHUNK], i)
-        dec.finish()
+            dec.feed_columns(data[i : i + CHUNK], i)
+        dec.finish_columns()
         return dec.stats.frames
 
     return run
@@ -132,8 +134,8 @@ def _decode_port(protocol: str, options: dict[str, str], reads: list[Any]) -> Ca
     def run() -> int:
         dec = registry.get(protocol).decoder(options)
         for t_ns, data in reads:
-            dec.feed(data, t_ns)
-        dec.finish()
+            dec.feed_columns(data, t_ns)
+        dec.finish_columns()
         return dec.stats.frames
 
     return run

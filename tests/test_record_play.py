@@ -43,7 +43,14 @@ from nav_tune.logfile import load_log
 from nav_tune.parsers import registry
 from nav_tune.parsers.capture import RawCapture
 from nav_tune.parsers.ports import parse_play_port, parse_record_port
-from nav_tune.parsers.recording import FLUSH_S, REOPEN_S, PortStatus, parse_duration, record
+from nav_tune.parsers.recording import (
+    FLUSH_S,
+    REOPEN_S,
+    PortStatus,
+    ReadQueue,
+    parse_duration,
+    record,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / "examples" / "sample_capture.mcap"
@@ -349,6 +356,34 @@ def test_play_then_record_is_byte_identical_per_port(tmp_path: Path) -> None:
     assert "the other end closed the connection" in json.loads(stdout)["ports"]["gps"]["lost"]
 
 
+def test_play_into_its_own_pty_pair(tmp_path: Path) -> None:
+    """``--port NAME=pty``: play makes a pseudo-terminal pair, prints the slave's path,
+    starts once a program opens it, and the program reads the port's bytes unchanged
+    (raw mode: no newline translation, no echo)."""
+    original = b"".join(reads_by_port(SAMPLE)["mag"])
+    play = Proc("play", SAMPLE, "--speed", "20", "--json", "--port", "mag=pty")
+    play.wait_for("waiting for a program to open it")
+    line = next(x for x in play.err if "port mag: pty " in x)
+    path = line.split("port mag: pty ", 1)[1].split(":", 1)[0]
+    assert path.startswith("/dev/")
+    fd = os.open(path, os.O_RDWR | os.O_NOCTTY)
+    got = bytearray()
+    try:
+        deadline = time.monotonic() + TIMEOUT_S
+        while len(got) < len(original) and time.monotonic() < deadline:
+            ready, _, _ = select.select([fd], [], [], 1.0)
+            if ready:
+                got += os.read(fd, 65536)
+        rc, stdout, err = play.finish()
+    finally:
+        os.close(fd)
+    assert rc == 0, err
+    assert bytes(got) == original and b"\r" in original  # a CR would show a translation
+    result = json.loads(stdout)
+    assert result["complete"] and result["ports"]["mag"]["target"] == path
+    assert result["ports"]["mag"]["bytes"] == len(original)
+
+
 def test_play_loops_until_stopped(tmp_path: Path) -> None:
     """``--loop`` starts the capture again; SIGTERM stops it cleanly with a report."""
     port = free_port(socket.SOCK_DGRAM)
@@ -539,6 +574,37 @@ def test_split_rotates_files_without_a_gap(tmp_path: Path) -> None:
             together[name] += reads
     original = reads_by_port(SAMPLE)
     assert together == {"imu": original["imu"], "gps": original["gps"]}
+
+
+def test_split_makes_no_empty_part_for_a_silent_period(tmp_path: Path) -> None:
+    """``--split`` 0.25 s, a burst, more than four parts' time of silence, a burst: two
+    parts, each holding one burst (silence before the first read makes no empty first
+    part either), every read in exactly one of them."""
+    port = free_port(socket.SOCK_DGRAM)
+    bursts = [[bytes([b, i]) * 10 for i in range(20)] for b in (1, 2)]
+    stop = threading.Event()
+
+    def send(_files: list[Path]) -> None:
+        def run() -> None:
+            time.sleep(0.6)  # silence first: the first part must not be left empty
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                for i, burst in enumerate(bursts):
+                    if i:
+                        time.sleep(1.2)
+                    for d in burst:
+                        s.sendto(d, ("127.0.0.1", port))
+            time.sleep(0.3)
+            stop.set()
+
+        threading.Thread(target=run, daemon=True).start()
+
+    result = record(
+        [parse_record_port(f"imu=udp://127.0.0.1:{port}:mavlink")], tmp_path / "f.mcap",
+        split_s=0.25, stop=stop, started=send, duration_s=TIMEOUT_S,
+    )  # fmt: skip
+    files = [Path(f) for f in result["files"]]
+    assert [reads_by_port(f).get("imu", []) for f in files] == bursts
+    assert [f.name for f in files] == ["f-001.mcap", "f-002.mcap"]
 
 
 def test_a_port_that_comes_back_is_reopened(
@@ -753,8 +819,84 @@ def test_port_and_duration_grammar() -> None:
     assert parse_record_port("x=COM3:115200:novatel-oem").sensor == "gps"  # the protocol's first
     assert parse_play_port("imu=/dev/pts/7") == ("imu", parse_play_port("imu=/dev/pts/7")[1])
     assert parse_play_port("imu=/dev/ttyUSB0:921600")[1].baud == 921600
+    assert parse_play_port("imu=pty")[1].kind == "pty" and str(parse_play_port("a=pty")[1]) == "pty"
     assert [parse_duration(t, "--split") for t in ("600", "90s", "10min", "2h", "1.5s")] == [
         600.0, 90.0, 600.0, 7200.0, 1.5,
     ]  # fmt: skip
     with pytest.raises(NavTuneError, match="more than 0"):
         parse_duration("0s", "--split")
+
+
+# ------------------------------------------------------------------ bounded queues
+
+
+def test_a_stalled_consumer_bounds_the_queue_and_the_drops_are_counted(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """A writer that stops taking reads (a disk stall): the queue keeps at most its bound,
+    drops the newest reads, not the queued ones, counts them per port and warns once when
+    the dropping starts and once when it ends; then it takes reads again."""
+    q = ReadQueue(10_000, "writer")
+    stalled = threading.Event()
+    got: list[tuple[str, int, bytes]] = []
+
+    def consume() -> None:
+        stalled.wait()
+        while (item := q.get(timeout=TIMEOUT_S)) is not None:
+            got.append(item)
+
+    consumer = threading.Thread(target=consume)
+    consumer.start()
+    caplog.set_level(logging.WARNING, logger="nav_tune.parsers.recording")
+    accepted = [
+        (port, i, bytes([i % 256]) * 100)
+        for i in range(1000)
+        for port in ("imu", "gps")
+        if q.put((port, i, bytes([i % 256]) * 100))
+    ]
+    assert q.queued_bytes <= 10_000 and len(accepted) == 100
+    assert [a[1] for a in accepted] == [i for i in range(50) for _ in (0, 1)]  # the oldest
+    assert q.dropped_counts("imu") == (950, 95_000) and q.dropped_counts("gps") == (950, 95_000)
+    stalled.set()
+    while q.queued_bytes:
+        time.sleep(0.01)
+    assert q.put(("imu", 5000, b"after")) and q.dropped_counts("imu") == (950, 95_000)
+    q.end()
+    consumer.join(TIMEOUT_S)
+    assert got == [*accepted, ("imu", 5000, b"after")]
+    messages = [r.getMessage() for r in caplog.records]
+    assert sum("imu: the writer is 0 MiB behind" in m for m in messages) == 1
+    assert sum("gps: the writer is 0 MiB behind" in m for m in messages) == 1
+    assert [m for m in messages if "caught up" in m] == [
+        "port imu: the writer caught up; 950 reads were dropped"
+    ]  # gps has not put a read since
+
+
+def test_record_counts_the_reads_a_full_queue_drops(tmp_path: Path) -> None:
+    """``record`` with a writer queue smaller than any read: every read is dropped from the
+    file, and the summary says how many and how many bytes; the live status still counts
+    them (the monitor's own queue has room)."""
+    datagrams = [bytes([i]) * (20 + i) for i in range(30)]
+    port = free_port(socket.SOCK_DGRAM)
+    stop = threading.Event()
+    sent = threading.Event()
+
+    def status(ports: list[PortStatus], _elapsed_s: float) -> None:
+        if sent.is_set() and ports[0].reads == len(datagrams):
+            stop.set()
+
+    def send(_files: list[Path]) -> None:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            for d in datagrams:
+                s.sendto(d, ("127.0.0.1", port))
+        sent.set()
+
+    result = record(
+        [parse_record_port(f"imu=udp://127.0.0.1:{port}:mavlink")], tmp_path / "q.mcap",
+        stop=stop, status=status, status_period_s=0.02, started=send, duration_s=TIMEOUT_S,
+        queue_bytes=19,
+    )  # fmt: skip
+    imu = result["ports"]["imu"]
+    assert (imu["dropped_reads"], imu["dropped_bytes"]) == (30, sum(map(len, datagrams)))
+    assert imu["reads"] == 0 and imu["bytes"] == sum(map(len, datagrams))
+    assert reads_by_port(tmp_path / "q.mcap").get("imu", []) == []

@@ -63,7 +63,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--split",
         metavar="DURATION",
         help="start a new file every DURATION of host time (600, 90s, 10min, 2h): "
-        "OUTPUT-001.mcap, OUTPUT-002.mcap, …; no read is lost between two",
+        "OUTPUT-001.mcap, OUTPUT-002.mcap, …; no read is lost between two, and a silent "
+        "period makes no empty file (the next read starts the next one)",
     )
     parser.add_argument(
         "--duration", type=float, metavar="S", help="stop after S seconds (default: at SIGINT)"
@@ -105,10 +106,13 @@ class StatusLines:
                     f"{(p.stats.frames - before.stats.frames) / dt:,.1f} frames/s"
                 )
             lost = f", LOST: {p.lost}" if p.lost else ""
+            dropped = (
+                f", {p.dropped_reads:,} reads DROPPED (disk behind)" if p.dropped_reads else ""
+            )
             lines.append(
                 Text(
                     f"{p.name} ({p.stats.protocol}): {p.stats.bytes:,} B, {p.stats.frames:,} "
-                    f"frames, {p.stats.crc_errors:,} CRC errors{rate}{lost}"
+                    f"frames, {p.stats.crc_errors:,} CRC errors{rate}{lost}{dropped}"
                 )
             )
         self.live.update(Group(*lines), refresh=True)
