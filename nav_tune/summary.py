@@ -140,16 +140,21 @@ def input_warnings(inputs: ReplayInputs, *, log: bool = True) -> list[str]:
 
 
 def summarize(
-    log: Log, result: ReplayResult, inputs: ReplayInputs, init: InitialState, wall_s: float
-) -> dict[str, Any]:
+    log: Log, result: ReplayResult, inputs: ReplayInputs, init: InitialState, wall_s: float,
+    *, log_warnings: bool = True,
+) -> dict[str, Any]:  # fmt: skip
     """The estimate's JSON summary: counts, speed (``wall_s``: seconds it took), per-sensor
     statistics, and errors against the truth (top level and ``truth``; the onboard estimate's
     own errors against the truth in ``truth.onboard``) and against the onboard estimate
-    (``vs_onboard``)."""
+    (``vs_onboard``). ``log_warnings``: also log the inputs' warnings (a stage that runs the
+    estimator on inputs it changed on purpose, as the compass's reference, says no)."""
     t = inputs.imu.t_s
     duration_s = float(t[-1] - t[0]) if len(t) > 1 else 0.0
     summary: dict[str, Any] = {
-        "warnings": [*input_warnings(inputs), *([init.fallback] if init.fallback else [])],
+        "warnings": [
+            *input_warnings(inputs, log=log_warnings),
+            *([init.fallback] if init.fallback else []),
+        ],
         "duration_s": duration_s,
         "imu_stream": inputs.imu_stream,
         # The IMU samples of the log from the initialisation on: the same count for the

@@ -71,11 +71,13 @@ def run_smoother(
     progress: Progress | None = None,
     resolved: ResolvedConfig | None = None,
     smoother_config: ResolvedSmootherConfig | None = None,
+    log_warnings: bool = True,
 ) -> SmootherOutcome:
     """Smooth ``log`` (see the module doc); ``progress(description, done, total)`` follows
     the stages and the solver's iterations. ``resolved`` and ``smoother_config``, when
     given, stand for the filter and ``[smoother]`` configuration ``config_path`` would
-    give (a stage that made its own configuration, as tuning does, passes it whole)."""
+    give (a stage that made its own configuration, as tuning does, passes it whole).
+    ``log_warnings``: log the inputs' warnings (they stay in the summary either way)."""
     resolved_smoother = smoother_config or resolve_smoother_config(config_path)
     smoother = resolved_smoother.config
     resolved = resolved or resolve_for_log(log, config_path)
@@ -98,7 +100,7 @@ def run_smoother(
         progress("marginals and output", 0, 1)
     result = smoothed_result(sg, solution, cfg, inputs.t0_ns)
     wall_s = time.perf_counter() - start
-    summary = summarize(log, result, inputs, init, wall_s)
+    summary = summarize(log, result, inputs, init, wall_s, log_warnings=log_warnings)
     summary.update(
         engine="smoother",
         solver=solution.solver,

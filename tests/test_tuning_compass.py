@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 
 from nav_tune.log import Log
 from nav_tune.logfile import save_log
@@ -106,7 +107,7 @@ def test_against_truth_every_injected_term_is_inside_its_interval(
 
 
 def test_against_the_smoother_the_tuned_replay_heading_error_is_below_half_a_degree(
-    simulated_log: SimLog,
+    simulated_log: SimLog, caplog: pytest.LogCaptureFixture
 ) -> None:
     """The product's reference: the smoother with the magnetometer off, its heading from GPS
     against the IMU at the GPS timing the tune finds. Its own heading error (a few tenths
@@ -114,6 +115,8 @@ def test_against_the_smoother_the_tuned_replay_heading_error_is_below_half_a_deg
     log = _iron_log(simulated_log, "aggressive", 120.0)
     start = _uncalibrated(log)
     fit = calibrate_log(log, start, "smoother")
+    # The reference switched the magnetometer off itself: no "not used" warning for the user.
+    assert "not used" not in caplog.text
     p = fit.parameters
     np.testing.assert_allclose(p["hard_iron_t"].value, HARD_IRON_T, atol=0.5e-6)
     np.testing.assert_allclose(p["soft_iron"].value, _soft_elements(SOFT_IRON), atol=0.01)

@@ -442,7 +442,9 @@ def compass_reference(
         result = driver.replay(inputs, blind, driver.initial_state(log, inputs, blind))
     else:
         blind_resolved = ResolvedConfig(blind, resolved.sources, resolved.path)
-        result = run_smoother(log, resolved=blind_resolved, progress=progress).result
+        # The magnetometer is off on purpose here: its "not used" warning is not the user's.
+        smoothed = run_smoother(log, resolved=blind_resolved, progress=progress, log_warnings=False)
+        result = smoothed.result
     return result.t_s, result.x[:, 6:10]
 
 
