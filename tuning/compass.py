@@ -95,10 +95,10 @@ class CompassFit:
     ``parameters``: ``mag.hard_iron_t`` (T, sensor axes), ``mag.soft_iron`` (the 6 distinct
     elements of the symmetric S: xx, yy, zz, xy, xz, yz), ``mag.declination_rad`` and the
     field's inclination (rad, no configuration key: the flight code's heading update does
-    not use it) and ``mag.latency_s`` (s, arrival − validity), each method ``compass``. ``heading_rms_deg``: RMS of the tilt-compensated
-    compass heading minus the reference's, ``{"before", "after"}`` (the configuration's
-    calibration, the fitted one); ``field_rms_ut``: RMS of |calibrated field| − F (µT),
-    before and after. ``yaw_coverage_deg``: the circle the reference heading covered in 10°
+    not use it) and ``mag.latency_s`` (s, arrival − validity), each method ``compass``.
+    ``heading_rms_deg``: RMS of the tilt-compensated compass heading minus the reference's,
+    ``{"before", "after"}`` (the configuration's calibration, the fitted one);
+    ``field_rms_ut``: RMS of |calibrated field| − F (µT), before and after. ``yaw_coverage_deg``: the circle the reference heading covered in 10°
     bins; ``readings`` used and ``outliers`` dropped; ``intensity_t``: the F held.
     """
 
