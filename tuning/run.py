@@ -290,8 +290,8 @@ def run_tune(
     ``compass``: also calibrate the compass (:mod:`nav_tune.tuning.compass`) against that
     reference attitude (one of its ``REFERENCES``; None: keep the configuration's). The
     reference's heading comes from GPS against the IMU, which needs the GPS latencies and
-    lever arm right (50 ms off turns a smoother's heading by degrees), so a first tune
-    without the calibration gives them; the calibration is fitted at its configuration,
+    lever arm right (left at 0 against 51 and 124 ms, they turned the smoother's heading by
+    2–10° on the aggressive flight), so a first tune without the calibration gives them; the calibration is fitted at its configuration,
     and the tune is repeated from the input configuration with the calibration in it (the
     magnetometer's noise and latency then fitted to calibrated readings): twice the time."""
     start = time.perf_counter()
