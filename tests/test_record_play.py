@@ -28,6 +28,7 @@ import tty
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -193,6 +194,36 @@ def reads_by_port(path: Path) -> dict[str, list[bytes]]:
     for port, _t, data in RawCapture(path).chunks():
         reads.setdefault(port.name, []).append(data)
     return reads
+
+
+def _record_datagrams(
+    path: Path, datagrams: list[bytes], **options: Any
+) -> tuple[dict[str, Any], list[list[PortStatus]]]:
+    """``record`` one UDP MAVLink port ``imu`` into ``path`` while ``datagrams`` are sent to it
+    from localhost, until the live status has counted every one of them (``options``: more
+    ``record`` keywords). Returns the summary and every live status seen."""
+    port = free_port(socket.SOCK_DGRAM)
+    seen: list[list[PortStatus]] = []
+    stop = threading.Event()
+    sent = threading.Event()
+
+    def status(ports: list[PortStatus], _elapsed_s: float) -> None:
+        seen.append(ports)
+        if sent.is_set() and ports[0].reads == len(datagrams):
+            stop.set()
+
+    def send(_files: list[Path]) -> None:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            for d in datagrams:
+                s.sendto(d, ("127.0.0.1", port))
+        sent.set()
+
+    result = record(
+        [parse_record_port(f"imu=udp://127.0.0.1:{port}:mavlink")], path,
+        stop=stop, status=status, status_period_s=0.02, started=send, duration_s=TIMEOUT_S,
+        **options,
+    )  # fmt: skip
+    return result, seen
 
 
 def joined(reads: dict[str, list[bytes]]) -> dict[str, bytes]:
@@ -663,26 +694,7 @@ def test_the_live_status_counts_what_the_registered_decoder_finds(tmp_path: Path
     for d in datagrams:
         want.feed(d, 0)
     assert want.stats.crc_errors > 0 and want.stats.frames > 0
-    port = free_port(socket.SOCK_DGRAM)
-    seen: list[list[PortStatus]] = []
-    stop = threading.Event()
-    sent = threading.Event()
-
-    def status(ports: list[PortStatus], _elapsed_s: float) -> None:
-        seen.append(ports)
-        if sent.is_set() and ports[0].reads == len(datagrams):
-            stop.set()
-
-    def send(_files: list[Path]) -> None:
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            for d in datagrams:
-                s.sendto(d, ("127.0.0.1", port))
-        sent.set()
-
-    result = record(
-        [parse_record_port(f"imu=udp://127.0.0.1:{port}:mavlink")], tmp_path / "s.mcap",
-        stop=stop, status=status, status_period_s=0.02, started=send, duration_s=TIMEOUT_S,
-    )  # fmt: skip
+    result, seen = _record_datagrams(tmp_path / "s.mcap", datagrams)
     assert result["stopped_by"] == "stopped"
     last = seen[-1][0]
     assert (last.stats.frames, last.stats.crc_errors) == (want.stats.frames, want.stats.crc_errors)
@@ -877,25 +889,7 @@ def test_record_counts_the_reads_a_full_queue_drops(tmp_path: Path) -> None:
     file, and the summary says how many and how many bytes; the live status still counts
     them (the monitor's own queue has room)."""
     datagrams = [bytes([i]) * (20 + i) for i in range(30)]
-    port = free_port(socket.SOCK_DGRAM)
-    stop = threading.Event()
-    sent = threading.Event()
-
-    def status(ports: list[PortStatus], _elapsed_s: float) -> None:
-        if sent.is_set() and ports[0].reads == len(datagrams):
-            stop.set()
-
-    def send(_files: list[Path]) -> None:
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            for d in datagrams:
-                s.sendto(d, ("127.0.0.1", port))
-        sent.set()
-
-    result = record(
-        [parse_record_port(f"imu=udp://127.0.0.1:{port}:mavlink")], tmp_path / "q.mcap",
-        stop=stop, status=status, status_period_s=0.02, started=send, duration_s=TIMEOUT_S,
-        queue_bytes=19,
-    )  # fmt: skip
+    result, _ = _record_datagrams(tmp_path / "q.mcap", datagrams, queue_bytes=19)
     imu = result["ports"]["imu"]
     assert (imu["dropped_reads"], imu["dropped_bytes"]) == (30, sum(map(len, datagrams)))
     assert imu["reads"] == 0 and imu["bytes"] == sum(map(len, datagrams))

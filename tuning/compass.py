@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Final
 
 import numpy as np
@@ -109,7 +109,6 @@ class CompassFit:
     readings: int
     outliers: int
     intensity_t: float
-    values: dict[str, float] = field(default_factory=dict)  # every unknown, fitted or held
     reference: str = ""  # what the attitude came from (:data:`REFERENCES`)
 
     def to_json(self) -> dict[str, Any]:
@@ -410,7 +409,6 @@ def calibrate_compass(
         readings=int(np.count_nonzero(keep)),
         outliers=int(np.count_nonzero(~keep)),
         intensity_t=intensity_t,
-        values=dict(zip(NAMES, (float(v) for v in x), strict=True)),
     )
 
 
@@ -418,18 +416,17 @@ REFERENCES: Final = ("smoother", "ekf", "truth")
 
 
 def compass_reference(
-    log: Log, resolved: ResolvedConfig, source: str, progress: Progress | None = None
+    log: Log, resolved: ResolvedConfig, source: str, t0_ns: int, progress: Progress | None = None
 ) -> tuple[F64, F64]:
-    """(t_s on the replay clock, q_wxyz body → NED) of a reference attitude whose heading
-    does not come from the compass: ``smoother`` (the GTSAM smoother with the magnetometer
-    off: the heading from GPS against the IMU), ``ekf`` (the EKF so, faster and weaker: no
-    future data), or ``truth`` (a simulation's)."""
+    """(t_s on the replay clock that starts at ``t0_ns``, q_wxyz body → NED) of a reference
+    attitude whose heading does not come from the compass: ``smoother`` (the GTSAM smoother
+    with the magnetometer off: the heading from GPS against the IMU), ``ekf`` (the EKF so,
+    faster and weaker: no future data), or ``truth`` (a simulation's)."""
     if source not in REFERENCES:
         raise NavTuneError(
             f"compass reference must be one of {', '.join(REFERENCES)}, not {source!r}"
         )
     blind = resolved.config.with_values({"mag.enabled": False})
-    inputs = driver.replay_inputs(log, blind)
     if source == "truth":
         if "truth" not in log:
             raise NavTuneError("compass reference 'truth': the log has no truth stream")
@@ -437,8 +434,9 @@ def compass_reference(
         q = np.stack(
             [np.asarray(truth[c], dtype=np.float64) for c in ("qw", "qx", "qy", "qz")], axis=1
         )
-        return (truth.t_ns - inputs.t0_ns).astype(np.float64) * 1e-9, q
+        return (truth.t_ns - t0_ns).astype(np.float64) * 1e-9, q
     if source == "ekf":
+        inputs = driver.replay_inputs(log, blind)
         result = driver.replay(inputs, blind, driver.initial_state(log, inputs, blind))
     else:
         blind_resolved = ResolvedConfig(blind, resolved.sources, resolved.path)
@@ -462,15 +460,16 @@ def calibrate_log(
     """:func:`calibrate_compass` of ``log``'s raw magnetometer readings against the
     ``reference`` attitude (:func:`compass_reference`), starting from ``resolved``."""
     config = resolved.config
-    raw = driver.replay_inputs(
+    uncalibrated = driver.replay_inputs(
         log,
         config.with_values(
             {"mag.hard_iron_t": [0.0, 0.0, 0.0], "mag.soft_iron": np.eye(3).tolist()}
         ),
-    ).mag
+    )
+    raw = uncalibrated.mag
     if len(raw.t_s) == 0:
         raise NavTuneError("compass calibration: the log has no magnetometer readings")
-    ref_t, ref_q = compass_reference(log, resolved, reference, progress)
+    ref_t, ref_q = compass_reference(log, resolved, reference, uncalibrated.t0_ns, progress)
     site = site_field(log)
     fit = calibrate_compass(
         raw.t_s, np.stack(raw.value, axis=1), ref_t, ref_q, config,
