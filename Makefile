@@ -14,18 +14,11 @@ $(STAMP): pyproject.toml constraints.txt CMakeLists.txt $(SOURCES_CPP)
 	$(PYTHON) tools/lock.py install --venv $(VENV)
 	touch $(STAMP)
 
-## The main job on the built-in default: simulate the thesis' figure 16 flight,
-## decode the capture through the real parsers into a normalized log, replay it
-## through the C++ EKF (thesis Table 2 defaults + the simulator's latencies) and
-## smooth it into a reference trajectory with the GTSAM smoother.
+## The main job on the built-in default: simulate a flight with known injected errors, decode
+## it, replay it with the configuration a user starts from, smooth it, tune it, replay the
+## tuned configuration, and print what tuning found against what was injected (build/demo/).
 demo: $(STAMP)
-	mkdir -p build/demo
-	$(BIN)/nav-tune simulate --scenario fig16 --seed 1 -o build/demo/fig16_capture.mcap
-	$(BIN)/nav-tune ingest build/demo/fig16_capture.mcap -o build/demo/fig16_log.mcap
-	$(BIN)/nav-tune replay build/demo/fig16_log.mcap --config examples/simulator_latencies.toml \
-		-o build/demo/fig16_estimate.mcap
-	$(BIN)/nav-tune smooth build/demo/fig16_log.mcap --config examples/simulator_latencies.toml \
-		-o build/demo/fig16_reference.mcap
+	$(BIN)/nav-tune demo -o build/demo
 
 ## The whole test suite: lint, type checks, formatting, unit and property tests.
 test: $(STAMP) lint

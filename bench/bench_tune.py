@@ -24,7 +24,7 @@ the bias (mean error), spread (standard deviation of the error), RMS error, the 
 half-width of the 95 % interval, on how many seeds the flight excited it (an unexcited
 parameter keeps its prior and a wide interval) and the interval coverage (the fraction of seeds whose 95 %
 interval contains the truth: 90–99 % for honest intervals over ≥ 20 seeds). Truths: the
-GPS latencies from ``tests/sim_truth.effective_latencies`` (what a replay with
+GPS latencies from ``nav_tune.tuning.recovery.effective_latencies`` (what a replay with
 ``imu_latency_s = 0.008`` should identify: the configured latency plus the recorder's read
 delay, less the IMU's), the magnetometer's and range sensors' the same way from their
 records' host times (their samples are on whole periods of simulation time), the mounts and
@@ -63,10 +63,8 @@ from nav_tune.replay.run import resolve_for_log
 from nav_tune.tuning import run as tune_run
 from nav_tune.tuning import xcorr
 from nav_tune.tuning.likelihood import scoring_config
+from nav_tune.tuning.recovery import ROWS, row_entry, tuning_truths
 from nav_tune.tuning.run import run_tune, tune_summary
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from sim_truth import tuning_truths  # tests/ is not a package: on the path above
 
 IMU_LATENCY_S: Final = 0.008
 # Where tuning starts: latencies 0, the antenna at the CG (the vehicle facts of a simulated
@@ -254,80 +252,6 @@ def timing(minutes: int) -> dict[str, Any]:
 # --- accuracy over seeds ----------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class Row:
-    """One table row: the tune --json entry ``group.name`` (element ``axis``), its truth
-    from the log (``tests/sim_truth.tuning_truths``), and how it is shown (unit and
-    scale; ``relative``: the error as a fraction of the truth, for a σ). ``sigma_of_var``:
-    the entry is a variance-like key (the ``acls`` estimates, by configuration key) and the
-    row shows σ = √(value · sigma_of_var) (1 for a variance, the IMU's rate for an
-    accelerometer's density, 4 × the rate for the gyro's quaternion density)."""
-
-    label: str
-    group: str
-    name: str
-    axis: int | None
-    truth: str
-    unit: str
-    scale: float
-    relative: bool = False
-    sigma_of_var: float = 0.0
-
-
-_AXES: Final = ("N", "E", "D")
-IMU_RATE_HZ: Final = 100.0  # the simulator's IMU (an accuracy row's density → per-sample σ)
-_BODY: Final = ("x", "y", "z")
-ROWS: Final = (
-    Row("GPS position latency", "gps", "position_latency_s", None, "gps_pos_lat", "ms", 1e3),
-    Row("GPS velocity latency", "gps", "velocity_latency_s", None, "gps_vel_lat", "ms", 1e3),
-    *(Row(f"GPS lever arm {a}", "gps", "lever_arm_m", i, f"arm{i}", "cm", 1e2)
-      for i, a in enumerate(_BODY)),
-    *(Row(f"GPS position σ {a}", "gps", "position_sigma_m", i, f"pos_sigma{i}", "mm", 1e3, True)
-      for i, a in enumerate(_AXES)),
-    *(Row(f"GPS velocity σ {a}", "gps", "velocity_sigma_mps", i, f"vel_sigma{i}", "mm/s", 1e3, True)
-      for i, a in enumerate(_AXES)),
-    *(Row(f"IMU accel σ {a}", "imu", "accel_sigma_mps2", i, "accel_sigma", "m/s²", 1.0, True)
-      for i, a in enumerate(_AXES)),
-    Row("IMU gyro σ", "imu", "gyro_sigma_radps", None, "gyro_sigma", "mrad/s", 1e3, True),
-    Row("mag latency", "mag", "latency_s", None, "mag_lat", "ms", 1e3),
-    Row("sonar latency", "sonar", "latency_s", None, "sonar_lat", "ms", 1e3),
-    Row("radar latency", "radar", "latency_s", None, "radar_lat", "ms", 1e3),
-    *(Row(f"sonar position {a}", "sonar", "position_m", i, f"sonar{i}", "cm", 1e2)
-      for i, a in enumerate(_BODY[:2])),
-    *(Row(f"radar position {a}", "radar", "position_m", i, f"radar{i}", "cm", 1e2)
-      for i, a in enumerate(_BODY[:2])),
-    # The third estimate (autocovariance least squares at the tuned configuration).
-    *(Row(f"ACLS GPS position σ {a}", "acls", "gps.position_var_m2", i, f"pos_sigma{i}", "mm",
-          1e3, True, 1.0) for i, a in enumerate(_AXES)),
-    *(Row(f"ACLS GPS velocity σ {a}", "acls", "gps.velocity_var_m2ps2", i, f"vel_sigma{i}",
-          "mm/s", 1e3, True, 1.0) for i, a in enumerate(_AXES)),
-    *(Row(f"ACLS IMU accel σ {a}", "acls", "process.accel_var_m2ps3", i, "accel_sigma", "m/s²",
-          1.0, True, IMU_RATE_HZ) for i, a in enumerate(_AXES)),
-    Row("ACLS IMU gyro σ", "acls", "process.quat_var_ps", None, "gyro_sigma", "mrad/s", 1e3, True,
-        4.0 * IMU_RATE_HZ),
-)  # fmt: skip
-
-
-def _entry(summary: dict[str, Any], row: Row) -> dict[str, Any] | None:
-    p = summary.get(row.group, {}).get(row.name)
-    if p is None:
-        return None
-    pick = (lambda x: x) if row.axis is None else (lambda x: x[row.axis])
-    lo, hi = pick(p["ci95"])
-
-    def shown(x: float | None) -> float:
-        if x is None:
-            return math.nan
-        return math.sqrt(max(float(x), 0.0) * row.sigma_of_var) if row.sigma_of_var else float(x)
-
-    return {
-        "value": shown(pick(p["value"])),
-        "lo": shown(lo),
-        "hi": shown(hi),
-        "excited": bool(pick(p["excited"])),
-    }
-
-
 def tune_seed(seed: int, config_path: Path) -> dict[str, Any]:
     """Simulate (or load) the seed's flight, tune it, and read each row's fit and truth."""
     name = f"{ACCURACY_SCENARIO}_{ACCURACY_DURATION_S:.0f}s_known_seed{seed}"
@@ -338,7 +262,7 @@ def tune_seed(seed: int, config_path: Path) -> dict[str, Any]:
     truth = tuning_truths(log, IMU_LATENCY_S)
     rows = {}
     for row in ROWS:
-        entry = _entry(summary, row)
+        entry = row_entry(summary, row)
         if entry is not None:
             rows[row.label] = {**entry, "truth": truth[row.truth]}
     after = summary["validation"]["log"]

@@ -37,6 +37,7 @@ from nav_tune.errors import NavTuneError
 # name → one-line help. The help is kept here, not in the command's module, so that
 # listing the commands imports none of them.
 COMMANDS: Final = {
+    "demo": "the whole product on a simulated flight: simulate, replay, smooth, tune, compare",
     "export": "a tuned configuration as TOML, a C++ header, or PX4/ArduPilot parameter files",
     "ingest": "decode raw captures and logs into a normalized-log MCAP",
     "info": "list the streams, rates, ports and vehicle facts of a log or capture",

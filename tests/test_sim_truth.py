@@ -1,4 +1,4 @@
-"""tests/sim_truth.py: the effective latencies of a simulated log, against its truth stream."""
+"""nav_tune.tuning.recovery: the effective latencies of a simulated log, against its truth stream."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from nav_tune.log import Log
+from nav_tune.tuning.recovery import effective_latencies, nominal_latencies
 
 from .conftest import NOISE_FREE
-from .sim_truth import effective_latencies, nominal_latencies
 
 
 def _quat_to_matrix(q: np.ndarray) -> np.ndarray:

@@ -2,7 +2,7 @@
 
 The aggressive scenario starts tuning from a configuration that knows nothing (latencies 0,
 antenna at the CG, Table 2 noise); the truth of each latency is what the filter can see in
-this log (tests/sim_truth.py: the configured latency plus the recorder's read delay, on the
+this log (nav_tune.tuning.recovery: the configured latency plus the recorder's read delay, on the
 replay's clock), of the lever arm and the GPS noise what the simulator injected.
 """
 
@@ -25,11 +25,11 @@ from nav_tune.replay.run import resolve_for_log
 from nav_tune.tuning import likelihood as lk
 from nav_tune.tuning.excitation import flight_excitation, unexcited_knobs
 from nav_tune.tuning.parameter import Parameter
+from nav_tune.tuning.recovery import effective_latencies, tuning_truths
 from nav_tune.tuning.run import TuneOutcome, run_tune, tune_summary
 from nav_tune.tuning.space import RANGE_AXIAL_AXIS, parameter_space
 
 from .conftest import WHITE_NOISE
-from .sim_truth import effective_latencies, tuning_truths
 
 SimLog = Callable[..., Log]
 
@@ -121,7 +121,7 @@ def test_the_imus_own_noise_is_measured_and_is_the_process_noise_prior(
 
 
 # The --json entries whose 95 % intervals the coverage test checks: (group, name, axis,
-# the truth's name in tests/sim_truth.tuning_truths).
+# the truth's name in nav_tune.tuning.recovery.tuning_truths).
 COVERED = (
     ("gps", "position_latency_s", None, "gps_pos_lat"),
     ("gps", "velocity_latency_s", None, "gps_vel_lat"),

@@ -20,9 +20,9 @@ from nav_tune.replay import driver, oracle
 from nav_tune.replay.config import FilterConfig
 from nav_tune.replay.run import resolve_for_log
 from nav_tune.tuning import acls
+from nav_tune.tuning.recovery import tuning_truths
 
 from .conftest import WHITE_NOISE
-from .sim_truth import tuning_truths
 
 SimLog = Callable[..., Log]
 IMU_LATENCY_S = 0.008

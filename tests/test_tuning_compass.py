@@ -34,8 +34,7 @@ from nav_tune.tuning.compass import (
     yaw_coverage_deg,
 )
 from nav_tune.tuning.export.provenance import read_tuned
-
-from .sim_truth import tuning_truths
+from nav_tune.tuning.recovery import tuning_truths
 
 SimLog = Callable[..., Log]
 HARD_IRON_T = [8e-6, -5e-6, 3e-6]

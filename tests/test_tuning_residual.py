@@ -13,10 +13,10 @@ from nav_tune.log import Log
 from nav_tune.replay.config import ResolvedConfig
 from nav_tune.replay.run import resolve_for_log
 from nav_tune.tuning.parameter import Parameter
+from nav_tune.tuning.recovery import effective_latencies
 from nav_tune.tuning.residual import fit_covariance, fit_range_sigma, residual_noise_of_log
 
 from .conftest import SIMULATOR_LATENCIES, WHITE_NOISE
-from .sim_truth import effective_latencies
 
 SimLog = Callable[..., Log]
 
@@ -82,7 +82,7 @@ def test_range_sigma_fits_sigma0_and_fraction_on_range_bins() -> None:
 
 def _truth_like(log: Log) -> ResolvedConfig:
     """examples/simulator_latencies.toml with the simulation's IMU and GPS noise, lever arms and the
-    GPS latencies it effectively had (tests/sim_truth.py: the nominal ones plus the read
+    GPS latencies it effectively had (nav_tune.tuning.recovery: the nominal ones plus the read
     delays, a few ms: at the aggressive flight's accelerations 4 ms of velocity latency is
     2 cm/s, the size of the noise)."""
     sim: dict[str, Any] = log.metadata["simulation"]

@@ -42,7 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 @contextlib.contextmanager
-def _progress(enabled: bool) -> Iterator[ProgressCallback | None]:
+def smoother_progress(enabled: bool) -> Iterator[ProgressCallback | None]:
     """A ``progress(description, done, total)`` drawing one bar on stderr (None: off)."""
     if not enabled:
         yield None
@@ -60,7 +60,7 @@ def _progress(enabled: bool) -> Iterator[ProgressCallback | None]:
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     log = load_inputs(args)
-    with _progress(args.progress) as progress:
+    with smoother_progress(args.progress) as progress:
         outcome = run_smoother(log, args.config, progress=progress)
     result: dict[str, Any] = {"log": str(args.log), **outcome.summary}
     if args.output is not None:

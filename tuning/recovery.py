@@ -1,6 +1,7 @@
-"""The latencies a replay of a simulated log should identify, from the simulator's own record.
+"""What a tune of a simulated log should recover, from the simulator's own record, and the
+table that sets the tune's findings beside it (``nav-tune demo``, bench/bench_tune.py).
 
-A simulated sample's *validity* instant is simulation time t (the truth stream's t_ns is
+**The latencies.** A simulated sample's *validity* instant is simulation time t (the truth stream's t_ns is
 ``time.host_epoch_ns`` + t); its record's host time is when the recorder's poll read its
 last byte: the configured latency, then the wait for the next poll of that port
 (``recorder.read_period_s``, phase ``drawn["recorder.read_phase_s"]``) plus the poll's
@@ -21,8 +22,9 @@ simulation's clocks; :func:`nominal_read_delay_s` is the same from the settings 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 
@@ -140,7 +142,8 @@ def tuning_truths(log_: Log, imu_latency_s: float) -> dict[str, float]:
     (:func:`effective_latencies`), the magnetometer's and the altimeters' latencies the
     same way from their records' host times, and the mounts and per-sample noise σ the
     simulator injected (``arm0..2``, ``pos_sigma0..2``, ``vel_sigma0..2``, ``sonar0..2``,
-    ``radar0..2``, ``accel_sigma``, ``gyro_sigma``)."""
+    ``radar0..2``, ``accel_sigma``, ``gyro_sigma``), the compass's hard iron
+    (``hard_iron0..2``, T, body FRD) and the site's declination (``declination``, rad)."""
     sim = simulation_record(log_)
     eff = effective_latencies(log_, imu_latency_s)
     out = {
@@ -158,4 +161,113 @@ def tuning_truths(log_: Log, imu_latency_s: float) -> dict[str, float]:
         out[f"vel_sigma{i}"] = float(sim["gps.velocity_noise_mps"][i])
         out[f"sonar{i}"] = float(sim["sonar.position_m"][i])
         out[f"radar{i}"] = float(sim["radar.position_m"][i])
+        out[f"hard_iron{i}"] = float(sim["mag.hard_iron_t"][i])
+    out["declination"] = math.radians(float(sim["mag.declination_deg"]))
     return out
+
+
+# --- the findings against the injected values -------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Row:
+    """One recovered value: the ``nav-tune tune --json`` entry ``group.name`` (element
+    ``axis``), its truth's name in :func:`tuning_truths`, and how it is shown (``unit`` and
+    ``scale`` from SI; ``relative``: judged as a fraction of the truth, as a σ is).
+    ``sigma_of_var``: the entry is a variance-like configuration key (the ``acls``
+    estimates) and the row shows σ = √(value · sigma_of_var) (1 for a variance, the IMU's
+    rate for an accelerometer's density, 4 × the rate for the gyro's quaternion density).
+    ``tolerance``: the tuning issue's accuracy target (SI, or a fraction when ``relative``);
+    None where it sets none."""
+
+    label: str
+    group: str
+    name: str
+    axis: int | None
+    truth: str
+    unit: str
+    scale: float
+    relative: bool = False
+    sigma_of_var: float = 0.0
+    tolerance: float | None = None
+
+
+_AXES: Final = ("N", "E", "D")
+_BODY: Final = ("x", "y", "z")
+IMU_RATE_HZ: Final = 100.0  # the simulator's IMU (an ACLS row's density → per-sample σ)
+# The tuning issue's targets: GPS latencies within 5 ms, the antenna within 3 cm per axis,
+# IMU and GPS noise σ within 15 %.
+LATENCY_TOLERANCE_S: Final = 0.005
+LEVER_ARM_TOLERANCE_M: Final = 0.03
+SIGMA_TOLERANCE: Final = 0.15
+ROWS: Final = (
+    Row("GPS position latency", "gps", "position_latency_s", None, "gps_pos_lat", "ms", 1e3,
+        tolerance=LATENCY_TOLERANCE_S),
+    Row("GPS velocity latency", "gps", "velocity_latency_s", None, "gps_vel_lat", "ms", 1e3,
+        tolerance=LATENCY_TOLERANCE_S),
+    *(Row(f"GPS lever arm {a}", "gps", "lever_arm_m", i, f"arm{i}", "cm", 1e2,
+          tolerance=LEVER_ARM_TOLERANCE_M) for i, a in enumerate(_BODY)),
+    *(Row(f"GPS position σ {a}", "gps", "position_sigma_m", i, f"pos_sigma{i}", "mm", 1e3, True,
+          tolerance=SIGMA_TOLERANCE) for i, a in enumerate(_AXES)),
+    *(Row(f"GPS velocity σ {a}", "gps", "velocity_sigma_mps", i, f"vel_sigma{i}", "mm/s", 1e3,
+          True, tolerance=SIGMA_TOLERANCE) for i, a in enumerate(_AXES)),
+    *(Row(f"IMU accel σ {a}", "imu", "accel_sigma_mps2", i, "accel_sigma", "m/s²", 1.0, True,
+          tolerance=SIGMA_TOLERANCE) for i, a in enumerate(_AXES)),
+    Row("IMU gyro σ", "imu", "gyro_sigma_radps", None, "gyro_sigma", "mrad/s", 1e3, True,
+        tolerance=SIGMA_TOLERANCE),
+    Row("mag latency", "mag", "latency_s", None, "mag_lat", "ms", 1e3),
+    Row("sonar latency", "sonar", "latency_s", None, "sonar_lat", "ms", 1e3),
+    Row("radar latency", "radar", "latency_s", None, "radar_lat", "ms", 1e3),
+    *(Row(f"sonar position {a}", "sonar", "position_m", i, f"sonar{i}", "cm", 1e2)
+      for i, a in enumerate(_BODY[:2])),
+    *(Row(f"radar position {a}", "radar", "position_m", i, f"radar{i}", "cm", 1e2)
+      for i, a in enumerate(_BODY[:2])),
+    # The compass calibration (tune --compass), judged by its interval.
+    *(Row(f"compass hard iron {a}", "compass", "hard_iron_t", i, f"hard_iron{i}", "µT", 1e6)
+      for i, a in enumerate(_BODY)),
+    Row("compass declination", "compass", "declination_rad", 0, "declination", "°",
+        180.0 / math.pi),
+    # The third estimate (autocovariance least squares at the tuned configuration).
+    *(Row(f"ACLS GPS position σ {a}", "acls", "gps.position_var_m2", i, f"pos_sigma{i}", "mm",
+          1e3, True, 1.0) for i, a in enumerate(_AXES)),
+    *(Row(f"ACLS GPS velocity σ {a}", "acls", "gps.velocity_var_m2ps2", i, f"vel_sigma{i}",
+          "mm/s", 1e3, True, 1.0) for i, a in enumerate(_AXES)),
+    *(Row(f"ACLS IMU accel σ {a}", "acls", "process.accel_var_m2ps3", i, "accel_sigma", "m/s²",
+          1.0, True, IMU_RATE_HZ) for i, a in enumerate(_AXES)),
+    Row("ACLS IMU gyro σ", "acls", "process.quat_var_ps", None, "gyro_sigma", "mrad/s", 1e3, True,
+        4.0 * IMU_RATE_HZ),
+)  # fmt: skip
+
+
+def row_entry(summary: Mapping[str, Any], row: Row) -> dict[str, Any] | None:
+    """The tune summary's value, 95 % interval and excitation for ``row`` (SI; a σ for a
+    variance-like row), or None when the tune did not fit it."""
+    p = summary.get(row.group, {}).get(row.name)
+    if p is None:
+        return None
+    axis = row.axis
+
+    def pick(x: Any) -> Any:  # a one-element vector may be given as a scalar
+        return x if axis is None or not isinstance(x, list) or len(x) <= axis else x[axis]
+
+    lo, hi = pick(p["ci95"]) if row.axis is None or isinstance(p["value"], list) else p["ci95"]
+
+    def shown(x: float | None) -> float:
+        if x is None:
+            return math.nan
+        return math.sqrt(max(float(x), 0.0) * row.sigma_of_var) if row.sigma_of_var else float(x)
+
+    return {
+        "value": shown(pick(p["value"])),
+        "lo": shown(lo),
+        "hi": shown(hi),
+        "excited": bool(pick(p["excited"])),
+    }
+
+
+def within_tolerance(row: Row, value: float, truth: float) -> bool | None:
+    """Whether ``value`` meets ``row``'s accuracy target against ``truth`` (None: no target)."""
+    if row.tolerance is None:
+        return None
+    error = abs(value - truth)
+    return bool(error <= row.tolerance * (abs(truth) if row.relative else 1.0))
