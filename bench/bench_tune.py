@@ -63,39 +63,21 @@ from nav_tune.replay.run import resolve_for_log
 from nav_tune.tuning import run as tune_run
 from nav_tune.tuning import xcorr
 from nav_tune.tuning.likelihood import scoring_config
-from nav_tune.tuning.recovery import ROWS, row_entry, tuning_truths
+from nav_tune.tuning.recovery import (
+    KNOWN_ERRORS_ONLY,
+    ROWS,
+    SIM_IMU_LATENCY_S,
+    row_entry,
+    tuning_truths,
+    unmeasured_start_toml,
+)
 from nav_tune.tuning.run import run_tune, tune_summary
 
-IMU_LATENCY_S: Final = 0.008
-# Where tuning starts: latencies 0, the antenna at the CG (the vehicle facts of a simulated
-# log give the true antenna; a new user's configuration would not), the IMU's latency as
-# the simulator's (the clock the GPS latencies are measured against).
-START_TOML: Final = f"""\
-# bench/bench_tune.py: tuning starts from latencies 0 and the GPS antenna at the CG.
-[filter]
-imu_latency_s = {IMU_LATENCY_S}
-
-[gps]
-antenna_position_m = [0.0, 0.0, 0.0]
-position_latency_s = 0.0
-velocity_latency_s = 0.0
-
-[mag]
-latency_s = 0.0
-
-[sonar]
-latency_s = 0.0
-
-[radar]
-latency_s = 0.0
-"""
-# Every injected error known: no vibration, no Gauss–Markov GPS error, no GPS outliers.
-KNOWN: Final[dict[str, Any]] = {
-    "imu.vibration_amplitude_mps2": 0,
-    "imu.vibration_amplitude_radps": 0,
-    "gps.gauss_markov_sigma_m": [0, 0, 0],
-    "gps.outlier_rate": 0,
-}
+IMU_LATENCY_S: Final = SIM_IMU_LATENCY_S
+START_TOML: Final = unmeasured_start_toml(
+    "bench/bench_tune.py: tuning starts from latencies 0 and the GPS antenna at the CG."
+)
+KNOWN: Final = KNOWN_ERRORS_ONLY
 ACCURACY_SCENARIO: Final = "aggressive"
 ACCURACY_DURATION_S: Final = 120.0
 TARGET_S: Final = 120.0  # the issue: a full tune of a 10-minute flight in under two minutes

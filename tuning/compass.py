@@ -51,6 +51,7 @@ from nav_tune.log import Log
 from nav_tune.replay import driver
 from nav_tune.replay.config import EarthField, FilterConfig, ResolvedConfig, decimal_year, wmm_field
 from nav_tune.replay.run import log_date
+from nav_tune.smoother.config import ResolvedSmootherConfig, resolve_smoother_config
 from nav_tune.smoother.run import run_smoother
 from nav_tune.smoother.solve import Progress
 from nav_tune.tuning.parameter import Parameter
@@ -440,8 +441,20 @@ def compass_reference(
         result = driver.replay(inputs, blind, driver.initial_state(log, inputs, blind))
     else:
         blind_resolved = ResolvedConfig(blind, resolved.sources, resolved.path)
+        # The GPS antenna position is estimated with the heading: one fitted while the
+        # compass was wrong carries its heading error (an antenna at r from the IMU, rotated
+        # by δψ, is off sideways by r·δψ), and a reference that held it would hand that
+        # error back to the compass. On the demo's flight (nav-tune demo, seed 1; truth
+        # −2.48°) the declination came out −3.05° with the antenna held 6 cm sideways off
+        # and −2.50° with it free, at the same cost.
+        smoother = resolve_smoother_config(resolved.path)
+        free_arm = dataclasses.replace(smoother.config, calibrate_gps_lever_arm=True)
         # The magnetometer is off on purpose here: its "not used" warning is not the user's.
-        smoothed = run_smoother(log, resolved=blind_resolved, progress=progress, log_warnings=False)
+        smoothed = run_smoother(
+            log, resolved=blind_resolved, smoother_config=ResolvedSmootherConfig(
+                free_arm, smoother.sources
+            ), progress=progress, log_warnings=False,
+        )  # fmt: skip
         result = smoothed.result
     return result.t_s, result.x[:, 6:10]
 
@@ -495,10 +508,13 @@ def _as_matrix(p: Parameter) -> Parameter:
     )
 
 
-def calibrated_resolved(resolved: ResolvedConfig, fit: CompassFit) -> ResolvedConfig:
+def calibrated_resolved(
+    resolved: ResolvedConfig, fit: CompassFit, keep: tuple[str, ...] = ()
+) -> ResolvedConfig:
     """``resolved`` with the calibration's values, each key's source its method and interval
-    (:meth:`~nav_tune.tuning.parameter.Parameter.source_note`)."""
-    values = fit.config_values()
+    (:meth:`~nav_tune.tuning.parameter.Parameter.source_note`); the keys ``keep`` stay
+    ``resolved``'s."""
+    values = {k: v for k, v in fit.config_values().items() if k not in keep}
     sources = dict(resolved.sources)
     for p in fit.parameters.values():
         if p.key in values:

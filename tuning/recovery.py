@@ -271,3 +271,51 @@ def within_tolerance(row: Row, value: float, truth: float) -> bool | None:
         return None
     error = abs(value - truth)
     return bool(error <= row.tolerance * (abs(truth) if row.relative else 1.0))
+
+
+# --- where a tune of a simulated log starts -----------------------------------------------
+
+# Simulator settings that leave every injected error with one true value: no vibration, no
+# Gauss–Markov GPS error, no GPS outliers (the σ a tune fits are then the white noise's).
+KNOWN_ERRORS_ONLY: Final[dict[str, Any]] = {
+    "imu.vibration_amplitude_mps2": 0.0,
+    "imu.vibration_amplitude_radps": 0.0,
+    "gps.gauss_markov_sigma_m": [0.0, 0.0, 0.0],
+    "gps.outlier_rate": 0.0,
+}
+# The simulator's default imu.latency_s: the clock the other latencies are timed by.
+SIM_IMU_LATENCY_S: Final = 0.008
+
+
+def unmeasured_start_toml(title: str, declination_rad: float | None = None) -> str:
+    """The configuration a user starts from who has measured nothing: the thesis' Table 2
+    noise, every aid source's latency 0, the GPS antenna at the CG (a simulated log's
+    vehicle facts hold the true values, which such a user would not have), the IMU's
+    latency the simulator's. With ``declination_rad``: also a compass never calibrated
+    (no hard iron, S = I) at that declination (rad, east positive)."""
+    compass = (
+        ""
+        if declination_rad is None
+        else "hard_iron_t = [0.0, 0.0, 0.0]\n"
+        "soft_iron = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]\n"
+        f"declination_rad = {declination_rad!r}\n"
+    )
+    return f"""\
+# {title}
+[filter]
+imu_latency_s = {SIM_IMU_LATENCY_S}
+
+[gps]
+antenna_position_m = [0.0, 0.0, 0.0]
+position_latency_s = 0.0
+velocity_latency_s = 0.0
+
+[mag]
+latency_s = 0.0
+{compass}
+[sonar]
+latency_s = 0.0
+
+[radar]
+latency_s = 0.0
+"""

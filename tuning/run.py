@@ -245,6 +245,27 @@ def for_other_log(config: FilterConfig, resolved: ResolvedConfig, other: Log) ->
     return config if choice is None else config.with_values({"replay.imu_stream": choice.stream})
 
 
+# What a compass calibration fits into the configuration, but for the latency (which the
+# tune's likelihood refits from the calibration's).
+_CALIBRATION_KEYS: Final = ("mag.hard_iron_t", "mag.soft_iron", "mag.declination_rad")
+
+
+def _recalibrated(
+    log: Log, tuned: ResolvedConfig, input_cfg: FilterConfig, reference: str
+) -> tuple[ResolvedConfig, CompassFit]:
+    """The compass calibrated once more, at the tuned configuration, into it.
+
+    The first calibration's reference took its heading from GPS against the IMU at the GPS
+    timing and antenna a tune with the uncalibrated compass found; the tune's are closer
+    (on nav-tune demo's flight, seed 1: the declination −3.02° the first time and −2.39°
+    the second, truth −2.48°; the hard iron then within 0.1 µT). It starts from the
+    input's compass calibration, so that its "before" is the user's; the magnetometer
+    latency stays the tune's."""
+    start = tuned.config.with_values({k: input_cfg.get(k) for k in _CALIBRATION_KEYS})
+    fit = calibrate_log(log, ResolvedConfig(start, tuned.sources, tuned.path), reference)
+    return calibrated_resolved(tuned, fit, keep=("mag.latency_s",)), fit
+
+
 def global_start(
     problem: lk.LikelihoodProblem, held: Mapping[int, str]
 ) -> tuple[F64, list[int], XcorrLatency | None]:
@@ -293,7 +314,9 @@ def run_tune(
     lever arm right (left at 0 against 51 and 124 ms, they turned the smoother's heading by
     2–10° on the aggressive flight), so a first tune without the calibration gives them; the calibration is fitted at its configuration,
     and the tune is repeated from the input configuration with the calibration in it (the
-    magnetometer's noise and latency then fitted to calibrated readings): twice the time."""
+    magnetometer's noise and latency then fitted to calibrated readings), and the compass
+    is calibrated once more at the tuned configuration (:func:`_recalibrated`): twice the
+    time and a smoothing."""
     start = time.perf_counter()
     resolved = resolve_for_log(log, config_path)
     input_cfg = resolved.config
@@ -340,6 +363,12 @@ def run_tune(
     floored, floors = gate_floor(inputs, init, input_shares, tuned.config)
     parameters = floored_parameters(parameters, floored, floors)
     tuned = _floored_resolved(tuned, floored, parameters)
+    if compass is not None:
+        tuned, calibration = _recalibrated(log, tuned, input_cfg, compass)
+        # The readings as the new calibration corrects them, for what replays the tuned
+        # configuration below (the fit's own problem keeps its inputs).
+        inputs = driver.replay_inputs(log, tuned.config, resolved.sources)
+        init = driver.initial_state(log, inputs, tuned.config)
     # The autocovariance least squares again, at the tuned configuration: the third estimate
     # of the noise. Its scales θ near 1 say the innovations agree with the tuned noise.
     acls_tuned = fit_acls(inputs, tuned.config, init)

@@ -6,7 +6,7 @@ velocity latencies, a GPS antenna and an IMU off the centre of gravity, the simu
 hard and soft iron on a compass the user has not calibrated, a site declination 3° off the
 World Magnetic Model's — decodes the capture through
 the real parsers, replays it with the configuration a user starts from who has measured
-none of them (:data:`START_TOML`), smooths it into a reference, tunes it (the compass
+none of them (:func:`~nav_tune.tuning.recovery.unmeasured_start_toml`), smooths it into a reference, tunes it (the compass
 calibrated first against the smoother with the compass off), replays the tuned
 configuration, and prints what tuning found against what the simulation injected, and the
 errors against the simulated truth before and after. Every file it wrote is in DIR.
@@ -40,7 +40,16 @@ from nav_tune.replay.config import decimal_year, wmm_field
 from nav_tune.replay.run import ReplayOutcome, run_replay
 from nav_tune.sim import config as sim_config
 from nav_tune.smoother.run import run_smoother
-from nav_tune.tuning.recovery import ROWS, Row, row_entry, tuning_truths, within_tolerance
+from nav_tune.tuning.recovery import (
+    KNOWN_ERRORS_ONLY,
+    ROWS,
+    SIM_IMU_LATENCY_S,
+    Row,
+    row_entry,
+    tuning_truths,
+    unmeasured_start_toml,
+    within_tolerance,
+)
 from nav_tune.tuning.run import run_tune, tune_summary
 
 INPUTS: tuple[str, ...] = ()
@@ -48,40 +57,7 @@ OUTPUTS: tuple[str, ...] = ()  # -o is a folder, checked by run
 
 SCENARIO: Final = "aggressive"
 DURATION_S: Final = 120.0
-IMU_LATENCY_S: Final = 0.008  # the simulator's imu.latency_s: the clock the others are timed by
 DECLINATION_ERROR_DEG: Final = 3.0  # the site's declination against the magnetic model's
-# Errors with no single true value are off (see the module doc).
-KNOWN_SETTINGS: Final[dict[str, Any]] = {
-    "imu.vibration_amplitude_mps2": 0.0,
-    "imu.vibration_amplitude_radps": 0.0,
-    "gps.gauss_markov_sigma_m": [0.0, 0.0, 0.0],
-    "gps.outlier_rate": 0.0,
-}
-# What a user starts from who measured nothing: the thesis' Table 2 noise, latencies 0, the
-# GPS antenna at the CG, an uncalibrated compass and the magnetic model's declination (the
-# log's vehicle facts of a simulation hold the true values, which a user would not have).
-START_TOML: Final = """\
-# nav-tune demo: the configuration a user starts from who has measured nothing.
-[filter]
-imu_latency_s = {imu_latency_s}
-
-[gps]
-antenna_position_m = [0.0, 0.0, 0.0]
-position_latency_s = 0.0
-velocity_latency_s = 0.0
-
-[mag]
-latency_s = 0.0
-hard_iron_t = [0.0, 0.0, 0.0]
-soft_iron = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
-declination_rad = {declination_rad!r}
-
-[sonar]
-latency_s = 0.0
-
-[radar]
-latency_s = 0.0
-"""
 # The rows of the findings table (tuning.recovery.ROWS): those with the tuning issue's
 # accuracy target, the compass calibration's and the compass's latency (judged by their
 # 95 % intervals).
@@ -120,7 +96,7 @@ def simulation_settings() -> tuple[dict[str, Any], float]:
     defaults = {s["key"]: s["default"] for s in sim_config.describe()}
     declination, inclination, intensity = _site_field(defaults)
     settings = {
-        **KNOWN_SETTINGS,
+        **KNOWN_ERRORS_ONLY,
         # The model's field, but for the declination: the calibration holds the intensity
         # and fits the inclination; the declination is the site's error to find.
         "mag.intensity_t": intensity,
@@ -157,7 +133,8 @@ def run_demo(out: Path, seed: int = 1, progress: bool = False) -> dict[str, Any]
     )  # fmt: skip
     log = ingest([paths["capture"]], progress=progress)
     save_log(log, paths["log"])
-    start = START_TOML.format(imu_latency_s=IMU_LATENCY_S, declination_rad=declination)
+    start = unmeasured_start_toml("nav-tune demo: what a user starts from who measured nothing.",
+                                  declination)  # fmt: skip
     _write_text(paths["start"], start)
     default = _replay(log, paths["start"], paths["default_estimate"], progress)
     with smoother_progress(progress) as bar:
@@ -183,7 +160,7 @@ def run_demo(out: Path, seed: int = 1, progress: bool = False) -> dict[str, Any]
 def findings(log: Log, summary: dict[str, Any]) -> list[dict[str, Any]]:
     """Each :data:`SHOWN` row the tune fitted: the simulation's value, the tune's with its
     95 % interval and excitation, and whether it meets the tuning issue's target (SI)."""
-    truths = tuning_truths(log, IMU_LATENCY_S)
+    truths = tuning_truths(log, SIM_IMU_LATENCY_S)
     rows = []
     for row in SHOWN:
         entry = row_entry(summary, row)
@@ -199,8 +176,11 @@ def findings(log: Log, summary: dict[str, Any]) -> list[dict[str, Any]]:
     return rows
 
 
-def _met(row: Row, entry: dict[str, Any], truth: float) -> bool:
-    """The tuning issue's accuracy target where it sets one, else the 95 % interval."""
+def _met(row: Row, entry: dict[str, Any], truth: float) -> bool | None:
+    """The tuning issue's accuracy target where it sets one, else the 95 % interval; None
+    for a value the flight did not excite (the prior was kept: nothing was found)."""
+    if not entry["excited"]:
+        return None
     met = within_tolerance(row, entry["value"], truth)
     return bool(entry["lo"] <= truth <= entry["hi"]) if met is None else met
 
@@ -247,7 +227,7 @@ def render(result: dict[str, Any], console: Console) -> None:
         table.add_column(col, justify="left" if col in ("parameter", "unit", "target") else "right")
     for r in result["found"]:
         s = r["scale"]
-        met = "yes" if r["met"] else "NO"
+        met = {True: "yes", False: "NO", None: "prior kept"}[r["met"]]
         table.add_row(
             r["parameter"], r["unit"], _num(r["injected"], s), _num(r["value"], s),
             f"{_num(r['lo'], s)} – {_num(r['hi'], s)}" if r["excited"] else "not excited",
