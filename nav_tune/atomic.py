@@ -1,5 +1,8 @@
 """Atomic file output: a temporary file in the target's folder, renamed into place.
 
+:func:`atomic_output` yields the open file; :func:`atomic_path` its name, for a library
+that writes files by name (Rerun's file sink).
+
 :func:`check_output_path` is the one check of an output path; :func:`atomic_output`
 runs it when it opens the file, and the command line runs it for every output
 option before any work starts, so that a typo in ``-o`` costs no time.
@@ -47,6 +50,17 @@ def check_output_path(path: Path, inputs: Iterable[Path] = ()) -> None:
             raise NavTuneError(f"cannot write {path}: it is the input {source}")
 
 
+def _temporary_beside(path: Path) -> tuple[int, Path]:
+    """A new private file beside ``path`` (same folder, so the rename is atomic), given the
+    mode a plain ``open()`` would have given it; returns its descriptor and path."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.resolve().parent)
+    # mkstemp creates the file private (0600); give it the mode a plain open() would.
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
+    return fd, Path(tmp)
+
+
 @contextlib.contextmanager
 def atomic_output(path: Path) -> Iterator[IO[bytes]]:
     """Yield a binary file that replaces ``path`` only when the block completes.
@@ -55,16 +69,32 @@ def atomic_output(path: Path) -> Iterator[IO[bytes]]:
     so a reader never sees a half-written output.
     """
     check_output_path(path)
-    folder = path.resolve().parent
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+    fd, tmp = _temporary_beside(path)
     try:
-        # mkstemp creates the file private (0600); give it the mode a plain open() would.
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
         with os.fdopen(fd, "wb") as f:
             yield f
             f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+@contextlib.contextmanager
+def atomic_path(path: Path) -> Iterator[Path]:
+    """Yield the path of a temporary file beside ``path`` for a writer that opens files by
+    name (a library's own sink); when the block completes the file is synced and renamed
+    onto ``path``. On any exception it is removed and ``path`` is untouched, as with
+    :func:`atomic_output`. The writer must have closed the file when the block ends.
+    """
+    check_output_path(path)
+    fd, tmp = _temporary_beside(path)
+    os.close(fd)
+    try:
+        yield tmp
+        with open(tmp, "rb") as f:
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
@@ -101,11 +131,8 @@ class GrowingOutput:
         check_output_path(path)
         self.path = path
         self._folder = path.resolve().parent
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=self._folder)
-        self._tmp: str | None = tmp
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
+        fd, tmp = _temporary_beside(path)
+        self._tmp: Path | None = tmp
         self.file: IO[bytes] = os.fdopen(fd, "wb")
 
     def sync(self) -> None:

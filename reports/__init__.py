@@ -3,8 +3,14 @@
 The last stage of DESIGN.md's data flow: an HTML report and a Rerun recording of a log with
 its estimates (the replay's, the smoother's reference, before and after tuning), their errors
 and innovation statistics, read from the estimate files (:mod:`nav_tune.estimatefile`) and
-summaries (:mod:`nav_tune.summary`). It has no modules yet; until it does, ``nav-tune replay``
-and ``nav-tune smooth`` print their summaries and the estimate files open in Foxglove.
+summaries (:mod:`nav_tune.summary`).
+
+* :mod:`nav_tune.reports.rerun` — :func:`~nav_tune.reports.rerun.write_recording`: a Rerun
+  recording (``.rrd``) of a log with its estimate and/or reference: the flight in 3-D
+  (truth or reference beside the estimate, body frames, 3σ position ellipsoids, GPS fixes)
+  and every sensor stream and innovation record on the log's timeline. ``nav-tune replay
+  --rerun`` and ``nav-tune smooth --rerun`` write it; a report or the demo calls it
+  in-process.
 """
 
 from nav_tune._guard import require_package_name

@@ -11,6 +11,7 @@ from rich.table import Table
 from rich.text import Text
 
 from nav_tune.atomic import atomic_output
+from nav_tune.commands import _rerun
 from nav_tune.commands._inputs import add_log_arguments, load_inputs
 from nav_tune.commands._text import say
 from nav_tune.logfile import save_log
@@ -19,7 +20,7 @@ from nav_tune.replay.config import config_to_toml
 from nav_tune.replay.run import ENGINES, RENAMED_ENGINES, run_replay
 
 INPUTS = ("log", "config")
-OUTPUTS = ("output", "write_config")
+OUTPUTS = ("output", "write_config", "rerun")
 CONFIG_HELP = (
     "filter configuration (TOML, the format --write-config writes); a key it does not set "
     "comes from the log's vehicle facts (lever arms, delays, noise), else from the "
@@ -58,6 +59,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="native: the C++ filter (default); oracle: the numpy implementation that checks "
         "it (slow; 'reference' still works, the oracle's former name)",
     )
+    _rerun.add_argument(parser)
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
@@ -75,6 +77,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         with atomic_output(args.write_config) as f:
             f.write(config_to_toml(outcome.resolved).encode("utf-8"))
         result["config_written"] = str(args.write_config)
+    if args.rerun is not None:
+        _rerun.write(args.rerun, log, estimate=outcome.result)
+        result["rerun"] = str(args.rerun)
     return result
 
 
@@ -149,6 +154,6 @@ def render(result: dict[str, Any], console: Console) -> None:
             say(console, f"{label}: {e['position']}")
     for warning in result.get("warnings", []):
         say(console, Text.assemble(("warning:", "yellow"), f" {warning}"))
-    for key in ("output", "config_written"):
+    for key in ("output", "config_written", "rerun"):
         if key in result:
             say(console, f"wrote {result[key]}")

@@ -13,6 +13,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from nav_tune import aiding
+from nav_tune.commands import _rerun
 from nav_tune.commands._inputs import add_log_arguments, load_inputs
 from nav_tune.commands._text import say
 from nav_tune.commands.replay import CONFIG_HELP
@@ -22,7 +23,7 @@ from nav_tune.smoother.run import run_smoother
 from nav_tune.smoother.solve import Progress as ProgressCallback
 
 INPUTS = ("log", "config")
-OUTPUTS = ("output",)
+OUTPUTS = ("output", "rerun")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -39,6 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=Path,
         help="reference MCAP to write (the estimate format: states, σ, residuals)",
     )
+    _rerun.add_argument(parser)
 
 
 @contextlib.contextmanager
@@ -66,6 +68,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if args.output is not None:
         save_log(outcome.estimate_log(log), args.output)
         result["output"] = str(args.output)
+    if args.rerun is not None:
+        _rerun.write(args.rerun, log, reference=outcome.result)
+        result["rerun"] = str(args.rerun)
     return result
 
 
