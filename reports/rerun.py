@@ -17,7 +17,8 @@ body axes, and under it every signal against time:
   fixes (``Points3D``, the antenna position NED, one row per fix).
 * ``sensors/<stream>/<column>`` — every numeric column of every sensor stream of the log
   (IMU, GPS, magnetometer, barometer, sonar, radar, the onboard filter's innovations…) as
-  ``Scalars``, in the column's SI unit (named in the series name).
+  ``Scalars``, in the column's SI unit (named in the series name); a column that is all
+  NaN (a σ the receiver does not report) is left out.
 * ``innovation/<estimate>/<sensor>/<i>`` — each innovation component as three scalars per
   update: the innovation, +√S and −√S (S the innovation covariance's diagonal element, the
   sensor's unit); ``…/<sensor>/accepted`` 1 for an applied update, 0 otherwise, and
@@ -325,8 +326,12 @@ def _write_scalars(
 
 
 def _write_signals(rec: rr.RecordingStream, stream: Stream) -> None:
+    """Each signal column of ``stream`` as a scalar series; one without a single value (a
+    σ the receiver does not report: all NaN) is left out, an empty plot says nothing."""
     for column, unit in _signal_columns(stream):
         values = np.asarray(stream[column], dtype=np.float64).reshape(-1, 1)
+        if np.isnan(values).all():
+            continue
         entity = f"sensors/{stream.name}/{column}"
         _write_scalars(rec, entity, stream.t_ns, values, [f"{column} [{unit}]"])
 

@@ -36,7 +36,9 @@ OUTPUT_OPTIONS = [
     ("ingest", "-o"),
     ("replay", "-o"),
     ("replay", "--write-config"),
+    ("replay", "--rerun"),
     ("smooth", "-o"),
+    ("smooth", "--rerun"),
     ("simulate", "-o"),
     ("export", "-o"),
 ]

@@ -18,10 +18,10 @@ from nav_tune import cli
 # (scipy, gtsam) to import, and nav_tune's own modules that load them.
 HEAVY = (
     "numpy", "scipy", "gtsam", "mcap", "mcap_ros2", "pymavlink", "pyulog", "pyubx2",
-    "pynmeagps", "pyrtcm", "dpkt", "pymap3d", "pygeomag", "rich",
+    "pynmeagps", "pyrtcm", "dpkt", "pymap3d", "pygeomag", "rich", "rerun", "pyarrow",
     "nav_tune._native", "nav_tune._native_x86_64_v3", "nav_tune.parsers", "nav_tune.replay",
     "nav_tune.smoother", "nav_tune.sim", "nav_tune.log", "nav_tune.estimation",
-    "nav_tune.estimatefile", "nav_tune.metrics", "nav_tune.summary",
+    "nav_tune.estimatefile", "nav_tune.metrics", "nav_tune.summary", "nav_tune.reports",
 )  # fmt: skip
 
 _CHILD = """
