@@ -115,12 +115,14 @@ def write_recording(
     Written atomically: recorded into a temporary file beside ``path`` and renamed into
     place once complete (an unwritable ``path`` is a :class:`~nav_tune.errors.NavTuneError`
     before any work). ``ellipsoid_rate_hz`` thins the covariance ellipsoids for display.
-    ``recording_name`` names the recording in the viewer (default: the file's stem).
+    ``recording_name`` names the recording in the viewer (none by default: the content
+    depends on the inputs only, never on where it is written).
     """
     if not ellipsoid_rate_hz > 0:
         raise ValueError(f"ellipsoid_rate_hz must be > 0, got {ellipsoid_rate_hz}")
     with atomic_path(path) as tmp, _recording(tmp) as rec:
-        rec.send_recording_name(recording_name or path.stem)
+        if recording_name is not None:
+            rec.send_recording_name(recording_name)
         _write_world(rec)
         for trajectory in trajectories(log, estimate=estimate, reference=reference):
             _write_trajectory(rec, trajectory, ellipsoid_rate_hz)

@@ -237,19 +237,16 @@ def test_decimate_keeps_the_first_row_of_each_period() -> None:
 
 
 def _content(entities: dict[str, Entity]) -> dict[str, Any]:
-    return {
-        name: (e.static, e.t_ns.tolist(), e.rows)
-        for name, e in entities.items()
-        if name != "__properties"
-    }
+    return {name: (e.static, e.t_ns.tolist(), e.rows) for name, e in entities.items()}
 
 
 def test_same_inputs_give_the_same_recording(
     replayed: tuple[Log, ReplayResult], recording: dict[str, Entity], tmp_path: Path
 ) -> None:
     log, result = replayed
-    path = tmp_path / "again.rrd"
+    path = tmp_path / "again.rrd"  # another name: the content does not depend on it
     write_recording(path, log=log, estimate=result)
+    assert "__properties" not in recording  # no wall-clock start time, no name
     # as JSON: NaN (a GPS σ the receiver does not report) equal to NaN
     again = json.dumps(_content(read_recording(path)), sort_keys=True)
     assert again == json.dumps(_content(recording), sort_keys=True)
@@ -312,6 +309,7 @@ def test_the_rerun_option_writes_a_recording(
     assert main([command, str(source), "--rerun", str(out), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["rerun"] == str(out)
     entities = read_recording(out)
+    assert entities["__properties"].static["RecordingInfo:name"] == [f"log.mcap {command}"]
     assert len(entities[drawn].t_ns) > 1000
     assert {"world/truth/body", "world/gps_position", "sensors/imu/gyro_z_radps"} <= set(entities)
     assert not list(tmp_path.glob(".*.tmp"))

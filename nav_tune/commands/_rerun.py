@@ -20,14 +20,19 @@ def add_argument(parser: argparse.ArgumentParser) -> None:
 
 
 def write(
-    path: Path,
+    args: argparse.Namespace,
     log: Log,
     *,
     estimate: ReplayResult | None = None,
     reference: ReplayResult | None = None,
 ) -> None:
-    """The recording of ``log`` with the command's result (see :mod:`nav_tune.reports.rerun`)."""
+    """The recording of ``log`` with the command's result (see :mod:`nav_tune.reports.rerun`)
+    to ``args.rerun``, named in the viewer by the log file and the command ("fig18.mcap
+    replay")."""
     # rerun-sdk and pyarrow take a while to import, and only this option needs them.
     from nav_tune.reports.rerun import write_recording  # noqa: PLC0415
 
-    write_recording(path, log=log, estimate=estimate, reference=reference)
+    name = f"{Path(args.log).name} {args.command}"
+    write_recording(
+        args.rerun, log=log, estimate=estimate, reference=reference, recording_name=name
+    )

@@ -78,7 +78,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             f.write(config_to_toml(outcome.resolved).encode("utf-8"))
         result["config_written"] = str(args.write_config)
     if args.rerun is not None:
-        _rerun.write(args.rerun, log, estimate=outcome.result)
+        _rerun.write(args, log, estimate=outcome.result)
         result["rerun"] = str(args.rerun)
     return result
 

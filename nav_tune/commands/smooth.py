@@ -69,7 +69,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         save_log(outcome.estimate_log(log), args.output)
         result["output"] = str(args.output)
     if args.rerun is not None:
-        _rerun.write(args.rerun, log, reference=outcome.result)
+        _rerun.write(args, log, reference=outcome.result)
         result["rerun"] = str(args.rerun)
     return result
 
