@@ -261,9 +261,8 @@ def _write_trajectory(rec: rr.RecordingStream, traj: Trajectory, ellipsoid_rate_
     body = f"{root}/body"
     # FRD body axes; the transform maps body coordinates into its parent, NED.
     rec.log(body, rr.ViewCoordinates.FRD, rr.TransformAxes3D(AXIS_LENGTH_M), static=True)
-    rec.log(
-        f"{body}/vehicle", rr.Boxes3D(half_sizes=[VEHICLE_HALF_SIZE_M], colors=[color]), static=True
-    )
+    box = rr.Boxes3D(half_sizes=[VEHICLE_HALF_SIZE_M], colors=[color])
+    rec.log(f"{body}/vehicle", box, static=True)
     norm = np.linalg.norm(quaternion, axis=1, keepdims=True)
     rec.send_columns(
         body,
@@ -271,31 +270,32 @@ def _write_trajectory(rec: rr.RecordingStream, traj: Trajectory, ellipsoid_rate_
         columns=rr.Transform3D.columns(translation=position, quaternion=_xyzw(quaternion / norm)),
     )
     if traj.position_cov is not None:
-        _write_ellipsoids(rec, root, traj, ok, ellipsoid_rate_hz)
+        cov = traj.position_cov[ok]
+        kept = np.flatnonzero(_finite_rows(cov))
+        kept = kept[decimate(t_ns[kept], ellipsoid_rate_hz)]
+        entity = f"{root}/position_3sigma"
+        _write_ellipsoids(rec, entity, color, t_ns[kept], centers=position[kept], cov=cov[kept])
 
 
 def _write_ellipsoids(
     rec: rr.RecordingStream,
-    root: str,
-    traj: Trajectory,
-    rows: npt.NDArray[np.bool_],
-    rate_hz: float,
+    entity: str,
+    color: tuple[int, int, int],
+    t_ns: I64,
+    *,
+    centers: F64,
+    cov: F64,
 ) -> None:
-    assert traj.position_cov is not None
-    cov = traj.position_cov[rows]
-    kept = np.flatnonzero(_finite_rows(cov))
-    kept = kept[decimate(traj.t_ns[rows][kept], rate_hz)]
-    half_sizes, quaternions = covariance_ellipsoids(cov[kept])
-    rec.log(
-        f"{root}/position_3sigma",
-        rr.Ellipsoids3D.from_fields(colors=[COLORS[traj.name]], line_radii=[0.02]),
-        static=True,
-    )
+    """The :data:`ELLIPSOID_SIGMA`-σ ellipsoids of position covariances ``cov`` (n×3×3, m²,
+    NED) about ``centers`` (n×3, m, NED)."""
+    half_sizes, quaternions = covariance_ellipsoids(cov)
+    style = rr.Ellipsoids3D.from_fields(colors=[color], line_radii=[0.02])
+    rec.log(entity, style, static=True)
     rec.send_columns(
-        f"{root}/position_3sigma",
-        indexes=_time(traj.t_ns[rows][kept]),
+        entity,
+        indexes=_time(t_ns),
         columns=rr.Ellipsoids3D.columns(
-            centers=traj.position[rows][kept], half_sizes=half_sizes, quaternions=quaternions
+            centers=centers, half_sizes=half_sizes, quaternions=quaternions
         ),
     )
 
