@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -53,6 +54,7 @@ from rerun.error_utils import catch_and_log_exceptions
 from scipy.spatial.transform import Rotation
 
 from nav_tune.atomic import atomic_path
+from nav_tune.errors import NavTuneError
 from nav_tune.estimatefile import estimate_stream, innovation_stream
 from nav_tune.estimation import ReplayResult
 from nav_tune.log import KINDS, Log, Stream
@@ -143,6 +145,11 @@ def _recording(tmp: Path) -> Iterator[rr.RecordingStream]:
     # No recording properties: they hold the wall-clock start time, and the content must
     # depend on the inputs only.
     rec = rr.RecordingStream(APPLICATION_ID, send_properties=False)
+    if not rr.is_enabled(rec):  # it would write a file holding nothing
+        raise NavTuneError(
+            "cannot write a Rerun recording: the environment variable RERUN switches "
+            f"rerun-sdk off (RERUN={os.environ.get('RERUN', '')!r}); unset it"
+        )
     rec.save(tmp)
     try:
         with catch_and_log_exceptions(strict=True):

@@ -325,3 +325,13 @@ def test_an_unwritable_rerun_path_is_one_clear_error(
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1
     assert f"cannot write {out}: folder {out.parent} does not exist" in err
+
+
+def test_rerun_switched_off_by_the_environment_is_a_clear_error(
+    replayed: tuple[Log, ReplayResult], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """RERUN=off makes rerun-sdk drop everything: refused rather than an empty file."""
+    monkeypatch.setenv("RERUN", "off")
+    with pytest.raises(NavTuneError, match="RERUN switches rerun-sdk off"):
+        write_recording(tmp_path / "flight.rrd", log=replayed[0], estimate=replayed[1])
+    assert list(tmp_path.iterdir()) == []
