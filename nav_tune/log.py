@@ -235,6 +235,14 @@ KINDS: dict[str, tuple[Column, ...]] = {
         ("pressure_pa", "float64", "Pa", "static pressure"),
         ("temperature_c", "float64", "°C", "sensor temperature (NaN: not reported)"),
     ),
+    # What drives the motors, for the magnetometer's motor-interference compensation: one
+    # message may carry the current and another the throttle (the other column NaN).
+    "power": _cols(
+        _TIME,
+        _SENSOR_TIME,
+        ("current_a", "float64", "A", "battery current, discharge positive (NaN: not in this row)"),
+        ("throttle", "float64", "1", "throttle, 0 idle … 1 full (NaN: not in this row)"),
+    ),
     "onboard_estimate": _STATE_COLUMNS,
     "truth": _STATE_COLUMNS,
     # The onboard filter's own innovation record, one scalar component per stream

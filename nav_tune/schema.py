@@ -543,7 +543,7 @@ UNIT_SUFFIXES: Final = {
     "_m2ps2": "(m/s)²", "_m2ps3": "(m/s)²/s", "_m2ps5": "(m/s²)²/s", "_rad": "rad",
     "_rad2": "rad²", "_radps": "rad/s", "_rad2ps3": "(rad/s)²/s", "_ps": "1/s", "_deg": "deg",
     "_t": "T", "_hz": "Hz", "baud": "bit/s", "_per_speed2_s": "s", "_pa": "Pa", "_c": "°C",
-    "_m_per_sqrt_s": "m/√s", "_mps2_per_sqrt_s": "(m/s²)/√s", "_radps_per_sqrt_s": "(rad/s)/√s",
+    "_a": "A", "_t_per_a": "T/A", "_m_per_sqrt_s": "m/√s", "_mps2_per_sqrt_s": "(m/s²)/√s", "_radps_per_sqrt_s": "(rad/s)/√s",
 }  # fmt: skip
 
 

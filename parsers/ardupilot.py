@@ -30,6 +30,9 @@ for the documented one. Fields used, after conversion:
   autopilot's offsets, scaling and motor compensation applied.
 * BARO (``I``; ``BARO``/``BAR2``/``BAR3``): Press Pa, Temp cdegC → °C; ``sensor_time_ns``
   = SMS (ms, autopilot boot time of the sample).
+* Power (``power``, ``power.1`` by battery instance): ``BAT`` (``Instance``; 3.6
+  ``BAT``/``BAT2``; 3.4 ``CURR``) Curr A; on instance 0 also rows of ``CTUN.ThO`` (the
+  throttle output, 0…1), current NaN there (and throttle NaN on the battery rows).
 * GPS (``I``; ``GPS``/``GPS2``) with GPA matched by TimeUS (both are written together):
   Lat/Lng deg (int32 1e-7), Alt cm above MSL; ``Status`` is ArduPilot's GPS status,
   whose numbering is MAVLink's GPS_FIX_TYPE (0 no GPS, 1 no fix, 2 2-D … 6 RTK fixed).
@@ -179,6 +182,7 @@ _UNIT_SI: dict[str, tuple[str, float]] = {
     "deglongitude": ("deg", 1.0),
     "Hz": ("Hz", 1.0),
     "s": ("s", 1.0),
+    "A": ("A", 1.0),
 }
 _NO_UNIT = ("", "UNKNOWN", "instance")
 
@@ -206,6 +210,7 @@ _FIELDS: dict[str, _Field] = {
     **{f"Acc{a}": _MSS for a in "XYZ"},
     **{f"Mag{a}": _Field("T", "Gauss", 1e-3) for a in "XYZ"},
     "Press": _Field("Pa", "Pa"),
+    "Curr": _Field("A", "A"),  # a float in A in BAT and in 3.4's CURR
     "Lat": _Field("deg", "deglatitude", 1e-7),
     "Lng": _Field("deg", "deglongitude", 1e-7),
     "Spd": _MS,
@@ -823,6 +828,40 @@ def _baro_streams(dfl: _DataFlash) -> list[Stream]:
         s = _stream(dfl, _name("baro", inst), cols, _base(meta, t.name, inst), ["pressure_pa"])
         if s is not None:
             out.append(s)
+    return out
+
+
+def _power_streams(dfl: _DataFlash) -> list[Stream]:
+    """Battery current per instance (``BAT`` with ``Instance``; ``BAT``/``BAT2``; before
+    3.5 ``CURR``), and on instance 0 also the throttle (``CTUN.ThO``) in rows of its own."""
+    batteries = _instances(dfl, ("BAT", "BAT2", "BAT3"), "Instance")
+    if not batteries and dfl.table("CURR") is not None:
+        batteries = _instances(dfl, ("CURR",), "Instance")
+    current = {inst: t for inst, t in batteries if t.has("Curr")}
+    ctun = dfl.table("CTUN")
+    throttle = ctun if ctun is not None and ctun.has("ThO") else None
+    out = []
+    for inst in sorted(set(current) | ({0} if throttle is not None else set())):
+        parts = []
+        if inst in current:
+            t = current[inst]
+            parts.append((t.t_ns(), t.si("Curr"), np.full(len(t), np.nan)))
+        if inst == 0 and throttle is not None:
+            parts.append((throttle.t_ns(), np.full(len(throttle), np.nan), throttle.col("ThO")))
+        cols: dict[str, AnyArray] = {
+            "t_ns": np.concatenate([p[0] for p in parts]),
+            "current_a": np.concatenate([p[1] for p in parts]),
+            "throttle": np.concatenate([p[2] for p in parts]),
+        }
+        sources = [current[inst].name + ".Curr"] if inst in current else []
+        sources += ["CTUN.ThO"] if inst == 0 and throttle is not None else []
+        meta = _base({"columns": "current NaN on throttle rows and throttle NaN on current rows"},
+                     ", ".join(sources), inst)  # fmt: skip
+        finite = np.isfinite(cols["current_a"]) | np.isfinite(cols["throttle"])
+        dfl.implausible += int((~finite).sum())
+        keep = finite & (cols["t_ns"] >= 0)
+        if keep.any():
+            out.append(_sorted(_name("power", inst), {k: v[keep] for k, v in cols.items()}, meta))
     return out
 
 
@@ -1590,6 +1629,7 @@ def _log_of(dfl: _DataFlash) -> Log:
         *gps,
         *_mag_streams(dfl),
         *_baro_streams(dfl),
+        *_power_streams(dfl),
         *_range_streams(dfl, params),
         *_estimate_streams(dfl, cores, params, origin_source),
         *_innovation_streams(dfl, cores, params),

@@ -56,6 +56,11 @@ NED, quaternion Hamilton scalar-first body→NED):
   and ``signal_quality`` ≠ 1 (MAVLink's "invalid signal"). The sensor's orientation
   is not recorded: the vehicle facts say which instance looks down.
 
+* ``BATTERY_STATUS`` (instance from ``id``) and ``SYS_STATUS`` (instance 0) →
+  ``PowerSample`` current (cA → A; −1, "not measured", emits nothing); ``VFR_HUD`` →
+  ``PowerSample`` throttle (% → 0…1). ArduPilot sends both battery messages: the first
+  to fill the stream owns it (below). Neither carries a time field.
+
 ``sensor_time_ns`` is ``time_usec`` × 1000 or ``time_boot_ms`` × 10⁶ (the autopilot's
 boot clock, or UNIX time where ``time_usec`` is one). What the records cannot say —
 that some heights are MSL, that pn/pe/pd are about the EKF origin — goes into the
@@ -85,7 +90,8 @@ to a position only; ``GpsVelocity`` cannot be carried (MAVLink's GPS messages ha
 ground speed and course but no vertical speed, and only together with a position)
 and raises ``ValueError``; ``BaroSample`` → ``SCALED_PRESSURE``/``2``/``3``;
 ``SonarRange``/``RadarRange`` → downward ``DISTANCE_SENSOR`` (ultrasound/radar,
-limits 0…65535 cm, invalid readings flagged by signal_quality 1); ``NavState`` →
+limits 0…65535 cm, invalid readings flagged by signal_quality 1); ``PowerSample`` →
+``BATTERY_STATUS`` (current only) or ``VFR_HUD`` (throttle only); ``NavState`` →
 ``ATTITUDE_QUATERNION`` (attitude only), ``LOCAL_POSITION_NED`` (NED position and
 velocity only) or ``GLOBAL_POSITION_INT`` (geodetic position and velocity only);
 other combinations raise ``ValueError``. A record without ``sensor_time_ns`` gets a
@@ -132,6 +138,7 @@ from nav_tune.parsers.records import (
     ImuSample,
     MagSample,
     NavState,
+    PowerSample,
     RadarRange,
     Record,
     SonarRange,
@@ -461,6 +468,23 @@ def _distance_sensor(m: Any, t_ns: int) -> list[_Part]:
     return [_Part("radar" if radar else "sonar", inst, "DISTANCE_SENSOR", record)]
 
 
+def _battery_current(m: Any, t_ns: int) -> list[_Part]:
+    centiamps = int(m.current_battery)
+    if centiamps == -1:  # "-1: autopilot does not measure the current"
+        return []
+    name = str(m.get_type())
+    inst = int(_field(m, "id", 0)) if name == "BATTERY_STATUS" else 0
+    power = PowerSample(t_ns, current_a=centiamps / 100.0, instance=inst)
+    return [_Part("battery", inst, name, power)]
+
+
+def _vfr_hud(m: Any, t_ns: int) -> list[_Part]:
+    percent = int(m.throttle)
+    if percent > 100:  # uint16 percent: beyond 100 is not a throttle
+        raise ImplausibleMessageError(f"VFR_HUD throttle {percent} % is not a throttle")
+    return [_Part("throttle", 0, "VFR_HUD", PowerSample(t_ns, throttle=percent / 100.0))]
+
+
 _HANDLERS: dict[str, Callable[[Any, int], list[_Part]]] = {
     "HIGHRES_IMU": _highres_imu,
     "SCALED_IMU": _scaled_imu,
@@ -477,6 +501,9 @@ _HANDLERS: dict[str, Callable[[Any, int], list[_Part]]] = {
     "SCALED_PRESSURE2": _scaled_pressure,
     "SCALED_PRESSURE3": _scaled_pressure,
     "DISTANCE_SENSOR": _distance_sensor,
+    "BATTERY_STATUS": _battery_current,
+    "SYS_STATUS": _battery_current,
+    "VFR_HUD": _vfr_hud,
 }
 
 MAPPED_MESSAGES = tuple(_HANDLERS)
@@ -823,6 +850,20 @@ def _distance_msg(r: SonarRange | RadarRange) -> Any:
     )
 
 
+def _power_msg(r: PowerSample) -> Any:
+    has_current, has_throttle = not math.isnan(r.current_a), not math.isnan(r.throttle)
+    if has_current == has_throttle:
+        raise ValueError("MAVLink carries a PowerSample's current or its throttle, one a frame")
+    if has_throttle:
+        if r.instance != 0 or not 0.0 <= r.throttle <= 1.0:
+            raise ValueError(f"VFR_HUD carries one throttle in [0, 1], not {r.throttle}")
+        return _ENCODER.vfr_hud_encode(0.0, 0.0, 0, round(r.throttle * 100.0), 0.0, 0.0)
+    # Cell voltages and temperature "unknown" (UINT16_MAX, INT16_MAX), consumption -1.
+    return _ENCODER.battery_status_encode(
+        r.instance, 0, 0, 0x7FFF, [UINT16_MAX] * 10, round(r.current_a * 100.0), -1, -1, -1
+    )
+
+
 def _all_set(*values: float) -> bool:
     return all(not math.isnan(v) for v in values)
 
@@ -874,6 +915,8 @@ def _message_of(record: Record) -> Any:
         return _distance_msg(record)
     if isinstance(record, NavState):
         return _nav_msg(record)
+    if isinstance(record, PowerSample):
+        return _power_msg(record)
     raise ValueError(
         f"MAVLink cannot carry a {type(record).__name__} "
         "(GPS_RAW_INT has ground speed and course but no vertical speed)"
@@ -953,6 +996,12 @@ def _random_record(rng: random.Random, kind: int) -> Record:
             vd_mps=v[2],
             sensor_time_ns=ms,
         )
+    if kind == 8:
+        return PowerSample(
+            0, current_a=rng.randrange(-500, 20_000) / 100.0, instance=rng.randrange(2)
+        )
+    if kind == 9:
+        return PowerSample(0, throttle=rng.randrange(0, 101) / 100.0)
     return NavState(
         0,
         rng.uniform(-80, 80),
@@ -970,7 +1019,7 @@ def example_records(rng: random.Random, n: int) -> list[Record]:
     decoding their frames gives them back exactly (t_ns = 0)."""
     out: list[Record] = []
     for i in range(n):
-        raw = _random_record(rng, i % 8)
+        raw = _random_record(rng, i % 10)
         # Canonical form: what the record's own frame decodes to.
         decoded = records_from_message(decode_frame(encode(raw)), MavlinkState(), 0)
         out.append(replace(decoded[0], t_ns=0))
@@ -989,8 +1038,8 @@ registry.register(
         encode=encode,
         example_records=example_records,
         sniff=sniff,
-        description="MAVLink v1/v2 (ardupilotmega dialect): IMU, GPS, mag, baro, rangefinders, onboard estimate",
-        sensors=("imu", "gps", "mag", "baro", "sonar", "radar"),
+        description="MAVLink v1/v2 (ardupilotmega dialect): IMU, GPS, mag, baro, rangefinders, power, onboard estimate",
+        sensors=("imu", "gps", "mag", "baro", "sonar", "radar", "power"),
         checksummed=True,
     )
 )

@@ -47,6 +47,7 @@ from nav_tune.parsers.records import (
     ImuSample,
     MagSample,
     NavState,
+    PowerSample,
     RadarRange,
     Record,
     SonarRange,
@@ -581,6 +582,38 @@ def _distance_sensor(r: _Rows) -> None:
         )
 
 
+def _battery_current(r: _Rows) -> None:
+    centiamps = r.p["current_battery"].astype(np.int64)
+    battery = r.name == "BATTERY_STATUS"
+    r.part(
+        PowerSample,
+        centiamps != -1,  # "-1: autopilot does not measure the current"
+        part="battery",
+        order=0,
+        family=r.name,
+        instance=r.get("id").astype(np.int64) if battery else 0,
+        t_ns=r.t_ns,
+        current_a=centiamps / 100.0,
+        throttle=np.full(len(r.p), np.nan),
+    )
+
+
+def _vfr_hud(r: _Rows) -> None:
+    percent = r.p["throttle"].astype(np.int64)
+    r.bad |= percent > 100
+    r.part(
+        PowerSample,
+        None,
+        part="throttle",
+        order=0,
+        family="VFR_HUD",
+        instance=0,
+        t_ns=r.t_ns,
+        current_a=np.full(len(r.p), np.nan),
+        throttle=percent / 100.0,
+    )
+
+
 MAPPERS: dict[str, Callable[[_Rows], None]] = {
     "HIGHRES_IMU": _highres_imu,
     "SCALED_IMU": _scaled_imu,
@@ -597,6 +630,9 @@ MAPPERS: dict[str, Callable[[_Rows], None]] = {
     "SCALED_PRESSURE2": _scaled_pressure,
     "SCALED_PRESSURE3": _scaled_pressure,
     "DISTANCE_SENSOR": _distance_sensor,
+    "BATTERY_STATUS": _battery_current,
+    "SYS_STATUS": _battery_current,
+    "VFR_HUD": _vfr_hud,
 }
 
 MESSAGES: dict[int, _Message] = {

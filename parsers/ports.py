@@ -39,7 +39,7 @@ from nav_tune.errors import NavTuneError
 from nav_tune.parsers import registry
 
 READ_SIZE = 65536  # bytes asked of one read: more than any driver or datagram holds
-SENSORS = ("imu", "gps", "mag", "sonar", "radar", "baro")  # a port named so carries that
+SENSORS = ("imu", "gps", "mag", "sonar", "radar", "baro", "power")  # a port named so carries that
 MIN_BAUD, MAX_BAUD = 50, 20_000_000  # bit/s: the range any UART driver accepts
 _NAME = re.compile(r"[A-Za-z0-9_.-]+")
 _SCHEMES = ("udp", "tcp")

@@ -123,6 +123,19 @@ class BaroSample:
 
 
 @dataclass(frozen=True, slots=True)
+class PowerSample:
+    """What drives the motors: battery current (A, discharge positive) and/or throttle
+    (0 … 1, the motors' mean demand); the part a message does not carry is NaN."""
+
+    KIND: ClassVar[str] = "power"
+    t_ns: int
+    current_a: float = NAN
+    throttle: float = NAN
+    sensor_time_ns: int | None = None
+    instance: int = 0
+
+
+@dataclass(frozen=True, slots=True)
 class NavState:
     """A navigation solution: the onboard estimate (or, from a simulator, the truth).
 
@@ -166,6 +179,7 @@ Record = (
     | SonarRange
     | RadarRange
     | BaroSample
+    | PowerSample
     | NavState
 )
 """Any measurement record a decoder may emit."""

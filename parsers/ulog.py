@@ -71,6 +71,9 @@ Units and fields (PX4 msg definitions):
   newer — told apart by magnitude (a median below 2000 is hPa). Old ``sensor_combined`` logs only the
   altitude PX4 computed from pressure: the pressure is recovered by inverting
   PX4's ISA formula with ``SENS_BARO_QNH`` (meta ``pressure_source``).
+* Power (``power``, ``power.1`` by ``battery_status`` instance): ``current_a`` (A; −1
+  "not measured" dropped); on instance 0 also rows of throttle: −``vehicle_thrust_setpoint
+  .xyz[2]`` (0…1), or ``actuator_controls_0.control[3]`` in older logs.
 * ``distance_sensor`` (m): only downward-facing ones (``orientation`` 25) are
   kept; ``type`` radar → ``radar``, laser / ultrasound / infrared → ``sonar``
   (nav_tune's short-range height sensor; meta ``sensor_type``). ``valid``:
@@ -979,6 +982,57 @@ class _Reader:
         )
         return _baro_part(t, _isa_pressure_pa(v[:, 0], qnh), v[:, 1], meta, device=None, k=0)
 
+    # -- power
+
+    def power(self) -> None:
+        """``power[.k]``: ``battery_status[k].current_a`` (−1, "not measured", dropped) and on
+        instance 0 the throttle in rows of its own: −``vehicle_thrust_setpoint.xyz[2]``
+        (thrust along body −z, normalized 0…1), or before PX4 1.13
+        ``actuator_controls_0.control[3]`` (the throttle, 0…1)."""
+        throttle = self.throttle()
+        for k in self.instances("battery_status") or ([0] if throttle is not None else []):
+            parts = [p for p in (self.battery_current(k), throttle if k == 0 else None) if p]
+            if not parts:
+                continue
+            columns = {c: np.concatenate([p[0][c] for p in parts]) for c in parts[0][0]}
+            meta = self.meta(", ".join(p[1] for p in parts), _T_PUBLISHED)
+            self.add("power", k, columns, meta)
+
+    @_tolerant
+    def battery_current(self, k: int) -> tuple[dict[str, AnyArray], str] | None:
+        d = self.topic("battery_status", k)
+        if d is None or "current_a" not in d:
+            return None
+        t = d["timestamp"].astype(np.int64)
+        current = d["current_a"].astype(np.float64)
+        ok = self.keep(t, current != -1.0, np.isfinite(current))
+        columns = {"t_ns": t[ok] * 1000, "current_a": current[ok], "throttle": np.full(
+            int(ok.sum()), np.nan)}  # fmt: skip
+        return (columns, f"battery_status[{k}].current_a") if ok.any() else None
+
+    @_tolerant
+    def throttle(self) -> tuple[dict[str, AnyArray], str] | None:
+        thrust, controls = self.topic("vehicle_thrust_setpoint"), self.topic("actuator_controls_0")
+        if thrust is not None and "xyz[2]" in thrust:
+            d, value, source = (
+                thrust,
+                -thrust["xyz[2]"].astype(np.float64),
+                "vehicle_thrust_setpoint[0] −xyz[2]",
+            )
+        elif controls is not None and "control[3]" in controls:
+            d, value, source = (
+                controls,
+                controls["control[3]"].astype(np.float64),
+                "actuator_controls_0[0].control[3]",
+            )
+        else:
+            return None
+        t = d["timestamp"].astype(np.int64)
+        ok = self.keep(t, np.isfinite(value))
+        columns = {"t_ns": t[ok] * 1000, "current_a": np.full(int(ok.sum()), np.nan),
+                   "throttle": value[ok]}  # fmt: skip
+        return (columns, source) if ok.any() else None
+
     # -- range sensors
 
     def range_parts(self) -> dict[str, list[_Part]]:
@@ -1353,6 +1407,7 @@ class _Reader:
         self.log.origin, origin_source = self.find_origin(gps) or (None, "none (unreadable)")
         for kind in (self.imu_kind(), gps, self.mag_kind(), self.baro_kind()):
             self.add_kind(kind)
+        self.power()
         ranges = self.range_parts()
         for stream_kind, parts in ranges.items():
             for n, part in enumerate(parts):

@@ -231,6 +231,24 @@ class MagConfig:
         native=False,
         check=_invertible,
     )
+    # Motor interference, removed from the readings before the calibration above (as PX4's
+    # sensor layer does, CAL_MAG_COMP_TYP): reading = S·field + hard_iron + motor_t_per_a·I
+    # + motor_full_throttle_t·throttle, with I and the throttle from the [replay] power_stream
+    # at each reading's arrival (current and throttle change slowly against the latencies).
+    motor_t_per_a: Vec3 = _leaf(  # noqa: RUF009 - a tuple, immutable
+        _ZERO3,
+        "vec3",
+        "T/A",
+        "motor interference in the reading per ampere of battery current, sensor axes",
+        native=False,
+    )
+    motor_full_throttle_t: Vec3 = _leaf(  # noqa: RUF009 - a tuple, immutable
+        _ZERO3,
+        "vec3",
+        "T",
+        "motor interference in the reading at full throttle (scaled by throttle 0…1), sensor axes",
+        native=False,
+    )
 
 
 @dataclass(frozen=True)
@@ -377,6 +395,8 @@ class ReplayConfig:
     sonar_stream: str = _stream("sonar")
     radar_stream: str = _stream("radar")
     baro_stream: str = _stream("baro")
+    # Not an aid source: battery current and throttle for mag.motor_* (the motor interference).
+    power_stream: str = _stream("power")
 
 
 @dataclass(frozen=True)

@@ -250,11 +250,52 @@ def _vector(
     )
 
 
-def _calibrated(mag: Vector3Columns, config: FilterConfig) -> Vector3Columns:
-    """Compass calibration of the readings: field = soft_iron⁻¹ (reading − hard_iron)."""
+# What drives the motors: the power stream's column each mag.motor_* coefficient scales.
+MOTOR_BASES: Final = {"current_a": "mag.motor_t_per_a", "throttle": "mag.motor_full_throttle_t"}
+
+
+def power_series(log_: Log, config: FilterConfig, t0_ns: int) -> dict[str, tuple[F64, F64]]:
+    """The ``[replay] power_stream``'s battery current (A) and throttle (0…1), each as (t_s
+    on the replay clock that starts at ``t0_ns``, value) over its finite rows; a column
+    the log does not fill is absent (an empty dict: no power stream)."""
+    stream = log_.streams.get(config.replay.power_stream)
+    if stream is None or len(stream) == 0:
+        return {}
+    t = _times(stream, t0_ns, config)
+    out = {}
+    for column in MOTOR_BASES:
+        value = np.asarray(stream[column], dtype=np.float64)
+        ok = np.isfinite(value)
+        if ok.any():
+            out[column] = (t[ok], value[ok])
+    return out
+
+
+def motor_interference(t_s: F64, power: Mapping[str, tuple[F64, F64]], config: FilterConfig) -> F64:
+    """The motors' field in readings arriving at ``t_s`` (n × 3, T, sensor axes):
+    ``mag.motor_t_per_a``·current + ``mag.motor_full_throttle_t``·throttle, each linearly
+    interpolated from ``power`` (:func:`power_series`) and held beyond its ends. A nonzero
+    coefficient whose column the log lacks is a :class:`NavTuneError`."""
+    out = np.zeros((len(t_s), 3))
+    for column, key in MOTOR_BASES.items():
+        k = np.asarray(config.get(key), dtype=np.float64)
+        if not k.any():
+            continue
+        if column not in power:
+            raise NavTuneError(
+                f"{key} is set but the log's {config.replay.power_stream!r} stream has no "
+                f"{column} (set it to [0, 0, 0], or choose another [replay] power_stream)"
+            )
+        out += np.interp(t_s, *power[column])[:, None] * k
+    return out
+
+
+def _calibrated(mag: Vector3Columns, config: FilterConfig, motors: F64) -> Vector3Columns:
+    """Compass calibration of the readings: field = soft_iron⁻¹ (reading − motors −
+    hard_iron), ``motors`` the motor interference at each reading (:func:`motor_interference`)."""
     if len(mag.t_s) == 0:
         return mag
-    reading = np.stack(mag.value, axis=1) - np.asarray(config.mag.hard_iron_t)
+    reading = np.stack(mag.value, axis=1) - motors - np.asarray(config.mag.hard_iron_t)
     field = np.linalg.solve(np.asarray(config.mag.soft_iron), reading.T).T
     return Vector3Columns(
         t_s=mag.t_s,
@@ -308,6 +349,12 @@ _DISABLED_BY = {
 }
 
 
+def clock_start_ns(log_: Log, config: FilterConfig) -> int:
+    """The replay clock's zero (ns, host time): the log's first sample, else the IMU's."""
+    span = log_.time_span_ns
+    return span[0] if span else int(_imu_stream(log_, config.replay.imu_stream).t_ns[0])
+
+
 def replay_inputs(
     log_: Log, config: FilterConfig, sources: Mapping[str, str] | None = None
 ) -> ReplayInputs:
@@ -325,8 +372,7 @@ def replay_inputs(
     disabled). Which IMU stream feeds it and why: ``ReplayInputs.imu_stream``; the log
     setting an IMU too slow for a faithful replay needs: ``ReplayInputs.imu_fix``."""
     imu = _imu_stream(log_, config.replay.imu_stream)
-    span = log_.time_span_ns
-    t0_ns = span[0] if span else int(imu.t_ns[0])
+    t0_ns = clock_start_ns(log_, config)
 
     def clock(stream: Stream) -> F64:
         return _times(stream, t0_ns, config)
@@ -350,7 +396,8 @@ def replay_inputs(
             for row in AID_SOURCES
         },
     )
-    inputs.mag = _calibrated(inputs.mag, config)
+    motors = motor_interference(inputs.mag.t_s, power_series(log_, config, t0_ns), config)
+    inputs.mag = _calibrated(inputs.mag, config, motors)
     inputs.imu_stream = _imu_note(log_, imu.name, inputs.imu.rate_hz, sources or {})
     inputs.imu_fix = _imu_fix(log_, inputs.imu.rate_hz)
     inputs.unused = [

@@ -293,6 +293,28 @@ SETTINGS: tuple[Setting, ...] = (
     _s("mag.soft_iron", "mat3", [[1.02, 0.01, 0.0], [0.01, 0.98, 0.0], [0.0, 0.0, 1.0]], "1",
        "soft-iron matrix S, sensor axes: measured = S·field + hard iron + noise", lo=-3.0, hi=3.0),
     _s("mag.noise_t", "float", 5e-8, "T", "white noise, 1σ per axis and sample", lo=0.0, hi=1e-4),
+    _s("mag.motor_t_per_a", "vec3", [0.0, 0.0, 0.0], "T/A",
+       "motor interference per ampere of the true battery current (power.*), sensor axes: "
+       "added to the reading whether or not the power port is recorded", lo=-1e-5, hi=1e-5),
+    # ---------------------------------------------------------------- power (motors, battery)
+    _s("power.enabled", "bool", False, "",
+       "record the motors' power: MAVLink BATTERY_STATUS (current) and VFR_HUD (throttle)"),
+    _s("power.rate_hz", "float", 10.0, "Hz", "sample rate of current and throttle",
+       lo=0.1, hi=50.0),
+    _s("power.baud", "int", 57600, "bit/s", "power port serial line rate (8N1)",
+       lo=1200, hi=10_000_000),
+    _s("power.latency_s", "float", 0.02, "s",
+       "sample instant → last byte at the recorder's port", lo=0.0, hi=1.0),
+    _s("power.hover_throttle", "float", 0.5, "1",
+       "throttle (0…1) at hover thrust; the throttle follows the thrust, −f_z/g (f the "
+       "specific force, body z), 0 with the engine off, clipped to [0, 1]", lo=0.01, hi=1.0),
+    _s("power.hover_current_a", "float", 20.0, "A",
+       "battery current the motors draw at hover thrust; at thrust ratio r it is "
+       "r^1.5 times this (rotor power ∝ thrust^1.5, momentum theory)", lo=0.0, hi=500.0),
+    _s("power.idle_current_a", "float", 1.0, "A", "current of everything but the motors",
+       lo=0.0, hi=100.0),
+    _s("power.current_noise_a", "float", 0.05, "A", "white noise of the current sensor, 1σ",
+       lo=0.0, hi=50.0),
     # ---------------------------------------------------------------- sonar
     _s("sonar.enabled", "bool", True, "", "simulate the sonar altimeter (MaxBotix lines)"),
     _s("sonar.rate_hz", "float", 10.0, "Hz", "sample rate", lo=0.1, hi=100.0),

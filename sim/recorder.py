@@ -15,7 +15,9 @@ Ports (DESIGN.md's raw-capture profile): ``/raw/imu`` (``mavlink``, HIGHRES_IMU)
 ``/raw/gps`` (``novatel-oem`` BESTPOS + BESTVEL, ``ubx`` or ``nmea``), ``/raw/mag``
 (``hmr2300-binary`` or ``-ascii``), ``/raw/sonar`` (``maxbotix``, ``range_unit`` and
 ``max_range`` options: the no-echo reading is one count above ``sonar.max_range_m``),
-``/raw/radar`` (``mavlink`` DISTANCE_SENSOR, sensor ``radar``). A port whose traffic
+``/raw/radar`` (``mavlink`` DISTANCE_SENSOR, sensor ``radar``), ``/raw/baro`` (``mavlink``
+SCALED_PRESSURE), ``/raw/power`` (``mavlink`` BATTERY_STATUS + VFR_HUD, when
+``power.enabled``). A port whose traffic
 does not fit its line rate is a user error naming its ``*.baud`` key.
 
 The capture also gets ``/truth`` (a ``truth`` stream at the IMU instants, t_ns = host
@@ -72,6 +74,7 @@ DEVICES = {
     "sonar": "Polaroid 6500 sonar altimeter, MaxBotix serial lines (simulated)",
     "radar": "Roke Manor MRA Mk IV radar altimeter (simulated)",
     "baro": "MAVLink barometer, SCALED_PRESSURE (simulated)",
+    "power": "MAVLink battery monitor and throttle, BATTERY_STATUS + VFR_HUD (simulated)",
 }
 GPS_DEVICES = {"ubx": "u-blox receiver (simulated)", "nmea": "NMEA 0183 receiver (simulated)"}
 
@@ -332,7 +335,7 @@ def simulate_reads(
     suite = simulate_sensors(trajectory, cfg, seed)
     outputs: dict[str, SensorOutput | None] = {
         "imu": suite.imu, "gps": suite.gps, "mag": suite.mag,
-        "sonar": suite.sonar, "radar": suite.radar, "baro": suite.baro,
+        "sonar": suite.sonar, "radar": suite.radar, "baro": suite.baro, "power": suite.power,
     }  # fmt: skip
     ports = plan_ports(cfg, outputs)
     reads = [

@@ -37,7 +37,15 @@ Models (units SI, NED / body FRD, quaternions body→NED):
   difference to the epoch in its latency field.
 * Magnetometer (:func:`mag_measurements`): the earth field from declination,
   inclination and intensity in NED, rotated to body (Rᵀ) and to sensor axes (Mᵀ, M the
-  sensor→body mounting rotation), then ``S·B + hard iron + noise``, clipped at ±2 gauss.
+  sensor→body mounting rotation), then ``S·B + hard iron + k·I + noise`` (k
+  ``mag.motor_t_per_a``, I the true battery current below), clipped at ±2 gauss.
+* Power (:func:`power_measurements`): the thrust ratio r = −f_z/g (f the specific force
+  at the centre of gravity, body z: the rotor thrust along body −z; 1 in hover, 0 with
+  the engine off), throttle = ``power.hover_throttle``·r clipped to [0, 1], battery
+  current = ``power.idle_current_a`` + ``power.hover_current_a``·r^1.5 (rotor power ∝
+  thrust^1.5) — the true current the motor interference follows — and the logged
+  current with white noise. Sent as MAVLink BATTERY_STATUS + VFR_HUD. On the ground the
+  trajectory's rest states need hover thrust too: the model keeps r = 1 there.
 * Sonar and radar (:func:`range_measurements`): straight down from the sensor's mount
   ``p + R·r`` to the terrain (the thesis §3.2.3 assumes the beam finds the closest
   ground, straight down, whatever the attitude): no echo beyond the maximum range or on
@@ -66,6 +74,7 @@ from nav_tune.parsers.records import (
     GpsVelocity,
     ImuSample,
     MagSample,
+    PowerSample,
     RadarRange,
     Record,
     SonarRange,
@@ -524,6 +533,24 @@ def earth_field_ned(
     return np.array(unit, dtype=np.float64) * intensity_t
 
 
+def thrust_ratio(truth: TruthSamples, cfg: SimConfig) -> FloatArray:
+    """Rotor thrust over hover thrust at ``truth``'s instants: −f_z/g, f the specific force
+    at the centre of gravity in body axes (0 with the engine off)."""
+    if not cfg.flag("engine.running"):
+        return np.zeros(len(truth))
+    f = specific_force(truth, np.zeros(3))
+    return np.asarray(np.maximum(-f[:, 2] / GRAVITY_MPS2, 0.0), dtype=np.float64)
+
+
+def true_current_a(truth: TruthSamples, cfg: SimConfig) -> FloatArray:
+    """The battery current (A) the vehicle draws at ``truth``'s instants (module docstring)."""
+    r = thrust_ratio(truth, cfg)
+    out: FloatArray = (
+        cfg.number("power.idle_current_a") + cfg.number("power.hover_current_a") * r**1.5
+    )
+    return out
+
+
 def mag_measurements(
     truth: TruthSamples, cfg: SimConfig, rng: np.random.Generator
 ) -> tuple[FloatArray, int]:
@@ -537,6 +564,9 @@ def mag_measurements(
     sensor = body @ mag_rotation(cfg)  # rows: Mᵀ·b
     z = rng.standard_normal((len(truth), 3))
     m = sensor @ cfg.matrix("mag.soft_iron").T + cfg.vector("mag.hard_iron_t")
+    motor = cfg.vector("mag.motor_t_per_a")
+    if motor.any():  # only then: a flight without interference stays bit-identical
+        m = m + true_current_a(truth, cfg)[:, None] * motor
     m = m + z * cfg.number("mag.noise_t")
     clipped = np.abs(m) > HMR2300_FULL_SCALE_T
     return np.clip(m, -HMR2300_FULL_SCALE_T, HMR2300_FULL_SCALE_T), int(
@@ -556,6 +586,33 @@ def simulate_mag(
         for end, v in zip(ends.tolist(), m.tolist(), strict=True)
     ]
     return SensorOutput(messages, {}, {"mag.clipped_samples": clipped})
+
+
+# ------------------------------------------------------------------ power
+
+
+def simulate_power(
+    trajectory: Trajectory, cfg: SimConfig, time: Timebase, rng: np.random.Generator
+) -> SensorOutput:
+    """Power messages: per sample one BATTERY_STATUS (current, with noise) and one VFR_HUD
+    (throttle), in one wire unit."""
+    t_ns = sample_times_ns(cfg.number("power.rate_hz"), trajectory.duration_s)
+    truth = trajectory.sample(_seconds(t_ns))
+    noise = rng.standard_normal(len(t_ns)) * cfg.number("power.current_noise_a")
+    true_current = true_current_a(truth, cfg)
+    current = true_current + noise
+    throttle = np.clip(cfg.number("power.hover_throttle") * thrust_ratio(truth, cfg), 0.0, 1.0)
+    ends = t_ns + round(cfg.number("power.latency_s") * NS)
+    messages = [
+        Message(end, (PowerSample(time.host_epoch_ns + end, current_a=i),
+                      PowerSample(time.host_epoch_ns + end, throttle=u)))
+        for end, i, u in zip(ends.tolist(), current.tolist(), throttle.tolist(), strict=True)
+    ]  # fmt: skip
+    derived = {
+        "power.true_current_range_a": [float(true_current.min()), float(true_current.max())],
+        "power.throttle_range": [float(throttle.min()), float(throttle.max())],
+    }
+    return SensorOutput(messages, {}, derived)
 
 
 # ------------------------------------------------------------------ sonar and radar
@@ -705,9 +762,10 @@ class SensorSuite:
     sonar: SensorOutput | None
     radar: SensorOutput | None
     baro: SensorOutput | None = None
+    power: SensorOutput | None = None
 
     def _outputs(self) -> tuple[ImuOutput | SensorOutput | None, ...]:
-        return (self.imu, self.gps, self.mag, self.sonar, self.radar, self.baro)
+        return (self.imu, self.gps, self.mag, self.sonar, self.radar, self.baro, self.power)
 
     def drawn(self) -> dict[str, Any]:
         out: dict[str, Any] = {}
@@ -724,9 +782,11 @@ class SensorSuite:
         return out
 
 
-SENSOR_STREAMS = ("imu", "gps", "mag", "sonar", "radar", "baro")
+SENSOR_STREAMS = ("imu", "gps", "mag", "sonar", "radar", "baro", "power")
 """The simulated sensors, in port order."""
-SEED_CHILD = {"imu": 0, "gps": 1, "mag": 2, "sonar": 3, "radar": 4, "recorder": 5, "baro": 6}
+SEED_CHILD = {
+    "imu": 0, "gps": 1, "mag": 2, "sonar": 3, "radar": 4, "recorder": 5, "baro": 6, "power": 7,
+}  # fmt: skip
 """The seed's child stream each sensor (and the recorder's read timing) draws from:
 ``child_rng(seed, SEED_CHILD[name])``. A sensor added later takes the next free child, so
 that a seed keeps drawing the same flight for the sensors it had."""
@@ -757,4 +817,7 @@ def simulate_sensors(trajectory: Trajectory, cfg: SimConfig, seed: int) -> Senso
             else None
         ),
         baro=simulate_baro(trajectory, cfg, time, rngs[5]) if cfg.flag("baro.enabled") else None,
+        power=(
+            simulate_power(trajectory, cfg, time, rngs[6]) if cfg.flag("power.enabled") else None
+        ),
     )

@@ -4,14 +4,17 @@ excitation flag.
 
 Model (sensor axes, T): a reading taken at validity time t is
 
-    m(t) = S · Mᵀ · R(t)ᵀ · B(D, I) + h + noise,
+    m(t) = S · Mᵀ · R(t)ᵀ · B(D, I) + h + k · p(t) + noise,
 
 with R the reference attitude (body → NED) at t, M the configured mount (``mag.rotation``,
 sensor → body), B = F·(cos I cos D, cos I sin D, sin I) the earth field in NED (F the
 World Magnetic Model's intensity, held: only the product S·F is observable, and the
 heading does not depend on the scale), h the hard-iron offset and S the soft-iron
 matrix, symmetric (its antisymmetric part is a rotation about an axis, which is a mount
-or heading error, not iron). D absorbs every constant heading error of the compass — a
+or heading error, not iron), and k · p(t) the motors' field: p the battery current (A)
+where the log's power stream has one, else the throttle (0…1), at the reading's arrival;
+k per sensor axis (T/A: ``mag.motor_t_per_a``; T at full throttle:
+``mag.motor_full_throttle_t``). D absorbs every constant heading error of the compass — a
 wrong declination or a mount turned about its axis — so it is fitted against a reference
 whose heading does not come from the compass (the GPS/IMU smoother run without the
 magnetometer, or truth): its value is the ``mag.declination_rad`` that makes the compass
@@ -22,15 +25,19 @@ field magnitude with the log's own attitude, so it cannot see a heading bias, an
 gives no interval. Here the fit is least squares on the vector residual (a robust first
 pass drops readings beyond 5σ: motor spikes, a nearby car), and the intervals come from
 the sandwich covariance of 5 s blocks of scores, so that the reference's slowly varying
-attitude error (correlated over seconds) is not counted as independent information.
+attitude error (correlated over seconds) is not counted as independent information — and
+never narrower than the Gauss–Newton (white-noise) interval.
 
 Excitation: a parameter is excited when the flight's information shrinks its standard
 error below a third of its prior's and, for the horizontal hard and soft iron, when the
 heading covered at least :data:`MIN_YAW_COVERAGE_DEG` of the circle (a hard-iron offset
 is the centre of the circle the field draws as the vehicle turns: an arc of it does not
 place the centre). A level flight leaves the vertical terms unexcited (with no tilt the
-vertical offset, the vertical scale and the inclination are one constant). Unexcited
-parameters keep the configuration's value and the rest are fitted again with them held.
+vertical offset, the vertical scale and the inclination are one constant). The motor
+coefficient needs the power to vary (a 5–95 % spread of at least
+:data:`MIN_CURRENT_SPREAD_A` or :data:`MIN_THROTTLE_SPREAD`): on a steady hover k·p is one
+more constant offset, the hard iron's, which then holds it (the offset as flown).
+Unexcited parameters keep the configuration's value and the rest are fitted again with them held.
 """
 
 from __future__ import annotations
@@ -66,14 +73,44 @@ _Z95: Final = 1.959963984540054
 _UT: Final = 1e-6  # the fit works in µT so that every unknown is of order 1
 
 # The unknowns, in order: hard iron (µT, sensor x, y, z), soft iron (xx, yy, zz, xy, xz, yz),
-# declination and inclination (rad), latency (s).
+# declination and inclination (rad), latency (s), motor interference (µT per A or µT at full
+# throttle, sensor x, y, z).
 NAMES: Final = (
     "hx", "hy", "hz", "sxx", "syy", "szz", "sxy", "sxz", "syz", "declination", "inclination",
-    "latency",
+    "latency", "kx", "ky", "kz",
 )  # fmt: skip
+_MOTOR: Final = slice(12, 15)
 # The prior's 1σ of each unknown, in the fit's units: what "the flight informed it" is
-# measured against (a hard iron of tens of µT is common on a small airframe).
-PRIOR_SD: Final = np.array([20.0, 20.0, 20.0, 0.1, 0.1, 0.1, 0.05, 0.05, 0.05, 0.2, 0.1, 0.05])
+# measured against (a hard iron of tens of µT is common on a small airframe; motor wiring
+# near the compass gives of the order of 1 µT/A, tens of µT at full throttle). The motor
+# terms' σ is per basis (:data:`MOTOR_PRIOR_SD`).
+PRIOR_SD: Final = np.array(
+    [20.0, 20.0, 20.0, 0.1, 0.1, 0.1, 0.05, 0.05, 0.05, 0.2, 0.1, 0.05, 2.0, 2.0, 2.0]
+)
+# What the motor coefficient is fitted against: the power stream's column, its key, the
+# unit of the key, the prior σ (µT per unit) and the spread (5–95 %) that excites it.
+MIN_CURRENT_SPREAD_A: Final = 2.0
+MIN_THROTTLE_SPREAD: Final = 0.1
+
+
+@dataclass(frozen=True)
+class MotorBasis:
+    """One basis of the motor interference: the ``power`` stream's ``column``, the
+    configuration ``key`` and its ``unit``, the prior σ in µT per unit, the spread (5–95 %
+    of the readings' power) from which the coefficient is placed."""
+
+    column: str
+    key: str
+    unit: str
+    prior_sd: float
+    min_spread: float
+    spread_unit: str
+
+
+MOTOR_BASES: Final = {
+    "current_a": MotorBasis("current_a", "mag.motor_t_per_a", "T/A", 2.0, MIN_CURRENT_SPREAD_A, "A"),
+    "throttle": MotorBasis("throttle", "mag.motor_full_throttle_t", "T", 20.0, MIN_THROTTLE_SPREAD, ""),
+}  # fmt: skip
 _HORIZONTAL: Final = frozenset({"hx", "hy", "sxx", "syy", "sxy"})
 _TURNS: Final = f"turns through at least {MIN_YAW_COVERAGE_DEG:.0f}° place the horizontal iron"
 _TILTS: Final = "roll and pitch through ±30° separate the vertical terms"
@@ -84,6 +121,11 @@ _EXCITE_NOTES: Final = {
     "declination": "turns that place the hard iron, under a reference heading from GPS "
     "(horizontal acceleration), fix the compass's heading bias",
     "latency": "fast turns (yaw rates above 1 rad/s) time the compass",
+    **dict.fromkeys(
+        ("kx", "ky", "kz"),
+        "climbs and descents with throttle changes (the power varying well beyond its noise) "
+        "place the motor interference",
+    ),
 }
 _SOFT_INDEX: Final = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
 
@@ -95,7 +137,9 @@ class CompassFit:
     ``parameters``: ``mag.hard_iron_t`` (T, sensor axes), ``mag.soft_iron`` (the 6 distinct
     elements of the symmetric S: xx, yy, zz, xy, xz, yz), ``mag.declination_rad`` and the
     field's inclination (rad, no configuration key: the flight code's heading update does
-    not use it) and ``mag.latency_s`` (s, arrival − validity), each method ``compass``.
+    not use it), ``mag.latency_s`` (s, arrival − validity) and ``motor`` (the motor
+    interference per sensor axis under the key of its basis, ``mag.motor_t_per_a`` (T/A) or
+    ``mag.motor_full_throttle_t`` (T); its note says which), each method ``compass``.
     ``heading_rms_deg``: RMS of the tilt-compensated compass heading minus the reference's,
     ``{"before", "after"}`` (the configuration's calibration, the fitted one);
     ``field_rms_ut``: RMS of |calibrated field| − F (µT), before and after. ``yaw_coverage_deg``: the circle the reference heading covered in 10°
@@ -110,6 +154,8 @@ class CompassFit:
     outliers: int
     intensity_t: float
     reference: str = ""  # what the attitude came from (:data:`REFERENCES`)
+    motor_basis: str = ""  # the power column the motor term is fitted against ("": none)
+    power_spread: float = 0.0  # its 5–95 % spread over the readings (A or throttle)
 
     def to_json(self) -> dict[str, Any]:
         """``nav-tune tune --json``'s ``compass``: each parameter by name, ``heading_rms_deg``
@@ -124,6 +170,8 @@ class CompassFit:
             "outliers": self.outliers,
             "intensity_t": self.intensity_t,
             "reference": self.reference,
+            "motor_basis": self.motor_basis,
+            "power_spread": self.power_spread,
         }
 
     def config_values(self) -> dict[str, object]:
@@ -132,12 +180,15 @@ class CompassFit:
         p = self.parameters
         s = p["soft_iron"].value
         matrix = [[s[0], s[3], s[4]], [s[3], s[1], s[5]], [s[4], s[5], s[2]]]
-        return {
+        values: dict[str, object] = {
             "mag.hard_iron_t": list(p["hard_iron_t"].value),
             "mag.soft_iron": matrix,
             "mag.declination_rad": p["declination_rad"].value[0],
             "mag.latency_s": max(p["latency_s"].value[0], 0.0),
         }
+        if p["motor"].key:
+            values[p["motor"].key] = list(p["motor"].value)
+        return values
 
 
 def yaw_coverage_deg(yaw_rad: F64) -> float:
@@ -162,24 +213,30 @@ def _soft_matrix(s: F64) -> F64:
     return m
 
 
-def _prior_vector(config: FilterConfig, inclination_rad: float) -> F64:
+def _prior_vector(config: FilterConfig, inclination_rad: float, basis: MotorBasis | None) -> F64:
     s = np.asarray(config.mag.soft_iron, dtype=np.float64)
     soft = [s[i, j] if i == j else 0.5 * (s[i, j] + s[j, i]) for i, j in _SOFT_INDEX]
     h = np.asarray(config.mag.hard_iron_t, dtype=np.float64) / _UT
-    return np.array([*h, *soft, config.mag.declination_rad, inclination_rad, config.mag.latency_s])
+    k = np.zeros(3) if basis is None else np.asarray(config.get(basis.key), dtype=np.float64) / _UT
+    return np.array(
+        [*h, *soft, config.mag.declination_rad, inclination_rad, config.mag.latency_s, *k]
+    )
 
 
 @dataclass(frozen=True)
 class _Problem:
-    """Readings (µT, sensor axes) arriving at ``t_s`` (s), the reference attitude (body →
-    NED) as a function of time, and the mount M (sensor → body)."""
+    """Readings (µT, sensor axes) arriving at ``t_s`` (s) with the motors' power at each
+    (A or throttle; 0 without a power stream), the reference attitude (body → NED) as a
+    function of time, the mount M (sensor → body) and each unknown's prior σ."""
 
     t_s: F64
     reading_ut: F64  # n × 3
+    power: F64  # n
     reference: Slerp
     span_s: tuple[float, float]
     mount: F64
     intensity_t: float
+    prior_sd: F64
 
     def attitude(self, latency_s: float) -> Rotation:
         """The reference attitude at each reading's validity time, arrival − ``latency_s``."""
@@ -190,7 +247,13 @@ class _Problem:
         b = _earth_field(x[9], x[10], self.intensity_t)
         sensor_to_ned = self.attitude(x[11]).as_matrix() @ self.mount
         field_sensor = np.einsum("nji,j->ni", sensor_to_ned, b)
-        return np.asarray(field_sensor @ _soft_matrix(x[3:9]).T + x[:3], dtype=np.float64)
+        motors = self.power[:, None] * x[_MOTOR]
+        return np.asarray(field_sensor @ _soft_matrix(x[3:9]).T + x[:3] + motors, dtype=np.float64)
+
+    def calibrated(self, x: F64) -> F64:
+        """The readings calibrated with ``x``: S⁻¹ (m − h − k·p), n × 3 (µT, sensor axes)."""
+        bare = self.reading_ut - x[:3] - self.power[:, None] * x[_MOTOR]
+        return np.asarray(np.linalg.solve(_soft_matrix(x[3:9]), bare.T).T, dtype=np.float64)
 
     def residual(self, x: F64) -> F64:
         return np.asarray((self.predicted(x) - self.reading_ut).ravel(), dtype=np.float64)
@@ -206,7 +269,9 @@ class _Problem:
         return np.stack(cols, axis=1)
 
     def subset(self, keep: npt.NDArray[np.bool_]) -> _Problem:
-        return dataclasses.replace(self, t_s=self.t_s[keep], reading_ut=self.reading_ut[keep])
+        return dataclasses.replace(
+            self, t_s=self.t_s[keep], reading_ut=self.reading_ut[keep], power=self.power[keep]
+        )
 
 
 def _fit(problem: _Problem, x0: F64, free: npt.NDArray[np.intp]) -> F64:
@@ -236,16 +301,29 @@ def _sandwich(problem: _Problem, x: F64, free: npt.NDArray[np.intp]) -> tuple[F6
     return bread @ meat @ bread, info
 
 
+def _no_narrower(cov: F64, info: F64) -> F64:
+    """``cov`` with each element's variance at least the Gauss–Newton one (info⁻¹), its
+    correlations kept: with few informative blocks (a motor term placed by one climb and a
+    few dashes) the sandwich can come out narrower than the white noise alone allows."""
+    floor = np.diag(np.linalg.pinv(info))
+    var = np.diag(cov)
+    scale = np.sqrt(np.maximum(floor / np.where(var > 0, var, np.inf), 1.0))
+    widened: F64 = cov * np.outer(scale, scale)
+    return widened
+
+
 def _with_held_priors(problem: _Problem, x: F64, free: npt.NDArray[np.intp], cov: F64) -> F64:
     """``cov`` of x[free] plus what the held unknowns' priors leave open: a fitted term absorbs
     a held one's error (a level flight's vertical offset takes the held vertical scale's), so
     its interval is D Σ_held Dᵀ wider, D = ∂x̂_free/∂x_held = −(J_fᵀJ_f)⁻¹ J_fᵀ J_h."""
-    held = np.setdiff1d(np.arange(len(NAMES)), free)
+    # A held motor term is not counted: the hard iron then is the offset as flown, the
+    # interference at the flight's (near constant) power included.
+    held = np.setdiff1d(np.arange(_MOTOR.start), free)
     if len(held) == 0:
         return cov
     j_free, j_held = problem.jacobian(x, free), problem.jacobian(x, held)
     d = -np.linalg.pinv(j_free.T @ j_free) @ (j_free.T @ j_held)
-    widened: F64 = cov + d @ np.diag(PRIOR_SD[held] ** 2) @ d.T
+    widened: F64 = cov + d @ np.diag(problem.prior_sd[held] ** 2) @ d.T
     return widened
 
 
@@ -261,19 +339,21 @@ def _fit_held(
         x = _fit(problem, start, free) if len(free) else start
         if not len(free):
             return x, np.zeros((0, 0)), free
-        cov = _with_held_priors(problem, x, free, _sandwich(problem, x, free)[0])
-        informed = np.sqrt(np.diag(cov)) < _EXCITED_SHRINK * PRIOR_SD[free]
+        cov = _with_held_priors(problem, x, free, _no_narrower(*_sandwich(problem, x, free)))
+        informed = np.sqrt(np.diag(cov)) < _EXCITED_SHRINK * problem.prior_sd[free]
         if informed.all():
             return x, cov, free
         free = free[informed]
 
 
-def _excited(info: F64, free: npt.NDArray[np.intp], yaw_coverage: float) -> npt.NDArray[np.bool_]:
+def _excited(
+    info: F64, free: npt.NDArray[np.intp], yaw_coverage: float, prior_sd: F64
+) -> npt.NDArray[np.bool_]:
     """Per free unknown: the information with the prior shrinks its sd below a third, and a
     horizontal iron term had the turns to place it."""
-    prior_info = np.diag(1.0 / PRIOR_SD[free] ** 2)
+    prior_info = np.diag(1.0 / prior_sd[free] ** 2)
     posterior_sd = np.sqrt(np.diag(np.linalg.inv(info + prior_info)))
-    ok = posterior_sd < _EXCITED_SHRINK * PRIOR_SD[free]
+    ok = posterior_sd < _EXCITED_SHRINK * prior_sd[free]
     turns = yaw_coverage >= MIN_YAW_COVERAGE_DEG
     return np.array(
         [o and (turns or NAMES[i] not in _HORIZONTAL) for o, i in zip(ok, free, strict=True)]
@@ -289,7 +369,7 @@ def _robust_keep(problem: _Problem, x: F64) -> npt.NDArray[np.bool_]:
 def _tilt_heading(problem: _Problem, x: F64) -> F64:
     """Compass heading (rad) from readings calibrated with ``x``, levelled by the reference's
     roll and pitch, minus the reference heading (wrapped to ±π)."""
-    calibrated = np.linalg.solve(_soft_matrix(x[3:9]), (problem.reading_ut - x[:3]).T).T
+    calibrated = problem.calibrated(x)
     reference = problem.attitude(x[11])
     yaw = reference.as_euler("ZYX")[:, 0]
     levelled = (Rotation.from_euler("Z", yaw[:, None]).inv() * reference).apply(
@@ -300,7 +380,7 @@ def _tilt_heading(problem: _Problem, x: F64) -> F64:
 
 
 def _field_rms(problem: _Problem, x: F64) -> float:
-    field = np.linalg.solve(_soft_matrix(x[3:9]), (problem.reading_ut - x[:3]).T).T
+    field = problem.calibrated(x)
     return float(np.sqrt(np.mean((np.linalg.norm(field, axis=1) - problem.intensity_t / _UT) ** 2)))
 
 
@@ -316,15 +396,32 @@ def _reference(ref_t_s: F64, ref_q_wxyz: F64) -> tuple[Slerp, tuple[float, float
     return Slerp(t_ref, Rotation.from_quat(q[:, [1, 2, 3, 0]])), (float(t_ref[0]), float(t_ref[-1]))
 
 
+def _motor_context(basis: MotorBasis | None, spread: float) -> str:
+    """Why the motor terms were held, for their note."""
+    if basis is None:
+        return "the log has no power stream: no battery current, no throttle"
+    what = "battery current" if basis.column == "current_a" else "throttle"
+    unit = f" {basis.spread_unit}" if basis.spread_unit else ""
+    return (
+        f"against the {what}, which spread over {spread:.2f}{unit} (5–95 %; a spread of at "
+        f"least {basis.min_spread:g}{unit} places it)"
+    )
+
+
 def _parameters(
-    x: F64, prior: F64, cov: F64, free: npt.NDArray[np.intp], coverage: float
+    x: F64, prior: F64, cov: F64, free: npt.NDArray[np.intp], *, coverage: float,
+    motor: tuple[MotorBasis | None, float],
 ) -> dict[str, Parameter]:  # fmt: skip
     sd = np.full(len(NAMES), math.nan)
     sd[free] = np.sqrt(np.maximum(np.diag(cov), 0.0))
     is_excited = np.zeros(len(NAMES), dtype=bool)
     is_excited[free] = True  # the free unknowns are the excited ones
+    basis, spread = motor
+    turned = f"the heading covered {coverage:.0f}° of the circle"
 
-    def group(name: str, key: str, unit: str, idx: range, scale: float) -> Parameter:
+    def group(
+        name: str, key: str, unit: str, idx: range, scale: float, *, context: str = turned
+    ) -> Parameter:
         ci = tuple(
             (float((x[i] - _Z95 * sd[i]) * scale), float((x[i] + _Z95 * sd[i]) * scale))
             if is_excited[i] else (math.nan, math.nan)
@@ -333,11 +430,12 @@ def _parameters(
         held = [NAMES[i] for i in idx if not is_excited[i]]
         advice = dict.fromkeys(_EXCITE_NOTES[h] for h in held)
         note = (
-            f"{', '.join(held)} kept at the configuration's value (the heading covered "
-            f"{coverage:.0f}° of the circle): {'; '.join(advice)}"
+            f"{', '.join(held)} kept at the configuration's value ({context}): {'; '.join(advice)}"
             if held
             else ""
         )
+        if not held and idx == range(12, 15):
+            note = _motor_context(basis, spread)
         return Parameter(
             name, key, unit, tuple(float(x[i] * scale) for i in idx), ci,
             tuple(bool(is_excited[i]) for i in idx), "compass",
@@ -352,7 +450,11 @@ def _parameters(
         ),
         "inclination_rad": group("inclination_rad", "", "rad", range(10, 11), 1.0),
         "latency_s": group("latency_s", "mag.latency_s", "s", range(11, 12), 1.0),
-    }
+        "motor": group(
+            "motor", basis.key if basis else "", basis.unit if basis else "T",
+            range(12, 15), _UT, context=_motor_context(basis, spread),
+        ),
+    }  # fmt: skip
 
 
 def calibrate_compass(
@@ -364,6 +466,8 @@ def calibrate_compass(
     *,
     intensity_t: float,
     inclination_rad: float,
+    power: F64 | None = None,
+    basis: str = "",
 ) -> CompassFit:
     """Fit the compass (module docstring) from raw readings ``reading_t`` (n × 3, T, sensor
     axes, before any calibration) arriving at ``t_s`` (s, replay clock; their validity is
@@ -371,7 +475,9 @@ def calibrate_compass(
     scalar first) at ``ref_t_s``. ``config``: the mount, latency and the calibration the fit
     starts from and keeps where the flight does not inform it. ``intensity_t`` (T) and
     ``inclination_rad`` (down positive): the World Magnetic Model's at the site; the
-    inclination is fitted where excited.
+    inclination is fitted where excited. ``power``: the motors' power at each reading
+    (``basis`` the power column it is, a key of :data:`MOTOR_BASES`: battery current in A
+    or throttle 0…1); without it the motor terms keep the configuration's (zero).
 
     Raises :class:`~nav_tune.errors.NavTuneError` when fewer than 50 readings fall in the
     reference's span."""
@@ -386,20 +492,30 @@ def calibrate_compass(
             f"span, fewer than {MIN_READINGS}"
         )
     mount = np.asarray(config.mag.rotation, dtype=np.float64)
-    problem = _Problem(t[use], reading[use] / _UT, slerp, span, mount, intensity_t)
+    motor = MOTOR_BASES[basis] if power is not None and basis else None
+    p = np.zeros(len(t)) if motor is None else np.asarray(power, dtype=np.float64)
+    use &= np.isfinite(p)
+    prior_sd = PRIOR_SD.copy()
+    prior_sd[_MOTOR] = motor.prior_sd if motor else PRIOR_SD[_MOTOR]
+    problem = _Problem(
+        t[use], reading[use] / _UT, p[use], slerp, span, mount, intensity_t, prior_sd
+    )
     coverage = yaw_coverage_deg(problem.attitude(config.mag.latency_s).as_euler("ZYX")[:, 0])
-    prior = _prior_vector(config, inclination_rad)
+    prior = _prior_vector(config, inclination_rad, motor)
+    spread = float(np.subtract(*np.percentile(problem.power, [95, 5])))
     free = np.arange(len(NAMES))
+    if motor is None or spread < motor.min_spread:  # a constant power is one more offset
+        free = free[: _MOTOR.start]
     x = _fit(problem, prior, free)
     keep = _robust_keep(problem, x)
     clean = problem.subset(keep)
     x = _fit(clean, x, free)
     _, info = _sandwich(clean, x, free)
-    free = free[_excited(info, free, coverage)]
+    free = free[_excited(info, free, coverage, prior_sd)]
     x, cov, free = _fit_held(clean, x, prior, free)
     before, after = (_tilt_heading(clean, v) for v in (prior, x))
     return CompassFit(
-        parameters=_parameters(x, prior, cov, free, coverage),
+        parameters=_parameters(x, prior, cov, free, coverage=coverage, motor=(motor, spread)),
         heading_rms_deg={
             "before": float(np.degrees(np.sqrt(np.mean(before**2)))),
             "after": float(np.degrees(np.sqrt(np.mean(after**2)))),
@@ -409,6 +525,8 @@ def calibrate_compass(
         readings=int(np.count_nonzero(keep)),
         outliers=int(np.count_nonzero(~keep)),
         intensity_t=intensity_t,
+        motor_basis=basis if motor else "",
+        power_spread=spread,
     )
 
 
@@ -460,20 +578,25 @@ def calibrate_log(
     """:func:`calibrate_compass` of ``log``'s raw magnetometer readings against the
     ``reference`` attitude (:func:`compass_reference`), starting from ``resolved``."""
     config = resolved.config
-    uncalibrated = driver.replay_inputs(
-        log,
-        config.with_values(
-            {"mag.hard_iron_t": [0.0, 0.0, 0.0], "mag.soft_iron": np.eye(3).tolist()}
-        ),
-    )
+    power = driver.power_series(log, config, driver.clock_start_ns(log, config))
+    # Against the current where the log has it (what the motors draw), else the throttle.
+    basis = next((c for c in MOTOR_BASES if c in power), "")
+    # The raw readings: no calibration, and no motor correction on the basis that is fitted
+    # (one on the other basis, if configured, stays applied: it is not refitted).
+    bare = {"mag.hard_iron_t": [0.0, 0.0, 0.0], "mag.soft_iron": np.eye(3).tolist()}
+    if basis:
+        bare[MOTOR_BASES[basis].key] = [0.0, 0.0, 0.0]
+    uncalibrated = driver.replay_inputs(log, config.with_values(bare))
     raw = uncalibrated.mag
     if len(raw.t_s) == 0:
         raise NavTuneError("compass calibration: the log has no magnetometer readings")
     ref_t, ref_q = compass_reference(log, resolved, reference, uncalibrated.t0_ns, progress)
     site = site_field(log)
+    at = np.interp(raw.t_s, *power[basis]) if basis else None
     fit = calibrate_compass(
         raw.t_s, np.stack(raw.value, axis=1), ref_t, ref_q, config,
         intensity_t=site.intensity_t, inclination_rad=site.inclination_rad,
+        power=at, basis=basis,
     )  # fmt: skip
     return dataclasses.replace(fit, reference=reference)
 

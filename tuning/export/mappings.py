@@ -316,6 +316,175 @@ def _mag_field_back(v: float, ctx: Context) -> dict[str, float]:
     return {"mag.heading_var_rad2": (v / h) ** 2}
 
 
+# --- motor interference (COMPASS_MOT*, CAL_MAG0_*COMP) -----------------------------------
+#
+# nav_tune's model (replay/config.py [mag]): reading = S·field + hard_iron + k·p in the
+# sensor's axes, p the battery current (mag.motor_t_per_a, T/A) or the throttle 0…1
+# (mag.motor_full_throttle_t, T at full throttle). Both autopilots ADD their coefficient
+# times p, so theirs is −k:
+# * ArduPilot (AP_Compass_Backend::correct_field, after rotate_field to the body frame):
+#   field = mat·(raw_body + COMPASS_OFS) + COMPASS_MOT·p, p = current (A, COMPASS_MOTCT 2) or
+#   throttle 0…1 (COMPASS_MOTCT 1); mGauss. With raw_body = M·reading that is
+#   COMPASS_MOT = −M·S⁻¹·k (M = mag.rotation, S = mag.soft_iron), × 1e7 mGauss/T.
+# * PX4 (MagnetometerCalibration::Correct, sensor frame, before offset and scale):
+#   field = R·(scale·((raw + p·CAL_MAG0_xCOMP) − CAL_MAG0_xOFF)), p = current in kA
+#   (CAL_MAG_COMP_TYP 2: battery 0) or throttle 0…1 (1); G/kA or G. So CAL_MAG0_xCOMP = −k,
+#   × 1e7 (G/kA per T/A) or × 1e4 (G per T).
+_MOTOR_CURRENT: Final = ("mag.motor_t_per_a[0]", "mag.motor_t_per_a[1]", "mag.motor_t_per_a[2]")
+_MOTOR_THROTTLE: Final = tuple(f"mag.motor_full_throttle_t[{i}]" for i in range(3))
+_MOTOR_REFS: Final = (*_MOTOR_CURRENT, *_MOTOR_THROTTLE)
+_MGAUSS_PER_T: Final = 1e7
+_GAUSS_PER_T: Final = 1e4
+
+
+def _motor_basis(e: Sequence[Element], ctx: Context) -> tuple[bool, list[float]]:
+    """(against the current?, k per sensor axis): the current's coefficient where it is set
+    (both autopilots compensate against one of the two; said in a warning when both are)."""
+    current, throttle = [x.value for x in e[:3]], [x.value for x in e[3:6]]
+    if any(current) and any(throttle):
+        ctx.warnings.append(
+            "mag.motor_t_per_a and mag.motor_full_throttle_t are both set: exported the "
+            "current's (the autopilot compensates against one)"
+        )
+    return (True, current) if any(current) or not any(throttle) else (False, throttle)
+
+
+def _motor_type(codes: tuple[int, int, int]) -> Forward:
+    """The compensation type: ``codes`` = (disabled, throttle, current)."""
+
+    def forward(e: Sequence[Element], ctx: Context) -> float:
+        against_current, k = _motor_basis(e, ctx)
+        if not any(k):
+            return float(codes[0])
+        return float(codes[2] if against_current else codes[1])
+
+    return forward
+
+
+def _motor_type_back(v: float, ctx: Context) -> dict[str, float]:
+    return {}  # the type only says which coefficient the axis rows carry
+
+
+def _body_compensation(ctx: Context, k: Sequence[float]) -> list[float]:
+    """−M·S⁻¹·k: ArduPilot's body-frame compensation of a sensor-axes interference k."""
+    config = ctx.tuned.resolved.config
+    m = config.get("mag.rotation")
+    s = config.get("mag.soft_iron")
+    inv = _inverse3(s)
+    sk = [sum(inv[i][j] * k[j] for j in range(3)) for i in range(3)]
+    return [-sum(m[i][j] * sk[j] for j in range(3)) for i in range(3)]
+
+
+def _inverse3(a: Sequence[Sequence[float]]) -> list[list[float]]:
+    """The inverse of a 3×3 matrix (the schema holds the soft iron invertible)."""
+    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = a
+    det = a0 * (b1 * c2 - b2 * c1) - a1 * (b0 * c2 - b2 * c0) + a2 * (b0 * c1 - b1 * c0)
+    cof = [
+        [b1 * c2 - b2 * c1, a2 * c1 - a1 * c2, a1 * b2 - a2 * b1],
+        [b2 * c0 - b0 * c2, a0 * c2 - a2 * c0, a2 * b0 - a0 * b2],
+        [b0 * c1 - b1 * c0, a1 * c0 - a0 * c1, a0 * b1 - a1 * b0],
+    ]
+    return [[x / det for x in row] for row in cof]
+
+
+def _motor_key(ctx: Context) -> str:
+    """The key the axis rows' values go back to: the current's unless only the throttle's
+    is set in the configuration the file was exported from."""
+    config = ctx.tuned.resolved.config
+    throttle_only = any(config.get("mag.motor_full_throttle_t")) and not any(
+        config.get("mag.motor_t_per_a")
+    )
+    return "mag.motor_full_throttle_t" if throttle_only else "mag.motor_t_per_a"
+
+
+def _ardupilot_mot(axis: int) -> tuple[Forward, Inverse]:
+    def forward(e: Sequence[Element], ctx: Context) -> float:
+        _, k = _motor_basis(e, ctx)
+        return _body_compensation(ctx, k)[axis] * _MGAUSS_PER_T
+
+    def back(v: float, ctx: Context) -> dict[str, float]:
+        # Exact where M·S⁻¹ is diagonal (no mount rotation, no off-diagonal soft iron): one
+        # axis's parameter cannot undo a mixing of axes.
+        config = ctx.tuned.resolved.config
+        d = [[float(x) for x in r] for r in config.get("mag.rotation")]
+        ms = _inverse3(config.get("mag.soft_iron"))
+        gain = sum(d[axis][j] * ms[j][axis] for j in range(3))
+        return {f"{_motor_key(ctx)}[{axis}]": -v / _MGAUSS_PER_T / gain}
+
+    return forward, back
+
+
+def _px4_comp(axis: int) -> tuple[Forward, Inverse]:
+    def forward(e: Sequence[Element], ctx: Context) -> float:
+        against_current, k = _motor_basis(e, ctx)
+        return -k[axis] * (_MGAUSS_PER_T if against_current else _GAUSS_PER_T)
+
+    def back(v: float, ctx: Context) -> dict[str, float]:
+        key = _motor_key(ctx)
+        scale = _MGAUSS_PER_T if key == "mag.motor_t_per_a" else _GAUSS_PER_T
+        return {f"{key}[{axis}]": -v / scale}
+
+    return forward, back
+
+
+def _ardupilot_motor_rows() -> list[Row]:
+    """COMPASS_MOTCT and COMPASS_MOT_X/Y/Z (libraries/AP_Compass/AP_Compass_Params.cpp:
+    MOT_* range ±1000, mGauss/A or mGauss at full throttle; MOTCT 0 disabled, 1 throttle,
+    2 current)."""
+    rows = [
+        Row(_one("COMPASS_MOTCT"), _MOTOR_REFS, "", _motor_type((0, 1, 2)), _motor_type_back,
+            "2 (current) where mag.motor_t_per_a is set, 1 (throttle) where only "
+            "mag.motor_full_throttle_t is, else 0 (disabled)",
+            0.0, 2.0, integer_since=V0, enabled="mag.enabled"),
+    ]  # fmt: skip
+    for axis, name in enumerate(_XYZ):
+        forward, back = _ardupilot_mot(axis)
+        rows.append(
+            Row(
+                _one(f"COMPASS_MOT_{name}"),
+                _MOTOR_REFS,
+                "mGauss/A",
+                forward,
+                back,
+                f"−(M·S⁻¹·k)[{axis}]·1e7: body frame, ArduPilot adds it (k: motor_t_per_a "
+                "per A, or motor_full_throttle_t per full throttle as COMPASS_MOTCT says; "
+                "M mag.rotation, S mag.soft_iron)",
+                -1000.0,
+                1000.0,
+                enabled="mag.enabled",
+            )
+        )
+    return rows
+
+
+def _px4_motor_rows() -> list[Row]:
+    """CAL_MAG_COMP_TYP and CAL_MAG0_X/Y/ZCOMP (src/modules/sensors/module.yaml: COMP_TYP 0
+    disabled, 1 throttle, 2 current of battery 0, 3 of battery 1; xCOMP G/kA for current, G
+    for throttle, no range documented)."""
+    rows = [
+        Row(_one("CAL_MAG_COMP_TYP"), _MOTOR_REFS, "", _motor_type((0, 1, 2)), _motor_type_back,
+            "2 (current, battery 0) where mag.motor_t_per_a is set, 1 (throttle) where only "
+            "mag.motor_full_throttle_t is, else 0 (disabled)",
+            0.0, 3.0, integer_since=V0, enabled="mag.enabled"),
+    ]  # fmt: skip
+    for axis, name in enumerate(_XYZ):
+        forward, back = _px4_comp(axis)
+        rows.append(
+            Row(
+                _one(f"CAL_MAG0_{name}COMP"),
+                _MOTOR_REFS,
+                "G/kA",
+                forward,
+                back,
+                f"−k[{axis}] in sensor axes, PX4 adds it before the offset: motor_t_per_a·1e7 "
+                "(G/kA), or motor_full_throttle_t·1e4 (G at full throttle) as "
+                "CAL_MAG_COMP_TYP says",
+                enabled="mag.enabled",
+            )
+        )
+    return rows
+
+
 # --- the element lists ------------------------------------------------------------------
 
 _XYZ: Final = ("X", "Y", "Z")
@@ -433,6 +602,7 @@ def _px4_table() -> tuple[Row, ...]:
             _delay_back("{rng}.latency_s"), "(latency_s − imu_latency_s)·1000",
             0.0, 300.0, enabled=rng),
         *_position_rows(lambda a: _one(f"EKF2_RNG_POS_{a}"), "{rng}.position_m", rng),
+        *_px4_motor_rows(),
     )  # fmt: skip
 
 
@@ -481,6 +651,7 @@ def _ardupilot_table() -> tuple[Row, ...]:
         Row(_one("EK3_RNG_M_NSE"), ("{rng}.sigma0_m",), "m", _same, _same_back("{rng}.sigma0_m"),
             "{rng}.sigma0_m (EKF3 has no range-proportional term)", 0.1, 10.0,
             enabled="{rng}.enabled"),
+        *_ardupilot_motor_rows(),
     )  # fmt: skip
 
 
