@@ -23,6 +23,7 @@ from nav_tune.parsers.records import (
     ImuSample,
     MagSample,
     NavState,
+    PowerSample,
     RadarRange,
     Record,
     SonarRange,
@@ -528,6 +529,7 @@ def test_example_records_round_trip_exactly() -> None:
         SonarRange,
         RadarRange,
         NavState,
+        PowerSample,  # current (BATTERY_STATUS) and throttle (VFR_HUD)
     }
     for r in examples:
         (back,), _ = decode(mavlink.encode(r))
