@@ -131,6 +131,7 @@ def _alternative(s: config.Setting) -> Any:
         "gps.fix_type": 5, "gps.fix_changes": [[1.0, 4]], "gps.outages_s": [[1.0, 2.0]],
         "terrain.profile_m": [[0.0, 0.0], [10.0, 1.0]], "imu.bias_step_time_s": 1.5,
         "mag.soft_iron": [[1.0, 0.02, 0.0], [0.02, 1.0, 0.0], [0.0, 0.0, 0.99]],
+        "mag.motor_t_per_a": [1e-7, 0.0, -2e-7],  # T/A: within ±1e-5
     }  # fmt: skip
     if s.dotted in special:
         return special[s.dotted]
