@@ -271,17 +271,22 @@ def power_series(log_: Log, config: FilterConfig, t0_ns: int) -> dict[str, tuple
     return out
 
 
-def motor_interference(t_s: F64, power: Mapping[str, tuple[F64, F64]], config: FilterConfig) -> F64:
+def motor_interference(t_s: F64, log_: Log, config: FilterConfig, t0_ns: int) -> F64:
     """The motors' field in readings arriving at ``t_s`` (n × 3, T, sensor axes):
     ``mag.motor_t_per_a``·current + ``mag.motor_full_throttle_t``·throttle, each linearly
-    interpolated from ``power`` (:func:`power_series`) and held beyond its ends. A nonzero
-    coefficient whose column the log lacks is a :class:`NavTuneError`."""
+    interpolated from the log's power stream (:func:`power_series`, replay clock from
+    ``t0_ns``) and held beyond its ends; zeros, without reading the stream, when both are
+    zero. A nonzero coefficient whose column the log lacks is a :class:`NavTuneError`."""
     out = np.zeros((len(t_s), 3))
-    for column, key in MOTOR_BASES.items():
-        k = np.asarray(config.get(key), dtype=np.float64)
+    given = {c: np.asarray(config.get(key), dtype=np.float64) for c, key in MOTOR_BASES.items()}
+    if not any(k.any() for k in given.values()):
+        return out
+    power = power_series(log_, config, t0_ns)
+    for column, k in given.items():
         if not k.any():
             continue
         if column not in power:
+            key = MOTOR_BASES[column]
             raise NavTuneError(
                 f"{key} is set but the log's {config.replay.power_stream!r} stream has no "
                 f"{column} (set it to [0, 0, 0], or choose another [replay] power_stream)"
@@ -396,7 +401,7 @@ def replay_inputs(
             for row in AID_SOURCES
         },
     )
-    motors = motor_interference(inputs.mag.t_s, power_series(log_, config, t0_ns), config)
+    motors = motor_interference(inputs.mag.t_s, log_, config, t0_ns)
     inputs.mag = _calibrated(inputs.mag, config, motors)
     inputs.imu_stream = _imu_note(log_, imu.name, inputs.imu.rate_hz, sources or {})
     inputs.imu_fix = _imu_fix(log_, inputs.imu.rate_hz)

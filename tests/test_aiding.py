@@ -243,7 +243,9 @@ def test_config_sections_and_stream_keys_are_the_tables() -> None:
     aid_sections = [s for s in SECTIONS if s not in ("filter", "process", "init", "replay")]
     assert tuple(aid_sections) == aiding.sections() == ("gps", "mag", "sonar", "radar", "baro")
     streams = {f.name for f in dataclasses.fields(ReplayConfig) if f.name.endswith("_stream")}
-    assert streams == {"imu_stream", *(row.stream_key.split(".")[1] for row in AID_SOURCES)}
+    # Besides the aid sources: the IMU, and the power that corrects the magnetometer.
+    others = {"imu_stream", "power_stream"}
+    assert streams == {*others, *(row.stream_key.split(".")[1] for row in AID_SOURCES)}
     for section in aiding.sections():
         assert any(s.section == section for s in SPECS.values()), section
         assert hasattr(FilterConfig(), section), section
