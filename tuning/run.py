@@ -33,7 +33,12 @@ from nav_tune.summary import input_warnings
 from nav_tune.tuning import likelihood as lk
 from nav_tune.tuning.acls import AclsFit, acls_parameters, fit_acls
 from nav_tune.tuning.allan import AllanResult, analyse_imu, likelihood_priors
-from nav_tune.tuning.compass import CompassFit, calibrate_log, calibrated_resolved
+from nav_tune.tuning.compass import (
+    MOTOR_BASES,
+    CompassFit,
+    calibrate_log,
+    calibrated_resolved,
+)
 from nav_tune.tuning.excitation import flight_excitation, unexcited_knobs
 from nav_tune.tuning.floor import Floors, floored_parameters, gate_floor, rejected_shares
 from nav_tune.tuning.gps_noise import (
@@ -247,7 +252,10 @@ def for_other_log(config: FilterConfig, resolved: ResolvedConfig, other: Log) ->
 
 # What a compass calibration fits into the configuration, but for the latency (which the
 # tune's likelihood refits from the calibration's).
-_CALIBRATION_KEYS: Final = ("mag.hard_iron_t", "mag.soft_iron", "mag.declination_rad")
+_CALIBRATION_KEYS: Final = (
+    "mag.hard_iron_t", "mag.soft_iron", "mag.declination_rad",
+    *(basis.key for basis in MOTOR_BASES.values()),
+)  # fmt: skip
 
 
 def _recalibrated(
