@@ -44,6 +44,7 @@ COMMANDS: Final = {
     "play": "play a raw capture's ports into serial ports, ptys or UDP/TCP with their timing",
     "record": "record live serial ports and UDP/TCP streams into a raw-capture MCAP",
     "replay": "replay a log through the EKF: estimate, innovations, errors against truth/onboard",
+    "report": "one self-contained HTML report of a log: trajectory, per-sensor health, tuning",
     "simulate": "simulate a flight and its sensors into a raw-capture MCAP",
     "smooth": "smooth a log with the GTSAM factor graph: reference trajectory, σ, residuals, errors",
     "tune": "fit noise, latencies and lever arms to a log, with intervals; write the tuned TOML",

@@ -180,7 +180,7 @@ def result_streams(
     return streams
 
 
-def _jsonable(value: Any) -> Any:
+def jsonable(value: Any) -> Any:
     """Plain JSON values: NumPy scalars/arrays unwrapped, tuples as lists, NaN/inf as None."""
     if isinstance(value, np.ndarray):
         value = value.tolist()
@@ -189,9 +189,9 @@ def _jsonable(value: Any) -> Any:
     if isinstance(value, float):
         return value if math.isfinite(value) else None
     if isinstance(value, Mapping):
-        return {str(k): _jsonable(v) for k, v in value.items()}
+        return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
+        return [jsonable(v) for v in value]
     if value is None or isinstance(value, bool | int | str):
         return value
     raise TypeError(f"summary value {value!r} is not JSON-compatible")
@@ -210,13 +210,13 @@ def replay_record(result: ReplayResult, summary: Mapping[str, Any], name: str) -
     )
     if clash:
         raise ValueError(f"summary keys {clash} are reserved for the replay record")
-    record: dict[str, Any] = _jsonable(dict(summary))
+    record: dict[str, Any] = jsonable(dict(summary))
     record.update(
         estimate_stream=name,
         t0_ns=int(result.t0_ns),
-        init_t_s=_jsonable(float(result.init_t_s)),
+        init_t_s=jsonable(float(result.init_t_s)),
         imu_propagated=int(result.imu_samples),
-        final_p=_jsonable(np.asarray(result.final_p, dtype=np.float64)),
+        final_p=jsonable(np.asarray(result.final_p, dtype=np.float64)),
     )
     return record
 

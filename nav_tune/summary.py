@@ -70,7 +70,13 @@ def outcome_log(
     return estimate_log(result, source, config_toml, kept, producer)
 
 
-def _against(log: Log, result: ReplayResult, estimate: Stream, name: str) -> dict[str, Any] | None:
+def against_stream(
+    log: Log, result: ReplayResult, estimate: Stream, name: str
+) -> dict[str, Any] | None:
+    """Errors of ``result`` (its ``estimate`` stream) against the log's stream ``name`` (a
+    ``truth`` or ``onboard_estimate``): RMS and ±3σ consistency (:mod:`nav_tune.metrics`),
+    the truth's position figures left out where its frame does not support them; None
+    without the stream or an overlap."""
     if name not in log or len(log[name]) == 0 or len(result.t_s) == 0:
         return None
     err = errors_against(estimate, log[name])
@@ -179,14 +185,14 @@ def summarize(
         },
     }
     estimate = estimate_stream(result)
-    truth = _against(log, result, estimate, "truth")
+    truth = against_stream(log, result, estimate, "truth")
     if truth is not None:
         summary.update({k: truth[k] for k in _HEADLINE})
         onboard_truth = onboard_against_truth(log, estimate)
         if onboard_truth is not None:
             truth["onboard"] = onboard_truth
         summary["truth"] = truth
-    onboard = _against(log, result, estimate, "onboard_estimate")
+    onboard = against_stream(log, result, estimate, "onboard_estimate")
     if onboard is not None:
         summary["vs_onboard"] = onboard
     return summary

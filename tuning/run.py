@@ -32,7 +32,7 @@ from nav_tune.smoother.config import resolve_smoother_config, smoother_toml_line
 from nav_tune.summary import input_warnings
 from nav_tune.tuning import likelihood as lk
 from nav_tune.tuning.acls import AclsFit, acls_parameters, fit_acls
-from nav_tune.tuning.allan import AllanResult, analyse_imu, likelihood_priors
+from nav_tune.tuning.allan import AllanCurve, AllanResult, analyse_imu, likelihood_priors
 from nav_tune.tuning.compass import CompassFit, calibrate_log, calibrated_resolved
 from nav_tune.tuning.excitation import flight_excitation, unexcited_knobs
 from nav_tune.tuning.floor import Floors, floored_parameters, gate_floor, rejected_shares
@@ -44,6 +44,7 @@ from nav_tune.tuning.gps_noise import (
 )
 from nav_tune.tuning.latency import (
     GPS_LATENCY_KEYS,
+    JSON_NAMES,
     LatencyResult,
     latency_result,
     smoother_latencies,
@@ -396,6 +397,26 @@ def run_tune(
     )
 
 
+# The groups of tune_summary (and of the tune.json sidecar, nav-tune tune's -o) that are
+# not fitted parameters.
+NOT_PARAMETERS: Final = (
+    "validation",
+    "warnings",
+    "changed",
+    "fit",
+    "log",
+    "output",
+    "allan",
+    "acls",
+    "gps_noise_model",
+    "predictor",
+    "compass",
+    "noise_floors",
+    "exports",
+    "curves",
+)
+
+
 def tune_summary(outcome: TuneOutcome) -> dict[str, Any]:
     """``nav-tune tune --json``: the parameters under their interface names, the validation,
     the warnings, the changed keys and how the fit went."""
@@ -438,6 +459,47 @@ def tune_summary(outcome: TuneOutcome) -> dict[str, Any]:
             "wall_s": outcome.wall_s,
         },
     }
+
+
+def sidecar_path(toml: Path) -> Path:
+    """The tune result beside a tuned TOML: ``T.toml`` → ``T.tune.json`` (what ``nav-tune
+    tune -o T.toml`` writes and ``nav-tune report --tuned T.toml`` reads)."""
+    return toml.with_name(f"{toml.stem}.tune.json")
+
+
+def tune_curves(outcome: TuneOutcome) -> dict[str, Any]:
+    """The curves the report plots, for the sidecar beside :func:`tune_summary`.
+
+    ``latency_profiles``: by ``--json`` latency name, the likelihood profile of each GPS
+    latency θ holds (:func:`nav_tune.tuning.latency.profile`: one replay per grid point, 25
+    a latency, against the tune's thousands) — ``grid_s``, ``rise``, ``ci95`` — with the
+    likelihood's and the cross-correlation's estimates (``methods``; the smoother's is
+    ``nav-tune latency``'s, a smoothing more); ``allan``: the six Allan deviation curves of
+    the IMU's longest static stretch (computed by the tune already; empty without one)."""
+    latency = latency_result(
+        outcome.parameters, outcome.problem, outcome.fit.fit, xcorr=outcome.xcorr
+    )
+    profiles = {}
+    for key, prof in latency.profiles.items():
+        profiles[JSON_NAMES[key]] = {
+            "grid_s": list(prof.grid_s),
+            "rise": list(prof.rise),
+            "ci95": list(prof.ci95),
+            "methods": {
+                method: found[key].to_json() for method, found in latency.methods.items()
+                if key in found
+            },
+        }  # fmt: skip
+    allan = [_allan_curve(c) for c in outcome.allan.curves]
+    return {"latency_profiles": profiles, "allan": allan}
+
+
+def _allan_curve(c: AllanCurve) -> dict[str, Any]:
+    return {
+        "sensor": c.sensor, "axis": c.axis, "unit": c.unit, "tau_s": c.tau_s.tolist(),
+        "adev": c.adev.tolist(), "lo": c.lo.tolist(), "hi": c.hi.tolist(),
+        "white_fit_s": c.white_fit_s, "walk_fit_s": c.walk_fit_s,
+    }  # fmt: skip
 
 
 def run_latency(

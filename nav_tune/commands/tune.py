@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import json
 import math
+import time
 from pathlib import Path
 from typing import Any
 
@@ -23,31 +25,23 @@ from nav_tune.commands.export import (
 )
 from nav_tune.commands.replay import CONFIG_HELP
 from nav_tune.errors import NavTuneError
+from nav_tune.estimatefile import jsonable as json_safe
 from nav_tune.logfile import load_log
 from nav_tune.progress import progress_bar
 from nav_tune.tuning.compass import REFERENCES
 from nav_tune.tuning.export import FORMATS, TunedConfig, from_resolved
 from nav_tune.tuning.export.mappings import firmware_version, parse_version, show_version
-from nav_tune.tuning.run import run_tune, tune_summary
+from nav_tune.tuning.run import (
+    NOT_PARAMETERS,
+    TuneOutcome,
+    run_tune,
+    sidecar_path,
+    tune_curves,
+    tune_summary,
+)
 
 INPUTS = ("log", "config", "validate")
 OUTPUTS = ("output",)
-# The --json groups that are not parameters.
-NOT_PARAMETERS = (
-    "validation",
-    "warnings",
-    "changed",
-    "fit",
-    "log",
-    "output",
-    "allan",
-    "acls",
-    "gps_noise_model",
-    "predictor",
-    "compass",
-    "noise_floors",
-    "exports",
-)
 EXPORTS = tuple(f for f in FORMATS if f != "toml")  # the TOML is -o itself
 
 
@@ -60,7 +54,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=Path,
         metavar="TOML",
         help="tuned configuration to write (the --config format; each fitted key commented "
-        "with its method, 95 %% interval and excitation)",
+        "with its method, 95 %% interval and excitation); beside it TOML.tune.json, the "
+        "--json result with the curves nav-tune report plots (latency profiles, Allan "
+        "deviation)",
     )
     parser.add_argument(
         "--validate",
@@ -116,6 +112,8 @@ def _exports(args: argparse.Namespace) -> dict[str, Path]:
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     exports = _exports(args)
+    if args.output is not None:
+        check_output_path(sidecar_path(args.output), [args.log])
     log = load_inputs(args)
     others = [(str(path), load_log(path)) for path in args.validate]
     with progress_bar("tune (replays)", None, args.progress) as bar:
@@ -141,7 +139,22 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             write_export(exported, path)
             result["exports"][fmt] = {"output": str(path), **exported.summary()}
             result["warnings"] += [f"{fmt} export: {w}" for w in exported.warnings]
+    if args.output is not None:
+        result["tune_json"] = str(_write_sidecar(outcome, result, args.output))
     return result
+
+
+def _write_sidecar(outcome: TuneOutcome, result: dict[str, Any], toml: Path) -> Path:
+    """``TOML.tune.json``: the ``--json`` result and the curves the report plots, with what
+    the curves cost (``curves.wall_s``: the latency profiles' replays)."""
+    start = time.perf_counter()
+    curves = tune_curves(outcome)
+    curves["wall_s"] = time.perf_counter() - start
+    path = sidecar_path(toml)
+    with atomic_output(path) as f:
+        text = json.dumps(json_safe({**result, "curves": curves}), sort_keys=True)
+        f.write((text + "\n").encode("utf-8"))
+    return path
 
 
 def _num(x: Any) -> str:

@@ -1,0 +1,123 @@
+"""``nav-tune report``: one self-contained HTML file of a log, its estimates and its tuning."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.text import Text
+
+from nav_tune.commands._inputs import add_log_arguments, load_inputs
+from nav_tune.commands._text import say
+from nav_tune.commands.replay import CONFIG_HELP
+from nav_tune.errors import NavTuneError
+from nav_tune.log import Log
+from nav_tune.logfile import load_log
+from nav_tune.progress import progress_bar
+from nav_tune.replay.run import run_replay
+from nav_tune.reports import write_report
+from nav_tune.reports.data import check_estimate_of
+from nav_tune.smoother.run import run_smoother
+from nav_tune.tuning.export import read_tuned
+from nav_tune.tuning.run import sidecar_path
+
+INPUTS = ("log", "estimate", "reference", "tuned", "config")
+OUTPUTS = ("output",)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_log_arguments(parser, many=False)
+    parser.add_argument(
+        "--estimate",
+        type=Path,
+        metavar="MCAP",
+        help="the replay's estimate file (nav-tune replay -o); default: replay the log now",
+    )
+    parser.add_argument(
+        "--reference",
+        type=Path,
+        metavar="MCAP",
+        help="the smoother's reference file (nav-tune smooth -o); default: smooth the log now",
+    )
+    parser.add_argument(
+        "--no-reference",
+        action="store_true",
+        help="no smoother reference (a report of the replay alone)",
+    )
+    parser.add_argument(
+        "--tuned",
+        type=Path,
+        metavar="TOML",
+        help="a tuned configuration (nav-tune tune -o): replayed beside the input "
+        "configuration; its TOML.tune.json beside it gives the tuning curves",
+    )
+    parser.add_argument("--config", type=Path, help=CONFIG_HELP + " (the replay's and smoother's)")
+    parser.add_argument(
+        "-o", "--output", type=Path, required=True, metavar="HTML", help="report to write"
+    )
+
+
+def _load(path: Path, what: str, log: Log) -> Log:
+    if not path.is_file():
+        raise NavTuneError(f"{what} {path} does not exist")
+    estimate = load_log(path)
+    check_estimate_of(log, estimate, f"{what} {path}")
+    return estimate
+
+
+def _sidecar(tuned: Path) -> dict[str, Any] | None:
+    path = sidecar_path(tuned)
+    if not path.is_file():
+        return None
+    try:
+        value = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise NavTuneError(f"cannot read the tune result {path}: {exc}") from exc
+    if not isinstance(value, dict):
+        raise NavTuneError(f"the tune result {path} is not a JSON object")
+    return value
+
+
+def _replay(log: Log, config: Path | None, label: str, progress: bool) -> Log:
+    with progress_bar(label, None, progress) as bar:
+        outcome = run_replay(log, config, progress=bar, progress_total=bar.set_total)
+    return outcome.estimate_log(log)
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    for what, path in (("--tuned", args.tuned), ("--config", args.config)):
+        if path is not None and not path.is_file():
+            raise NavTuneError(f"{what} {path} does not exist")
+    if args.no_reference and args.reference is not None:
+        raise NavTuneError("give --reference or --no-reference, not both")
+    log = load_inputs(args)
+    if args.estimate is not None:
+        estimate = _load(args.estimate, "--estimate", log)
+    else:
+        estimate = _replay(log, args.config, "replay", args.progress)
+    reference = None
+    if args.reference is not None:
+        reference = _load(args.reference, "--reference", log)
+    elif not args.no_reference:
+        reference = run_smoother(log, args.config).estimate_log(log)
+    tuned_config = tuned_estimate = tune = None
+    if args.tuned is not None:
+        tuned_config = read_tuned(args.tuned)
+        tuned_estimate = _replay(log, args.tuned, "replay (tuned)", args.progress)
+        tune = _sidecar(args.tuned)
+    numbers = write_report(
+        args.output, log, estimate, log_name=Path(args.log).name, reference=reference,
+        tuned_estimate=tuned_estimate, tune=tune, tuned_config=tuned_config,
+        tuned_name=args.tuned.name if args.tuned is not None else "",
+    )  # fmt: skip
+    return {**numbers, "output": str(args.output)}
+
+
+def render(result: dict[str, Any], console: Console) -> None:
+    say(console, result["overview"]["verdict"])
+    for warning in result["warnings"]:
+        say(console, Text.assemble(("warning:", "yellow"), f" {warning}"))
+    say(console, f"wrote {result['output']}")

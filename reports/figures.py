@@ -1,0 +1,469 @@
+"""The report's plots (plotly figures), each with a stable id and a title.
+
+Decimated for display only (:func:`display_index`: at most :data:`DISPLAY_POINTS` points a
+trace, the first and last sample kept), in float32 (plotly packs numpy arrays as typed
+binary; a 30-minute flight's report stays a few MB); the numbers of :mod:`.data` are computed
+on the full data. Times are seconds from the log start, positions NED about the log origin
+(m), attitude as roll, pitch, yaw (deg, ZYX Euler of the body→NED quaternion), the bands
+±3σ of the filter's own covariance. Every text that can come from a file (a sensor name of
+an estimate file) is HTML-escaped here: plotly draws its text as markup.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Final
+
+import numpy as np
+import plotly.graph_objects as go
+from plotly.subplots import make_subplots
+from scipy.spatial.transform import Rotation
+
+from nav_tune.estimatefile import estimate_stream
+from nav_tune.estimation import F64, ReplayResult
+from nav_tune.log import Stream
+from nav_tune.metrics import errors_against
+from nav_tune.reports.data import (
+    ReportInputs,
+    autocorrelation,
+    nis_bounds,
+    normalized_innovations,
+    sensor_label,
+)
+
+DISPLAY_POINTS: Final = 1500
+COLOURS: Final = {
+    "replay": "#1f77b4",
+    "reference": "#2ca02c",
+    "tuned": "#d62728",
+    "truth": "#111111",
+    "onboard_estimate": "#ff7f0e",
+}
+NAMES: Final = {
+    "replay": "replay",
+    "reference": "reference (smoother)",
+    "tuned": "replay, tuned",
+    "truth": "truth",
+    "onboard_estimate": "onboard estimate",
+}
+NIS_WINDOW: Final = 20  # updates averaged in the NIS plot's moving mean
+
+
+@dataclass(frozen=True)
+class Plot:
+    """One figure of the report: its section, a stable id (the page's div), its title."""
+
+    section: str
+    id: str
+    title: str
+    figure: go.Figure
+
+
+def text(value: str) -> str:
+    """A string for plotly's text (titles, trace names): HTML-escaped."""
+    return html.escape(value, quote=True)
+
+
+def display_index(n: int, points: int = DISPLAY_POINTS) -> np.ndarray:
+    """Indices of at most about ``points`` of ``n`` samples, evenly strided, the last kept."""
+    if n <= points:
+        return np.arange(n)
+    step = math.ceil(n / points)
+    idx = np.arange(0, n, step)
+    return idx if idx[-1] == n - 1 else np.append(idx, n - 1)
+
+
+def _f32(x: Any) -> np.ndarray:
+    return np.asarray(x, dtype=np.float32)
+
+
+def _seconds(t_ns: np.ndarray, t0_ns: int) -> F64:
+    return np.asarray((t_ns - np.int64(t0_ns)).astype(np.float64) * 1e-9, dtype=np.float64)
+
+
+def _euler_deg(q_wxyz: F64) -> F64:
+    """Roll, pitch, yaw (deg) of body→NED quaternions; NaN rows stay NaN."""
+    out = np.full((len(q_wxyz), 3), np.nan)
+    ok = np.isfinite(q_wxyz).all(axis=1) & (np.linalg.norm(q_wxyz, axis=1) > 0)
+    if ok.any():
+        rot = Rotation.from_quat(q_wxyz[ok][:, [1, 2, 3, 0]])
+        out[ok] = rot.as_euler("ZYX", degrees=True)[:, ::-1]
+    return out
+
+
+@dataclass(frozen=True)
+class Track:
+    """One trajectory to overlay: its role (a key of :data:`COLOURS`), time (s from the log
+    start), NED position (m), velocity (m/s), roll/pitch/yaw (deg)."""
+
+    role: str
+    t_s: F64
+    position: F64
+    velocity: F64
+    euler_deg: F64
+
+
+def _track(role: str, stream: Mapping[str, np.ndarray], t0_ns: int) -> Track:
+    p = np.stack([stream[c] for c in ("pn_m", "pe_m", "pd_m")], axis=1)
+    v = np.stack([stream[c] for c in ("vn_mps", "ve_mps", "vd_mps")], axis=1)
+    q = np.stack([stream[c] for c in ("qw", "qx", "qy", "qz")], axis=1)
+    return Track(role, _seconds(stream["t_ns"], t0_ns), p, v, _euler_deg(q))
+
+
+def tracks(inputs: ReportInputs, results: Mapping[str, ReplayResult], t0_ns: int) -> list[Track]:
+    """The estimates (replay, reference, tuned), the truth and the onboard estimate."""
+    out = [_track(role, estimate_stream(r).columns, t0_ns) for role, r in results.items()]
+    for name in ("truth", "onboard_estimate"):
+        s = inputs.log.streams.get(name)
+        if s is not None and len(s):
+            out.append(_track(name, s.columns, t0_ns))
+    return out
+
+
+def _line(x: Any, y: Any, role: str, *, name: str = "", show: bool = True, **kw: Any) -> go.Scatter:
+    idx = display_index(len(x))
+    return go.Scatter(
+        x=_f32(np.asarray(x)[idx]), y=_f32(np.asarray(y)[idx]), mode="lines",
+        name=text(name or NAMES[role]), legendgroup=role, showlegend=show,
+        line={"color": COLOURS.get(role, "#7f7f7f"), "width": 1.2}, **kw,
+    )  # fmt: skip
+
+
+def _band(
+    fig: go.Figure, row: int, t: F64, centre: F64, sigma: F64, *, role: str, show: bool
+) -> None:
+    """±3σ about ``centre`` as a filled band (two traces) in subplot ``row``."""
+    idx = display_index(len(t))
+    colour = COLOURS[role]
+    lo, hi = centre - 3.0 * sigma, centre + 3.0 * sigma
+    common = {"mode": "lines", "line": {"width": 0, "color": colour}, "legendgroup": f"{role}-3s",
+              "hoverinfo": "skip"}  # fmt: skip
+    fig.add_trace(go.Scatter(x=_f32(t[idx]), y=_f32(hi[idx]), showlegend=False, **common),
+                  row=row, col=1)  # fmt: skip
+    fig.add_trace(
+        go.Scatter(x=_f32(t[idx]), y=_f32(lo[idx]), fill="tonexty", opacity=0.25,
+                   fillcolor=_rgba(colour, 0.2), name=text(f"{NAMES[role]} ±3σ"),
+                   showlegend=show, **common),
+        row=row, col=1,
+    )  # fmt: skip
+
+
+def _rgba(hex_colour: str, alpha: float) -> str:
+    r, g, b = (int(hex_colour[i : i + 2], 16) for i in (1, 3, 5))
+    return f"rgba({r},{g},{b},{alpha})"
+
+
+def _figure() -> go.Figure:
+    """An empty figure without plotly's default template (applying a template to every
+    figure cost 0.4 s each; the style is set in :func:`_layout` instead)."""
+    return go.Figure(layout={"template": "none"})
+
+
+def _subplots(**kw: Any) -> go.Figure:
+    return make_subplots(figure=_figure(), **kw)
+
+
+def _layout(fig: go.Figure, title: str, height: int = 420) -> go.Figure:
+    fig.update_layout(
+        title={"text": text(title)}, height=height, paper_bgcolor="white",
+        plot_bgcolor="white", font={"size": 12},
+        margin={"l": 60, "r": 20, "t": 50, "b": 40}, legend={"orientation": "h", "y": -0.12},
+    )  # fmt: skip
+    grid = {"showgrid": True, "gridcolor": "#e8e8e8", "zeroline": False, "linecolor": "#999999"}
+    fig.update_xaxes(**grid)
+    fig.update_yaxes(**grid)
+    return fig
+
+
+def plan(ts: Sequence[Track]) -> go.Figure:
+    """X–Y plan: east against north (m), equal axes."""
+    fig = _figure()
+    for tr in ts:
+        fig.add_trace(_line(tr.position[:, 1], tr.position[:, 0], tr.role))
+    fig.update_xaxes(title_text="east (m)")
+    fig.update_yaxes(title_text="north (m)", scaleanchor="x", scaleratio=1)
+    return _layout(fig, "plan (north against east)", 520)
+
+
+def altitude(ts: Sequence[Track]) -> go.Figure:
+    fig = _figure()
+    for tr in ts:
+        fig.add_trace(_line(tr.t_s, -tr.position[:, 2], tr.role))
+    fig.update_xaxes(title_text="time (s)")
+    fig.update_yaxes(title_text="height above the origin (m)")
+    return _layout(fig, "altitude", 360)
+
+
+def _against_time(
+    ts: Sequence[Track], results: Mapping[str, ReplayResult], what: str, *,
+    labels: Sequence[str], unit: str, title: str,
+) -> go.Figure:  # fmt: skip
+    """Three components against time, one subplot each, the replay's ±3σ band (for the
+    attitude: the σ of the attitude error about N, E, D shown on roll, pitch, yaw — the
+    same axes near level flight)."""
+    fig = _subplots(rows=3, cols=1, shared_xaxes=True, vertical_spacing=0.04)
+    replay = results["replay"]
+    t_replay = next(tr.t_s for tr in ts if tr.role == "replay")
+    sigma = {
+        "position": np.sqrt(replay.p_diag[:, 0:3]),
+        "velocity": np.sqrt(replay.p_diag[:, 3:6]),
+        "attitude": np.degrees(np.sqrt(replay.att_var)),
+    }[what]
+    for axis in range(3):
+        row = axis + 1
+        centre = _component(next(tr for tr in ts if tr.role == "replay"), what, axis)
+        _band(fig, row, t_replay, centre, sigma[:, axis], role="replay", show=axis == 0)
+        for tr in ts:
+            fig.add_trace(_line(tr.t_s, _component(tr, what, axis), tr.role, show=axis == 0),
+                          row=row, col=1)  # fmt: skip
+        fig.update_yaxes(title_text=f"{labels[axis]} ({unit})", row=row, col=1)
+    fig.update_xaxes(title_text="time (s)", row=3, col=1)
+    return _layout(fig, title, 640)
+
+
+def _component(tr: Track, what: str, axis: int) -> F64:
+    if what == "position":
+        return tr.position[:, axis]
+    if what == "velocity":
+        return tr.velocity[:, axis]
+    return tr.euler_deg[:, axis]
+
+
+def biases(result: ReplayResult, t_s: F64) -> go.Figure:
+    """Accelerometer and gyro biases and the terrain height, with ±3σ."""
+    fig = _subplots(rows=3, cols=1, shared_xaxes=True, vertical_spacing=0.06,
+                        subplot_titles=("accelerometer bias (m/s²)", "gyro bias (deg/s)",
+                                        "terrain height state (m, down)"))  # fmt: skip
+    groups = (
+        (1, range(10, 13), 1.0),
+        (2, range(13, 16), math.degrees(1.0)),
+        (3, range(16, 17), 1.0),
+    )
+    names = ("x", "y", "z")
+    palette = ("#1f77b4", "#ff7f0e", "#2ca02c")
+    for row, cols, scale in groups:
+        for k, i in enumerate(cols):
+            x = result.x[:, i] * scale
+            s = np.sqrt(result.p_diag[:, i]) * scale
+            idx = display_index(len(t_s))
+            colour = palette[k]
+            label = names[k] if row < 3 else "terrain"
+            fig.add_trace(go.Scatter(x=_f32(t_s[idx]), y=_f32((x + 3 * s)[idx]), mode="lines",
+                                     line={"width": 0.5, "color": colour, "dash": "dot"},
+                                     showlegend=False, hoverinfo="skip"), row=row, col=1)  # fmt: skip
+            fig.add_trace(go.Scatter(x=_f32(t_s[idx]), y=_f32((x - 3 * s)[idx]), mode="lines",
+                                     line={"width": 0.5, "color": colour, "dash": "dot"},
+                                     showlegend=False, hoverinfo="skip"), row=row, col=1)  # fmt: skip
+            fig.add_trace(go.Scatter(x=_f32(t_s[idx]), y=_f32(x[idx]), mode="lines",
+                                     name=f"{label} (±3σ dotted)", line={"color": colour},
+                                     showlegend=True), row=row, col=1)  # fmt: skip
+    fig.update_xaxes(title_text="time (s)", row=3, col=1)
+    return _layout(fig, "biases and terrain (replay)", 700)
+
+
+def innovations(sensor: str, result: ReplayResult, t_shift_s: float) -> go.Figure:
+    """One sensor's innovation components with ±3√S_ii; rejected updates as crosses."""
+    innov = result.innovations[sensor]
+    y = np.asarray(innov.innovation, dtype=np.float64).reshape(len(innov), -1)
+    dim = y.shape[1]
+    s = np.asarray(innov.s, dtype=np.float64).reshape(len(innov), dim, dim)
+    t = innov.t_s + t_shift_s
+    fig = _subplots(rows=dim, cols=1, shared_xaxes=True, vertical_spacing=0.05)
+    accepted = innov.accepted
+    for i in range(dim):
+        row = i + 1
+        bound = 3.0 * np.sqrt(s[:, i, i])
+        idx = display_index(len(t))
+        for sign in (1.0, -1.0):
+            fig.add_trace(go.Scatter(x=_f32(t[idx]), y=_f32(sign * bound[idx]), mode="lines",
+                                     line={"color": "#999999", "width": 1, "dash": "dash"},
+                                     name="±3√S", legendgroup="bound",
+                                     showlegend=i == 0 and sign > 0), row=row, col=1)  # fmt: skip
+        ok = np.flatnonzero(accepted)
+        sub = ok[display_index(len(ok))]
+        fig.add_trace(go.Scatter(x=_f32(t[sub]), y=_f32(y[sub, i]), mode="markers",
+                                 marker={"size": 3, "color": COLOURS["replay"]},
+                                 name="accepted", legendgroup="acc", showlegend=i == 0),
+                      row=row, col=1)  # fmt: skip
+        bad = np.flatnonzero(~accepted)
+        if len(bad):
+            sub = bad[display_index(len(bad))]
+            fig.add_trace(go.Scatter(x=_f32(t[sub]), y=_f32(y[sub, i]), mode="markers",
+                                     marker={"size": 5, "color": COLOURS["tuned"], "symbol": "x"},
+                                     name="not accepted", legendgroup="rej", showlegend=i == 0),
+                          row=row, col=1)  # fmt: skip
+        fig.update_yaxes(title_text=f"component {i}", row=row, col=1)
+    fig.update_xaxes(title_text="time (s)", row=dim, col=1)
+    return _layout(fig, f"{sensor_label(sensor)}: innovations and ±3√S", 220 + 160 * dim)
+
+
+def nis(sensor: str, result: ReplayResult, t_shift_s: float) -> go.Figure:
+    """NIS of the accepted updates against the 95 % χ² interval of one NIS, and its moving
+    mean over :data:`NIS_WINDOW` updates against that mean's interval."""
+    innov = result.innovations[sensor]
+    dim = int(np.asarray(innov.innovation).reshape(len(innov), -1).shape[1])
+    ok = innov.accepted
+    t, values = innov.t_s[ok] + t_shift_s, np.asarray(innov.nis, dtype=np.float64)[ok]
+    fig = _figure()
+    idx = display_index(len(t))
+    fig.add_trace(go.Scatter(x=_f32(t[idx]), y=_f32(values[idx]), mode="markers",
+                             marker={"size": 3, "color": COLOURS["replay"]}, name="NIS"))  # fmt: skip
+    n = min(NIS_WINDOW, len(values))
+    if n >= 1:
+        mean = np.convolve(values, np.ones(n) / n, mode="valid")
+        tm = t[n - 1 :]
+        idx = display_index(len(tm))
+        fig.add_trace(go.Scatter(x=_f32(tm[idx]), y=_f32(mean[idx]), mode="lines",
+                                 line={"color": COLOURS["tuned"]},
+                                 name=f"mean of {n} updates"))  # fmt: skip
+        lo_n, hi_n = (float(b) / n for b in nis_bounds(n * dim))
+        for b, label in ((lo_n, "lower"), (hi_n, "upper")):
+            fig.add_hline(y=b, line={"color": COLOURS["tuned"], "dash": "dot", "width": 1},
+                          annotation_text=f"95 % of the mean ({label})")  # fmt: skip
+    lo, hi = nis_bounds(dim)
+    for b in (lo, hi):
+        fig.add_hline(y=b, line={"color": "#999999", "dash": "dash", "width": 1})
+    fig.add_hline(y=dim, line={"color": "#555555", "width": 1}, annotation_text=f"expected {dim}")
+    fig.update_xaxes(title_text="time (s)")
+    fig.update_yaxes(title_text="NIS", type="log")
+    return _layout(fig, f"{sensor_label(sensor)}: NIS against χ²({dim}) 95 % bounds", 380)
+
+
+def whiteness(sensor: str, result: ReplayResult) -> go.Figure:
+    """Autocorrelation of each normalized innovation component, lags 0–20, ±1.96/√n."""
+    innov = result.innovations[sensor]
+    z = normalized_innovations(innov)
+    fig = _figure()
+    for i in range(z.shape[1]):
+        r = autocorrelation(z[:, i])
+        fig.add_trace(go.Bar(x=np.arange(len(r)), y=_f32(r), name=f"component {i}"))
+    if len(z):
+        bound = 1.96 / math.sqrt(len(z))
+        for b in (bound, -bound):
+            fig.add_hline(y=b, line={"color": "#999999", "dash": "dash", "width": 1})
+    fig.update_xaxes(title_text="lag (updates)")
+    fig.update_yaxes(title_text="autocorrelation")
+    return _layout(fig, f"{sensor_label(sensor)}: innovation autocorrelation (±1.96/√n)", 340)
+
+
+def before_after(
+    inputs: ReportInputs, results: Mapping[str, ReplayResult], t0_ns: int
+) -> go.Figure | None:
+    """Position and attitude error norms of the replay (input configuration) and the tuned
+    replay against the truth, else against the reference; None without either."""
+    against_name, against = _against(inputs)
+    if against is None:
+        return None
+    fig = _subplots(rows=2, cols=1, shared_xaxes=True, vertical_spacing=0.06,
+                        subplot_titles=(f"position error against the {against_name} (m)",
+                                        f"attitude error against the {against_name} (deg)"))  # fmt: skip
+    for role in ("replay", "tuned"):
+        err = errors_against(estimate_stream(results[role]).columns, against)
+        if len(err) == 0:
+            continue
+        t = _seconds(err.t_ns, t0_ns)
+        name = "input configuration" if role == "replay" else "tuned configuration"
+        fig.add_trace(_line(t, np.linalg.norm(err.position, axis=1), role, name=name), row=1, col=1)
+        fig.add_trace(
+            _line(t, np.degrees(err.angle_rad), role, name=name, show=False), row=2, col=1
+        )
+    fig.update_xaxes(title_text="time (s)", row=2, col=1)
+    return _layout(fig, "before and after tuning: errors", 560)
+
+
+def _against(inputs: ReportInputs) -> tuple[str, Stream | Mapping[str, np.ndarray] | None]:
+    truth = inputs.log.streams.get("truth")
+    if truth is not None and len(truth):
+        return "truth", truth
+    if inputs.reference is not None:
+        return "reference", inputs.reference["estimate"].columns
+    return "", None
+
+
+def latency_profiles(curves: Mapping[str, Any]) -> Iterator[tuple[str, go.Figure]]:
+    """The likelihood profile of each GPS latency with the methods' estimates marked."""
+    for name, c in sorted((curves.get("latency_profiles") or {}).items()):
+        fig = _figure()
+        grid = np.asarray(c["grid_s"], dtype=np.float64) * 1e3
+        fig.add_trace(go.Scatter(x=grid, y=c["rise"], mode="lines+markers",
+                                 name="−log L rise (profile)", line={"color": COLOURS["replay"]}))  # fmt: skip
+        fig.add_hline(y=1.920729410347062, line={"dash": "dot", "color": "#999999"},
+                      annotation_text="½χ²₁(95 %)")  # fmt: skip
+        marks = c.get("methods") or {}
+        palette = {"likelihood": COLOURS["replay"], "xcorr": COLOURS["onboard_estimate"],
+                   "smoother": COLOURS["reference"]}  # fmt: skip
+        for method, est in sorted(marks.items()):
+            if est.get("value") is None:
+                continue
+            fig.add_vline(x=float(est["value"]) * 1e3,
+                          line={"color": palette.get(method, "#555555"), "dash": "dash"},
+                          annotation_text=text(f"{method} {float(est['value']) * 1e3:.1f} ms"))  # fmt: skip
+        fig.update_xaxes(title_text="latency (ms)")
+        fig.update_yaxes(title_text="rise of −log L above its minimum")
+        title = f"{name.replace('_', ' ')}: likelihood profile and the methods' estimates"
+        yield name, _layout(fig, title, 380)
+
+
+def allan(curves: Mapping[str, Any]) -> go.Figure | None:
+    """Allan deviation of the six IMU axes on the longest static stretch (log-log)."""
+    items = curves.get("allan") or []
+    if not items:
+        return None
+    fig = _subplots(rows=1, cols=2, subplot_titles=("accelerometer (m/s²)", "gyro (rad/s)"))
+    for c in items:
+        col = 1 if c["sensor"] == "accel" else 2
+        fig.add_trace(go.Scatter(x=c["tau_s"], y=c["adev"], mode="lines+markers",
+                                 marker={"size": 3}, name=text(f"{c['sensor']} {c['axis']}"),
+                                 error_y={"type": "data", "symmetric": False,
+                                          "array": [h - a for h, a in zip(c["hi"], c["adev"], strict=True)],
+                                          "arrayminus": [a - lo for lo, a in zip(c["lo"], c["adev"], strict=True)],
+                                          "thickness": 0.5}),
+                      row=1, col=col)  # fmt: skip
+    fig.update_xaxes(type="log", title_text="τ (s)")
+    fig.update_yaxes(type="log")
+    return _layout(fig, "Allan deviation of the IMU (longest static stretch)", 420)
+
+
+def build(
+    inputs: ReportInputs, results: Mapping[str, ReplayResult], data: Mapping[str, Any]
+) -> list[Plot]:
+    """Every plot of the report, in page order."""
+    replay = results["replay"]
+    t0 = replay.t0_ns
+    ts = tracks(inputs, results, t0)
+    t_replay = ts[0].t_s
+    plots = [
+        Plot("trajectory", "plan", "plan", plan(ts)),
+        Plot("trajectory", "altitude", "altitude", altitude(ts)),
+        Plot("trajectory", "position", "position",
+             _against_time(ts, results, "position", labels=("north", "east", "down"), unit="m",
+                           title="position NED with the replay's ±3σ")),
+        Plot("trajectory", "velocity", "velocity",
+             _against_time(ts, results, "velocity", labels=("north", "east", "down"),
+                           unit="m/s", title="velocity NED with the replay's ±3σ")),
+        Plot("trajectory", "attitude", "attitude",
+             _against_time(ts, results, "attitude", labels=("roll", "pitch", "yaw"),
+                           unit="deg", title="attitude with the replay's ±3σ")),
+        Plot("trajectory", "biases", "biases", biases(replay, t_replay)),
+    ]  # fmt: skip
+    for k, sensor in enumerate(data["estimates"]["replay"]["sensors"]):
+        label = sensor_label(sensor)
+        plots += [
+            Plot("sensors", f"innovations-{k}", f"{label} innovations", innovations(sensor, replay, 0.0)),
+            Plot("sensors", f"nis-{k}", f"{label} NIS", nis(sensor, replay, 0.0)),
+            Plot("sensors", f"whiteness-{k}", f"{label} autocorrelation", whiteness(sensor, replay)),
+        ]  # fmt: skip
+    if "tuned" in results:
+        fig = before_after(inputs, results, t0)
+        if fig is not None:
+            plots.append(Plot("tuning", "before-after", "before and after", fig))
+    curves = (inputs.tune or {}).get("curves") or {}
+    for name, fig in latency_profiles(curves):
+        plots.append(Plot("tuning", f"latency-{name}", name, fig))
+    fig = allan(curves)
+    if fig is not None:
+        plots.append(Plot("tuning", "allan", "Allan deviation", fig))
+    return plots

@@ -1,0 +1,242 @@
+"""``nav-tune report``: the HTML report's numbers against values computed independently,
+its determinism, its escaping of log strings, and its refusal of bad inputs (issue 17)."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from nav_tune.estimatefile import result_from_log
+from nav_tune.log import Log, PortStats, Stream
+from nav_tune.logfile import load_log, save_log
+from nav_tune.metrics import errors_against, rms_summary
+from nav_tune.reports import write_report
+
+from .test_tuning import CLEAN
+
+SimLog = Callable[..., Log]
+EVIL_SCRIPT = "<script>alert(1)</script>"
+EVIL_IMG = '"><img src=x onerror=alert(1)>'
+# The plots every report has (the per-sensor ones come three a sensor).
+TRAJECTORY_PLOTS = ("plan", "altitude", "position", "velocity", "attitude", "biases")
+
+
+def cli(*args: str | Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "nav_tune.cli", *map(str, args)],
+        capture_output=True, text=True, check=False, timeout=600,
+    )  # fmt: skip
+
+
+def ok(*args: str | Path) -> dict[str, Any]:
+    """``nav-tune ARGS --json`` that must succeed: its JSON."""
+    run = cli(*args, "--json")
+    assert run.returncode == 0, run.stderr
+    out: dict[str, Any] = json.loads(run.stdout)
+    return out
+
+
+def evil_log(log: Log) -> Log:
+    """``log`` with script and tag injections in a stream name, a port name, a message
+    name and a vehicle fact's name and value (a copy: the session's log is not touched)."""
+    imu = log["imu"]
+    streams = dict(log.streams)
+    streams[f"imu.{EVIL_SCRIPT}"] = Stream(f"imu.{EVIL_SCRIPT}", dict(imu.columns), dict(imu.meta))
+    ports = dict(log.ports)
+    ports[EVIL_IMG] = PortStats(protocol="ubx", bytes=10, frames=1, messages={EVIL_SCRIPT: 1})
+    vehicle = {**log.vehicle, EVIL_SCRIPT: EVIL_IMG}
+    return Log(streams=streams, origin=log.origin, vehicle=vehicle, ports=ports,
+               metadata=dict(log.metadata))  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def flight(simulated_log: SimLog, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """A 40-s aggressive flight with its replay and smoother files, written by the CLI."""
+    folder = tmp_path_factory.mktemp("report")
+    log = folder / "flight.mcap"
+    save_log(simulated_log("aggressive", 40.0, seed=5, **CLEAN), log)
+    estimate, reference = folder / "estimate.mcap", folder / "reference.mcap"
+    ok("replay", log, "-o", estimate)
+    ok("smooth", log, "-o", reference)
+    return {"folder": folder, "log": log, "estimate": estimate, "reference": reference}
+
+
+@pytest.fixture(scope="module")
+def tuned(flight: dict[str, Path]) -> Path:
+    """``nav-tune tune -o tuned.toml`` of the flight: the TOML and its tune.json sidecar."""
+    toml = flight["folder"] / "tuned.toml"
+    out = ok("tune", flight["log"], "-o", toml)
+    assert out["tune_json"] == str(flight["folder"] / "tuned.tune.json")
+    return toml
+
+
+def _counts(estimate: Path) -> dict[str, tuple[int, int, int]]:
+    """(updates, accepted, gate-rejected) per sensor, read straight off the estimate file's
+    innovation streams."""
+    out = {}
+    for s in load_log(estimate).of_kind("innovation"):
+        status = s["status"]
+        out[s.meta["sensor"]] = (len(status), int(np.sum(status == 0)), int(np.sum(status == 1)))
+    return out
+
+
+def test_report_of_a_replay_alone(flight: dict[str, Path]) -> None:
+    """The counts against the innovation records, the position RMS against nav_tune.metrics
+    on the truth, and a page holding plotly.js once and every plot."""
+    html = flight["folder"] / "replay.html"
+    out = ok("report", flight["log"], "--estimate", flight["estimate"], "--no-reference",
+             "-o", html)  # fmt: skip
+    replay = out["estimates"]["replay"]
+    assert set(out["estimates"]) == {"replay"}
+    counts = _counts(flight["estimate"])
+    assert {"gps_position", "gps_velocity", "mag"} <= set(counts)
+    for sensor, (n, accepted, rejected) in counts.items():
+        s = replay["sensors"][sensor]
+        assert (s["updates"], s["accepted"], s["rejected"]) == (n, accepted, rejected), sensor
+    est = load_log(flight["estimate"])
+    err = errors_against(est["estimate"], load_log(flight["log"])["truth"])
+    expected = rms_summary(err)["position_rms_m"]
+    assert replay["errors"]["truth"]["position_rms_m"] == pytest.approx(expected, rel=1e-12)
+    assert 0.0 < expected < 5.0
+    text = html.read_text(encoding="utf-8")
+    assert text.count("Plotly.newPlot") == 1  # the draw loop
+    assert len(re.findall(r"plotly\.js v\d", text)) == 1  # the library embedded once
+    ids = re.findall(r'<div class="plot" id="([^"]+)"', text)
+    assert ids[: len(TRAJECTORY_PLOTS)] == list(TRAJECTORY_PLOTS)
+    assert len(ids) == len(TRAJECTORY_PLOTS) + 3 * len(counts)
+    assert "http://" not in text.split("<body>")[1] and "https://" not in text.split("<body>")[1]
+
+
+def test_report_with_a_reference(flight: dict[str, Path]) -> None:
+    """The replay's errors against the smoother's reference: nav_tune.metrics on the two
+    files; the reference's own sensor counts from its records."""
+    html = flight["folder"] / "reference.html"
+    out = ok("report", flight["log"], "--estimate", flight["estimate"],
+             "--reference", flight["reference"], "-o", html)  # fmt: skip
+    est, ref = load_log(flight["estimate"]), load_log(flight["reference"])
+    err = errors_against(est["estimate"], ref["estimate"].columns)
+    got = out["estimates"]["replay"]["errors"]["reference"]
+    assert got["position_rms_m"] == pytest.approx(rms_summary(err)["position_rms_m"], rel=1e-12)
+    assert got["samples"] == len(err) > 1000
+    for sensor, (n, accepted, _) in _counts(flight["reference"]).items():
+        s = out["estimates"]["reference"]["sensors"][sensor]
+        assert (s["updates"], s["accepted"]) == (n, accepted)
+
+
+def test_report_computes_what_it_is_not_given(flight: dict[str, Path]) -> None:
+    """No --estimate, no --reference: the replay and the smoother run, and give the same
+    numbers as their files."""
+    out = ok("report", flight["log"], "-o", flight["folder"] / "computed.html")
+    replay = out["estimates"]["replay"]
+    for sensor, (n, accepted, rejected) in _counts(flight["estimate"]).items():
+        s = replay["sensors"][sensor]
+        assert (s["updates"], s["accepted"], s["rejected"]) == (n, accepted, rejected)
+    assert "reference" in out["estimates"]
+    assert "reference" in replay["errors"]
+
+
+def test_the_same_inputs_give_the_same_bytes(flight: dict[str, Path], tmp_path: Path) -> None:
+    log, est, ref = (load_log(flight[k]) for k in ("log", "estimate", "reference"))
+    a, b = tmp_path / "a.html", tmp_path / "b.html"
+    for path in (a, b):
+        write_report(path, log, est, log_name="flight.mcap", reference=ref)
+    assert a.read_bytes() == b.read_bytes()
+    assert 4e6 < a.stat().st_size < 12e6  # plotly.js (4.6 MB) and the decimated plots
+
+
+def test_report_with_a_tuned_configuration(flight: dict[str, Path], tuned: Path) -> None:
+    """--tuned with its sidecar: the parameter table is the tune's, the latency profiles and
+    Allan curves are plotted, the tuned replay's counts are its own replay's; without the
+    sidecar: the table from the TOML's comments and a note."""
+    html = flight["folder"] / "tuned.html"
+    out = ok("report", flight["log"], "--estimate", flight["estimate"], "--no-reference",
+             "--tuned", tuned, "-o", html)  # fmt: skip
+    sidecar = json.loads((flight["folder"] / "tuned.tune.json").read_text(encoding="utf-8"))
+    rows = {r["parameter"]: r for r in out["tuning"]["parameters"]}
+    assert out["tuning"]["sidecar"] is True
+    latency = sidecar["gps"]["position_latency_s"]
+    assert rows["gps.position_latency_s"]["value"] == latency["value"]
+    assert rows["gps.position_latency_s"]["ci95"] == latency["ci95"]
+    profiles = sidecar["curves"]["latency_profiles"]
+    assert set(profiles) == {"gps_position_latency_s", "gps_velocity_latency_s"}
+    text = html.read_text(encoding="utf-8")
+    for name in profiles:
+        assert f'id="latency-{name}"' in text
+    assert 'id="before-after"' in text
+    tuned_est = flight["folder"] / "tuned_estimate.mcap"
+    ok("replay", flight["log"], "--config", tuned, "-o", tuned_est)
+    for sensor, (n, accepted, rejected) in _counts(tuned_est).items():
+        s = out["estimates"]["tuned"]["sensors"][sensor]
+        assert (s["updates"], s["accepted"], s["rejected"]) == (n, accepted, rejected)
+    # The TOML alone, elsewhere: no sidecar.
+    alone = flight["folder"] / "alone" / "tuned.toml"
+    alone.parent.mkdir(exist_ok=True)
+    shutil.copyfile(tuned, alone)
+    out = ok("report", flight["log"], "--estimate", flight["estimate"], "--no-reference",
+             "--tuned", alone, "-o", flight["folder"] / "alone.html")  # fmt: skip
+    assert out["tuning"]["sidecar"] is False
+    from_toml = {r["parameter"]: r for r in out["tuning"]["parameters"]}
+    assert from_toml["gps.position_latency_s"]["value"] == pytest.approx(latency["value"])
+    assert "need the sidecar" in (flight["folder"] / "alone.html").read_text(encoding="utf-8")
+
+
+def test_strings_from_the_log_are_escaped(
+    simulated_log: SimLog, flight: dict[str, Path], tmp_path: Path
+) -> None:
+    """Injections in a stream, port, message and vehicle-fact name appear only escaped, in the
+    HTML text and in the embedded JSON."""
+    log = evil_log(simulated_log("aggressive", 40.0, seed=5, **CLEAN))
+    path = tmp_path / "evil.mcap"
+    save_log(log, path)
+    html = tmp_path / "evil.html"
+    out = ok("report", path, "--no-reference", "-o", html)
+    assert f"imu.{EVIL_SCRIPT}" in out["overview"]["streams"]
+    text = html.read_text(encoding="utf-8")
+    body = text.split("<body>", 1)[1]
+    assert EVIL_SCRIPT not in body and "<img" not in body
+    assert "&lt;script&gt;alert(1)&lt;/script&gt;" in body
+    assert "&quot;&gt;&lt;img src=x onerror=alert(1)&gt;" in body
+    assert "\\u003cscript\\u003ealert(1)\\u003c/script\\u003e" in body  # the embedded JSON
+
+
+def test_bad_inputs_give_one_clear_error(flight: dict[str, Path], simulated_log: SimLog) -> None:
+    missing = cli("report", flight["log"], "--estimate", flight["folder"] / "nope.mcap",
+                  "--no-reference", "-o", flight["folder"] / "x.html")  # fmt: skip
+    assert missing.returncode == 2
+    assert missing.stderr.strip().splitlines() == [
+        f"nav-tune report: error: --estimate {flight['folder'] / 'nope.mcap'} does not exist"
+    ]
+    other = flight["folder"] / "other.mcap"
+    other_estimate = flight["folder"] / "other_estimate.mcap"
+    save_log(simulated_log("aggressive", 30.0, seed=6, **CLEAN), other)
+    ok("replay", other, "-o", other_estimate)
+    wrong = cli("report", flight["log"], "--estimate", other_estimate, "--no-reference",
+                "-o", flight["folder"] / "x.html")  # fmt: skip
+    assert wrong.returncode == 2
+    lines = wrong.stderr.strip().splitlines()
+    assert len(lines) == 1 and "is an estimate of another log" in lines[0], wrong.stderr
+    assert not (flight["folder"] / "x.html").exists()
+    # A file that is not an estimate at all.
+    notes = cli("report", flight["log"], "--estimate", flight["log"], "--no-reference",
+                "-o", flight["folder"] / "x.html")  # fmt: skip
+    assert notes.returncode == 2 and "is not an estimate file" in notes.stderr
+
+
+def test_write_report_takes_computed_inputs(flight: dict[str, Path], tmp_path: Path) -> None:
+    """The Python entry point: the numbers it returns are those of the page it wrote."""
+    log, est = load_log(flight["log"]), load_log(flight["estimate"])
+    numbers = write_report(tmp_path / "r.html", log, est, log_name="flight.mcap")
+    text = (tmp_path / "r.html").read_text(encoding="utf-8")
+    embedded = re.search(r'<script type="application/json" id="report-data">(.*?)</script>', text)
+    assert embedded is not None and json.loads(embedded.group(1)) == numbers
+    result = result_from_log(est)
+    assert numbers["estimates"]["replay"]["rows"] == len(result.t_s)
