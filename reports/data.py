@@ -230,9 +230,13 @@ def overview(log: Log, log_name: str) -> dict[str, Any]:
 
 
 def _sensor_warnings(estimates: Mapping[str, Any]) -> list[str]:
-    """Rejected updates and NIS far from its expected value, per estimate and sensor."""
+    """Rejected updates and NIS far from its expected value, per filter estimate and sensor
+    (not the smoother's: its residuals are against states they informed, so its NIS sits
+    below the dimension by construction)."""
     out = []
     for role, e in estimates.items():
+        if role == "reference":
+            continue
         where = "" if role == "replay" else f" ({e['label']})"
         for name, s in e["sensors"].items():
             share = s["rejected_fraction"]
@@ -243,18 +247,24 @@ def _sensor_warnings(estimates: Mapping[str, Any]) -> list[str]:
                 )
             mean, dof = s["mean_nis"], s["nis_dof"]
             if mean is not None and not dof / NIS_FAR_FACTOR <= mean <= dof * NIS_FAR_FACTOR:
-                how = "above" if mean > dof else "below"
-                out.append(
-                    f"{sensor_label(name)}{where}: mean NIS {mean:.3g}, far {how} its expected "
-                    f"{dof} — the filter's covariance does not describe its errors"
+                why = (
+                    "the innovations are far larger than the filter expects (divergence, or "
+                    "noise set too small)"
+                    if mean > dof
+                    else "the configured noise is far larger than this flight's (tuning "
+                    "would tighten it)"
                 )
-        for against, err in e["errors"].items():
-            nees = err.get("nees_position_mean")
-            if nees is not None and nees > 3.0 * NIS_FAR_FACTOR:
                 out.append(
-                    f"{e['label']}: position NEES {nees:.3g} against the {against} (expected "
-                    "3): the errors are far larger than the filter's σ — divergence"
+                    f"{sensor_label(name)}{where}: mean NIS {mean:.3g} against its expected "
+                    f"{dof} — {why}"
                 )
+        # Against the truth only: a reference or an onboard estimate has errors of its own.
+        nees = (e["errors"].get("truth") or {}).get("nees_position_mean")
+        if nees is not None and nees > 3.0 * NIS_FAR_FACTOR:
+            out.append(
+                f"{e['label']}: position NEES {nees:.3g} against the truth (expected 3): the "
+                "errors are far larger than the filter's σ — divergence"
+            )
     return out
 
 

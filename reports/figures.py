@@ -250,7 +250,7 @@ def biases(result: ReplayResult, t_s: F64) -> go.Figure:
             s = np.sqrt(result.p_diag[:, i]) * scale
             idx = display_index(len(t_s))
             colour = palette[k]
-            label = names[k] if row < 3 else "terrain"
+            label = ("accel " + names[k], "gyro " + names[k], "terrain")[row - 1]
             fig.add_trace(go.Scatter(x=_f32(t_s[idx]), y=_f32((x + 3 * s)[idx]), mode="lines",
                                      line={"width": 0.5, "color": colour, "dash": "dot"},
                                      showlegend=False, hoverinfo="skip"), row=row, col=1)  # fmt: skip
@@ -403,7 +403,8 @@ def latency_profiles(curves: Mapping[str, Any]) -> Iterator[tuple[str, go.Figure
                           annotation_text=text(f"{method} {float(est['value']) * 1e3:.1f} ms"))  # fmt: skip
         fig.update_xaxes(title_text="latency (ms)")
         fig.update_yaxes(title_text="rise of −log L above its minimum")
-        title = f"{name.replace('_', ' ')}: likelihood profile and the methods' estimates"
+        what = sensor_label(name.removesuffix("_latency_s"))
+        title = f"{what} latency: likelihood profile and the methods' estimates"
         yield name, _layout(fig, title, 380)
 
 

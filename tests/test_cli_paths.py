@@ -30,6 +30,7 @@ COMMAND_ARGS: dict[str, Callable[[Path], list[str]]] = {
     "smooth": lambda log: ["smooth", str(log)],
     "simulate": lambda log: ["simulate", "--scenario", "hover"],
     "export": lambda log: ["export", str(log), "--format", "toml"],
+    "report": lambda log: ["report", str(log)],
 }
 # (command, output option) for every option that names a file a command writes
 OUTPUT_OPTIONS = [
@@ -39,6 +40,7 @@ OUTPUT_OPTIONS = [
     ("smooth", "-o"),
     ("simulate", "-o"),
     ("export", "-o"),
+    ("report", "-o"),
 ]
 
 

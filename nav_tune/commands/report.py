@@ -117,7 +117,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def render(result: dict[str, Any], console: Console) -> None:
-    say(console, result["overview"]["verdict"])
+    verdict = result["overview"]["verdict"]
+    say(console, f"{result['overview']['log']}: {verdict}")
     for warning in result["warnings"]:
-        say(console, Text.assemble(("warning:", "yellow"), f" {warning}"))
+        if warning != verdict:  # said already
+            say(console, Text.assemble(("warning:", "yellow"), f" {warning}"))
     say(console, f"wrote {result['output']}")

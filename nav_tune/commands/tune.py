@@ -254,6 +254,11 @@ def render(result: dict[str, Any], console: Console) -> None:
         console.print(_diff_table(result["changed"]))
     if "output" in result:
         say(console, f"wrote {result['output']} ({len(result['changed'])} keys changed)")
+    if "tune_json" in result:
+        say(
+            console,
+            f"wrote {result['tune_json']} (the result and the curves nav-tune report plots)",
+        )
     for fmt, e in result.get("exports", {}).items():
         say(console, f"wrote {e['output']} ({fmt}: {len(e['parameters'])} parameters)")
 
