@@ -107,6 +107,13 @@ def test_report_of_a_replay_alone(flight: dict[str, Path]) -> None:
     expected = rms_summary(err)["position_rms_m"]
     assert replay["errors"]["truth"]["position_rms_m"] == pytest.approx(expected, rel=1e-12)
     assert 0.0 < expected < 5.0
+    log = load_log(flight["log"])
+    assert log.ports and set(out["overview"]["ports"]) == set(log.ports)
+    for name, port in log.ports.items():
+        shown = out["overview"]["ports"][name]
+        for key in ("bytes", "frames", "crc_errors", "skipped_bytes", "truncated"):
+            assert shown[key] == getattr(port, key), (name, key)
+    assert out["overview"]["streams"]["imu"]["count"] == len(log["imu"])
     text = html.read_text(encoding="utf-8")
     assert text.count("Plotly.newPlot") == 1  # the draw loop
     assert len(re.findall(r"plotly\.js v\d", text)) == 1  # the library embedded once
@@ -189,17 +196,37 @@ def test_report_with_a_tuned_configuration(flight: dict[str, Path], tuned: Path)
     assert "need the sidecar" in (flight["folder"] / "alone.html").read_text(encoding="utf-8")
 
 
+def with_gap(log: Log, stream: str, start_s: float, end_s: float) -> Log:
+    """``log`` with ``stream``'s samples between ``start_s`` and ``end_s`` (s from its first
+    sample) left out (a copy)."""
+    s = log[stream]
+    t = (s.t_ns - s.t_ns[0]) * 1e-9
+    keep = (t < start_s) | (t >= end_s)
+    streams = dict(log.streams)
+    streams[stream] = Stream(stream, {k: v[keep] for k, v in s.columns.items()}, dict(s.meta))
+    return Log(streams=streams, origin=log.origin, vehicle=log.vehicle, ports=log.ports,
+               metadata=log.metadata)  # fmt: skip
+
+
 def test_strings_from_the_log_are_escaped(
     simulated_log: SimLog, flight: dict[str, Path], tmp_path: Path
 ) -> None:
     """Injections in a stream, port, message and vehicle-fact name appear only escaped, in the
-    HTML text and in the embedded JSON."""
+    HTML text and in the embedded JSON; a 3-s hole in the GPS velocity is a warned-of gap."""
     log = evil_log(simulated_log("aggressive", 40.0, seed=5, **CLEAN))
+    log = with_gap(log, "gps_velocity", 20.0, 23.0)
+    interval = float(np.median(np.diff(log["gps_velocity"].t_ns))) * 1e-9
     path = tmp_path / "evil.mcap"
     save_log(log, path)
     html = tmp_path / "evil.html"
     out = ok("report", path, "--no-reference", "-o", html)
     assert f"imu.{EVIL_SCRIPT}" in out["overview"]["streams"]
+    gaps = out["overview"]["streams"]["gps_velocity"]["gaps"]
+    assert gaps["count"] == 1
+    assert gaps["longest_s"] == pytest.approx(3.0 + interval, abs=0.05)
+    assert 20.0 - interval - 0.05 < gaps["longest_at_s"] < 20.0  # the last sample before it
+    assert any(w.startswith("gps_velocity: 1 gap(s) in the data") for w in out["warnings"])
+    assert out["overview"]["ports"][EVIL_IMG]["messages"] == {EVIL_SCRIPT: 1}
     text = html.read_text(encoding="utf-8")
     body = text.split("<body>", 1)[1]
     assert EVIL_SCRIPT not in body and "<img" not in body
