@@ -8,8 +8,9 @@ World Magnetic Model's — decodes the capture through
 the real parsers, replays it with the configuration a user starts from who has measured
 none of them (:func:`~nav_tune.tuning.recovery.unmeasured_start_toml`), smooths it into a reference, tunes it (the compass
 calibrated first against the smoother with the compass off), replays the tuned
-configuration, and prints what tuning found against what the simulation injected, and the
-errors against the simulated truth before and after. Every file it wrote is in DIR.
+configuration, writes the HTML report of it all (:func:`nav_tune.reports.write_report`),
+and prints what tuning found against what the simulation injected, and the errors against
+the simulated truth before and after. Every file it wrote is in DIR.
 
 The simulation leaves out the errors whose "true" value is not one number (the IMU's
 vibration, the GPS's Gauss–Markov wander and outliers), so that every σ the tune fits has a
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
+import json
 import math
 from pathlib import Path
 from typing import Any, Final
@@ -31,6 +33,7 @@ from nav_tune.atomic import atomic_output
 from nav_tune.commands._text import say
 from nav_tune.commands.simulate import simulate_capture
 from nav_tune.commands.smooth import smoother_progress
+from nav_tune.commands.tune import write_sidecar
 from nav_tune.errors import NavTuneError
 from nav_tune.log import Log
 from nav_tune.logfile import save_log
@@ -38,8 +41,10 @@ from nav_tune.parsers.ingest import ingest
 from nav_tune.progress import progress_bar
 from nav_tune.replay.config import decimal_year, wmm_field
 from nav_tune.replay.run import ReplayOutcome, run_replay
+from nav_tune.reports import write_report
 from nav_tune.sim import config as sim_config
 from nav_tune.smoother.run import run_smoother
+from nav_tune.tuning.export import read_tuned
 from nav_tune.tuning.recovery import (
     KNOWN_ERRORS_ONLY,
     ROWS,
@@ -124,7 +129,7 @@ def run_demo(out: Path, seed: int = 1, progress: bool = False) -> dict[str, Any]
     paths = {name: out / f"{name}{ext}" for name, ext in (
         ("capture", ".mcap"), ("log", ".mcap"), ("start", ".toml"),
         ("default_estimate", ".mcap"), ("reference", ".mcap"), ("tuned", ".toml"),
-        ("tuned_estimate", ".mcap"),
+        ("tuned_estimate", ".mcap"), ("report", ".html"),
     )}  # fmt: skip
     settings, declination = simulation_settings()
     simulated = simulate_capture(
@@ -139,12 +144,22 @@ def run_demo(out: Path, seed: int = 1, progress: bool = False) -> dict[str, Any]
     default = _replay(log, paths["start"], paths["default_estimate"], progress)
     with smoother_progress(progress) as bar:
         smoothed = run_smoother(log, paths["start"], progress=bar)
-    save_log(smoothed.estimate_log(log), paths["reference"])
+    reference = smoothed.estimate_log(log)
+    save_log(reference, paths["reference"])
     with progress_bar("tune (replays)", None, progress) as bar:
         outcome = run_tune(log, paths["start"], progress=bar, compass="smoother")
     _write_text(paths["tuned"], outcome.toml())
-    tuned = _replay(log, paths["tuned"], paths["tuned_estimate"], progress)
     summary = tune_summary(outcome)
+    # What nav-tune tune -o writes beside the TOML, so that nav-tune report --tuned reads it.
+    sidecar = write_sidecar(outcome, {"log": str(paths["log"]), **summary}, paths["tuned"])
+    tuned = _replay(log, paths["tuned"], paths["tuned_estimate"], progress)
+    write_report(
+        paths["report"], log, default.estimate_log(log), log_name=paths["log"].name,
+        reference=reference, tuned_estimate=tuned.estimate_log(log),
+        tune=json.loads(sidecar.read_text(encoding="utf-8")),
+        tuned_config=read_tuned(paths["tuned"]), tuned_name=paths["tuned"].name,
+    )  # fmt: skip
+    paths["tune_result"] = sidecar
     return {
         "output": str(out),
         "files": {name: str(p) for name, p in paths.items()},

@@ -10,10 +10,12 @@ from typing import Any
 from rich.console import Console
 from rich.text import Text
 
+from nav_tune.commands import _rerun
 from nav_tune.commands._inputs import add_log_arguments, load_inputs
 from nav_tune.commands._text import say
 from nav_tune.commands.replay import CONFIG_HELP
 from nav_tune.errors import NavTuneError
+from nav_tune.estimatefile import result_from_log
 from nav_tune.log import Log
 from nav_tune.logfile import load_log
 from nav_tune.progress import progress_bar
@@ -25,7 +27,7 @@ from nav_tune.tuning.export import read_tuned
 from nav_tune.tuning.run import sidecar_path
 
 INPUTS = ("log", "estimate", "reference", "tuned", "config")
-OUTPUTS = ("output",)
+OUTPUTS = ("output", "rerun")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -58,6 +60,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "-o", "--output", type=Path, required=True, metavar="HTML", help="report to write"
     )
+    _rerun.add_argument(parser)
 
 
 def _load(path: Path, what: str, log: Log) -> Log:
@@ -113,7 +116,14 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         tuned_estimate=tuned_estimate, tune=tune, tuned_config=tuned_config,
         tuned_name=args.tuned.name if args.tuned is not None else "",
     )  # fmt: skip
-    return {**numbers, "output": str(args.output)}
+    result = {**numbers, "output": str(args.output)}
+    if args.rerun is not None:
+        _rerun.write(
+            args, log, estimate=result_from_log(estimate),
+            reference=result_from_log(reference) if reference is not None else None,
+        )  # fmt: skip
+        result["rerun"] = str(args.rerun)
+    return result
 
 
 def render(result: dict[str, Any], console: Console) -> None:
@@ -123,3 +133,5 @@ def render(result: dict[str, Any], console: Console) -> None:
         if warning != verdict:  # said already
             say(console, Text.assemble(("warning:", "yellow"), f" {warning}"))
     say(console, f"wrote {result['output']}")
+    if "rerun" in result:
+        say(console, f"wrote {result['rerun']}")

@@ -140,11 +140,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             result["exports"][fmt] = {"output": str(path), **exported.summary()}
             result["warnings"] += [f"{fmt} export: {w}" for w in exported.warnings]
     if args.output is not None:
-        result["tune_json"] = str(_write_sidecar(outcome, result, args.output))
+        result["tune_json"] = str(write_sidecar(outcome, result, args.output))
     return result
 
 
-def _write_sidecar(outcome: TuneOutcome, result: dict[str, Any], toml: Path) -> Path:
+def write_sidecar(outcome: TuneOutcome, result: dict[str, Any], toml: Path) -> Path:
     """``TOML.tune.json``: the ``--json`` result and the curves the report plots, with what
     the curves cost (``curves.wall_s``: the latency profiles' replays)."""
     start = time.perf_counter()
