@@ -250,12 +250,20 @@ def _vector(
     )
 
 
+def calibrate_field(reading_t: F64, hard_iron_t: Any, soft_iron: Any) -> F64:
+    """nav_tune's compass calibration of readings (n × 3, T, sensor axes):
+    field = soft_iron⁻¹ (reading − hard_iron)."""
+    reading = np.asarray(reading_t, dtype=np.float64) - np.asarray(hard_iron_t, dtype=np.float64)
+    return np.asarray(np.linalg.solve(np.asarray(soft_iron, dtype=np.float64), reading.T).T)
+
+
 def _calibrated(mag: Vector3Columns, config: FilterConfig) -> Vector3Columns:
-    """Compass calibration of the readings: field = soft_iron⁻¹ (reading − hard_iron)."""
+    """:func:`calibrate_field` of the readings with the configuration's calibration."""
     if len(mag.t_s) == 0:
         return mag
-    reading = np.stack(mag.value, axis=1) - np.asarray(config.mag.hard_iron_t)
-    field = np.linalg.solve(np.asarray(config.mag.soft_iron), reading.T).T
+    field = calibrate_field(
+        np.stack(mag.value, axis=1), config.mag.hard_iron_t, config.mag.soft_iron
+    )
     return Vector3Columns(
         t_s=mag.t_s,
         value=(

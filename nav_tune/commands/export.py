@@ -15,9 +15,10 @@ from rich.text import Text
 from nav_tune.atomic import atomic_output
 from nav_tune.commands._text import say
 from nav_tune.errors import NavTuneError
+from nav_tune.log import Log
 from nav_tune.tuning.export import FORMATS, SUFFIXES, Export, TunedConfig, export, read_tuned
 
-INPUTS = ("tuned",)
+INPUTS = ("tuned", "log")
 OUTPUTS = ("output",)
 
 logger = logging.getLogger(__name__)
@@ -56,6 +57,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "-o", "--output", type=Path, metavar="FILE", help="file to write (default: stdout)"
     )
+    parser.add_argument(
+        "--log",
+        type=Path,
+        metavar="LOG",
+        help="the flight the tuning came from (an autopilot log or normalized-log MCAP): the "
+        "compass parameters are the fit composed with the calibration its field already had "
+        "(COMPASS_OFS/DIA/ODI, CAL_MAG0_*); without it the fit is exported as is, said in the file",
+    )
     add_export_options(parser)
 
 
@@ -66,17 +75,30 @@ def check_field(value: float | None) -> float | None:
 
 
 def export_from(
-    tuned: TunedConfig, fmt: str, args: argparse.Namespace, version: str | None = None
+    tuned: TunedConfig,
+    fmt: str,
+    args: argparse.Namespace,
+    version: str | None = None,
+    log: Log | None = None,
 ) -> Export:
     """``tuned`` exported as ``fmt`` with the shared options of ``args`` (``version``: the
-    autopilot version when ``--autopilot-version`` gives none)."""
+    autopilot version when ``--autopilot-version`` gives none; ``log``: the flight, whose
+    compass calibration the compass parameters are composed with)."""
     return export(
         tuned,
         fmt,
         autopilot_version=args.autopilot_version or version,
         include_defaults=args.include_defaults,
         mag_horizontal_gauss=check_field(args.mag_horizontal_gauss),
+        log=log,
     )
+
+
+def _flight(path: Path) -> Log:
+    """The --log: decoded as ``tune`` decodes its LOG (format recognised by content)."""
+    from nav_tune.parsers.ingest import ingest  # noqa: PLC0415 - the parsers: not for --help
+
+    return ingest([path])
 
 
 def write_export(result: Export, path: Path) -> None:
@@ -93,7 +115,8 @@ def export_path(tuned_toml: Path, fmt: str) -> Path:
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     tuned = read_tuned(args.tuned)
-    result = export_from(tuned, args.format, args)
+    log = _flight(args.log) if args.log is not None else None
+    result = export_from(tuned, args.format, args, log=log)
     for warning in result.warnings:
         logger.warning("%s", warning)
     out: dict[str, Any] = {"tuned": str(args.tuned), **result.summary()}

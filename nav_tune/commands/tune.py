@@ -137,7 +137,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             # The names follow --autopilot-version, else the firmware the log was flown with.
             from_log = firmware_version(log.vehicle, fmt)
             version = show_version(from_log) if from_log is not None else None
-            exported = export_from(tuned, fmt, args, version)
+            exported = export_from(tuned, fmt, args, version, log)
             write_export(exported, path)
             result["exports"][fmt] = {"output": str(path), **exported.summary()}
             result["warnings"] += [f"{fmt} export: {w}" for w in exported.warnings]

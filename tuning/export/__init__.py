@@ -9,6 +9,9 @@ one of :data:`FORMATS`:
 * ``ardupilot`` — a Mission Planner / MAVProxy ``.param`` file of EKF3, GPS, INS and compass
   parameters (:mod:`.ardupilot`).
 
+The compass calibration (ArduPilot ``COMPASS_OFS/DIA/ODI_*``, PX4 ``CAL_MAG0_*``) is the fit
+composed with the calibration the log's field already had (:mod:`.compass`).
+
 The two autopilots' parameters come from one table each (:mod:`.mappings`: configuration key
 → name, conversion, unit, documented range, with the sources of those facts); values outside
 a documented range are clamped, with a warning.
@@ -19,7 +22,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Final
 
+from nav_tune.log import Log
 from nav_tune.tuning.export import ardupilot, cpp, px4, toml
+from nav_tune.tuning.export.compass import onboard_compass
 from nav_tune.tuning.export.mappings import (
     AUTOPILOTS,
     LeftOut,
@@ -81,13 +86,17 @@ def export(
     autopilot_version: str | None = None,
     include_defaults: bool = False,
     mag_horizontal_gauss: float | None = None,
+    log: Log | None = None,
 ) -> Export:
     """``tuned`` in format ``fmt`` (one of :data:`FORMATS`).
 
     ``autopilot_version`` (px4, ardupilot): the firmware the names are for (default the
     newest the table knows; :class:`~nav_tune.errors.NavTuneError` when unparseable).
     ``include_defaults``: also write parameters whose every element is nav_tune's default.
-    ``mag_horizontal_gauss``: the site's horizontal field, for the 3-axis field noise."""
+    ``mag_horizontal_gauss``: the site's horizontal field, for the 3-axis field noise.
+    ``log``: the flight the tuning came from, whose own compass calibration the exported
+    compass parameters are composed with (:mod:`.compass`; None: the fit as is, said in the
+    file)."""
     source = str(tuned.path) if tuned.path is not None else "a tuning in memory"
     if fmt == "toml":
         return Export(fmt, toml.write(tuned))
@@ -105,6 +114,7 @@ def export(
         version=version,
         include_defaults=include_defaults,
         mag_horizontal_gauss=mag_horizontal_gauss,
+        onboard=onboard_compass(log, autopilot.name) if log is not None else None,
     )
     writer = px4.write if fmt == "px4" else ardupilot.write
     shown = show_version(version)

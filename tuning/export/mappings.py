@@ -55,8 +55,11 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Final
 
+import numpy as np
+
 from nav_tune.errors import NavTuneError
 from nav_tune.replay.config import PREDICTION_DT_S, SCHEMA
+from nav_tune.tuning.export.compass import GAUSS_T, MGAUSS_T, Composed, OnboardCompass, compose
 from nav_tune.tuning.export.provenance import Provenance, TunedConfig
 
 Version = tuple[int, int, int]
@@ -121,10 +124,25 @@ class Context:
     mag_horizontal_gauss: float | None = None
     range_section: str | None = None  # "sonar" | "radar": the one range finder exported
     warnings: list[str] = field(default_factory=list)
+    autopilot: str = ""  # Autopilot.name, for the compass composition
+    onboard: OnboardCompass | None = None  # the log's own compass calibration, when known
+    _composed: Composed | None = None
 
     @property
     def imu_latency_s(self) -> float:
         return float(self.tuned.resolved.config.get("filter.imu_latency_s"))
+
+    def compass(self) -> Composed:
+        """The fit composed with the log's calibration (:mod:`.compass`), computed once."""
+        if self._composed is None:
+            config = self.tuned.resolved.config
+            self._composed = compose(
+                self.onboard,
+                self.autopilot,
+                np.asarray(config.get("mag.hard_iron_t"), dtype=np.float64),
+                np.asarray(config.get("mag.soft_iron"), dtype=np.float64),
+            )
+        return self._composed
 
 
 @dataclass(frozen=True)
@@ -145,7 +163,9 @@ def split_ref(ref: str) -> tuple[str, int | None]:
 def element(tuned: TunedConfig, ref: str) -> Element:
     dotted, index = split_ref(ref)
     value = tuned.resolved.config.get(dotted)
-    number = float(value[index] if index is not None else value)
+    if index is not None:  # a vector's element, or a matrix's in row-major order
+        value = np.asarray(value, dtype=np.float64).reshape(-1)[index]
+    number = float(value)
     return Element(ref, number, tuned.of(dotted, index))
 
 
@@ -372,6 +392,94 @@ def _imu_rows(
     ]
 
 
+# --- compass calibration: the fit composed with the log's own (tuning/export/compass.py) ---
+# Not in the configuration's terms one element at a time: each parameter depends on the whole
+# fit and the log's calibration, so the rows have no inverse (their check is the composition
+# test: the autopilot's correction with these values equals nav_tune's on top of the log's).
+_HARD: Final = "mag.hard_iron_t"
+_SOFT: Final = "mag.soft_iron"
+COMPASS_KEYS: Final = (_HARD, _SOFT)
+# The soft-iron matrix elements each autopilot names, (row, column), and their index in
+# mag.soft_iron (row major) whose provenance the parameter reports.
+_DIAGONAL: Final = ((0, 0), (1, 1), (2, 2))
+_OFF_DIAGONAL: Final = ((0, 1), (0, 2), (1, 2))
+
+
+def _no_inverse(v: float, ctx: Context) -> dict[str, float]:
+    return {}
+
+
+def _compass_offset(i: int, unit_t: float) -> Forward:
+    return lambda e, ctx: float(ctx.compass().offset_t[i] / unit_t)
+
+
+def _compass_matrix(rc: tuple[int, int]) -> Forward:
+    return lambda e, ctx: float(ctx.compass().matrix[rc])
+
+
+def _compass_rows(
+    offsets: Sequence[str], diagonal: Sequence[str], off_diagonal: Sequence[str], *,
+    offset_unit: tuple[str, float], offset_how: str, matrix_how: str,
+    offset_range: tuple[float, float], diagonal_range: tuple[float, float],
+) -> list[Row]:  # fmt: skip
+    """The nine rows of one autopilot's compass calibration: offsets (in ``offset_unit``,
+    (name, T per unit)), the soft-iron diagonal and off-diagonal, with their ranges."""
+    unit, unit_t = offset_unit
+    rows = [
+        Row(_one(name), (f"{_HARD}[{i}]",), unit, _compass_offset(i, unit_t), _no_inverse,
+            offset_how, *offset_range, enabled="mag.enabled")
+        for i, name in enumerate(offsets)
+    ]  # fmt: skip
+    for names, cells, (lo, hi) in (
+        (diagonal, _DIAGONAL, diagonal_range),
+        (off_diagonal, _OFF_DIAGONAL, (-INF, INF)),
+    ):
+        rows += [
+            Row(_one(name), (f"{_SOFT}[{3 * r + c}]",), "1", _compass_matrix((r, c)),
+                _no_inverse, matrix_how, lo, hi, enabled="mag.enabled")
+            for name, (r, c) in zip(names, cells, strict=True)
+        ]  # fmt: skip
+    return rows
+
+
+_POLAR: Final = "(the symmetric polar factor when the product is not symmetric)"
+
+
+def _ardupilot_compass_rows() -> list[Row]:
+    """COMPASS_OFS_* (mGauss, added to the raw field; AP_Compass.cpp @Range -400 400),
+    COMPASS_DIA_*, COMPASS_ODI_* (no documented range), instance 0."""
+    return _compass_rows(
+        [f"COMPASS_OFS_{a}" for a in _XYZ],
+        [f"COMPASS_DIA_{a}" for a in _XYZ],
+        [f"COMPASS_ODI_{a}" for a in _XYZ],
+        offset_unit=("mGauss", MGAUSS_T),
+        offset_how="o' = o − (s·W)⁻¹·h: the log's COMPASS_OFS (o), COMPASS_SCALE (s) and "
+        "soft-iron matrix (W) with nav_tune's hard iron h on top, mGauss, added to the "
+        "body-frame field",
+        matrix_how=f"W' = S⁻¹·W: nav_tune's soft iron S on top of the log's matrix W {_POLAR}",
+        offset_range=(-400.0, 400.0),
+        diagonal_range=(-INF, INF),
+    )
+
+
+def _px4_compass_rows() -> list[Row]:
+    """CAL_MAG0_XOFF.. (gauss, subtracted; module.yaml gives no range, and lists the unit as
+    m, a slip: the field is gauss), CAL_MAG0_XSCALE.. (module.yaml min 0.1, max 3.0),
+    CAL_MAG0_XODIAG.. (no range): src/modules/sensors/module.yaml."""
+    return _compass_rows(
+        [f"CAL_MAG0_{a}OFF" for a in _XYZ],
+        [f"CAL_MAG0_{a}SCALE" for a in _XYZ],
+        [f"CAL_MAG0_{a}ODIAG" for a in _XYZ],
+        offset_unit=("gauss", GAUSS_T),
+        offset_how="o' = o + W⁻¹·Rᵀ·h: the log's CAL_MAG0 offsets (o), scale matrix (W) and "
+        "rotation (R) with nav_tune's hard iron h on top, gauss, subtracted from the raw field",
+        matrix_how="W' = Rᵀ·S⁻¹·R·W: nav_tune's soft iron S on top of the log's scale matrix W "
+        f"{_POLAR}",
+        offset_range=(-INF, INF),
+        diagonal_range=(0.1, 3.0),
+    )
+
+
 V0: Final = (0, 0, 0)
 # PX4 v1.18 moved the GPS delay and antenna offset from EKF2 to the GPS sensor module
 # (EKF2_GPS_DELAY → SENS_GPS0_DELAY, int32 ms [0, 300]; EKF2_GPS_POS_X/Y/Z →
@@ -433,6 +541,7 @@ def _px4_table() -> tuple[Row, ...]:
             _delay_back("{rng}.latency_s"), "(latency_s − imu_latency_s)·1000",
             0.0, 300.0, enabled=rng),
         *_position_rows(lambda a: _one(f"EKF2_RNG_POS_{a}"), "{rng}.position_m", rng),
+        *_px4_compass_rows(),
     )  # fmt: skip
 
 
@@ -481,6 +590,7 @@ def _ardupilot_table() -> tuple[Row, ...]:
         Row(_one("EK3_RNG_M_NSE"), ("{rng}.sigma0_m",), "m", _same, _same_back("{rng}.sigma0_m"),
             "{rng}.sigma0_m (EKF3 has no range-proportional term)", 0.1, 10.0,
             enabled="{rng}.enabled"),
+        *_ardupilot_compass_rows(),
     )  # fmt: skip
 
 
@@ -550,15 +660,21 @@ def evaluate(
     version: Version,
     include_defaults: bool = False,
     mag_horizontal_gauss: float | None = None,
+    onboard: OnboardCompass | None = None,
 ) -> tuple[list[Value], list[LeftOut], list[str]]:
     """The values of ``autopilot``'s table for ``tuned``: the exported ones (clamped to
     their documented ranges, with a warning), the ones left out and why, and the warnings.
 
     A row whose every element is nav_tune's default is left out unless
-    ``include_defaults``: a default says nothing about this vehicle. An unexcited tuned
-    element is exported at its prior, and its comment says so."""
+    ``include_defaults``: a default says nothing about this vehicle (a compass row: when the
+    whole calibration, hard and soft iron, is the default). An unexcited tuned element is
+    exported at its prior, and its comment says so. ``onboard``: the log's own compass
+    calibration the compass rows compose the fit with (None: not known, the fit as is)."""
     warnings: list[str] = []
-    ctx = Context(tuned, autopilot.dt_s, mag_horizontal_gauss, range_section(tuned, warnings))
+    ctx = Context(
+        tuned, autopilot.dt_s, mag_horizontal_gauss, range_section(tuned, warnings),
+        autopilot=autopilot.name, onboard=onboard,
+    )  # fmt: skip
     values: list[Value] = []
     left: list[LeftOut] = []
     config = tuned.resolved.config
@@ -573,7 +689,7 @@ def evaluate(
                 left.append(LeftOut(name, f"{switch} is false"))
                 continue
         elements = tuple(element(tuned, ref) for ref in row.keys(ctx))
-        if not include_defaults and all(e.provenance.source == "default" for e in elements):
+        if not include_defaults and _is_default(row, elements, tuned):
             left.append(LeftOut(name, "nav_tune's default: nothing known about this vehicle"))
             continue
         ctx.warnings = []
@@ -594,7 +710,19 @@ def evaluate(
             )
         how = row.how.replace("{rng}", ctx.range_section or "range")
         values.append(Value(name, value, row, elements, how, integer, clamped))
+    if any(_is_compass(v.row) for v in values):
+        warnings += ctx.compass().warnings
     return values, left, warnings
+
+
+def _is_compass(row: Row) -> bool:
+    return split_ref(row.refs[0])[0] in COMPASS_KEYS
+
+
+def _is_default(row: Row, elements: Sequence[Element], tuned: TunedConfig) -> bool:
+    if _is_compass(row):
+        return all(p.source == "default" for key in COMPASS_KEYS for p in tuned.provenance[key])
+    return all(e.provenance.source == "default" for e in elements)
 
 
 def inverse(autopilot: Autopilot, params: dict[str, float], tuned: TunedConfig,
