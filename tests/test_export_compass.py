@@ -9,6 +9,7 @@ polar rotation for the symmetric matrix the autopilots take.
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -16,7 +17,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from nav_tune import cli
 from nav_tune.log import Log
+from nav_tune.logfile import save_log
 from nav_tune.replay.driver import calibrate_field
 from nav_tune.tuning.export import ardupilot as ap_file
 from nav_tune.tuning.export import export, read_tuned
@@ -189,3 +192,22 @@ def test_an_ardupilot_log_without_compass_parameters_gives_no_calibration() -> N
     np.testing.assert_array_equal(full.matrix, np.eye(3))
     assert full.scale == 1.0 and full.offset_t[0] == pytest.approx(150.0 * MGAUSS_T)
     assert math.isclose(GAUSS_T / MGAUSS_T, 1000.0)
+
+
+def test_export_log_option_composes_with_the_logs_calibration(
+    tuned_toml: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`nav-tune export TUNED --format ardupilot --log LOG`: the log's COMPASS_* read from
+    its parameters record (here a normalized-log MCAP holding only that)."""
+    flight = tmp_path / "flight.mcap"
+    save_log(_log("ArduPilot", ARDUPILOT_PARAMS), flight)
+    out = tmp_path / "vehicle.param"
+    argv = ["export", str(tuned_toml), "--format", "ardupilot", "--log", str(flight), "-o",
+            str(out), "--json"]  # fmt: skip
+    assert cli.main(argv) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["parameters"]["COMPASS_OFS_X"]["value"] == pytest.approx(110.0, abs=1e-9)
+    assert ap_file.read(out.read_text(encoding="utf-8"))["COMPASS_OFS_Y"] == pytest.approx(-40.0)
+    assert not [w for w in summary["warnings"] if "not known" in w]
+    # The log is an input: writing over it is refused before any work.
+    assert cli.main([*argv[:6], "-o", str(flight)]) == cli.EXIT_USER
