@@ -15,7 +15,9 @@ correction order:
   after the matrix. The DataFlash ``MAG`` message logs that field (``MagX..Z``).
   nav_tune's correction of it is S⁻¹·(field − h) = S⁻¹W·s·(r + o − (sW)⁻¹h) + S⁻¹·mot, so
   ``W' = S⁻¹·W`` and ``o' = o − (s·W)⁻¹·h``, s kept; the motor term would need S⁻¹·mot
-  (its parameters are not written here: a warning says when S⁻¹ moves them).
+  (its parameters are not written here: a warning says when S⁻¹ moves them). ArduPilot 3.x
+  (the forum logs' 3.4.4) added the motor term before the matrix and had no scale: with
+  ``COMPASS_MOTCT`` 0 and no ``COMPASS_SCALE`` the two orders are the same correction.
 * **PX4** (``calibration::Magnetometer::Correct``): ``field = R·W·(r + comp·power − o)``, o =
   ``CAL_MAGn_XOFF..`` (subtracted, gauss), W the symmetric ``[[XSCALE, XODIAG, YODIAG],
   [XODIAG, YSCALE, ZODIAG], [YODIAG, ZODIAG, ZSCALE]]``, R the sensor → body rotation,
