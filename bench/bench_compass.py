@@ -7,8 +7,9 @@ axis uniform in ±10 µT, soft iron diagonal 1 ± 0.05 and off-diagonal ± 0.02,
 uniform in ±10°), the earth field's intensity and inclination the World Magnetic Model's at
 the site (what the calibration holds, as tests/test_tuning_compass.py sets them). The
 calibration (:func:`nav_tune.tuning.compass.calibrate_log`, what ``tune --compass`` runs)
-starts from what a user has: no iron, S = I, the declination 3° off the truth, and is fitted
-against ``--reference`` (default ``truth``: the intervals are then the fit's own; against
+starts from what a user has: no iron, S = I, the declination 3° off the truth (and, against
+a GPS-heading reference, the GPS latencies the tune finds), and is fitted against
+``--reference`` (default ``truth``: the intervals are then the fit's own; against
 ``smoother`` the smoother's heading error, not in the intervals, is added).
 
 Printed per parameter: the truth's spread over seeds, the fit's bias and RMS error, the
@@ -46,7 +47,11 @@ from nav_tune.replay.config import ResolvedConfig
 from nav_tune.replay.run import resolve_for_log
 from nav_tune.tuning.compass import REFERENCES, CompassFit, calibrate_log, site_field
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from sim_truth import tuning_truths  # tests/ is not a package: on the path above
+
 SCENARIO: Final = "aggressive"
+IMU_LATENCY_S: Final = 0.008  # the simulator's, the clock the GPS latencies are against
 DECLINATION_START_ERROR_DEG: Final = 3.0
 # (name, parameter, element): the rows of the table, in the fit's order.
 ROWS: Final = (
@@ -104,13 +109,21 @@ def _log(seed: int, duration_s: float, injected: Injected) -> Log:
                          seed, settings)  # fmt: skip
 
 
-def _start(log: Log, injected: Injected) -> ResolvedConfig:
+def _start(log: Log, injected: Injected, reference: str) -> ResolvedConfig:
+    """No iron, the declination off; against a GPS-heading reference (smoother, ekf) the GPS
+    latencies the tune would find (the simulator's, tests/sim_truth.py): that heading is
+    only as good as the GPS timing, and ``tune --compass`` calibrates at its tuned one."""
     resolved = resolve_for_log(log, None)
-    values = {
+    values: dict[str, Any] = {
         "mag.hard_iron_t": [0.0, 0.0, 0.0],
         "mag.soft_iron": np.eye(3).tolist(),
         "mag.declination_rad": math.radians(injected.declination_deg + DECLINATION_START_ERROR_DEG),
+        "filter.imu_latency_s": IMU_LATENCY_S,
     }
+    if reference != "truth":
+        truth = tuning_truths(log, IMU_LATENCY_S)
+        values["gps.position_latency_s"] = truth["gps_pos_lat"]
+        values["gps.velocity_latency_s"] = truth["gps_vel_lat"]
     return ResolvedConfig(resolved.config.with_values(values), resolved.sources, resolved.path)
 
 
@@ -176,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
         t = time.perf_counter()
         log = _log(seed, args.duration, injected)
         simulate_s.append(time.perf_counter() - t)
-        start = _start(log, injected)
+        start = _start(log, injected, args.reference)
         t = time.perf_counter()
         fit = calibrate_log(log, start, args.reference)
         calibrate_s.append(time.perf_counter() - t)
