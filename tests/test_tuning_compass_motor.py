@@ -251,7 +251,9 @@ def _motor_params(path: Path, fmt: str) -> tuple[dict[str, float], Any]:
     result = export(read_tuned(path), fmt)
     read = ap_file.read if fmt == "ardupilot" else px4_file.read
     params = read(result.text)
-    return {k: v for k, v in params.items() if "MOT" in k or "COMP" in k}, result
+    # The motor rows only (the compass's own COMPASS_OFS/DIA/ODI rows go out beside them).
+    motor = {k for k in params if "MOT" in k or k.endswith("COMP") or k == "CAL_MAG_COMP_TYP"}
+    return {k: params[k] for k in motor}, result
 
 
 def test_export_compass_mot_is_minus_the_interference_in_mgauss_per_amp(tmp_path: Path) -> None:

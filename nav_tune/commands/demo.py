@@ -4,13 +4,14 @@
 pirouettes, dashes and a slalom) with errors whose values it knows — GPS position and
 velocity latencies, a GPS antenna and an IMU off the centre of gravity, the simulator's
 hard and soft iron on a compass the user has not calibrated, a site declination 3° off the
-World Magnetic Model's — decodes the capture through
-the real parsers, replays it with the configuration a user starts from who has measured
-none of them (:func:`~nav_tune.tuning.recovery.unmeasured_start_toml`), smooths it into a reference, tunes it (the compass
-calibrated first against the smoother with the compass off), replays the tuned
-configuration, writes the HTML report of it all (:func:`nav_tune.reports.write_report`),
-and prints what tuning found against what the simulation injected, and the errors against
-the simulated truth before and after. Every file it wrote is in DIR.
+World Magnetic Model's — decodes the capture through the real parsers, replays it with the
+configuration a user starts from who has measured none of them
+(:func:`~nav_tune.tuning.recovery.unmeasured_start_toml`), tunes it (the compass
+calibrated against the smoother with the compass off), smooths it into a reference at the
+tuned configuration, replays the tuned configuration, writes the HTML report of it all
+(:func:`nav_tune.reports.write_report`), and prints what tuning found against what the
+simulation injected and the errors against the simulated truth before and after. Every
+file it wrote is in DIR.
 
 The simulation leaves out the errors whose "true" value is not one number (the IMU's
 vibration, the GPS's Gauss–Markov wander and outliers), so that every σ the tune fits has a
@@ -142,13 +143,15 @@ def run_demo(out: Path, seed: int = 1, progress: bool = False) -> dict[str, Any]
                                   declination)  # fmt: skip
     _write_text(paths["start"], start)
     default = _replay(log, paths["start"], paths["default_estimate"], progress)
-    with smoother_progress(progress) as bar:
-        smoothed = run_smoother(log, paths["start"], progress=bar)
-    reference = smoothed.estimate_log(log)
-    save_log(reference, paths["reference"])
     with progress_bar("tune (replays)", None, progress) as bar:
         outcome = run_tune(log, paths["start"], progress=bar, compass="smoother")
     _write_text(paths["tuned"], outcome.toml())
+    # The reference trajectory at the tuned configuration: smoothed at the start one (GPS
+    # timing and antenna unknown), its heading was 15.7° RMS off the truth.
+    with smoother_progress(progress) as bar:
+        smoothed = run_smoother(log, paths["tuned"], progress=bar)
+    reference = smoothed.estimate_log(log)
+    save_log(reference, paths["reference"])
     summary = tune_summary(outcome)
     # What nav-tune tune -o writes beside the TOML, so that nav-tune report --tuned reads it.
     sidecar = write_sidecar(outcome, {"log": str(paths["log"]), **summary}, paths["tuned"])
