@@ -62,6 +62,19 @@ def _temporary_beside(path: Path) -> tuple[int, Path]:
 
 
 @contextlib.contextmanager
+def _renamed_onto(tmp: Path, path: Path) -> Iterator[None]:
+    """Rename ``tmp`` onto ``path`` when the block completes (the file closed by then);
+    on any exception remove ``tmp`` and leave ``path`` untouched."""
+    try:
+        yield
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+@contextlib.contextmanager
 def atomic_output(path: Path) -> Iterator[IO[bytes]]:
     """Yield a binary file that replaces ``path`` only when the block completes.
 
@@ -70,16 +83,10 @@ def atomic_output(path: Path) -> Iterator[IO[bytes]]:
     """
     check_output_path(path)
     fd, tmp = _temporary_beside(path)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            yield f
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
+    with _renamed_onto(tmp, path), os.fdopen(fd, "wb") as f:
+        yield f
+        f.flush()
+        os.fsync(f.fileno())
 
 
 @contextlib.contextmanager
@@ -92,15 +99,10 @@ def atomic_path(path: Path) -> Iterator[Path]:
     check_output_path(path)
     fd, tmp = _temporary_beside(path)
     os.close(fd)
-    try:
+    with _renamed_onto(tmp, path):
         yield tmp
         with open(tmp, "rb") as f:
             os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
 
 
 def _sync_folder(folder: Path) -> None:

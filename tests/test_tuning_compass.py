@@ -43,13 +43,14 @@ SIM_DECLINATION_RAD = math.radians(-5.0)
 IMU_LATENCY_S = 0.008
 
 
-def _iron_log(simulated_log: SimLog, scenario: str, duration_s: float) -> Log:
+def _iron_log(simulated_log: SimLog, scenario: str, duration_s: float, **extra: Any) -> Log:
+    """Seed 1 of ``scenario`` with the iron and the site's field (``extra``: more settings)."""
     site = site_field(simulated_log(scenario, duration_s, seed=1))
     return simulated_log(
         scenario, duration_s, seed=1,
         mag__hard_iron_t=HARD_IRON_T, mag__soft_iron=SOFT_IRON,
         mag__intensity_t=site.intensity_t,
-        mag__inclination_deg=math.degrees(site.inclination_rad),
+        mag__inclination_deg=math.degrees(site.inclination_rad), **extra,
     )  # fmt: skip
 
 

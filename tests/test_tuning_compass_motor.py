@@ -24,7 +24,6 @@ from nav_tune.tuning.compass import (
     MIN_CURRENT_SPREAD_A,
     calibrate_log,
     calibrated_resolved,
-    site_field,
 )
 from nav_tune.tuning.export import ardupilot as ap_file
 from nav_tune.tuning.export import export, read_tuned
@@ -37,6 +36,7 @@ from .test_tuning_compass import (
     SIM_DECLINATION_RAD,
     SOFT_IRON,
     SimLog,
+    _iron_log,
     _replay_yaw_rms_deg,
     _uncalibrated,
 )
@@ -45,13 +45,9 @@ MOTOR_T_PER_A = [0.5e-6, 0.0, -0.3e-6]  # 0.5 µT/A on x, none on y, −0.3 µT/
 
 
 def _motor_log(simulated_log: SimLog, scenario: str, duration_s: float, **extra: Any) -> Log:
-    site = site_field(simulated_log(scenario, duration_s, seed=1))
-    return simulated_log(
-        scenario, duration_s, seed=1,
-        mag__hard_iron_t=HARD_IRON_T, mag__soft_iron=SOFT_IRON,
-        mag__intensity_t=site.intensity_t,
-        mag__inclination_deg=math.degrees(site.inclination_rad),
-        mag__motor_t_per_a=MOTOR_T_PER_A, power__enabled=True, **extra,
+    return _iron_log(
+        simulated_log, scenario, duration_s, mag__motor_t_per_a=MOTOR_T_PER_A,
+        power__enabled=True, **extra,
     )  # fmt: skip
 
 
