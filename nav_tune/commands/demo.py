@@ -273,3 +273,4 @@ def render(result: dict[str, Any], console: Console) -> None:
     console.print(errors)
     say(console, f"wrote {', '.join(Path(p).name for p in result['files'].values())} "
                  f"to {result['output']}")  # fmt: skip
+    say(console, f"the report: {result['files']['report']} (open it in a browser)")
