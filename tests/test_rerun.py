@@ -294,7 +294,11 @@ def test_a_failed_write_leaves_the_old_file_and_no_temporary(
 
 @pytest.mark.parametrize(
     ("command", "drawn"),
-    [("replay", "world/estimate/body"), ("smooth", "world/reference/body")],
+    [
+        ("replay", "world/estimate/body"),
+        ("smooth", "world/reference/body"),
+        ("report", "world/reference/body"),  # the report's replay and its smoothing, both
+    ],
 )
 def test_the_rerun_option_writes_a_recording(
     command: str,
@@ -306,12 +310,15 @@ def test_the_rerun_option_writes_a_recording(
     source = tmp_path / "log.mcap"
     save_log(simulated_log("fig16", DURATION_S), source)
     out = tmp_path / "flight.rrd"
-    assert main([command, str(source), "--rerun", str(out), "--json"]) == 0
+    extra = ["-o", str(tmp_path / "report.html")] if command == "report" else []
+    assert main([command, str(source), "--rerun", str(out), *extra, "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["rerun"] == str(out)
     entities = read_recording(out)
     assert entities["__properties"].static["RecordingInfo:name"] == [f"log.mcap {command}"]
     assert len(entities[drawn].t_ns) > 1000
     assert {"world/truth/body", "world/gps_position", "sensors/imu/gyro_z_radps"} <= set(entities)
+    if command == "report":
+        assert len(entities["world/estimate/body"].t_ns) > 1000
     assert not list(tmp_path.glob(".*.tmp"))
 
 
