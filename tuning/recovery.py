@@ -245,12 +245,10 @@ def row_entry(summary: Mapping[str, Any], row: Row) -> dict[str, Any] | None:
     p = summary.get(row.group, {}).get(row.name)
     if p is None:
         return None
-    axis = row.axis
-
-    def pick(x: Any) -> Any:  # a one-element vector may be given as a scalar
-        return x if axis is None or not isinstance(x, list) or len(x) <= axis else x[axis]
-
-    lo, hi = pick(p["ci95"]) if row.axis is None or isinstance(p["value"], list) else p["ci95"]
+    value, ci, excited = p["value"], p["ci95"], p["excited"]
+    if row.axis is not None and isinstance(value, list):  # else a one-element vector's scalar
+        value, ci, excited = value[row.axis], ci[row.axis], excited[row.axis]
+    lo, hi = ci
 
     def shown(x: float | None) -> float:
         if x is None:
@@ -258,10 +256,10 @@ def row_entry(summary: Mapping[str, Any], row: Row) -> dict[str, Any] | None:
         return math.sqrt(max(float(x), 0.0) * row.sigma_of_var) if row.sigma_of_var else float(x)
 
     return {
-        "value": shown(pick(p["value"])),
+        "value": shown(value),
         "lo": shown(lo),
         "hi": shown(hi),
-        "excited": bool(pick(p["excited"])),
+        "excited": bool(excited),
     }
 
 

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
-import json
 import math
 from pathlib import Path
 from typing import Any, Final
@@ -32,6 +31,7 @@ from rich.table import Table
 
 from nav_tune.atomic import atomic_output
 from nav_tune.commands._text import say
+from nav_tune.commands.replay import replayed
 from nav_tune.commands.simulate import simulate_capture
 from nav_tune.commands.smooth import smoother_progress
 from nav_tune.commands.tune import write_sidecar
@@ -41,7 +41,7 @@ from nav_tune.logfile import save_log
 from nav_tune.parsers.ingest import ingest
 from nav_tune.progress import progress_bar
 from nav_tune.replay.config import decimal_year, wmm_field
-from nav_tune.replay.run import ReplayOutcome, run_replay
+from nav_tune.replay.run import ReplayOutcome
 from nav_tune.reports import write_report
 from nav_tune.sim import config as sim_config
 from nav_tune.smoother.run import run_smoother
@@ -112,11 +112,12 @@ def simulation_settings() -> tuple[dict[str, Any], float]:
     return settings, declination
 
 
-def _replay(log: Log, config: Path, output: Path, progress: bool) -> ReplayOutcome:
-    with progress_bar("replay", None, progress) as bar:
-        outcome = run_replay(log, config, progress=bar, progress_total=bar.set_total)
-    save_log(outcome.estimate_log(log), output)
-    return outcome
+def _replay(log: Log, config: Path, output: Path, progress: bool) -> tuple[ReplayOutcome, Log]:
+    """The replay's outcome and its estimate file, written to ``output``."""
+    outcome = replayed(log, config, progress)
+    estimate = outcome.estimate_log(log)
+    save_log(estimate, output)
+    return outcome, estimate
 
 
 def _write_text(path: Path, text: str) -> None:
@@ -142,7 +143,7 @@ def run_demo(out: Path, seed: int = 1, progress: bool = False) -> dict[str, Any]
     start = unmeasured_start_toml("nav-tune demo: what a user starts from who measured nothing.",
                                   declination)  # fmt: skip
     _write_text(paths["start"], start)
-    default = _replay(log, paths["start"], paths["default_estimate"], progress)
+    default, default_estimate = _replay(log, paths["start"], paths["default_estimate"], progress)
     with progress_bar("tune (replays)", None, progress) as bar:
         outcome = run_tune(log, paths["start"], progress=bar, compass="smoother")
     _write_text(paths["tuned"], outcome.toml())
@@ -154,12 +155,13 @@ def run_demo(out: Path, seed: int = 1, progress: bool = False) -> dict[str, Any]
     save_log(reference, paths["reference"])
     summary = tune_summary(outcome)
     # What nav-tune tune -o writes beside the TOML, so that nav-tune report --tuned reads it.
-    sidecar = write_sidecar(outcome, {"log": str(paths["log"]), **summary}, paths["tuned"])
-    tuned = _replay(log, paths["tuned"], paths["tuned_estimate"], progress)
+    sidecar, tune_result = write_sidecar(
+        outcome, {"log": str(paths["log"]), **summary}, paths["tuned"]
+    )
+    tuned, tuned_estimate = _replay(log, paths["tuned"], paths["tuned_estimate"], progress)
     write_report(
-        paths["report"], log, default.estimate_log(log), log_name=paths["log"].name,
-        reference=reference, tuned_estimate=tuned.estimate_log(log),
-        tune=json.loads(sidecar.read_text(encoding="utf-8")),
+        paths["report"], log, default_estimate, log_name=paths["log"].name,
+        reference=reference, tuned_estimate=tuned_estimate, tune=tune_result,
         tuned_config=read_tuned(paths["tuned"]), tuned_name=paths["tuned"].name,
     )  # fmt: skip
     paths["tune_result"] = sidecar

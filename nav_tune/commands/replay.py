@@ -14,10 +14,11 @@ from nav_tune.atomic import atomic_output
 from nav_tune.commands import _rerun
 from nav_tune.commands._inputs import add_log_arguments, load_inputs
 from nav_tune.commands._text import say
+from nav_tune.log import Log
 from nav_tune.logfile import save_log
 from nav_tune.progress import progress_bar
 from nav_tune.replay.config import config_to_toml
-from nav_tune.replay.run import ENGINES, RENAMED_ENGINES, run_replay
+from nav_tune.replay.run import ENGINES, RENAMED_ENGINES, ReplayOutcome, run_replay
 
 INPUTS = ("log", "config")
 OUTPUTS = ("output", "write_config", "rerun")
@@ -62,13 +63,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     _rerun.add_argument(parser)
 
 
+def replayed(
+    log: Log, config: Path | None, progress: bool, *, label: str = "replay", engine: str = "native"
+) -> ReplayOutcome:
+    """:func:`~nav_tune.replay.run.run_replay` with a progress bar named ``label`` (sized
+    once the configuration has chosen the IMU stream, ``[replay] imu_stream``)."""
+    with progress_bar(label, None, progress) as bar:
+        return run_replay(log, config, engine=engine, progress=bar, progress_total=bar.set_total)
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     log = load_inputs(args)
-    # Sized once the configuration has chosen the IMU stream ([replay] imu_stream).
-    with progress_bar("replay", None, args.progress) as bar:
-        outcome = run_replay(
-            log, args.config, engine=args.engine, progress=bar, progress_total=bar.set_total
-        )
+    outcome = replayed(log, args.config, args.progress, engine=args.engine)
     result: dict[str, Any] = {"log": str(args.log), **outcome.summary}
     if args.output is not None:
         save_log(outcome.estimate_log(log), args.output)

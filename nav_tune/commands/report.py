@@ -13,13 +13,11 @@ from rich.text import Text
 from nav_tune.commands import _rerun
 from nav_tune.commands._inputs import add_log_arguments, load_inputs
 from nav_tune.commands._text import say
-from nav_tune.commands.replay import CONFIG_HELP
+from nav_tune.commands.replay import CONFIG_HELP, replayed
 from nav_tune.errors import NavTuneError
 from nav_tune.estimatefile import result_from_log
 from nav_tune.log import Log
 from nav_tune.logfile import load_log
-from nav_tune.progress import progress_bar
-from nav_tune.replay.run import run_replay
 from nav_tune.reports import write_report
 from nav_tune.reports.data import check_estimate_of
 from nav_tune.smoother.run import run_smoother
@@ -85,9 +83,7 @@ def _sidecar(tuned: Path) -> dict[str, Any] | None:
 
 
 def _replay(log: Log, config: Path | None, label: str, progress: bool) -> Log:
-    with progress_bar(label, None, progress) as bar:
-        outcome = run_replay(log, config, progress=bar, progress_total=bar.set_total)
-    return outcome.estimate_log(log)
+    return replayed(log, config, progress, label=label).estimate_log(log)
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:

@@ -140,21 +140,24 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             result["exports"][fmt] = {"output": str(path), **exported.summary()}
             result["warnings"] += [f"{fmt} export: {w}" for w in exported.warnings]
     if args.output is not None:
-        result["tune_json"] = str(write_sidecar(outcome, result, args.output))
+        result["tune_json"] = str(write_sidecar(outcome, result, args.output)[0])
     return result
 
 
-def write_sidecar(outcome: TuneOutcome, result: dict[str, Any], toml: Path) -> Path:
+def write_sidecar(
+    outcome: TuneOutcome, result: dict[str, Any], toml: Path
+) -> tuple[Path, dict[str, Any]]:
     """``TOML.tune.json``: the ``--json`` result and the curves the report plots, with what
-    the curves cost (``curves.wall_s``: the latency profiles' replays)."""
+    the curves cost (``curves.wall_s``: the latency profiles' replays); returns its path and
+    what it holds (what :func:`nav_tune.reports.write_report` takes as ``tune``)."""
     start = time.perf_counter()
     curves = tune_curves(outcome)
     curves["wall_s"] = time.perf_counter() - start
     path = sidecar_path(toml)
+    written: dict[str, Any] = json_safe({**result, "curves": curves})
     with atomic_output(path) as f:
-        text = json.dumps(json_safe({**result, "curves": curves}), sort_keys=True)
-        f.write((text + "\n").encode("utf-8"))
-    return path
+        f.write((json.dumps(written, sort_keys=True) + "\n").encode("utf-8"))
+    return path, written
 
 
 def _num(x: Any) -> str:
