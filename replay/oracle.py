@@ -433,6 +433,15 @@ def predict_gps_position(x: F64, r_gps: F64, full: bool) -> tuple[F64, F64]:
     return h, hm
 
 
+def lever_rate_r(x: F64, r_gps: F64, gyro_var: float) -> F64:
+    """The lever-arm term's noise in the antenna velocity (NED, m²/s²):
+    σ²_ω T (|r|² I − r rᵀ) Tᵀ, σ²_ω = ``gyro_var`` the rate's variance per axis."""
+    if not gyro_var > 0.0:
+        return np.zeros((3, 3))
+    r_ned = rotation_matrix(x[QUAT]) @ r_gps
+    return gyro_var * (float(r_gps @ r_gps) * np.eye(3) - np.outer(r_ned, r_ned))
+
+
 def predict_gps_velocity(x: F64, gyro: F64, r_gps: F64, full: bool) -> tuple[F64, F64]:
     """(h, H) of the antenna velocity: h = v + T (ω̄ × r_GPS) (eq. 12); H = eq. 14 or exact."""
     q = x[QUAT]
@@ -805,6 +814,7 @@ class OracleFilter:
         self._last_accel = np.zeros(3)
         self._last_gyro = np.zeros(3)
         self._cov_dt = 0.0
+        self._imu_dt = 0.0  # the last IMU step without a gap, s (rate_variance)
         self.baro_offset = BaroOffset()
 
     # -- initialisation
@@ -828,6 +838,7 @@ class OracleFilter:
         self.initialised = True
         self._have_gyro = gyro is not None
         self._cov_dt = 0.0
+        self._imu_dt = 0.0
         self._last_gyro = np.zeros(3) if gyro is None else np.array(gyro, dtype=np.float64)
         self._last_accel = np.zeros(3) if accel is None else np.array(accel, dtype=np.float64)
         self.correction_sum = np.zeros(NUM_STATES)
@@ -870,6 +881,8 @@ class OracleFilter:
                 step_accel = 0.5 * (accel + self._last_accel)
                 step_gyro = 0.5 * (gyro + self._last_gyro)
         self._propagate_state(step_accel, step_gyro, omega_dot, dt)
+        if not gap:
+            self._imu_dt = dt
         self.time = t
         self._last_accel = accel
         self._last_gyro = gyro
@@ -935,7 +948,9 @@ class OracleFilter:
         if past is None:
             return rec
         h, hm = predict_gps_velocity(past[0], past[1], c.antenna_position_m, c.lever_arm_jacobian)
-        r = self._gps_r(c.velocity_var_m2ps2, sigma)
+        r = self._gps_r(c.velocity_var_m2ps2, sigma) + lever_rate_r(
+            past[0], c.antenna_position_m, self.rate_variance()
+        )
         self._apply(rec, vel_ned - h, hm, r, c.velocity_gate_chi2, heading_only=False)
         return rec
 
@@ -1048,6 +1063,13 @@ class OracleFilter:
         if past is None:
             rec.status = UpdateStatus.NO_HISTORY
         return past
+
+    def rate_variance(self) -> float:
+        """Variance (rad²/s², each axis) of a past state's body rate from the gyro's white
+        noise: 4·quat_var_ps / max(rate_window_s, the last IMU step) (filter.hpp's
+        rate_variance says why)."""
+        span = max(self.cfg.rate_window_s, self._imu_dt)
+        return 4.0 * float(self.cfg.q_diag[QUAT][0]) / span if span > 0.0 else 0.0
 
     def _gps_r(self, configured: F64, sigma: F64) -> F64:
         var = configured.copy()

@@ -687,6 +687,41 @@ def test_receiver_sigma_sets_r() -> None:
     )
 
 
+def test_lever_arm_rate_noise_is_the_sampled_covariance() -> None:
+    # The GPS velocity's lever-arm term T (ω̄ × r) with ω̄ noisy: its covariance, drawn,
+    # is what lever_rate_r adds to R (a sign or transpose slip would show here).
+    rng = np.random.default_rng(11)
+    x = random_state(rng, True)
+    r = np.array([-1.2, 0.3, -0.6])
+    var = 2.5e-3
+    w = rng.normal(scale=math.sqrt(var), size=(400_000, 3))
+    t = oracle.rotation_matrix(x[oracle.QUAT])
+    drawn = np.cov((np.cross(w, r) @ t.T).T)
+    np.testing.assert_allclose(oracle.lever_rate_r(x, r, var), drawn, atol=0.01 * var * (r @ r))
+    assert not oracle.lever_rate_r(x, r, 0.0).any()
+
+
+def test_gps_velocity_r_holds_the_lever_arm_rate_noise() -> None:
+    # R of each velocity update: the configured variances plus σ²_ω T(|r|²I − rrᵀ)Tᵀ with
+    # σ²_ω = 4·quat_var_ps / rate_window_s (a 50 ms window over a 100 Hz IMU).
+    cfg = turn_config()
+    cfg.gps.antenna_position_m = (0.5, 0.2, -0.3)
+    cfg.process.quat_var_ps = 2.0e-5
+    tr, inputs = turn_inputs(cfg, duration=2.0)
+    res = oracle.oracle_replay(inputs, cfg, given_init(tr))
+    rec = res.innovations["gps_velocity"]
+    arm = np.asarray(cfg.gps.antenna_position_m)
+    expected_var = 4.0 * 2.0e-5 / cfg.rate_window_s
+    configured = np.diag(np.asarray(cfg.gps.velocity_var_m2ps2, dtype=np.float64))
+    fused = np.flatnonzero(np.isfinite(rec.r[:, 0, 0]))
+    assert len(fused) > 5
+    for k in fused[1:]:
+        extra = rec.r[k] - configured
+        # |r|² I − (Tr)(Tr)ᵀ: its trace is 2|r|² and Tr its null vector, whatever T is.
+        assert np.trace(extra) == pytest.approx(2.0 * expected_var * (arm @ arm), rel=1e-9)
+        assert np.linalg.eigvalsh(extra)[0] == pytest.approx(0.0, abs=1e-15)
+
+
 # ------------------------------------------------------------------ lazy history
 
 

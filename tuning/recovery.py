@@ -241,8 +241,9 @@ ROWS: Final = (
 
 def row_entry(summary: Mapping[str, Any], row: Row) -> dict[str, Any] | None:
     """The tune summary's value, 95 % interval and excitation for ``row`` (SI; a σ for a
-    variance-like row), or None when the tune did not fit it."""
-    p = summary.get(row.group, {}).get(row.name)
+    variance-like row), or None when the tune did not fit it (or its group: a tune without
+    ``--compass`` has ``"compass": null``)."""
+    p = (summary.get(row.group) or {}).get(row.name)
     if p is None:
         return None
     value, ci, excited = p["value"], p["ci95"], p["excited"]

@@ -442,9 +442,35 @@ void test_gps_lever_arm() {
   check_near(r.R(1, 1), cfg.gps.position_var_m2[1], 0.0, "NaN σ falls back to the configuration");
 }
 
+void test_gps_velocity_lever_arm_noise() {
+  // R of a velocity update holds the lever-arm term's noise: σ²_ω T(|r|²I − rrᵀ)Tᵀ with
+  // σ²_ω = 4·quat_var_ps / rate_window_s before any IMU step (aid/gps_velocity.hpp).
+  ekf::Config cfg = test_config();
+  cfg.gps.velocity_latency_s = 0.0;
+  Fixed f(cfg);
+  f.initialise(0.0, level_state(M_PI / 2), initial_covariance());
+  const ekf::InnovationRecord r = f.update<ekf::GpsVelocity>(0.0, {Vector3d::Zero()});
+  const Vector3d arm = cfg.gps.antenna_position_m;
+  const Eigen::Matrix3d rot = ekf::rotation_matrix(ekf::attitude(level_state(M_PI / 2)));
+  const Vector3d arm_ned = rot * arm;
+  const double var = 4.0 * cfg.process.quat_var_ps / cfg.rate_window_s;
+  const Eigen::Matrix3d want =
+      Eigen::Matrix3d(cfg.gps.velocity_var_m2ps2.asDiagonal()) +
+      var * (arm.squaredNorm() * Eigen::Matrix3d::Identity() - arm_ned * arm_ned.transpose());
+  check((r.R - want).cwiseAbs().maxCoeff() < 1e-15, "R = configured + lever-arm rate noise");
+  // Yawed 90°, north is body −y, moved by the yaw and roll rates through the arm's 1.2 m
+  // forward and 0.6 m up; east is body x, moved by the pitch rate through the 0.6 m alone.
+  check_near(r.R(0, 0) - cfg.gps.velocity_var_m2ps2[0], var * (1.2 * 1.2 + 0.6 * 0.6), 1e-15,
+             "north: yaw and roll rate noise through the arm");
+  check_near(r.R(1, 1) - cfg.gps.velocity_var_m2ps2[1], var * 0.6 * 0.6, 1e-15,
+             "east: pitch rate noise through the arm's height");
+}
+
 void test_gate() {
   ekf::Config cfg = test_config();
   cfg.gps.velocity_latency_s = 0.0;
+  // The antenna at the CG: R is the configured variance alone (no lever-arm rate noise).
+  cfg.gps.antenna_position_m.setZero();
   Fixed f(cfg);
   f.initialise(0.0, level_state(), initial_covariance());
   const StateVector before = f.state();
@@ -929,6 +955,7 @@ int main() {
   test_covariance_interval();
   test_constant_acceleration();
   test_gps_lever_arm();
+  test_gps_velocity_lever_arm_noise();
   test_gate();
   test_latency_history();
   test_heading_update();
