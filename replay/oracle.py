@@ -187,6 +187,7 @@ class Params:
     use_receiver_sigma: bool
     receiver_sigma_scale: float
     lever_arm_jacobian: bool
+    lever_arm_rate_noise: bool
     position_gate_chi2: float
     velocity_gate_chi2: float
     mag_enabled: bool
@@ -237,6 +238,7 @@ class Params:
             use_receiver_sigma=bool(g.use_receiver_sigma),
             receiver_sigma_scale=float(g.receiver_sigma_scale),
             lever_arm_jacobian=bool(g.lever_arm_jacobian),
+            lever_arm_rate_noise=bool(g.lever_arm_rate_noise),
             position_gate_chi2=float(g.position_gate_chi2),
             velocity_gate_chi2=float(g.velocity_gate_chi2),
             mag_enabled=bool(m.enabled),
@@ -948,9 +950,9 @@ class OracleFilter:
         if past is None:
             return rec
         h, hm = predict_gps_velocity(past[0], past[1], c.antenna_position_m, c.lever_arm_jacobian)
-        r = self._gps_r(c.velocity_var_m2ps2, sigma) + lever_rate_r(
-            past[0], c.antenna_position_m, self.rate_variance()
-        )
+        r = self._gps_r(c.velocity_var_m2ps2, sigma)
+        if c.lever_arm_rate_noise:
+            r = r + lever_rate_r(past[0], c.antenna_position_m, self.rate_variance())
         self._apply(rec, vel_ned - h, hm, r, c.velocity_gate_chi2, heading_only=False)
         return rec
 

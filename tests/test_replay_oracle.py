@@ -78,6 +78,7 @@ def default_config() -> Any:
             use_receiver_sigma=False,
             receiver_sigma_scale=1.0,
             lever_arm_jacobian=False,
+            lever_arm_rate_noise=False,
             position_gate_chi2=14.156,
             velocity_gate_chi2=14.156,
         ),
@@ -706,6 +707,7 @@ def test_gps_velocity_r_holds_the_lever_arm_rate_noise() -> None:
     # σ²_ω = 4·quat_var_ps / rate_window_s (a 50 ms window over a 100 Hz IMU).
     cfg = turn_config()
     cfg.gps.antenna_position_m = (0.5, 0.2, -0.3)
+    cfg.gps.lever_arm_rate_noise = True
     cfg.process.quat_var_ps = 2.0e-5
     tr, inputs = turn_inputs(cfg, duration=2.0)
     res = oracle.oracle_replay(inputs, cfg, given_init(tr))

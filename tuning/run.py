@@ -130,6 +130,24 @@ def _tuned_resolved(
     return ResolvedConfig(config, sources, resolved.path)
 
 
+RATE_NOISE_KEY: Final = "gps.lever_arm_rate_noise"
+
+
+def _with_rate_noise(resolved: ResolvedConfig) -> ResolvedConfig:
+    """``resolved`` with the GPS velocity's lever-arm rate noise modelled (unless the
+    user's file set it): the fit's gyro noise (process.quat_var_ps) is the gyro's, so the
+    velocity's R can hold what T (ω̄ × r) carries of it. Without it the receiver's σ came
+    out 2–4 % high on the aggressive flight with the antenna 1.3 m off the CG (20 seeds,
+    bench/bench_tune.py), the noise of the lever-arm term taken for the receiver's."""
+    if resolved.sources.get(RATE_NOISE_KEY) not in (None, "default"):
+        return resolved
+    sources = dict(resolved.sources)
+    sources[RATE_NOISE_KEY] = "tuned: the fitted gyro noise is the gyro's own"
+    return ResolvedConfig(
+        resolved.config.with_values({RATE_NOISE_KEY: True}), sources, resolved.path
+    )
+
+
 def _with_noise_model(tuned: ResolvedConfig, choice: NoiseModelChoice | None) -> ResolvedConfig:
     config = apply_choice(tuned.config, choice)
     if config is tuned.config or choice is None:
@@ -330,14 +348,14 @@ def run_tune(
     resolved = resolve_for_log(log, config_path)
     input_cfg = resolved.config
     calibration = None
-    start_resolved = resolved
+    start_resolved = _with_rate_noise(resolved)
     if compass is not None:
         first = run_tune(
             log, config_path, progress=progress, workers=workers, exclude=exclude,
             validation_enabled=False,
         )  # fmt: skip
         calibration = calibrate_log(log, first.tuned, compass)
-        start_resolved = calibrated_resolved(resolved, calibration)
+        start_resolved = calibrated_resolved(start_resolved, calibration)
     cfg = start_resolved.config
     inputs = driver.replay_inputs(log, cfg, resolved.sources)
     init = driver.initial_state(log, inputs, cfg)

@@ -447,6 +447,7 @@ void test_gps_velocity_lever_arm_noise() {
   // σ²_ω = 4·quat_var_ps / rate_window_s before any IMU step (aid/gps_velocity.hpp).
   ekf::Config cfg = test_config();
   cfg.gps.velocity_latency_s = 0.0;
+  cfg.gps.lever_arm_rate_noise = true;
   Fixed f(cfg);
   f.initialise(0.0, level_state(M_PI / 2), initial_covariance());
   const ekf::InnovationRecord r = f.update<ekf::GpsVelocity>(0.0, {Vector3d::Zero()});
@@ -469,8 +470,6 @@ void test_gps_velocity_lever_arm_noise() {
 void test_gate() {
   ekf::Config cfg = test_config();
   cfg.gps.velocity_latency_s = 0.0;
-  // The antenna at the CG: R is the configured variance alone (no lever-arm rate noise).
-  cfg.gps.antenna_position_m.setZero();
   Fixed f(cfg);
   f.initialise(0.0, level_state(), initial_covariance());
   const StateVector before = f.state();

@@ -4,11 +4,11 @@
 // bias-corrected body rate (rad/s) at the validity time (the rate stored with the past
 // state) and r_GPS the lever arm (body FRD about the CG, m). The thesis' C is [0 I 0]
 // (eq. 14); GpsConfig::lever_arm_jacobian adds the exact attitude and gyro-bias columns.
-// R: Table 2 or the receiver's σ (gps.hpp), plus the lever-arm term's own noise: ω̄ carries
-// the gyro's white noise (variance σ²_ω per axis, PastState::gyro_var), so T (ω̄ × r) adds
-// σ²_ω T [r]×[r]×ᵀ Tᵀ = σ²_ω T (|r|² I − r rᵀ) Tᵀ. Left out, a receiver's σ fitted against
-// this model came out 2–4 % high with the antenna 1.3 m off the CG (bench/bench_tune.py).
-// Formed at arrival − velocity_latency_s.
+// R: Table 2 or the receiver's σ (gps.hpp), plus (GpsConfig::lever_arm_rate_noise) the
+// lever-arm term's own noise: ω̄ carries the gyro's white noise (variance σ²_ω per axis,
+// PastState::gyro_var), so T (ω̄ × r) adds σ²_ω T [r]×[r]×ᵀ Tᵀ = σ²_ω T (|r|² I − r rᵀ) Tᵀ. Left
+// out, a receiver's σ fitted against this model came out 2–4 % high with the antenna 1.3 m off the
+// CG (bench/bench_tune.py). Formed at arrival − velocity_latency_s.
 #pragma once
 
 #include <Eigen/Core>
@@ -78,7 +78,10 @@ struct GpsVelocity {
                       Prediction<3>& pr, Observation<3>& obs, UpdateStatus& /*why*/) {
     pr = predict(c, past);
     obs.y = z.velocity_ned - pr.h;
-    obs.r = gps_r(c, c.velocity_var_m2ps2, z.sigma) + lever_rate_r(past, c.antenna_position_m);
+    obs.r = gps_r(c, c.velocity_var_m2ps2, z.sigma);
+    if (c.lever_arm_rate_noise) {
+      obs.r += lever_rate_r(past, c.antenna_position_m);
+    }
     obs.gate_chi2 = c.velocity_gate_chi2;
     return true;
   }
