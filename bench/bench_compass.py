@@ -46,9 +46,7 @@ from nav_tune.replay import driver
 from nav_tune.replay.config import ResolvedConfig
 from nav_tune.replay.run import resolve_for_log
 from nav_tune.tuning.compass import REFERENCES, CompassFit, calibrate_log, site_field
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from sim_truth import tuning_truths  # tests/ is not a package: on the path above
+from nav_tune.tuning.recovery import tuning_truths
 
 SCENARIO: Final = "aggressive"
 IMU_LATENCY_S: Final = 0.008  # the simulator's, the clock the GPS latencies are against
@@ -111,7 +109,7 @@ def _log(seed: int, duration_s: float, injected: Injected) -> Log:
 
 def _start(log: Log, injected: Injected, reference: str) -> ResolvedConfig:
     """No iron, the declination off; against a GPS-heading reference (smoother, ekf) the GPS
-    latencies the tune would find (the simulator's, tests/sim_truth.py): that heading is
+    latencies the tune would find (the simulator's, nav_tune.tuning.recovery): that heading is
     only as good as the GPS timing, and ``tune --compass`` calibrates at its tuned one."""
     resolved = resolve_for_log(log, None)
     values: dict[str, Any] = {

@@ -72,6 +72,22 @@ MIN_READINGS: Final = 50
 _EXCITED_SHRINK: Final = 1.0 / 3.0  # posterior sd below this fraction of the prior's
 _Z95: Final = 1.959963984540054
 _UT: Final = 1e-6  # the fit works in µT so that every unknown is of order 1
+# The reference's own attitude error, which the intervals hold (_with_reference_attitude):
+# per axis (roll, pitch about the body, heading about NED down) σ_k(t) = scale_k · the
+# reference's marginal σ_k(t), of correlation ρ_k(Δt) = w_k + (1 − w_k)·exp(−|Δt|/τ_k): a
+# part constant over the flight (the declination takes a constant heading error whole; a
+# constant tilt, an accelerometer bias against the gravity it levels to, shifts the hard
+# iron) plus a slowly varying one. Measured on the smoother's (the product's reference)
+# error against the truth at the readings the fit kept, on ten simulated aggressive flights
+# (bench/bench_compass.py's injection, seeds 300–309, apart from its 200–219): the error
+# over the marginal had an RMS of 0.20, 0.18 (roll, pitch: the smoother's tilt marginal is
+# ~5× its error) and 0.65 (heading); its autocorrelation over 0.6 of its lag-0 value at 2 s
+# and ~0.5 from 5 to 60 s for the tilt, and 0.84, 0.66, 0.46, 0.35, 0.21 at 2, 5, 10, 20,
+# 30 s for the heading (e^(−Δt/9 s) over a floor of 0.23).
+_REF_SCALE: Final = np.array([0.19, 0.19, 0.65])
+_REF_CONSTANT_SHARE: Final = np.array([0.5, 0.5, 0.23])
+_REF_CORRELATION_S: Final = np.array([1.0, 1.0, 9.0])
+_REF_BIN_S: Final = 1.0
 
 # The unknowns, in order: hard iron (µT, sensor x, y, z), soft iron (xx, yy, zz, xy, xz, yz),
 # declination and inclination (rad), latency (s), motor interference (µT per A or µT at full
@@ -238,6 +254,7 @@ class _Problem:
     mount: F64
     intensity_t: float
     prior_sd: F64
+    ref_sd: F64  # n × 3: the reference's roll, pitch (body) and heading σ (rad; 0: truth)
 
     def attitude(self, latency_s: float) -> Rotation:
         """The reference attitude at each reading's validity time, arrival − ``latency_s``."""
@@ -271,8 +288,9 @@ class _Problem:
 
     def subset(self, keep: npt.NDArray[np.bool_]) -> _Problem:
         return dataclasses.replace(
-            self, t_s=self.t_s[keep], reading_ut=self.reading_ut[keep], power=self.power[keep]
-        )
+            self, t_s=self.t_s[keep], reading_ut=self.reading_ut[keep], power=self.power[keep],
+            ref_sd=self.ref_sd[keep],
+        )  # fmt: skip
 
 
 def _fit(problem: _Problem, x0: F64, free: npt.NDArray[np.intp]) -> F64:
@@ -328,6 +346,60 @@ def _with_held_priors(problem: _Problem, x: F64, free: npt.NDArray[np.intp], cov
     return widened
 
 
+def attitude_sensitivity(problem: _Problem, x: F64, free: npt.NDArray[np.intp]) -> F64:
+    """G (n × 3 × len(free)): how x̂[free] moves per radian the reference attitude at reading
+    i alone turns about its body x (roll), body y (pitch) and NED down (heading):
+    G_i = −(JᵀJ)⁻¹ J_iᵀ ∂r_i/∂φ (the implicit function theorem at the least-squares optimum,
+    where Jᵀr = 0). The reference turned by φ (NED) predicts the field Rᵀ(B − φ × B) in the
+    body, so ∂r_i/∂φ_k = S Mᵀ (Rᵢᵀ B × e_k) for a body axis e_k and S Mᵀ Rᵢᵀ (B × e_down)
+    for the heading: minus the declination's, so a constant heading error moves the
+    declination by as much and nothing else."""
+    n, p = len(problem.t_s), len(free)
+    rot = problem.attitude(x[11]).as_matrix()
+    b = _earth_field(x[9], x[10], problem.intensity_t)
+    body = np.einsum("nji,j->ni", rot, b)
+    turned = np.stack(
+        [np.cross(body, np.eye(3)[0]), np.cross(body, np.eye(3)[1]),
+         np.einsum("nji,j->ni", rot, np.cross(b, np.eye(3)[2]))], axis=2,
+    )  # fmt: skip  # n × 3 (body) × 3 (roll, pitch, heading)
+    d_r = np.einsum("ij,kj,nkl->nil", _soft_matrix(x[3:9]), problem.mount, turned)
+    jac = problem.jacobian(x, free).reshape(n, 3, p)
+    per_reading = np.einsum("nkp,nkl->nlp", jac, d_r)
+    bread = np.linalg.pinv(jac.reshape(-1, p).T @ jac.reshape(-1, p))
+    return np.asarray(-per_reading @ bread.T, dtype=np.float64)
+
+
+def _reference_correlation(dt_s: F64) -> F64:
+    """The correlation (3 × … : roll, pitch, heading) of the reference's attitude error
+    between readings ``dt_s`` apart: :data:`_REF_CONSTANT_SHARE` of its variance constant
+    over the flight, the rest decaying over :data:`_REF_CORRELATION_S`."""
+    shape = (3,) + (1,) * np.ndim(dt_s)
+    w, tau = _REF_CONSTANT_SHARE.reshape(shape), _REF_CORRELATION_S.reshape(shape)
+    return np.asarray(w + (1.0 - w) * np.exp(-np.abs(dt_s) / tau))
+
+
+def _with_reference_attitude(
+    problem: _Problem, x: F64, free: npt.NDArray[np.intp], cov: F64
+) -> F64:
+    """``cov`` plus what the reference's own attitude error moves x̂[free] by: Σ_k G_k C_k
+    G_kᵀ over its roll, pitch and heading (:func:`attitude_sensitivity`), each error
+    σ_ik z_k(t_i) with σ :data:`_REF_SCALE` × the reference's marginal
+    (:attr:`_Problem.ref_sd`) and z_k independent, of correlation ρ_k
+    (:func:`_reference_correlation`); summed over 1 s bins of readings (n² terms would not
+    fit a long flight; the bins are shorter than what the errors vary over but the tilt's
+    fast part, of which a 1 s bin over-counts and so widens)."""
+    if not np.any(problem.ref_sd > 0):
+        return cov
+    g = attitude_sensitivity(problem, x, free) * (problem.ref_sd * _REF_SCALE)[:, :, None]
+    bins = np.floor((problem.t_s - problem.t_s[0]) / _REF_BIN_S).astype(int)
+    summed = np.zeros((bins.max() + 1, 3, len(free)))
+    np.add.at(summed, bins, g)
+    centre = (np.arange(len(summed)) + 0.5) * _REF_BIN_S
+    rho = _reference_correlation(centre[:, None] - centre[None, :])
+    widened: F64 = cov + np.einsum("bkp,kbc,ckq->pq", summed, rho, summed)
+    return widened
+
+
 def _fit_held(
     problem: _Problem, x: F64, prior: F64, free: npt.NDArray[np.intp]
 ) -> tuple[F64, F64, npt.NDArray[np.intp]]:
@@ -340,7 +412,8 @@ def _fit_held(
         x = _fit(problem, start, free) if len(free) else start
         if not len(free):
             return x, np.zeros((0, 0)), free
-        cov = _with_held_priors(problem, x, free, _no_narrower(*_sandwich(problem, x, free)))
+        cov = _no_narrower(*_sandwich(problem, x, free))
+        cov = _with_reference_attitude(problem, x, free, _with_held_priors(problem, x, free, cov))
         informed = np.sqrt(np.diag(cov)) < _EXCITED_SHRINK * problem.prior_sd[free]
         if informed.all():
             return x, cov, free
@@ -395,6 +468,24 @@ def _reference(ref_t_s: F64, ref_q_wxyz: F64) -> tuple[Slerp, tuple[float, float
     if len(t_ref) < 2:
         raise NavTuneError("compass calibration: the reference attitude has fewer than 2 samples")
     return Slerp(t_ref, Rotation.from_quat(q[:, [1, 2, 3, 0]])), (float(t_ref[0]), float(t_ref[-1]))
+
+
+def _reference_sd(ref_t_s: F64, var_rad2: F64, at_s: F64, attitude: Rotation) -> F64:
+    """The reference's σ (rad) at ``at_s`` about the body x and y of ``attitude`` there and
+    about NED down (n × 3), from its NED variances (N, E, D) at ``ref_t_s`` (its finite
+    rows; none: 0). Its tilt is taken in the body because what a reference's tilt error
+    comes from (an accelerometer bias against the gravity it levels to) is fixed there."""
+    t_ref = np.asarray(ref_t_s, dtype=np.float64)
+    var = np.asarray(var_rad2, dtype=np.float64)
+    finite = np.isfinite(var).all(axis=1) & np.isfinite(t_ref)
+    if not finite.any():
+        return np.zeros((len(at_s), 3))
+    order = np.argsort(t_ref[finite], kind="stable")
+    ned = np.stack([np.interp(at_s, t_ref[finite][order], v[order]) for v in var[finite].T], 1)
+    rot = attitude.as_matrix()
+    body = np.einsum("nki,nk,nki->ni", rot, np.maximum(ned, 0.0), rot)  # diag of Rᵀ P R
+    sd = np.sqrt(np.stack([body[:, 0], body[:, 1], np.maximum(ned[:, 2], 0.0)], axis=1))
+    return np.asarray(sd, dtype=np.float64)
 
 
 def _motor_context(basis: MotorBasis | None, spread: float) -> str:
@@ -469,6 +560,7 @@ def calibrate_compass(
     inclination_rad: float,
     power: F64 | None = None,
     basis: str = "",
+    ref_var_rad2: F64 | None = None,
 ) -> CompassFit:
     """Fit the compass (module docstring) from raw readings ``reading_t`` (n × 3, T, sensor
     axes, before any calibration) arriving at ``t_s`` (s, replay clock; their validity is
@@ -479,6 +571,9 @@ def calibrate_compass(
     inclination is fitted where excited. ``power``: the motors' power at each reading
     (``basis`` the power column it is, a key of :data:`MOTOR_BASES`: battery current in A
     or throttle 0…1); without it the motor terms keep the configuration's (zero).
+    ``ref_var_rad2``: the reference attitude's marginal variances about N, E, D at
+    ``ref_t_s`` (n × 3, rad²), which the intervals hold (:func:`_with_reference_attitude`);
+    None: a reference without error (the truth).
 
     Raises :class:`~nav_tune.errors.NavTuneError` when fewer than 50 readings fall in the
     reference's span."""
@@ -498,8 +593,11 @@ def calibrate_compass(
     use &= np.isfinite(p)
     prior_sd = PRIOR_SD.copy()
     prior_sd[_MOTOR] = motor.prior_sd if motor else PRIOR_SD[_MOTOR]
+    ref_sd = np.zeros((np.count_nonzero(use), 3))
+    if ref_var_rad2 is not None:
+        ref_sd = _reference_sd(ref_t_s, ref_var_rad2, valid[use], slerp(valid[use]))
     problem = _Problem(
-        t[use], reading[use] / _UT, p[use], slerp, span, mount, intensity_t, prior_sd
+        t[use], reading[use] / _UT, p[use], slerp, span, mount, intensity_t, prior_sd, ref_sd
     )
     coverage = yaw_coverage_deg(problem.attitude(config.mag.latency_s).as_euler("ZYX")[:, 0])
     prior = _prior_vector(config, inclination_rad, motor)
@@ -534,13 +632,25 @@ def calibrate_compass(
 REFERENCES: Final = ("smoother", "ekf", "truth")
 
 
+@dataclass(frozen=True)
+class ReferenceAttitude:
+    """A reference attitude: ``t_s`` (s, replay clock), ``q_wxyz`` (n × 4, body → NED, scalar
+    first) and ``att_var_rad2`` (n × 3, rad²): the marginal variance of its attitude about
+    N, E and D (0 for the truth)."""
+
+    t_s: F64
+    q_wxyz: F64
+    att_var_rad2: F64
+
+
 def compass_reference(
     log: Log, resolved: ResolvedConfig, source: str, t0_ns: int, progress: Progress | None = None
-) -> tuple[F64, F64]:
-    """(t_s on the replay clock that starts at ``t0_ns``, q_wxyz body → NED) of a reference
-    attitude whose heading does not come from the compass: ``smoother`` (the GTSAM smoother
-    with the magnetometer off: the heading from GPS against the IMU), ``ekf`` (the EKF so,
-    faster and weaker: no future data), or ``truth`` (a simulation's)."""
+) -> ReferenceAttitude:
+    """The attitude on the replay clock that starts at ``t0_ns`` of a reference whose
+    heading does not come from the compass: ``smoother`` (the GTSAM smoother with the
+    magnetometer off: the heading from GPS against the IMU), ``ekf`` (the EKF so, faster and
+    weaker: no future data), or ``truth`` (a simulation's), with its heading variance (the
+    smoother's marginal, the EKF's covariance)."""
     if source not in REFERENCES:
         raise NavTuneError(
             f"compass reference must be one of {', '.join(REFERENCES)}, not {source!r}"
@@ -553,7 +663,9 @@ def compass_reference(
         q = np.stack(
             [np.asarray(truth[c], dtype=np.float64) for c in ("qw", "qx", "qy", "qz")], axis=1
         )
-        return (truth.t_ns - t0_ns).astype(np.float64) * 1e-9, q
+        return ReferenceAttitude(
+            (truth.t_ns - t0_ns).astype(np.float64) * 1e-9, q, np.zeros((len(q), 3))
+        )
     if source == "ekf":
         inputs = driver.replay_inputs(log, blind)
         result = driver.replay(inputs, blind, driver.initial_state(log, inputs, blind))
@@ -574,7 +686,7 @@ def compass_reference(
             ), progress=progress, log_warnings=False,
         )  # fmt: skip
         result = smoothed.result
-    return result.t_s, result.x[:, 6:10]
+    return ReferenceAttitude(result.t_s, result.x[:, 6:10], result.att_var)
 
 
 def site_field(log: Log) -> EarthField:
@@ -603,13 +715,13 @@ def calibrate_log(
     raw = uncalibrated.mag
     if len(raw.t_s) == 0:
         raise NavTuneError("compass calibration: the log has no magnetometer readings")
-    ref_t, ref_q = compass_reference(log, resolved, reference, uncalibrated.t0_ns, progress)
+    ref = compass_reference(log, resolved, reference, uncalibrated.t0_ns, progress)
     site = site_field(log)
     at = np.interp(raw.t_s, *power[basis]) if basis else None
     fit = calibrate_compass(
-        raw.t_s, np.stack(raw.value, axis=1), ref_t, ref_q, config,
+        raw.t_s, np.stack(raw.value, axis=1), ref.t_s, ref.q_wxyz, config,
         intensity_t=site.intensity_t, inclination_rad=site.inclination_rad,
-        power=at, basis=basis,
+        power=at, basis=basis, ref_var_rad2=ref.att_var_rad2,
     )  # fmt: skip
     return dataclasses.replace(fit, reference=reference)
 
