@@ -46,7 +46,7 @@ from nav_tune.replay import driver
 from nav_tune.replay.config import ResolvedConfig
 from nav_tune.replay.run import resolve_for_log
 from nav_tune.tuning.compass import REFERENCES, CompassFit, calibrate_log, site_field
-from nav_tune.tuning.recovery import tuning_truths
+from nav_tune.tuning.recovery import IMU_RATE_HZ, KNOWN_ERRORS_ONLY, tuning_truths
 
 SCENARIO: Final = "aggressive"
 IMU_LATENCY_S: Final = 0.008  # the simulator's, the clock the GPS latencies are against
@@ -97,20 +97,24 @@ def _log(seed: int, duration_s: float, injected: Injected) -> Log:
     probe = simulated_log(f"compass_probe_{seed}", SCENARIO, 5.0, seed, {})
     site = site_field(probe)
     settings = {
+        **KNOWN_ERRORS_ONLY,
         "mag.hard_iron_t": injected.hard_iron_t,
         "mag.soft_iron": injected.soft_iron,
         "mag.declination_deg": injected.declination_deg,
         "mag.intensity_t": site.intensity_t,
         "mag.inclination_deg": math.degrees(site.inclination_rad),
     }
-    return simulated_log(f"compass_{SCENARIO}_{duration_s:g}s_{seed}", SCENARIO, duration_s,
-                         seed, settings)  # fmt: skip
+    return simulated_log(f"compass_{SCENARIO}_{duration_s:g}s_known_{seed}", SCENARIO,
+                         duration_s, seed, settings)  # fmt: skip
 
 
 def _start(log: Log, injected: Injected, reference: str) -> ResolvedConfig:
     """No iron, the declination off; against a GPS-heading reference (smoother, ekf) the GPS
-    latencies the tune would find (the simulator's, nav_tune.tuning.recovery): that heading is
-    only as good as the GPS timing, and ``tune --compass`` calibrates at its tuned one."""
+    latencies and the GPS and IMU noise the tune would find (the simulator's,
+    nav_tune.tuning.recovery): that heading, and the σ the reference states for it, are only
+    as good as the GPS timing and noise, and ``tune --compass`` calibrates at its tuned
+    configuration (with Table 2's GPS σ, 5 cm against the simulator's 1 cm, the smoother's
+    tilt σ came out 5× its error)."""
     resolved = resolve_for_log(log, None)
     values: dict[str, Any] = {
         "mag.hard_iron_t": [0.0, 0.0, 0.0],
@@ -122,6 +126,11 @@ def _start(log: Log, injected: Injected, reference: str) -> ResolvedConfig:
         truth = tuning_truths(log, IMU_LATENCY_S)
         values["gps.position_latency_s"] = truth["gps_pos_lat"]
         values["gps.velocity_latency_s"] = truth["gps_vel_lat"]
+        values["gps.position_var_m2"] = [truth[f"pos_sigma{i}"] ** 2 for i in range(3)]
+        values["gps.velocity_var_m2ps2"] = [truth[f"vel_sigma{i}"] ** 2 for i in range(3)]
+        # Per-sample σ to the filter's continuous-time densities (replay/config.py's doc).
+        values["process.accel_var_m2ps3"] = [truth["accel_sigma"] ** 2 / IMU_RATE_HZ] * 3
+        values["process.quat_var_ps"] = 0.25 * truth["gyro_sigma"] ** 2 / IMU_RATE_HZ
     return ResolvedConfig(resolved.config.with_values(values), resolved.sources, resolved.path)
 
 

@@ -131,7 +131,7 @@ def test_the_heading_widening_matches_refits_under_drawn_heading_errors() -> Non
     same model (a spread from 40 draws is good to ±11 %)."""
     t, readings, config = _flight()
     free = np.arange(12)
-    sd = math.radians(0.5) / compass._REF_SCALE[2]  # the reference's marginal σ
+    sd = math.radians(0.5)  # the reference's marginal σ
     exact = _problem(t, readings, Rotation.identity())
     x = compass._fit(exact, compass._prior_vector(config, INCLINATION, None), free)
     marginal = np.zeros((len(t), 3))

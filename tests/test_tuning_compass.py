@@ -110,8 +110,8 @@ def test_against_the_smoother_the_tuned_replay_heading_error_is_below_half_a_deg
     simulated_log: SimLog, caplog: pytest.LogCaptureFixture
 ) -> None:
     """The product's reference: the smoother with the magnetometer off, its heading from GPS
-    against the IMU at the GPS timing the tune finds. Its own heading error (a few tenths
-    of a degree on this flight) is not in the intervals, so the check is by tolerance."""
+    against the IMU at the GPS timing the tune finds. Its own attitude error (a few tenths
+    of a degree on this flight) is in the intervals: they hold the injected iron."""
     log = _iron_log(simulated_log, "aggressive", 120.0)
     start = _uncalibrated(log)
     fit = calibrate_log(log, start, "smoother")
@@ -121,6 +121,15 @@ def test_against_the_smoother_the_tuned_replay_heading_error_is_below_half_a_deg
     np.testing.assert_allclose(p["hard_iron_t"].value, HARD_IRON_T, atol=0.5e-6)
     np.testing.assert_allclose(p["soft_iron"].value, _soft_elements(SOFT_IRON), atol=0.01)
     assert abs(p["declination_rad"].value[0] - SIM_DECLINATION_RAD) < math.radians(0.5)
+    assert p["hard_iron_t"].covers(HARD_IRON_T) == (True,) * 3, p["hard_iron_t"]
+    assert p["soft_iron"].covers(_soft_elements(SOFT_IRON)) == (True,) * 6, p["soft_iron"]
+    assert p["declination_rad"].covers(SIM_DECLINATION_RAD) == (True,), p["declination_rad"]
+    # …and say something: at Table 2's GPS σ (5 cm, 5× this flight's) the smoother states a
+    # tilt σ of ~0.75°, 5× its error, and a heading σ of ~2.7°, so the hard iron's interval
+    # is ±1.5 µT here (not 9 µT) and the declination's ±2.6°.
+    assert all(hi - lo < 4e-6 for lo, hi in p["hard_iron_t"].ci95), p["hard_iron_t"].ci95
+    lo, hi = p["declination_rad"].ci95[0]
+    assert hi - lo < math.radians(6.0), p["declination_rad"].ci95
     truth_lat = tuning_truths(log, IMU_LATENCY_S)["mag_lat"]
     assert abs(p["latency_s"].value[0] - truth_lat) < 0.01
     assert fit.heading_rms_deg["after"] < 1.0

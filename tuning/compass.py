@@ -24,9 +24,16 @@ Why not MAVProxy's magfit, which users have: it fits offsets and scale against t
 field magnitude with the log's own attitude, so it cannot see a heading bias, and it
 gives no interval. Here the fit is least squares on the vector residual (a robust first
 pass drops readings beyond 5σ: motor spikes, a nearby car), and the intervals come from
-the sandwich covariance of 5 s blocks of scores, so that the reference's slowly varying
-attitude error (correlated over seconds) is not counted as independent information — and
-never narrower than the Gauss–Newton (white-noise) interval.
+the sandwich covariance of 5 s blocks of scores (never narrower than the Gauss–Newton,
+white-noise, interval) plus what the reference's own attitude error moves the fit by.
+Against the truth the fit is unbiased; against the smoother the whole of its error is the
+reference's (the fit's linear response to the smoother's attitude error against the truth
+reproduces the difference of the two fits to 2 %, on bench/bench_compass.py's seeds): its
+heading error, correlated over the whole flight, goes into the declination and, where it
+varies, the horizontal iron; its tilt error, in part constant in the body (an
+accelerometer bias against the gravity it levels to), into the hard iron. So the
+reference's marginal attitude σ is propagated through the fit's sensitivity to it, with a
+correlation over time measured on simulated flights (:func:`_with_reference_attitude`).
 
 Excitation: a parameter is excited when the flight's information shrinks its standard
 error below a third of its prior's and, for the horizontal hard and soft iron, when the
@@ -73,18 +80,19 @@ _EXCITED_SHRINK: Final = 1.0 / 3.0  # posterior sd below this fraction of the pr
 _Z95: Final = 1.959963984540054
 _UT: Final = 1e-6  # the fit works in µT so that every unknown is of order 1
 # The reference's own attitude error, which the intervals hold (_with_reference_attitude):
-# per axis (roll, pitch about the body, heading about NED down) σ_k(t) = scale_k · the
-# reference's marginal σ_k(t), of correlation ρ_k(Δt) = w_k + (1 − w_k)·exp(−|Δt|/τ_k): a
-# part constant over the flight (the declination takes a constant heading error whole; a
-# constant tilt, an accelerometer bias against the gravity it levels to, shifts the hard
-# iron) plus a slowly varying one. Measured on the smoother's (the product's reference)
-# error against the truth at the readings the fit kept, on ten simulated aggressive flights
-# (bench/bench_compass.py's injection, seeds 300–309, apart from its 200–219): the error
-# over the marginal had an RMS of 0.20, 0.18 (roll, pitch: the smoother's tilt marginal is
-# ~5× its error) and 0.65 (heading); its autocorrelation over 0.6 of its lag-0 value at 2 s
-# and ~0.5 from 5 to 60 s for the tilt, and 0.84, 0.66, 0.46, 0.35, 0.21 at 2, 5, 10, 20,
-# 30 s for the heading (e^(−Δt/9 s) over a floor of 0.23).
-_REF_SCALE: Final = np.array([0.19, 0.19, 0.65])
+# per axis (roll, pitch about the body, heading about NED down) σ_k(t) = the reference's
+# marginal σ_k(t), of correlation ρ_k(Δt) = w_k + (1 − w_k)·exp(−|Δt|/τ_k): a part constant
+# over the flight (the declination takes a constant heading error whole; a constant tilt,
+# an accelerometer bias against the gravity it levels to, shifts the hard iron) plus a
+# slowly varying one. The correlation was measured on the smoother's error against the
+# truth at the readings the fit kept, on ten simulated aggressive flights
+# (bench/bench_compass.py's injection, seeds 300–309, apart from the 200–219 it validates
+# on): its autocorrelation was over 0.6 of its lag-0 value at 2 s and ~0.5 from 5 to 60 s
+# for the tilt, and 0.84, 0.66, 0.46, 0.35, 0.21 at 2, 5, 10, 20, 30 s for the heading
+# (e^(−Δt/9 s) over a floor of 0.23). The σ is the marginal's as the smoother states it:
+# at the tuned configuration (nav-tune demo, seed 1) the error over the marginal had an
+# RMS of 0.60, 0.89 and 0.96 (roll, pitch, heading); at Table 2's GPS noise (5 cm against
+# the simulated 1 cm) the tilt's was 0.2 — pessimistic, and so are the intervals then.
 _REF_CONSTANT_SHARE: Final = np.array([0.5, 0.5, 0.23])
 _REF_CORRELATION_S: Final = np.array([1.0, 1.0, 9.0])
 _REF_BIN_S: Final = 1.0
@@ -383,14 +391,14 @@ def _with_reference_attitude(
 ) -> F64:
     """``cov`` plus what the reference's own attitude error moves x̂[free] by: Σ_k G_k C_k
     G_kᵀ over its roll, pitch and heading (:func:`attitude_sensitivity`), each error
-    σ_ik z_k(t_i) with σ :data:`_REF_SCALE` × the reference's marginal
-    (:attr:`_Problem.ref_sd`) and z_k independent, of correlation ρ_k
+    σ_ik z_k(t_i) with σ the reference's marginal (:attr:`_Problem.ref_sd`) and z_k
+    independent, of correlation ρ_k
     (:func:`_reference_correlation`); summed over 1 s bins of readings (n² terms would not
     fit a long flight; the bins are shorter than what the errors vary over but the tilt's
     fast part, of which a 1 s bin over-counts and so widens)."""
     if not np.any(problem.ref_sd > 0):
         return cov
-    g = attitude_sensitivity(problem, x, free) * (problem.ref_sd * _REF_SCALE)[:, :, None]
+    g = attitude_sensitivity(problem, x, free) * problem.ref_sd[:, :, None]
     bins = np.floor((problem.t_s - problem.t_s[0]) / _REF_BIN_S).astype(int)
     summed = np.zeros((bins.max() + 1, 3, len(free)))
     np.add.at(summed, bins, g)
