@@ -5,12 +5,14 @@ s, default 120: pirouettes at ±90 °/s, so the heading covers the circle) is si
 a hard iron, a symmetric soft iron and a declination drawn from the seed (hard iron each
 axis uniform in ±10 µT, soft iron diagonal 1 ± 0.05 and off-diagonal ± 0.02, declination
 uniform in ±10°), the earth field's intensity and inclination the World Magnetic Model's at
-the site (what the calibration holds, as tests/test_tuning_compass.py sets them). The
-calibration (:func:`nav_tune.tuning.compass.calibrate_log`, what ``tune --compass`` runs)
-starts from what a user has: no iron, S = I, the declination 3° off the truth (and, against
-a GPS-heading reference, the GPS latencies the tune finds), and is fitted against
+the site (what the calibration holds, as tests/test_tuning_compass.py sets them), and only
+the known errors (``KNOWN_ERRORS_ONLY``: no IMU vibration, GPS wander or outliers, so that
+the noise the tune finds has one true value). The calibration
+(:func:`nav_tune.tuning.compass.calibrate_log`, what ``tune --compass`` runs) starts from
+what a user has: no iron, S = I, the declination 3° off the truth (and, against a
+GPS-heading reference, the GPS latencies and noise the tune finds), and is fitted against
 ``--reference`` (default ``truth``: the intervals are then the fit's own; against
-``smoother`` the smoother's heading error, not in the intervals, is added).
+``smoother`` they also hold the smoother's attitude error, through its marginal σ).
 
 Printed per parameter: the truth's spread over seeds, the fit's bias and RMS error, the
 mean half-width of the 95 % interval, on how many seeds it was excited, and the coverage

@@ -392,10 +392,10 @@ def _with_reference_attitude(
     """``cov`` plus what the reference's own attitude error moves x̂[free] by: Σ_k G_k C_k
     G_kᵀ over its roll, pitch and heading (:func:`attitude_sensitivity`), each error
     σ_ik z_k(t_i) with σ the reference's marginal (:attr:`_Problem.ref_sd`) and z_k
-    independent, of correlation ρ_k
-    (:func:`_reference_correlation`); summed over 1 s bins of readings (n² terms would not
-    fit a long flight; the bins are shorter than what the errors vary over but the tilt's
-    fast part, of which a 1 s bin over-counts and so widens)."""
+    independent, of correlation ρ_k (:func:`_reference_correlation`). Summed over 1 s bins
+    of readings: n² terms would not fit a long flight, and the errors vary over longer than
+    a bin but for the tilt's fast part, which a bin counts as constant (wider, not
+    narrower)."""
     if not np.any(problem.ref_sd > 0):
         return cov
     g = attitude_sensitivity(problem, x, free) * problem.ref_sd[:, :, None]
@@ -404,7 +404,7 @@ def _with_reference_attitude(
     np.add.at(summed, bins, g)
     centre = (np.arange(len(summed)) + 0.5) * _REF_BIN_S
     rho = _reference_correlation(centre[:, None] - centre[None, :])
-    widened: F64 = cov + np.einsum("bkp,kbc,ckq->pq", summed, rho, summed)
+    widened: F64 = cov + sum(summed[:, k].T @ rho[k] @ summed[:, k] for k in range(3))
     return widened
 
 
