@@ -93,6 +93,10 @@ _UT: Final = 1e-6  # the fit works in µT so that every unknown is of order 1
 # at the tuned configuration (nav-tune demo, seed 1) the error over the marginal had an
 # RMS of 0.60, 0.89 and 0.96 (roll, pitch, heading); at Table 2's GPS noise (5 cm against
 # the simulated 1 cm) the tilt's was 0.2 — pessimistic, and so are the intervals then.
+# At the tuned noise (bench_compass's reference since 12ee703; seeds 300–305) the RMS was
+# 0.68, 0.65 and 1.22 and the correlation shorter (heading 0.77, 0.48, 0.18 at 2, 5, 10 s
+# over a floor of ~0.1–0.2; tilt ~0.5 at 2–5 s, 0.34 at 20 s, 0.2 at 40 s): these
+# constants over-count it, and the intervals came out wider than the errors (README).
 _REF_CONSTANT_SHARE: Final = np.array([0.5, 0.5, 0.23])
 _REF_CORRELATION_S: Final = np.array([1.0, 1.0, 9.0])
 _REF_BIN_S: Final = 1.0
