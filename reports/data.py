@@ -23,16 +23,20 @@ from dataclasses import dataclass
 from typing import Any, Final
 
 import numpy as np
+import tomllib
 from scipy.stats import chi2
 
 from nav_tune.errors import NavTuneError
-from nav_tune.estimatefile import REPLAY_RECORD, estimate_stream, result_from_log
+from nav_tune.estimatefile import REPLAY_RECORD, estimate_stream, recorded_config, result_from_log
 from nav_tune.estimation import F64, InnovationColumns, ReplayResult
 from nav_tune.log import Log, Stream
 from nav_tune.metrics import consistency, errors_against, rms_summary, sensor_summary
 from nav_tune.replay.config import FIELDS
+from nav_tune.smoother.config import SmootherConfig, smoother_config_from
 from nav_tune.summary import against_stream
 from nav_tune.tuning.export.provenance import TunedConfig
+from nav_tune.tuning.latency import JSON_NAMES, intervals_agree, smoother_latency_parameters
+from nav_tune.tuning.parameter import Parameter
 from nav_tune.tuning.run import NOT_PARAMETERS, REJECTION_WARN_FRACTION
 
 UNITS: Final = {spec.dotted: spec.unit for spec in FIELDS}
@@ -356,9 +360,117 @@ def tuning(inputs: ReportInputs) -> dict[str, Any] | None:
         "changed": tune.get("changed", []),
         "fit": tune.get("fit"),
         "compass": tune.get("compass"),
+        "compass_terms": compass_terms(tune.get("compass")),
+        "latency": latency_methods(tune, inputs.reference),
         "allan": {k: v for k, v in (tune.get("allan") or {}).items()},
         "unexcited": _unexcited(rows),
     }
+
+
+# The compass calibration's terms as the page shows them (tuning.compass's --json names):
+# label, unit shown, its scale from the JSON's SI value, and the elements' names.
+COMPASS_TERMS: Final = (
+    ("hard_iron_t", "hard iron", "µT", 1e6, ("x", "y", "z")),
+    ("soft_iron", "soft iron", "1", 1.0, ("xx", "yy", "zz", "xy", "xz", "yz")),
+    ("declination_rad", "declination", "deg", math.degrees(1.0), ("",)),
+    ("inclination_rad", "inclination", "deg", math.degrees(1.0), ("",)),
+    ("latency_s", "latency", "ms", 1e3, ("",)),
+)
+MOTOR_UNITS: Final = {"T/A": "µT/A", "T": "µT at full throttle"}
+
+
+def compass_terms(compass: Mapping[str, Any] | None) -> list[dict[str, Any]]:
+    """The compass calibration's table: one row per element (hard iron µT, soft iron,
+    declination and inclination deg, latency ms, the motor interference µT/A or µT at full
+    throttle where the log has a power stream to fit it against) with its value, 95 %
+    interval, excitation, method and, for a held one, what would excite it."""
+    if not compass:
+        return []
+    terms: list[tuple[str, str, str, float, tuple[str, ...]]] = list(COMPASS_TERMS)
+    motor = compass.get("motor")
+    if isinstance(motor, Mapping) and motor.get("key"):
+        unit = str(motor["unit"])
+        terms.append(("motor", "motor interference", MOTOR_UNITS.get(unit, unit), 1e6,
+                      ("x", "y", "z")))  # fmt: skip
+    rows = []
+    for name, label, unit, scale, elements in terms:
+        p = compass.get(name)
+        if not isinstance(p, Mapping):
+            continue
+        values, cis, excited = (_listed(p[k]) for k in ("value", "ci95", "excited"))
+        if len(values) == 1:
+            cis = [p["ci95"]]
+        for element, v, ci, e in zip(elements, values, cis, excited, strict=True):
+            rows.append({
+                "term": f"{label} {element}".strip(), "unit": unit, "value": v * scale,
+                "ci95": _scaled(ci, scale), "excited": bool(e), "method": p["method"],
+                "note": "" if e else p.get("note", ""),
+            })  # fmt: skip
+    return rows
+
+
+def _listed(x: Any) -> list[Any]:
+    return list(x) if isinstance(x, list) else [x]
+
+
+def _scaled(ci: Any, scale: float) -> list[float] | None:
+    if not ci or ci[0] is None or ci[1] is None:
+        return None
+    return [ci[0] * scale, ci[1] * scale]
+
+
+def latency_methods(tune: Mapping[str, Any], reference: Log | None) -> dict[str, Any]:
+    """The GPS latencies three ways, by ``--json`` latency name: ``methods`` (the
+    likelihood's and the cross-correlation's from the tune's curves, the smoother's from the
+    reference's GPS time offsets: ``{value, ci95, excited}``, s) and ``agree`` (the excited
+    methods' intervals share a point; None: fewer than two); ``smoother`` says where the
+    smoother's came from, or why there is none."""
+    profiles = (tune.get("curves") or {}).get("latency_profiles") or {}
+    found, note = _smoother_latencies(reference)
+    out: dict[str, Any] = {"smoother": note, "latencies": {}}
+    for name, c in sorted(profiles.items()):
+        methods = {m: _estimate_of(p) for m, p in (c.get("methods") or {}).items()}
+        key = next((k for k, n in JSON_NAMES.items() if n == name), "")
+        if key in found:
+            methods["smoother"] = _estimate_of(found[key].to_json())
+        intervals = [tuple(m["ci95"]) for m in methods.values() if m["excited"] and m["ci95"]]
+        out["latencies"][name] = {"methods": methods, "agree": intervals_agree(intervals)}
+    return out
+
+
+def _estimate_of(p: Mapping[str, Any]) -> dict[str, Any]:
+    """``{value, ci95, excited}`` of a parameter's JSON (s); ``ci95`` None where a bound is
+    not finite (written ``null``)."""
+    ci = p.get("ci95") or []
+    finite = len(ci) == 2 and all(isinstance(x, int | float) for x in ci)
+    return {"value": p["value"], "ci95": list(ci) if finite else None, "excited": p["excited"]}
+
+
+def _smoother_latencies(reference: Log | None) -> tuple[dict[str, Parameter], str]:
+    """The smoother's GPS latencies from the reference file's calibration record, and a
+    sentence on where they came from (or why there are none)."""
+    if reference is None:
+        return {}, "no smoother reference (report --no-reference): no smoother estimate"
+    record = reference.metadata.get(REPLAY_RECORD, {})
+    found = smoother_latency_parameters(
+        record.get("calibration") or {}, _time_offset_prior_sigma_s(reference)
+    )
+    if not found:
+        return {}, (
+            "the reference was smoothed without GPS time-offset calibration: no smoother "
+            "estimate ([smoother] calibrate_gps_time_offsets = true gives one)"
+        )
+    return found, "the reference's GPS time offsets, started from its configured latencies"
+
+
+def _time_offset_prior_sigma_s(reference: Log) -> float:
+    """The prior σ (s) of the GPS time offsets the reference was smoothed with (its
+    recorded ``[smoother]`` section; the default where it records none)."""
+    try:
+        table = tomllib.loads(recorded_config(reference)).get("smoother", {})
+        return smoother_config_from(table).gps_time_offset_sigma_s
+    except (tomllib.TOMLDecodeError, NavTuneError):  # an older file: the default
+        return SmootherConfig().gps_time_offset_sigma_s
 
 
 def verdict(data: Mapping[str, Any]) -> str:

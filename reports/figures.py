@@ -33,6 +33,7 @@ from nav_tune.reports.data import (
     normalized_innovations,
     sensor_label,
 )
+from nav_tune.tuning.allan import WALK_READ_TAU_S, WHITE_READ_TAU_S
 
 DISPLAY_POINTS: Final = 1500
 COLOURS: Final = {
@@ -170,7 +171,9 @@ def _layout(fig: go.Figure, title: str, height: int = 420) -> go.Figure:
     fig.update_layout(
         title={"text": text(title)}, height=height, paper_bgcolor="white",
         plot_bgcolor="white", font={"size": 12},
-        margin={"l": 60, "r": 20, "t": 50, "b": 40}, legend={"orientation": "h", "y": -0.12},
+        margin={"l": 60, "r": 20, "t": 50, "b": 40},
+        # Below the x axis's title (which takes about 60 px) whatever the figure's height.
+        legend={"orientation": "h", "y": -min(0.3, 75.0 / height)},
     )  # fmt: skip
     grid = {"showgrid": True, "gridcolor": "#e8e8e8", "zeroline": False, "linecolor": "#999999"}
     fig.update_xaxes(**grid)
@@ -383,8 +386,26 @@ def _against(inputs: ReportInputs) -> tuple[str, Stream | Mapping[str, np.ndarra
     return "", None
 
 
-def latency_profiles(curves: Mapping[str, Any]) -> Iterator[tuple[str, go.Figure]]:
-    """The likelihood profile of each GPS latency with the methods' estimates marked."""
+METHOD_COLOURS: Final = {
+    "likelihood": COLOURS["replay"],
+    "smoother": COLOURS["reference"],
+    "xcorr": COLOURS["onboard_estimate"],
+}
+METHOD_NAMES: Final = {
+    "likelihood": "likelihood",
+    "smoother": "smoother (GPS time offsets)",
+    "xcorr": "cross-correlation",
+}
+AGREEMENT: Final = {True: "the methods agree", False: "the methods do NOT agree", None: ""}
+
+
+def latency_profiles(
+    curves: Mapping[str, Any], latency: Mapping[str, Any]
+) -> Iterator[tuple[str, go.Figure]]:
+    """The likelihood profile of each GPS latency (ms) with the three methods' estimates
+    marked: a dashed line at each value and, above the curve, the value with its 95 %
+    interval; the title says whether the intervals agree, a note why a method is missing.
+    ``latency``: :func:`~nav_tune.reports.data.latency_methods`."""
     for name, c in sorted((curves.get("latency_profiles") or {}).items()):
         fig = _figure()
         grid = np.asarray(c["grid_s"], dtype=np.float64) * 1e3
@@ -392,40 +413,200 @@ def latency_profiles(curves: Mapping[str, Any]) -> Iterator[tuple[str, go.Figure
                                  name="−log L rise (profile)", line={"color": COLOURS["replay"]}))  # fmt: skip
         fig.add_hline(y=1.920729410347062, line={"dash": "dot", "color": "#999999"},
                       annotation_text="½χ²₁(95 %)")  # fmt: skip
-        marks = c.get("methods") or {}
-        palette = {"likelihood": COLOURS["replay"], "xcorr": COLOURS["onboard_estimate"],
-                   "smoother": COLOURS["reference"]}  # fmt: skip
-        for method, est in sorted(marks.items()):
-            if est.get("value") is None:
-                continue
-            fig.add_vline(x=float(est["value"]) * 1e3,
-                          line={"color": palette.get(method, "#555555"), "dash": "dash"},
-                          annotation_text=text(f"{method} {float(est['value']) * 1e3:.1f} ms"))  # fmt: skip
+        found = (latency.get("latencies") or {}).get(name) or {"methods": {}, "agree": None}
+        top = max([*c["rise"], 1.920729410347062])
+        for k, method in enumerate(m for m in METHOD_NAMES if m in found["methods"]):
+            _method_mark(fig, method, found["methods"][method], y=top * (1.15 + 0.15 * k))
+        if "smoother" not in found["methods"]:
+            fig.add_annotation(text=text(f"smoother: {latency.get('smoother', '')}"),
+                               xref="paper", yref="paper", x=0.0, y=1.0, showarrow=False,
+                               xanchor="left", font={"size": 10, "color": "#666666"})  # fmt: skip
         fig.update_xaxes(title_text="latency (ms)")
         fig.update_yaxes(title_text="rise of −log L above its minimum")
         what = sensor_label(name.removesuffix("_latency_s"))
-        title = f"{what} latency: likelihood profile and the methods' estimates"
-        yield name, _layout(fig, title, 380)
+        verdict = AGREEMENT[found["agree"]]
+        title = f"{what} latency: likelihood profile and the methods' estimates" + (
+            f" — {verdict}" if verdict else ""
+        )
+        yield name, _layout(fig, title, 420)
 
 
-def allan(curves: Mapping[str, Any]) -> go.Figure | None:
-    """Allan deviation of the six IMU axes on the longest static stretch (log-log)."""
+def _method_mark(fig: go.Figure, method: str, est: Mapping[str, Any], *, y: float) -> None:
+    """One method's latency (s in ``est``, drawn in ms): a dashed vertical line and a marker
+    at height ``y`` with its 95 % interval as a horizontal error bar."""
+    value = float(est["value"]) * 1e3
+    colour = METHOD_COLOURS[method]
+    ci = est.get("ci95")
+    label = f"{METHOD_NAMES[method]} {value:.1f} ms"
+    error: dict[str, Any] = {"visible": False}
+    if ci is not None and est["excited"]:
+        lo, hi = (float(b) * 1e3 for b in ci)
+        label += f", 95 % [{lo:.1f}, {hi:.1f}]"
+        error = {"type": "data", "symmetric": False, "array": [hi - value],
+                 "arrayminus": [value - lo], "color": colour, "thickness": 1.5}  # fmt: skip
+    elif not est["excited"]:
+        label += " (not excited: the prior)"
+    fig.add_vline(x=value, line={"color": colour, "dash": "dash", "width": 1})
+    fig.add_trace(go.Scatter(x=[value], y=[y], mode="markers", error_x=error, name=text(label),
+                             marker={"color": colour, "size": 8}))  # fmt: skip
+
+
+AXIS_COLOURS: Final = {"x": "#1f77b4", "y": "#ff7f0e", "z": "#2ca02c"}
+
+
+def allan(curves: Mapping[str, Any], values: Mapping[str, Any]) -> go.Figure | None:
+    """Allan deviation of the six IMU axes on the longest static stretch (log-log), with the
+    lines the tune read its values on: σ = N/√τ over the white-noise fit range, N marked at
+    τ = 1 s, and σ = K·√(τ/3) over the random-walk range, K marked at τ = 3 s (``values``:
+    the tune's ``allan`` parameters; an axis without a range has no line)."""
     items = curves.get("allan") or []
     if not items:
         return None
     fig = _subplots(rows=1, cols=2, subplot_titles=("accelerometer (m/s²)", "gyro (rad/s)"))
     for c in items:
         col = 1 if c["sensor"] == "accel" else 2
+        colour = AXIS_COLOURS.get(c["axis"], "#555555")
+        group = f"{c['sensor']}-{c['axis']}"
         fig.add_trace(go.Scatter(x=c["tau_s"], y=c["adev"], mode="lines+markers",
-                                 marker={"size": 3}, name=text(f"{c['sensor']} {c['axis']}"),
+                                 marker={"size": 3}, line={"color": colour}, legendgroup=group,
+                                 name=text(f"{c['sensor']} {c['axis']}"),
                                  error_y={"type": "data", "symmetric": False,
                                           "array": [h - a for h, a in zip(c["hi"], c["adev"], strict=True)],
                                           "arrayminus": [a - lo for lo, a in zip(c["lo"], c["adev"], strict=True)],
                                           "thickness": 0.5}),
                       row=1, col=col)  # fmt: skip
+        for trace in _allan_lines(c, values, colour, group):
+            fig.add_trace(trace, row=1, col=col)
     fig.update_xaxes(type="log", title_text="τ (s)")
     fig.update_yaxes(type="log")
-    return _layout(fig, "Allan deviation of the IMU (longest static stretch)", 420)
+    segment = curves.get("allan_segment_s")
+    where = f" ({segment[0]:.1f}–{segment[1]:.1f} s)" if segment else ""
+    return _layout(fig, f"Allan deviation of the IMU, longest static stretch{where}", 480)
+
+
+# The lines of an Allan curve (tuning.allan): the fit range's key, the value's name, the
+# line's slope, the τ it is read at (where σ is the value: σ(1 s) = N, σ(3 s) = K), its symbol.
+_ALLAN_LINES: Final = (
+    ("white_fit_s", "noise_density", -0.5, WHITE_READ_TAU_S, "N"),
+    ("walk_fit_s", "bias_rw", 0.5, WALK_READ_TAU_S, "K"),
+)
+
+
+def _allan_lines(
+    c: Mapping[str, Any], values: Mapping[str, Any], colour: str, group: str
+) -> Iterator[go.Scatter]:
+    """The fitted −½ and +½ lines of one curve over their fit ranges, and the value read."""
+    axis = "xyz".index(c["axis"]) if c["axis"] in ("x", "y", "z") else -1
+    for range_key, name, slope, tau_read, symbol in _ALLAN_LINES:
+        fit, p = c.get(range_key), values.get(f"{c['sensor']}_{name}")
+        if not fit or axis < 0 or not isinstance(p, Mapping):
+            continue
+        value = float(_listed(p["value"])[axis])
+        lo, hi = float(fit[0]), float(fit[1])
+        tau = np.geomspace(lo, hi, 12)
+        label = f"{c['sensor']} {c['axis']}: {symbol} = {value:.3g} (fit on τ {lo:.3g}–{hi:.3g} s)"
+        yield go.Scatter(x=tau.tolist(), y=(value * (tau / tau_read) ** slope).tolist(),
+                         mode="lines", line={"color": colour, "dash": "dash", "width": 2},
+                         legendgroup=group, name=text(label))  # fmt: skip
+        if not lo <= tau_read <= hi:  # the line carried on, dotted, to where it is read
+            near = hi if tau_read > hi else lo
+            ext = np.geomspace(min(near, tau_read), max(near, tau_read), 8)
+            yield go.Scatter(x=ext.tolist(), y=(value * (ext / tau_read) ** slope).tolist(),
+                             mode="lines", line={"color": colour, "dash": "dot", "width": 1},
+                             legendgroup=group, showlegend=False, hoverinfo="skip")  # fmt: skip
+        yield go.Scatter(x=[tau_read], y=[value], mode="markers", legendgroup=group,
+                         marker={"color": colour, "size": 9, "symbol": "diamond"},
+                         name=text(f"{c['sensor']} {c['axis']}: {symbol} read at τ = {tau_read:g} s"),
+                         showlegend=False)  # fmt: skip
+
+
+def _listed(x: Any) -> list[Any]:
+    return list(x) if isinstance(x, list | tuple) else [x]
+
+
+def compass_heading(curves: Mapping[str, Any], compass: Mapping[str, Any]) -> go.Figure:
+    """The tilt-compensated compass heading minus the reference's (deg) against time, with
+    the configuration's calibration and the fitted one (RMS in the legend)."""
+    return _before_after_series(
+        curves, curves["heading_error_deg"], compass["heading_rms_deg"], unit="°",
+        ytitle="compass heading − reference (deg)",
+        title=f"compass heading error against the {compass['reference']}'s attitude",
+    )  # fmt: skip
+
+
+def compass_field(curves: Mapping[str, Any], compass: Mapping[str, Any]) -> go.Figure:
+    """|calibrated field| − the model's intensity (µT) against time, before and after."""
+    return _before_after_series(
+        curves, curves["field_residual_ut"], compass["field_rms_ut"], unit=" µT",
+        ytitle="|field| − model intensity (µT)",
+        title="magnetic field magnitude residual",
+    )  # fmt: skip
+
+
+def _before_after_series(
+    curves: Mapping[str, Any], series: Mapping[str, Any], rms: Mapping[str, float], *,
+    unit: str, ytitle: str, title: str,
+) -> go.Figure:  # fmt: skip
+    fig = _figure()
+    t = np.asarray(curves["t_s"], dtype=np.float64)
+    for which, role, label in (("before", "replay", "before (the configuration's calibration)"),
+                               ("after", "tuned", "after (the fitted calibration)")):  # fmt: skip
+        fig.add_trace(_line(t, np.asarray(series[which], dtype=np.float64), role,
+                            name=f"{label}, RMS {rms[which]:.3g}{unit}"))  # fmt: skip
+    fig.update_xaxes(title_text="time (s)")
+    fig.update_yaxes(title_text=ytitle)
+    return _layout(fig, title, 380)
+
+
+def compass_horizontal(curves: Mapping[str, Any]) -> go.Figure:
+    """The horizontal field (µT; the body frame levelled by the reference's roll and pitch:
+    forward, right) of the raw and the calibrated readings, and the circle of radius F cos I
+    the calibrated ones should lie on; equal axes."""
+    fig = _figure()
+    h = curves["horizontal_ut"]
+    for which, role, label in (("raw", "replay", "raw readings"),
+                               ("calibrated", "tuned", "calibrated")):  # fmt: skip
+        x, y = (np.asarray(v, dtype=np.float64) for v in h[which])
+        idx = display_index(len(x))
+        fig.add_trace(go.Scatter(x=_f32(y[idx]), y=_f32(x[idx]), mode="markers", name=label,
+                                 marker={"size": 3, "color": COLOURS[role]}))  # fmt: skip
+    r = float(curves["horizontal_radius_ut"])
+    angle = np.linspace(0.0, 2.0 * math.pi, 181)
+    fig.add_trace(go.Scatter(x=_f32(r * np.sin(angle)), y=_f32(r * np.cos(angle)),
+                             mode="lines", line={"color": "#111111", "dash": "dash", "width": 1},
+                             name=f"F cos I = {r:.3g} µT"))  # fmt: skip
+    fig.update_xaxes(title_text="right (µT, levelled)")
+    fig.update_yaxes(title_text="forward (µT, levelled)", scaleanchor="x", scaleratio=1)
+    return _layout(fig, "horizontal field: raw against calibrated", 560)
+
+
+def _tuning_plots(
+    inputs: ReportInputs, results: Mapping[str, ReplayResult], tuning: Mapping[str, Any], t0: int
+) -> list[Plot]:
+    """The tuning section's plots: before/after, latency profiles, Allan, the compass fit."""
+    plots = []
+    if "tuned" in results:
+        fig = before_after(inputs, results, t0)
+        if fig is not None:
+            plots.append(Plot("tuning", "before-after", "before and after", fig))
+    tune = inputs.tune or {}
+    curves = tune.get("curves") or {}
+    for name, fig in latency_profiles(curves, tuning.get("latency") or {}):
+        plots.append(Plot("tuning", f"latency-{name}", name, fig))
+    fig = allan(curves, tune.get("allan") or {})
+    if fig is not None:
+        plots.append(Plot("tuning", "allan", "Allan deviation", fig))
+    compass, compass_data = curves.get("compass"), tune.get("compass")
+    if compass and compass_data:
+        plots += [
+            Plot("tuning", "compass-heading", "compass heading error",
+                 compass_heading(compass, compass_data)),
+            Plot("tuning", "compass-field", "field magnitude residual",
+                 compass_field(compass, compass_data)),
+            Plot("tuning", "compass-horizontal", "horizontal field",
+                 compass_horizontal(compass)),
+        ]  # fmt: skip
+    return plots
 
 
 def build(
@@ -457,14 +638,5 @@ def build(
             Plot("sensors", f"nis-{k}", f"{label} NIS", nis(sensor, replay, 0.0)),
             Plot("sensors", f"whiteness-{k}", f"{label} autocorrelation", whiteness(sensor, replay)),
         ]  # fmt: skip
-    if "tuned" in results:
-        fig = before_after(inputs, results, t0)
-        if fig is not None:
-            plots.append(Plot("tuning", "before-after", "before and after", fig))
-    curves = (inputs.tune or {}).get("curves") or {}
-    for name, fig in latency_profiles(curves):
-        plots.append(Plot("tuning", f"latency-{name}", name, fig))
-    fig = allan(curves)
-    if fig is not None:
-        plots.append(Plot("tuning", "allan", "Allan deviation", fig))
+    plots += _tuning_plots(inputs, results, data["tuning"] or {}, t0)
     return plots

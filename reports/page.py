@@ -209,6 +209,7 @@ def _tuning(data: Mapping[str, Any]) -> str:
     headers = ("parameter", "unit", "value", "95 % interval", "method", "excited",
                "what would excite it")  # fmt: skip
     parts.append(table(headers, rows, left=2, row_class=classes))
+    parts.append(_latency_table(tune.get("latency") or {}))
     compass = tune.get("compass")
     if compass:
         h, f = compass["heading_rms_deg"], compass["field_rms_ut"]
@@ -218,10 +219,39 @@ def _tuning(data: Mapping[str, Any]) -> str:
             f"{fmt(f['before'])} → {fmt(f['after'])} µT RMS ({compass['readings']:,} readings, "
             f"{compass['outliers']:,} outliers; heading covered {fmt(compass['yaw_coverage_deg'])}°).</p>"
         )
+        parts.append(_compass_table(tune.get("compass_terms") or []))
     if tune["warnings"]:
         lis = "".join(f"<li>{esc(w)}</li>" for w in tune["warnings"])
         parts.append(f"<h3>The tune's warnings</h3><ul>{lis}</ul>")
     return "\n".join(parts)
+
+
+def _compass_table(terms: Sequence[Mapping[str, Any]]) -> str:
+    rows = [[t["term"], t["unit"], fmt(t["value"], 4), _interval(t["ci95"]), t["method"],
+             fmt(t["excited"]), t["note"]] for t in terms]  # fmt: skip
+    headers = ("term", "unit", "value", "95 % interval", "method", "excited",
+               "what would excite it")  # fmt: skip
+    classes = ["" if t["excited"] else "unexcited" for t in terms]
+    return f'<div id="compass-terms">{table(headers, rows, left=2, row_class=classes)}</div>'
+
+
+def _latency_table(latency: Mapping[str, Any]) -> str:
+    """The GPS latencies three ways (ms) and whether their intervals agree."""
+    rows = []
+    for name, found in (latency.get("latencies") or {}).items():
+        for method, est in found["methods"].items():
+            ci = [1e3 * b for b in est["ci95"]] if est["ci95"] else None
+            rows.append([sensor_label(name.removesuffix("_latency_s")), method,
+                         fmt(1e3 * est["value"], 4), _interval(ci), fmt(est["excited"]),
+                         fmt(found["agree"])])  # fmt: skip
+    if not rows:
+        return ""
+    headers = ("latency", "method", "value ms", "95 % interval ms", "excited", "methods agree")
+    note = f'<p class="note">Smoother: {esc(latency.get("smoother", ""))}.</p>'
+    return (
+        '<h3>GPS latency, three methods</h3><div id="latency-methods">'
+        f"{table(headers, rows, left=2)}</div>{note}"
+    )
 
 
 def _plot_div(plot: Plot) -> str:

@@ -7,6 +7,8 @@ tunes and replays again; the checks read what it printed and what it wrote.
 from __future__ import annotations
 
 import json
+import math
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -19,17 +21,20 @@ from nav_tune.logfile import load_log
 from nav_tune.metrics import errors_against
 from nav_tune.tuning.recovery import tuning_truths
 
+from .test_report import on_terminal
+from .test_report_browser import CHROMIUM, _open
+
 
 @pytest.fixture(scope="module")
-def demo(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+def demo_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], str]:
+    """The demo's JSON and what it drew on its terminal (stderr a pseudo-terminal)."""
     out = tmp_path_factory.mktemp("demo") / "out"  # made by the demo
-    run = subprocess.run(
-        [sys.executable, "-m", "nav_tune.cli", "demo", "-o", str(out), "--json"],
-        capture_output=True, text=True, check=False,
-    )  # fmt: skip
-    assert run.returncode == 0, run.stderr
-    result: dict[str, Any] = json.loads(run.stdout)
-    return result
+    return on_terminal("demo", "-o", str(out))
+
+
+@pytest.fixture(scope="module")
+def demo(demo_run: tuple[dict[str, Any], str]) -> dict[str, Any]:
+    return demo_run[0]
 
 
 def test_every_value_with_a_target_is_recovered_within_it(demo: dict[str, Any]) -> None:
@@ -89,3 +94,61 @@ def test_an_output_that_is_a_file_is_one_clear_error(tmp_path: Path) -> None:
     )  # fmt: skip
     assert run.returncode == 2
     assert run.stderr.strip() == f"nav-tune demo: error: -o {taken}: not a folder"
+
+
+def test_every_long_stage_draws_a_progress_bar(demo_run: tuple[dict[str, Any], str]) -> None:
+    """Simulation, decoding, replays, tuning and the smoothing of the reference (through its
+    solver's iterations) each draw a bar on a terminal."""
+    terminal = demo_run[1]
+    for stage in ("writing capture", "decoding", "replay", "tune (replays)", "smooth",
+                  "LM iteration 1, error"):  # fmt: skip
+        assert stage in terminal, stage
+
+
+def _embedded(html: Path) -> dict[str, Any]:
+    text = html.read_text(encoding="utf-8")
+    found = re.search(r'<script type="application/json" id="report-data">(.*?)</script>', text)
+    assert found is not None
+    numbers: dict[str, Any] = json.loads(found.group(1))
+    return numbers
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed")
+def test_the_reports_tuning_plots_are_drawn(demo: dict[str, Any]) -> None:
+    """In Chromium: the latency profiles with the three methods' marks at their values; the
+    Allan deviation's curves are the sidecar's numbers, its N and K marks the tune's values
+    on their fitted lines; the compass fit's three plots."""
+    html = Path(demo["files"]["report"])
+    sidecar = json.loads(Path(demo["files"]["tune_result"]).read_text(encoding="utf-8"))
+    numbers = _embedded(html)
+    opened = _open(html)
+    assert opened["errors"] == [] and opened["dialogs"] == []
+    traces = opened["traces"]
+    for div in ("before-after", "allan", "compass-heading", "compass-field", "compass-horizontal"):
+        assert div in traces, div
+    for name, found in numbers["tuning"]["latency"]["latencies"].items():
+        assert set(found["methods"]) == {"likelihood", "smoother", "xcorr"}, name
+        marks = {t["name"].split(" ")[0]: t["x"] for t in traces[f"latency-{name}"]
+                 if t["name"].split(" ")[0] in ("likelihood", "smoother", "cross-correlation")}  # fmt: skip
+        assert set(marks) == {"likelihood", "smoother", "cross-correlation"}, name
+        for method, label in (("likelihood", "likelihood"), ("smoother", "smoother"),
+                              ("xcorr", "cross-correlation")):  # fmt: skip
+            assert marks[label] == pytest.approx([1e3 * found["methods"][method]["value"]])
+    allan = {t["name"]: t for t in traces["allan"]}
+    curves = sidecar["curves"]["allan"]
+    assert len(curves) == 6
+    for c in curves:
+        drawn = allan[f"{c['sensor']} {c['axis']}"]
+        assert drawn["x"] == pytest.approx(c["tau_s"], rel=1e-12)
+        assert drawn["y"] == pytest.approx(c["adev"], rel=1e-12)
+        assert c["white_fit_s"] is not None  # the 13-s static stretch shows the −½ slope
+        n = sidecar["allan"][f"{c['sensor']}_noise_density"]["value"]["xyz".index(c["axis"])]
+        mark = allan[f"{c['sensor']} {c['axis']}: N read at τ = 1 s"]
+        assert mark["x"] == [1.0] and mark["y"] == pytest.approx([n])
+        line = next(t for k, t in allan.items() if k.startswith(f"{c['sensor']} {c['axis']}: N = "))
+        lo, hi = c["white_fit_s"]
+        assert min(line["x"]) >= lo * (1 - 1e-9) and max(line["x"]) <= hi * (1 + 1e-9)
+        for tau, sigma in zip(line["x"], line["y"], strict=True):
+            assert sigma == pytest.approx(n / math.sqrt(tau), rel=1e-9)
+    segment = sidecar["curves"]["allan_segment_s"]
+    assert 90.0 < segment[0] < segment[1] < 107.0

@@ -4,10 +4,14 @@ its determinism, its escaping of log strings, and its refusal of bad inputs (iss
 from __future__ import annotations
 
 import json
+import math
+import os
+import pty
 import re
 import shutil
 import subprocess
 import sys
+import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -20,12 +24,18 @@ from nav_tune.log import Log, PortStats, Stream
 from nav_tune.logfile import load_log, save_log
 from nav_tune.metrics import errors_against, rms_summary
 from nav_tune.reports import write_report
+from nav_tune.tuning.recovery import tuning_truths
 
 from .test_tuning import CLEAN
 
 SimLog = Callable[..., Log]
 EVIL_SCRIPT = "<script>alert(1)</script>"
 EVIL_IMG = '"><img src=x onerror=alert(1)>'
+UNCALIBRATED_COMPASS = """
+[mag]
+hard_iron_t = [0.0, 0.0, 0.0]
+soft_iron = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+"""
 # The plots every report has (the per-sensor ones come three a sensor).
 TRAJECTORY_PLOTS = ("plan", "altitude", "position", "velocity", "attitude", "biases")
 
@@ -72,11 +82,59 @@ def flight(simulated_log: SimLog, tmp_path_factory: pytest.TempPathFactory) -> d
 
 @pytest.fixture(scope="module")
 def tuned(flight: dict[str, Path]) -> Path:
-    """``nav-tune tune -o tuned.toml`` of the flight: the TOML and its tune.json sidecar."""
+    """``nav-tune tune -o tuned.toml --compass truth`` of the flight, from a configuration
+    that knows nothing of the compass's iron (the simulator's vehicle facts give it): the
+    TOML and its tune.json sidecar (the compass calibrated against the simulated attitude)."""
     toml = flight["folder"] / "tuned.toml"
-    out = ok("tune", flight["log"], "-o", toml)
+    start = flight["folder"] / "uncalibrated.toml"
+    start.write_text(UNCALIBRATED_COMPASS, encoding="utf-8")
+    out = ok("tune", flight["log"], "--config", start, "-o", toml, "--compass", "truth")
     assert out["tune_json"] == str(flight["folder"] / "tuned.tune.json")
     return toml
+
+
+def on_terminal(*args: str | Path) -> tuple[dict[str, Any], str]:
+    """``nav-tune ARGS --json`` that must succeed, its stderr a terminal (a pseudo-terminal,
+    so that the progress bars draw): its JSON and what it drew there."""
+    primary, secondary = pty.openpty()
+    drawn = bytearray()
+
+    def drain() -> None:  # a full pty would block the command
+        while True:
+            try:
+                chunk = os.read(primary, 65536)
+            except OSError:  # the command ended: the terminal closed
+                return
+            if not chunk:
+                return
+            drawn.extend(chunk)
+
+    reader = threading.Thread(target=drain)
+    reader.start()
+    try:
+        run = subprocess.run(
+            [sys.executable, "-m", "nav_tune.cli", *map(str, args), "--json"],
+            stdout=subprocess.PIPE, stderr=secondary, text=True, check=False, timeout=600,
+        )  # fmt: skip
+    finally:
+        os.close(secondary)
+        reader.join(timeout=10)
+        os.close(primary)
+    terminal = drawn.decode("utf-8", errors="replace")
+    assert run.returncode == 0, terminal
+    out: dict[str, Any] = json.loads(run.stdout)
+    return out, terminal
+
+
+@pytest.fixture(scope="module")
+def tuned_report(flight: dict[str, Path], tuned: Path) -> tuple[Path, dict[str, Any], str]:
+    """``report --tuned`` with the replay given and the reference computed (smoothed at the
+    tuned configuration with the GPS time offsets calibrated), on a terminal: the page, its
+    numbers and what the progress bars drew."""
+    html = flight["folder"] / "tuned.html"
+    out, terminal = on_terminal("report", flight["log"], "--estimate", flight["estimate"],
+                                "--tuned", tuned, "-o", html)  # fmt: skip
+    return html, out, terminal
 
 
 def _counts(estimate: Path) -> dict[str, tuple[int, int, int]]:
@@ -160,13 +218,13 @@ def test_the_same_inputs_give_the_same_bytes(flight: dict[str, Path], tmp_path: 
     assert 4e6 < a.stat().st_size < 12e6  # plotly.js (4.6 MB) and the decimated plots
 
 
-def test_report_with_a_tuned_configuration(flight: dict[str, Path], tuned: Path) -> None:
-    """--tuned with its sidecar: the parameter table is the tune's, the latency profiles and
-    Allan curves are plotted, the tuned replay's counts are its own replay's; without the
-    sidecar: the table from the TOML's comments and a note."""
-    html = flight["folder"] / "tuned.html"
-    out = ok("report", flight["log"], "--estimate", flight["estimate"], "--no-reference",
-             "--tuned", tuned, "-o", html)  # fmt: skip
+def test_report_with_a_tuned_configuration(
+    flight: dict[str, Path], tuned: Path, tuned_report: tuple[Path, dict[str, Any], str]
+) -> None:
+    """--tuned with its sidecar: the parameter table is the tune's, the latency profiles are
+    plotted, the tuned replay's counts are its own replay's; without the sidecar: the table
+    from the TOML's comments and a note."""
+    html, out, _ = tuned_report
     sidecar = json.loads((flight["folder"] / "tuned.tune.json").read_text(encoding="utf-8"))
     rows = {r["parameter"]: r for r in out["tuning"]["parameters"]}
     assert out["tuning"]["sidecar"] is True
@@ -267,3 +325,114 @@ def test_write_report_takes_computed_inputs(flight: dict[str, Path], tmp_path: P
     assert embedded is not None and json.loads(embedded.group(1)) == numbers
     result = result_from_log(est)
     assert numbers["estimates"]["replay"]["rows"] == len(result.t_s)
+
+
+def test_the_report_draws_progress_bars(tuned_report: tuple[Path, dict[str, Any], str]) -> None:
+    """On a terminal every long part of the report draws its bar: the tuned replay's, and
+    the smoother's (the reference it computed) through its solver's iterations. (A stage
+    shorter than the bar's refresh, a tenth of a second, may not be drawn.)"""
+    terminal = tuned_report[2]
+    for stage in ("replay (tuned)", "smooth", "LM iteration 1, error", "LM iteration 2, error"):
+        assert stage in terminal, stage
+
+
+def test_the_gps_latency_three_ways(
+    flight: dict[str, Path], tuned: Path, tuned_report: tuple[Path, dict[str, Any], str]
+) -> None:
+    """The likelihood's and the cross-correlation's latencies are the sidecar's; the
+    smoother's, from the reference the report smoothed at the tuned configuration, lies
+    within 10 ms of what the simulation injected; ``agree`` is whether the excited methods'
+    intervals share a point. A reference smoothed without time offsets: no smoother estimate,
+    and the figure says why."""
+    html, out, _ = tuned_report
+    sidecar = json.loads((flight["folder"] / "tuned.tune.json").read_text(encoding="utf-8"))
+    truths = tuning_truths(load_log(flight["log"]), 0.008)
+    latency = out["tuning"]["latency"]
+    assert latency["smoother"].startswith("the reference's GPS time offsets")
+    for name, truth in (("gps_position_latency_s", truths["gps_pos_lat"]),
+                        ("gps_velocity_latency_s", truths["gps_vel_lat"])):  # fmt: skip
+        found = latency["latencies"][name]
+        methods = found["methods"]
+        assert set(methods) == {"likelihood", "xcorr", "smoother"}, name
+        for method in ("likelihood", "xcorr"):
+            assert methods[method]["value"] == sidecar["curves"]["latency_profiles"][name][
+                "methods"][method]["value"]  # fmt: skip
+        smoother = methods["smoother"]
+        assert smoother["excited"], name
+        # 40 s of flight: 5.7 ms off the position latency (the likelihood's 3.8 ms), seed 5.
+        assert abs(smoother["value"] - truth) < 0.010, (name, smoother["value"], truth)
+        lo, hi = smoother["ci95"]
+        assert lo < smoother["value"] < hi and hi - lo < 0.02
+        excited = [m["ci95"] for m in methods.values() if m["excited"] and m["ci95"]]
+        assert found["agree"] == (max(c[0] for c in excited) <= min(c[1] for c in excited))
+    text = html.read_text(encoding="utf-8")
+    assert text.count("smoother (GPS time offsets)") >= 2  # a mark on each latency's figure
+    # The flight's reference, smoothed without time offsets: the likelihood's and the
+    # cross-correlation's only, and the figure says why.
+    without = flight["folder"] / "tuned_given_reference.html"
+    out = ok("report", flight["log"], "--estimate", flight["estimate"],
+             "--reference", flight["reference"], "--tuned", tuned, "-o", without)  # fmt: skip
+    latency = out["tuning"]["latency"]
+    assert "without GPS time-offset calibration" in latency["smoother"]
+    for found in latency["latencies"].values():
+        assert set(found["methods"]) == {"likelihood", "xcorr"}
+    assert "without GPS time-offset calibration" in without.read_text(encoding="utf-8")
+
+
+def _circle(x: list[float], y: list[float]) -> tuple[list[float], float]:
+    """The least-squares circle through the points (x, y): its centre and radius."""
+    a = np.column_stack([x, y, np.ones(len(x))])
+    b = np.square(x) + np.square(y)
+    (cx2, cy2, c), *_ = np.linalg.lstsq(a, b, rcond=None)
+    cx, cy = cx2 / 2.0, cy2 / 2.0
+    return [float(cx), float(cy)], float(np.sqrt(c + cx**2 + cy**2))
+
+
+def _rms(x: list[float]) -> float:
+    return math.sqrt(sum(v * v for v in x) / len(x))
+
+
+def test_the_magnetometer_fit(
+    flight: dict[str, Path], tuned_report: tuple[Path, dict[str, Any], str]
+) -> None:
+    """The compass calibration's table is the tune's (µT, deg), its hard iron the one the
+    simulation injected; the curves' RMS are the calibration's before/after numbers; the
+    calibrated horizontal field lies on the circle of radius F cos I; every compass plot is
+    on the page."""
+    html, out, _ = tuned_report
+    sidecar = json.loads((flight["folder"] / "tuned.tune.json").read_text(encoding="utf-8"))
+    compass, curves = sidecar["compass"], sidecar["curves"]["compass"]
+    truths = tuning_truths(load_log(flight["log"]), 0.008)
+    terms = {t["term"]: t for t in out["tuning"]["compass_terms"]}
+    for i, axis in enumerate("xy"):
+        row = terms[f"hard iron {axis}"]
+        assert row["unit"] == "µT" and row["method"] == "compass" and row["excited"]
+        assert row["value"] == pytest.approx(compass["hard_iron_t"]["value"][i] * 1e6)
+        assert abs(row["value"] - truths[f"hard_iron{i}"] * 1e6) < 0.3, (axis, row["value"])
+    declination = terms["declination"]
+    assert declination["value"] == pytest.approx(math.degrees(compass["declination_rad"]["value"]))
+    assert abs(declination["value"] - math.degrees(truths["declination"])) < 0.5
+    assert {"soft iron xx", "inclination", "latency"} <= set(terms)
+    assert not any(t.startswith("motor") for t in terms)  # no power stream to fit it against
+    n = compass["readings"]
+    assert len(curves["t_s"]) == n
+    for which in ("before", "after"):
+        heading = curves["heading_error_deg"][which]
+        field = curves["field_residual_ut"][which]
+        assert len(heading) == len(field) == n
+        assert _rms(heading) == pytest.approx(compass["heading_rms_deg"][which], rel=1e-9)
+        assert _rms(field) == pytest.approx(compass["field_rms_ut"][which], rel=1e-9)
+    assert compass["heading_rms_deg"]["after"] < 0.5 * compass["heading_rms_deg"]["before"]
+    # The circle through each set of points (least squares): the raw one about the injected
+    # hard iron (the levelled frame turns with the vehicle's heading, the iron with it), the
+    # calibrated one about the origin with the radius of the earth field's horizontal part.
+    radius = curves["horizontal_radius_ut"]
+    for which, centre in (("raw", [truths["hard_iron0"] * 1e6, truths["hard_iron1"] * 1e6]),
+                          ("calibrated", [0.0, 0.0])):  # fmt: skip
+        fitted, r = _circle(*curves["horizontal_ut"][which])
+        assert fitted == pytest.approx(centre, abs=0.3), which
+        if which == "calibrated":
+            assert r == pytest.approx(radius, rel=0.02)
+    text = html.read_text(encoding="utf-8")
+    for div in ("compass-terms", "compass-heading", "compass-field", "compass-horizontal"):
+        assert f'id="{div}"' in text, div

@@ -41,8 +41,18 @@ def report(
     return html, ok("report", log, "-o", html)
 
 
+# What each drawn plot holds, read back from plotly's own figure objects: by div id, each
+# trace's name and x, y (plain arrays: what the report's JSON gave plotly as lists).
+TRACES_JS = """
+() => Object.fromEntries(Array.from(document.querySelectorAll("div.plot.js-plotly-plot"))
+  .map(d => [d.id, d.data.map(t => ({name: t.name || "", x: Array.from(t.x || []),
+                                     y: Array.from(t.y || [])}))]))
+"""
+
+
 def _open(html: Path) -> dict[str, Any]:
-    """Load ``html`` in Chromium: what it logged, requested and drew, and a screenshot."""
+    """Load ``html`` in Chromium: what it logged, requested and drew (``traces``: see
+    :data:`TRACES_JS`), and a screenshot."""
     from playwright.sync_api import sync_playwright  # noqa: PLC0415 - dev dependency
 
     seen: dict[str, Any] = {"console": [], "requests": [], "dialogs": [], "errors": []}
@@ -71,6 +81,7 @@ def _open(html: Path) -> dict[str, Any]:
                 "els => els.map(e => [e.id, (e.layout && e.layout.title && e.layout.title.text) || ''])",
             )
             seen["divs"] = page.eval_on_selector_all("div.plot", "els => els.map(e => e.id)")
+            seen["traces"] = page.evaluate(TRACES_JS)
             seen["warnings_text"] = (
                 page.inner_text("#warnings") if page.query_selector("#warnings") else ""
             )

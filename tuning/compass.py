@@ -157,6 +157,11 @@ class CompassFit:
     reference: str = ""  # what the attitude came from (:data:`REFERENCES`)
     motor_basis: str = ""  # the power column the motor term is fitted against ("": none)
     power_spread: float = 0.0  # its 5–95 % spread over the readings (A or throttle)
+    # What :func:`compass_curves` draws from: the fit's readings (outliers dropped), the
+    # configuration's unknowns and the fitted ones (not part of the JSON).
+    fitted: tuple[_Problem, F64, F64] | None = dataclasses.field(
+        default=None, repr=False, compare=False
+    )
 
     def to_json(self) -> dict[str, Any]:
         """``nav-tune tune --json``'s ``compass``: each parameter by name, ``heading_rms_deg``
@@ -367,15 +372,19 @@ def _robust_keep(problem: _Problem, x: F64) -> npt.NDArray[np.bool_]:
     return np.asarray(np.all(r <= _OUTLIER_SIGMAS * np.maximum(scale, 1e-3), axis=1))
 
 
+def _levelled(problem: _Problem, field_ut: F64, latency_s: float) -> tuple[F64, F64]:
+    """(``field_ut`` (n × 3, sensor axes) in the body frame turned by the reference's roll
+    and pitch only — x forward, y right, z down, levelled —, the reference heading (rad))."""
+    reference = problem.attitude(latency_s)
+    yaw = reference.as_euler("ZYX")[:, 0]
+    level = Rotation.from_euler("Z", yaw[:, None]).inv() * reference
+    return np.asarray(level.apply(field_ut @ problem.mount.T), dtype=np.float64), yaw
+
+
 def _tilt_heading(problem: _Problem, x: F64) -> F64:
     """Compass heading (rad) from readings calibrated with ``x``, levelled by the reference's
     roll and pitch, minus the reference heading (wrapped to ±π)."""
-    calibrated = problem.calibrated(x)
-    reference = problem.attitude(x[11])
-    yaw = reference.as_euler("ZYX")[:, 0]
-    levelled = (Rotation.from_euler("Z", yaw[:, None]).inv() * reference).apply(
-        calibrated @ problem.mount.T
-    )  # the body field turned by the reference's roll and pitch only
+    levelled, yaw = _levelled(problem, problem.calibrated(x), x[11])
     heading = np.arctan2(-levelled[:, 1], levelled[:, 0]) + x[9]
     return np.asarray(np.angle(np.exp(1j * (heading - yaw))), dtype=np.float64)
 
@@ -528,7 +537,43 @@ def calibrate_compass(
         intensity_t=intensity_t,
         motor_basis=basis if motor else "",
         power_spread=spread,
+        fitted=(clean, prior, x),
     )
+
+
+def compass_curves(fit: CompassFit) -> dict[str, Any]:
+    """What the report plots of a calibration, per reading the fit used (outliers dropped),
+    before (the configuration's calibration) and after (the fitted one): ``t_s`` (s, replay
+    clock: from the log start), ``heading_error_deg`` (the tilt-compensated compass heading
+    minus the reference's, deg), ``field_residual_ut`` (|calibrated field| − F, µT), and
+    ``horizontal_ut``: the field levelled by the reference's roll and pitch (x forward, y
+    right; µT) of the ``raw`` readings and the ``calibrated`` ones, which lie on a circle of
+    radius ``horizontal_radius_ut`` = F cos I (the fitted inclination). Empty for a fit
+    without its data."""
+    if fit.fitted is None:
+        return {}
+    problem, prior, x = fit.fitted
+    raw, _ = _levelled(problem, problem.reading_ut, x[11])
+    calibrated, _ = _levelled(problem, problem.calibrated(x), x[11])
+    intensity_ut = problem.intensity_t / _UT
+
+    def residual(v: F64) -> list[float]:
+        magnitude: F64 = np.linalg.norm(problem.calibrated(v), axis=1)
+        return [float(r) for r in magnitude - intensity_ut]
+
+    return {
+        "t_s": problem.t_s.tolist(),
+        "heading_error_deg": {
+            "before": np.degrees(_tilt_heading(problem, prior)).tolist(),
+            "after": np.degrees(_tilt_heading(problem, x)).tolist(),
+        },
+        "field_residual_ut": {"before": residual(prior), "after": residual(x)},
+        "horizontal_ut": {
+            "raw": [raw[:, 0].tolist(), raw[:, 1].tolist()],
+            "calibrated": [calibrated[:, 0].tolist(), calibrated[:, 1].tolist()],
+        },
+        "horizontal_radius_ut": float(intensity_ut * math.cos(x[10])),
+    }
 
 
 REFERENCES: Final = ("smoother", "ekf", "truth")

@@ -102,44 +102,65 @@ def profile(problem: lk.LikelihoodProblem, fit: lk.Fit, i: int) -> Profile:
     return Profile(knob.key, tuple(grid.tolist()), tuple(prof.tolist()), (lo, hi))
 
 
+def with_time_offsets(smoother: ResolvedSmootherConfig) -> ResolvedSmootherConfig:
+    """``smoother`` with the GPS time-offset variables calibrated: a smoothing that gives
+    the smoother's latencies (:func:`smoother_latency_parameters`) beside its reference."""
+    return ResolvedSmootherConfig(
+        dataclasses.replace(smoother.config, calibrate_gps_time_offsets=True),
+        {**smoother.sources, "smoother.calibrate_gps_time_offsets": "tuning"},
+    )
+
+
 def smoother_latencies(
     log: Log, resolved: ResolvedConfig, smoother: SmootherConfig | None = None
 ) -> dict[str, Parameter]:
     """The smoother's GPS latencies: its time-offset variables started at the latencies of
     ``resolved`` (method ``smoother``; σ the marginal's)."""
     base = smoother or SmootherConfig()
-    config = ResolvedSmootherConfig(
-        dataclasses.replace(base, calibrate_gps_time_offsets=True),
-        {"smoother.calibrate_gps_time_offsets": "tuning"},
-    )
+    config = with_time_offsets(ResolvedSmootherConfig(base, {}))
     outcome = run_smoother(log, resolved=resolved, smoother_config=config)
     calibration = outcome.summary.get("calibration") or {}
+    return smoother_latency_parameters(calibration, base.gps_time_offset_sigma_s)
+
+
+def smoother_latency_parameters(
+    calibration: Mapping[str, Any], prior_sigma_s: float
+) -> dict[str, Parameter]:
+    """The GPS latencies of a smoothing's ``calibration`` summary (its time offsets, s, with
+    their marginal σ, and the latencies they imply), by dotted key; the prior each started
+    from is the configured latency (the implied one less the offset), excited where the σ is
+    below half the offsets' prior σ ``prior_sigma_s``. Empty without time offsets."""
     out = {}
     for key in GPS_LATENCY_KEYS:
         name = key.split(".", 1)[1].replace("_latency_s", "")
         value = calibration.get(f"gps_{name}_latency_s")
+        offset = calibration.get(f"gps_{name}_time_offset_s")
         sigma = calibration.get(f"gps_{name}_time_offset_sigma_s")
-        if value is None:
+        if value is None or offset is None:
             continue
         s = float(sigma) if sigma is not None else math.nan
-        prior = float(resolved.config.get(key))
         out[key] = Parameter.scalar(
             key.split(".", 1)[1], key, "s", float(value),
             (float(value) - lk.Z95 * s, float(value) + lk.Z95 * s),
-            excited=math.isfinite(s) and s < 0.5 * base.gps_time_offset_sigma_s,
-            method="smoother", prior=prior,
+            excited=math.isfinite(s) and s < 0.5 * prior_sigma_s,
+            method="smoother", prior=float(value) - float(offset),
         )  # fmt: skip
     return out
+
+
+def intervals_agree(intervals: Sequence[tuple[float, float]]) -> bool | None:
+    """Whether the finite 95 % intervals share a point (None: fewer than two of them)."""
+    finite = [ci for ci in intervals if all(math.isfinite(x) for x in ci)]
+    if len(finite) < 2:
+        return None
+    return max(lo for lo, _ in finite) <= min(hi for _, hi in finite)
 
 
 def agree(methods: Mapping[str, Mapping[str, Parameter]], key: str) -> bool | None:
     """Whether the excited methods' intervals for ``key`` share a point (None: fewer than two
     methods found it)."""
     found = [m[key] for m in methods.values() if key in m and m[key].excited[0]]
-    intervals = [p.ci95[0] for p in found if all(math.isfinite(x) for x in p.ci95[0])]
-    if len(intervals) < 2:
-        return None
-    return max(lo for lo, _ in intervals) <= min(hi for _, hi in intervals)
+    return intervals_agree([p.ci95[0] for p in found])
 
 
 @dataclass

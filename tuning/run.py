@@ -38,6 +38,7 @@ from nav_tune.tuning.compass import (
     CompassFit,
     calibrate_log,
     calibrated_resolved,
+    compass_curves,
 )
 from nav_tune.tuning.excitation import flight_excitation, unexcited_knobs
 from nav_tune.tuning.floor import Floors, floored_parameters, gate_floor, rejected_shares
@@ -512,7 +513,10 @@ def tune_curves(outcome: TuneOutcome) -> dict[str, Any]:
     a latency, against the tune's thousands) — ``grid_s``, ``rise``, ``ci95`` — with the
     likelihood's and the cross-correlation's estimates (``methods``; the smoother's is
     ``nav-tune latency``'s, a smoothing more); ``allan``: the six Allan deviation curves of
-    the IMU's longest static stretch (computed by the tune already; empty without one)."""
+    the IMU's longest static stretch (computed by the tune already; empty without one) and
+    ``allan_segment_s`` that stretch (s from the log start; None without one); ``compass``:
+    the compass calibration's curves (:func:`~nav_tune.tuning.compass.compass_curves`; None
+    without a calibration)."""
     latency = latency_result(
         outcome.parameters, outcome.problem, outcome.fit.fit, xcorr=outcome.xcorr
     )
@@ -528,7 +532,13 @@ def tune_curves(outcome: TuneOutcome) -> dict[str, Any]:
             },
         }  # fmt: skip
     allan = [_allan_curve(c) for c in outcome.allan.curves]
-    return {"latency_profiles": profiles, "allan": allan}
+    segment = outcome.allan.segment
+    return {
+        "latency_profiles": profiles,
+        "allan": allan,
+        "allan_segment_s": [segment.t0_s, segment.t1_s] if segment is not None else None,
+        "compass": compass_curves(outcome.compass) if outcome.compass is not None else None,
+    }
 
 
 def _allan_curve(c: AllanCurve) -> dict[str, Any]:

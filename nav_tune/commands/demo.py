@@ -8,10 +8,11 @@ World Magnetic Model's — decodes the capture through the real parsers, replays
 configuration a user starts from who has measured none of them
 (:func:`~nav_tune.tuning.recovery.unmeasured_start_toml`), tunes it (the compass
 calibrated against the smoother with the compass off), smooths it into a reference at the
-tuned configuration, replays the tuned configuration, writes the HTML report of it all
-(:func:`nav_tune.reports.write_report`), and prints what tuning found against what the
-simulation injected and the errors against the simulated truth before and after. Every
-file it wrote is in DIR.
+tuned configuration (its GPS time offsets calibrated: the smoother's latency estimate beside
+the likelihood's and the cross-correlation's), replays the tuned configuration, writes the
+HTML report of it all (:func:`nav_tune.reports.write_report`), and prints what tuning found
+against what the simulation injected and the errors against the simulated truth before and
+after. Every file it wrote is in DIR; every long stage draws a progress bar on a terminal.
 
 The simulation leaves out the errors whose "true" value is not one number (the IMU's
 vibration, the GPS's Gauss–Markov wander and outliers), so that every σ the tune fits has a
@@ -33,7 +34,7 @@ from nav_tune.atomic import atomic_output
 from nav_tune.commands._text import say
 from nav_tune.commands.replay import replayed
 from nav_tune.commands.simulate import simulate_capture
-from nav_tune.commands.smooth import smoother_progress
+from nav_tune.commands.smooth import smoothed
 from nav_tune.commands.tune import write_sidecar
 from nav_tune.errors import NavTuneError
 from nav_tune.log import Log
@@ -44,7 +45,6 @@ from nav_tune.replay.config import decimal_year, wmm_field
 from nav_tune.replay.run import ReplayOutcome
 from nav_tune.reports import write_report
 from nav_tune.sim import config as sim_config
-from nav_tune.smoother.run import run_smoother
 from nav_tune.tuning.export import read_tuned
 from nav_tune.tuning.recovery import (
     KNOWN_ERRORS_ONLY,
@@ -146,18 +146,18 @@ def run_demo(out: Path, seed: int = 1, progress: bool = False) -> dict[str, Any]
     default, default_estimate = _replay(log, paths["start"], paths["default_estimate"], progress)
     with progress_bar("tune (replays)", None, progress) as bar:
         outcome = run_tune(log, paths["start"], progress=bar, compass="smoother")
-    _write_text(paths["tuned"], outcome.toml())
+        _write_text(paths["tuned"], outcome.toml())
+        summary = tune_summary(outcome)
+        # What nav-tune tune -o writes beside the TOML, so that nav-tune report --tuned reads
+        # it; inside the bar: the curves' replays (the latency profiles) advance it.
+        sidecar, tune_result = write_sidecar(
+            outcome, {"log": str(paths["log"]), **summary}, paths["tuned"]
+        )
     # The reference trajectory at the tuned configuration: smoothed at the start one (GPS
-    # timing and antenna unknown), its heading was 15.7° RMS off the truth.
-    with smoother_progress(progress) as bar:
-        smoothed = run_smoother(log, paths["tuned"], progress=bar)
-    reference = smoothed.estimate_log(log)
+    # timing and antenna unknown), its heading was 15.7° RMS off the truth. Its GPS time
+    # offsets, calibrated from the tuned latencies, are the smoother's latency estimate.
+    reference = smoothed(log, paths["tuned"], progress, time_offsets=True).estimate_log(log)
     save_log(reference, paths["reference"])
-    summary = tune_summary(outcome)
-    # What nav-tune tune -o writes beside the TOML, so that nav-tune report --tuned reads it.
-    sidecar, tune_result = write_sidecar(
-        outcome, {"log": str(paths["log"]), **summary}, paths["tuned"]
-    )
     tuned, tuned_estimate = _replay(log, paths["tuned"], paths["tuned_estimate"], progress)
     write_report(
         paths["report"], log, default_estimate, log_name=paths["log"].name,

@@ -14,13 +14,13 @@ from nav_tune.commands import _rerun
 from nav_tune.commands._inputs import add_log_arguments, load_inputs
 from nav_tune.commands._text import say
 from nav_tune.commands.replay import CONFIG_HELP, replayed
+from nav_tune.commands.smooth import smoothed
 from nav_tune.errors import NavTuneError
 from nav_tune.estimatefile import result_from_log
 from nav_tune.log import Log
 from nav_tune.logfile import load_log
 from nav_tune.reports import write_report
 from nav_tune.reports.data import check_estimate_of
-from nav_tune.smoother.run import run_smoother
 from nav_tune.tuning.export import read_tuned
 from nav_tune.tuning.run import sidecar_path
 
@@ -40,7 +40,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--reference",
         type=Path,
         metavar="MCAP",
-        help="the smoother's reference file (nav-tune smooth -o); default: smooth the log now",
+        help="the smoother's reference file (nav-tune smooth -o); default: smooth the log now "
+        "(with --tuned: at the tuned configuration, its GPS time offsets calibrated: the "
+        "smoother's latency estimate)",
     )
     parser.add_argument(
         "--no-reference",
@@ -86,6 +88,15 @@ def _replay(log: Log, config: Path | None, label: str, progress: bool) -> Log:
     return replayed(log, config, progress, label=label).estimate_log(log)
 
 
+def _reference(log: Log, config: Path | None, tuned: Path | None, progress: bool) -> Log:
+    """The smoother's reference: at the tuned configuration when one is given, its GPS
+    time offsets calibrated from the tuned latencies (the third latency estimate beside the
+    likelihood's and the cross-correlation's), else at ``config``."""
+    if tuned is None:
+        return smoothed(log, config, progress).estimate_log(log)
+    return smoothed(log, tuned, progress, time_offsets=True).estimate_log(log)
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     for what, path in (("--tuned", args.tuned), ("--config", args.config)):
         if path is not None and not path.is_file():
@@ -101,7 +112,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if args.reference is not None:
         reference = _load(args.reference, "--reference", log)
     elif not args.no_reference:
-        reference = run_smoother(log, args.config).estimate_log(log)
+        reference = _reference(log, args.config, args.tuned, args.progress)
     tuned_config = tuned_estimate = tune = None
     if args.tuned is not None:
         tuned_config = read_tuned(args.tuned)

@@ -18,9 +18,12 @@ from nav_tune.commands._inputs import add_log_arguments, load_inputs
 from nav_tune.commands._text import say
 from nav_tune.commands.replay import CONFIG_HELP
 from nav_tune.commands.replay import render as render_replay
+from nav_tune.log import Log
 from nav_tune.logfile import save_log
-from nav_tune.smoother.run import run_smoother
+from nav_tune.smoother.config import resolve_smoother_config
+from nav_tune.smoother.run import SmootherOutcome, run_smoother
 from nav_tune.smoother.solve import Progress as ProgressCallback
+from nav_tune.tuning.latency import with_time_offsets
 
 INPUTS = ("log", "config")
 OUTPUTS = ("output", "rerun")
@@ -60,10 +63,23 @@ def smoother_progress(enabled: bool) -> Iterator[ProgressCallback | None]:
         yield update
 
 
+def smoothed(
+    log: Log, config: Path | None, progress: bool, *, time_offsets: bool = False
+) -> SmootherOutcome:
+    """:func:`~nav_tune.smoother.run.run_smoother` of ``log`` at ``config`` (its filter
+    sections and ``[smoother]``) with a progress bar; ``time_offsets``: with the GPS
+    time-offset variables calibrated, started from ``config``'s latencies (the smoother's
+    latency estimate, :func:`~nav_tune.tuning.latency.with_time_offsets`)."""
+    smoother = resolve_smoother_config(config)
+    if time_offsets:
+        smoother = with_time_offsets(smoother)
+    with smoother_progress(progress) as bar:
+        return run_smoother(log, config, progress=bar, smoother_config=smoother)
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     log = load_inputs(args)
-    with smoother_progress(args.progress) as progress:
-        outcome = run_smoother(log, args.config, progress=progress)
+    outcome = smoothed(log, args.config, args.progress)
     result: dict[str, Any] = {"log": str(args.log), **outcome.summary}
     if args.output is not None:
         save_log(outcome.estimate_log(log), args.output)

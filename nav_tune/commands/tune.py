@@ -26,6 +26,7 @@ from nav_tune.commands.export import (
 from nav_tune.commands.replay import CONFIG_HELP
 from nav_tune.errors import NavTuneError
 from nav_tune.estimatefile import jsonable as json_safe
+from nav_tune.log import Log
 from nav_tune.logfile import load_log
 from nav_tune.progress import progress_bar
 from nav_tune.tuning.compass import REFERENCES
@@ -56,7 +57,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="tuned configuration to write (the --config format; each fitted key commented "
         "with its method, 95 %% interval and excitation); beside it TOML.tune.json, the "
         "--json result with the curves nav-tune report plots (latency profiles, Allan "
-        "deviation)",
+        "deviation, the compass fit's residuals)",
     )
     parser.add_argument(
         "--validate",
@@ -121,27 +122,38 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             log, args.config, validate_logs=others, progress=bar, exclude=args.hold,
             compass=args.compass,
         )  # fmt: skip
-    result: dict[str, Any] = {"log": str(args.log), **tune_summary(outcome)}
-    if args.output is not None:
-        with atomic_output(args.output) as f:
-            f.write(outcome.toml().encode("utf-8"))
-        result["output"] = str(args.output)
-    if exports:
-        resolved = from_resolved(outcome.tuned)
-        # The exports name the tuned TOML they sit beside as their source.
-        tuned = TunedConfig(resolved.resolved, resolved.provenance, args.output)
-        result["exports"] = {}
-        for fmt, path in exports.items():
-            # The names follow --autopilot-version, else the firmware the log was flown with.
-            from_log = firmware_version(log.vehicle, fmt)
-            version = show_version(from_log) if from_log is not None else None
-            exported = export_from(tuned, fmt, args, version, log)
-            write_export(exported, path)
-            result["exports"][fmt] = {"output": str(path), **exported.summary()}
-            result["warnings"] += [f"{fmt} export: {w}" for w in exported.warnings]
-    if args.output is not None:
-        result["tune_json"] = str(write_sidecar(outcome, result, args.output)[0])
+        result: dict[str, Any] = {"log": str(args.log), **tune_summary(outcome)}
+        if args.output is not None:
+            with atomic_output(args.output) as f:
+                f.write(outcome.toml().encode("utf-8"))
+            result["output"] = str(args.output)
+        if exports:
+            result["exports"] = _write_exports(args, exports, outcome, log, result["warnings"])
+        # Still inside the bar: the curves' replays (the latency profiles) advance it.
+        if args.output is not None:
+            result["tune_json"] = str(write_sidecar(outcome, result, args.output)[0])
     return result
+
+
+def _write_exports(
+    args: argparse.Namespace, exports: dict[str, Path], outcome: TuneOutcome, log: Log,
+    warnings: list[str],
+) -> dict[str, Any]:  # fmt: skip
+    """Write the tuned configuration in each --export format; their summaries by format
+    (their warnings appended to ``warnings``)."""
+    resolved = from_resolved(outcome.tuned)
+    # The exports name the tuned TOML they sit beside as their source.
+    tuned = TunedConfig(resolved.resolved, resolved.provenance, args.output)
+    out = {}
+    for fmt, path in exports.items():
+        # The names follow --autopilot-version, else the firmware the log was flown with.
+        from_log = firmware_version(log.vehicle, fmt)
+        version = show_version(from_log) if from_log is not None else None
+        exported = export_from(tuned, fmt, args, version, log)
+        write_export(exported, path)
+        out[fmt] = {"output": str(path), **exported.summary()}
+        warnings += [f"{fmt} export: {w}" for w in exported.warnings]
+    return out
 
 
 def write_sidecar(
