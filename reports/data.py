@@ -397,7 +397,7 @@ def compass_terms(compass: Mapping[str, Any] | None) -> list[dict[str, Any]]:
         p = compass.get(name)
         if not isinstance(p, Mapping):
             continue
-        values, cis, excited = (_listed(p[k]) for k in ("value", "ci95", "excited"))
+        values, cis, excited = (as_list(p[k]) for k in ("value", "ci95", "excited"))
         if len(values) == 1:
             cis = [p["ci95"]]
         for element, v, ci, e in zip(elements, values, cis, excited, strict=True):
@@ -409,8 +409,9 @@ def compass_terms(compass: Mapping[str, Any] | None) -> list[dict[str, Any]]:
     return rows
 
 
-def _listed(x: Any) -> list[Any]:
-    return list(x) if isinstance(x, list) else [x]
+def as_list(x: Any) -> list[Any]:
+    """A JSON parameter's per-element field as a list (a scalar's one element)."""
+    return list(x) if isinstance(x, list | tuple) else [x]
 
 
 def _scaled(ci: Any, scale: float) -> list[float] | None:

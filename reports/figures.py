@@ -28,6 +28,7 @@ from nav_tune.log import Stream
 from nav_tune.metrics import errors_against
 from nav_tune.reports.data import (
     ReportInputs,
+    as_list,
     autocorrelation,
     nis_bounds,
     normalized_innovations,
@@ -501,7 +502,7 @@ def _allan_lines(
         fit, p = c.get(range_key), values.get(f"{c['sensor']}_{name}")
         if not fit or axis < 0 or not isinstance(p, Mapping):
             continue
-        value = float(_listed(p["value"])[axis])
+        value = float(as_list(p["value"])[axis])
         lo, hi = float(fit[0]), float(fit[1])
         tau = np.geomspace(lo, hi, 12)
         label = f"{c['sensor']} {c['axis']}: {symbol} = {value:.3g} (fit on τ {lo:.3g}–{hi:.3g} s)"
@@ -518,10 +519,6 @@ def _allan_lines(
                          marker={"color": colour, "size": 9, "symbol": "diamond"},
                          name=text(f"{c['sensor']} {c['axis']}: {symbol} read at τ = {tau_read:g} s"),
                          showlegend=False)  # fmt: skip
-
-
-def _listed(x: Any) -> list[Any]:
-    return list(x) if isinstance(x, list | tuple) else [x]
 
 
 def compass_heading(curves: Mapping[str, Any], compass: Mapping[str, Any]) -> go.Figure:
