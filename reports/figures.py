@@ -500,7 +500,11 @@ def _allan_lines(
     axis = "xyz".index(c["axis"]) if c["axis"] in ("x", "y", "z") else -1
     for range_key, name, slope, tau_read, symbol in _ALLAN_LINES:
         fit, p = c.get(range_key), values.get(f"{c['sensor']}_{name}")
-        if not fit or axis < 0 or not isinstance(p, Mapping):
+        if axis < 0 or not isinstance(p, Mapping):
+            continue
+        if not fit:
+            if symbol == "K":
+                yield from _walk_bound(c, p, axis, colour, group)
             continue
         value = float(as_list(p["value"])[axis])
         lo, hi = float(fit[0]), float(fit[1])
@@ -519,6 +523,23 @@ def _allan_lines(
                          marker={"color": colour, "size": 9, "symbol": "diamond"},
                          name=text(f"{c['sensor']} {c['axis']}: {symbol} read at τ = {tau_read:g} s"),
                          showlegend=False)  # fmt: skip
+
+
+def _walk_bound(
+    c: Mapping[str, Any], p: Mapping[str, Any], axis: int, colour: str, group: str
+) -> Iterator[go.Scatter]:
+    """A curve without a +½ range: the +½ line of K's upper bound (what the longest τ
+    allows, :mod:`nav_tune.tuning.allan`) over the curve's last decade, dotted."""
+    ci = as_list(p["ci95"])[axis]
+    bound = ci[1] if isinstance(ci, list) and len(ci) == 2 else None
+    if not isinstance(bound, int | float) or not bound > 0:
+        return
+    tau_max = float(c["tau_s"][-1])
+    tau = np.geomspace(tau_max / 10.0, tau_max, 8)
+    label = f"{c['sensor']} {c['axis']}: K ≤ {bound:.3g} (no +½ slope in the record)"
+    yield go.Scatter(x=tau.tolist(), y=(bound * np.sqrt(tau / WALK_READ_TAU_S)).tolist(),
+                     mode="lines", line={"color": colour, "dash": "dot", "width": 1.5},
+                     legendgroup=group, name=text(label))  # fmt: skip
 
 
 def compass_heading(curves: Mapping[str, Any], compass: Mapping[str, Any]) -> go.Figure:

@@ -116,8 +116,9 @@ def _embedded(html: Path) -> dict[str, Any]:
 @pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed")
 def test_the_reports_tuning_plots_are_drawn(demo: dict[str, Any]) -> None:
     """In Chromium: the latency profiles with the three methods' marks at their values; the
-    Allan deviation's curves are the sidecar's numbers, its N and K marks the tune's values
-    on their fitted lines; the compass fit's three plots."""
+    Allan deviation's curves are the sidecar's numbers, its N marks the tune's values on
+    their fitted lines, its K bounds the curves' last upper bounds; the compass fit's three
+    plots."""
     html = Path(demo["files"]["report"])
     sidecar = json.loads(Path(demo["files"]["tune_result"]).read_text(encoding="utf-8"))
     numbers = _embedded(html)
@@ -150,5 +151,12 @@ def test_the_reports_tuning_plots_are_drawn(demo: dict[str, Any]) -> None:
         assert min(line["x"]) >= lo * (1 - 1e-9) and max(line["x"]) <= hi * (1 + 1e-9)
         for tau, sigma in zip(line["x"], line["y"], strict=True):
             assert sigma == pytest.approx(n / math.sqrt(tau), rel=1e-9)
+        # 13 s show no +½ slope: K's bound, the +½ line through the longest τ's upper bound.
+        k = sidecar["allan"][f"{c['sensor']}_bias_rw"]
+        assert c["walk_fit_s"] is None and not k["excited"]["xyz".index(c["axis"])]
+        bound = next(t for name, t in allan.items()
+                     if name.startswith(f"{c['sensor']} {c['axis']}: K ≤"))  # fmt: skip
+        assert bound["x"][-1] == pytest.approx(c["tau_s"][-1])
+        assert bound["y"][-1] == pytest.approx(c["hi"][-1], rel=1e-9)
     segment = sidecar["curves"]["allan_segment_s"]
     assert 90.0 < segment[0] < segment[1] < 107.0
