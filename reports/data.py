@@ -11,8 +11,9 @@ estimates' own warnings — an IMU too slow to replay, unused streams —, rejec
 NIS or NEES far off their χ² values, sensor gaps, unexcited tuned parameters), ``estimates``
 (per estimate — ``replay``, ``reference``, ``tuned`` —: its source, per-sensor update counts
 and NIS statistics, innovation whiteness, and its errors against the truth, the onboard
-estimate and the reference), and ``tuning`` (the tuned parameters, when a tuned
-configuration was given).
+estimate and the reference), and ``tuning`` (when a tuned configuration was given: the
+tuned parameters, the compass calibration's terms, the GPS latencies three ways with their
+agreement — the smoother's from the reference's GPS time offsets —, the Allan values).
 """
 
 from __future__ import annotations
