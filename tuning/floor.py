@@ -145,6 +145,11 @@ def floored_parameters(
                 value=tuple(float(v) for v in values),
                 ci95=tuple((lo * k, hi * k) for lo, hi in p.ci95),
                 note="; ".join(n for n in (p.note, note) if n),
-                extra={**p.extra, "likelihood_value": list(p.value), "floor_factor": k},
+                extra={
+                    **p.extra,
+                    # A key floored before (the heading's own floor) keeps its first value.
+                    "likelihood_value": p.extra.get("likelihood_value", list(p.value)),
+                    "floor_factor": p.extra.get("floor_factor", 1.0) * k,
+                },
             )
     return out

@@ -47,6 +47,8 @@ from nav_tune.tuning.gps_noise import (
     apply_choice,
     compare_gps_noise_models,
 )
+from nav_tune.tuning.heading_floor import KEY as HEADING_KEY
+from nav_tune.tuning.heading_floor import HeadingFloor, floored_heading, heading_floor
 from nav_tune.tuning.latency import (
     GPS_LATENCY_KEYS,
     JSON_NAMES,
@@ -94,6 +96,7 @@ class TuneOutcome:
     acls: AclsFit  # at the tuned configuration: the third estimate of the noise
     acls_parameters: dict[str, Parameter]
     compass: CompassFit | None = None  # the compass calibration the fit started from
+    heading_floor: HeadingFloor | None = None  # the heading noise's floor (None: no compass)
 
     def toml(self) -> str:
         """The tuned configuration as TOML (every key; the fitted ones commented with method,
@@ -304,6 +307,75 @@ def global_start(
     return u, searched, xcorr
 
 
+@dataclass(frozen=True)
+class _FitSetup:
+    """What every likelihood fit of one tune shares: the replay's inputs and start, the
+    measured priors, the input configuration's rejected shares (the gate floor's base)."""
+
+    inputs: ReplayInputs
+    init: InitialState
+    priors: Mapping[str, Any]
+    input_shares: Mapping[str, float]
+    workers: int | None
+    progress: Progress | None
+
+
+@dataclass
+class _Fitted:
+    """One likelihood fit of θ and what follows from it: the predictor, the parameters, the
+    GPS noise model and the gate floor, and the tuned configuration they give."""
+
+    space: ParameterSpace
+    problem: lk.LikelihoodProblem
+    fit: lk.LikelihoodFit
+    predictor: PredictorChoice
+    parameters: dict[str, Parameter]
+    tuned: ResolvedConfig
+    gps_noise: NoiseModelChoice | None
+    floors: Floors
+    xcorr: XcorrLatency | None
+
+
+def _fit(
+    setup: _FitSetup, start: ResolvedConfig, exclude: Sequence[str], *,
+    previous: _Fitted | None = None, given: Mapping[str, Parameter] | None = None,
+) -> _Fitted:  # fmt: skip
+    """θ fitted from ``start``'s configuration (``exclude``: keys left out of θ), the GPS
+    noise model chosen and the gates floored. ``previous``: a fit of a larger θ to start
+    from (its values, its latencies placed: no second global search); ``given``: parameters
+    of keys θ leaves out, reported as they are (their values are ``start``'s)."""
+    cfg, inputs, init = start.config, setup.inputs, setup.init
+    space = parameter_space(cfg, inputs, exclude=exclude, priors=setup.priors)
+    problem = lk.LikelihoodProblem(
+        inputs, init, cfg, space, workers=setup.workers, progress=setup.progress
+    )
+    held = unexcited_knobs(space, flight_excitation(inputs))
+    if previous is None:
+        u0, searched, xcorr = global_start(problem, held)
+    else:
+        first = previous.space
+        u0 = np.array([previous.fit.fit.u[first.index(name)] for name in space.names])
+        searched = [i for i, k in enumerate(space.knobs) if k.kind == "latency"]
+        xcorr = previous.xcorr
+        problem.replays = previous.fit.replays
+    fit = lk.fit_likelihood(problem, u0, searched=searched, held=held)
+    predictor = choose_predictor(problem, fit)
+    problem, fit = predictor.problem, predictor.fit
+    parameters = {**fitted_parameters(space, fit, cfg), **(given or {})}
+    tuned = _tuned_resolved(start, space, fit, parameters)
+    gps_noise = compare_gps_noise_models(
+        inputs, init, tuned.config, workers=setup.workers, scoring=predictor.scoring_values
+    )
+    tuned = _with_noise_model(tuned, gps_noise)
+    floored, floors = gate_floor(inputs, init, setup.input_shares, tuned.config)
+    parameters = floored_parameters(parameters, floored, floors)
+    tuned = _floored_resolved(tuned, floored, parameters)
+    for key in given or {}:  # a floor of its own (the heading's): said in its source
+        factor = parameters[key].extra.get("floor_factor", 1.0)
+        tuned.sources[key] = f"tuned: likelihood, floored ×{factor:.3g} for its slow error"
+    return _Fitted(space, problem, fit, predictor, parameters, tuned, gps_noise, floors, xcorr)
+
+
 def run_tune(
     log: Log,
     config_path: Path | None = None,
@@ -344,21 +416,6 @@ def run_tune(
     # The IMU's own noise, from its longest static stretch, is the prior of the process
     # noise (allan.likelihood_priors says why); without one, the configuration's.
     allan = analyse_imu(inputs.imu, process=cfg.process, min_duration_s=ALLAN_MIN_STATIC_S)
-    space = parameter_space(
-        cfg, inputs, exclude=exclude, priors=likelihood_priors(allan, cfg.process)
-    )
-    problem = lk.LikelihoodProblem(inputs, init, cfg, space, workers=workers, progress=progress)
-    held = unexcited_knobs(space, flight_excitation(inputs))
-    u0, searched, xcorr = global_start(problem, held)
-    fit = lk.fit_likelihood(problem, u0, searched=searched, held=held)
-    predictor = choose_predictor(problem, fit)
-    problem, fit = predictor.problem, predictor.fit
-    parameters = fitted_parameters(space, fit, cfg)
-    tuned = _tuned_resolved(start_resolved, space, fit, parameters)
-    gps_noise = compare_gps_noise_models(
-        inputs, init, tuned.config, workers=workers, scoring=predictor.scoring_values
-    )
-    tuned = _with_noise_model(tuned, gps_noise)
     # The input configuration's replay: the validation's "before", and the floor's measure
     # of what the gates reject of this log anyway (one replay for both).
     before = (
@@ -369,9 +426,25 @@ def run_tune(
         if before is not None
         else rejected_shares(inputs, init, cfg)
     )
-    floored, floors = gate_floor(inputs, init, input_shares, tuned.config)
-    parameters = floored_parameters(parameters, floored, floors)
-    tuned = _floored_resolved(tuned, floored, parameters)
+    setup = _FitSetup(
+        inputs, init, likelihood_priors(allan, cfg.process), input_shares, workers, progress
+    )
+    fitted = _fit(setup, start_resolved, exclude)
+    # The compass's heading noise floored for its slow error, and θ fitted again with it
+    # held: the first fit's other knobs had made up for a compass trusted too much.
+    heading = heading_floor(inputs, init, fitted.tuned.config)
+    if heading is not None and heading.factor > 1.0:
+        floored = floored_heading(fitted.parameters[HEADING_KEY], heading)
+        again = start_resolved.config.with_values({HEADING_KEY: floored.value[0]})
+        fitted = _fit(
+            setup, dataclasses.replace(start_resolved, config=again), [*exclude, HEADING_KEY],
+            previous=fitted, given={HEADING_KEY: floored},
+        )  # fmt: skip
+    space, problem, fit, predictor = fitted.space, fitted.problem, fitted.fit, fitted.predictor
+    parameters, tuned, gps_noise, floors = (
+        fitted.parameters, fitted.tuned, fitted.gps_noise, fitted.floors
+    )  # fmt: skip
+    xcorr = fitted.xcorr
     if compass is not None:
         tuned, calibration = _recalibrated(log, tuned, input_cfg, compass)
         # The readings as the new calibration corrects them, for what replays the tuned
@@ -425,6 +498,7 @@ def run_tune(
         acls=acls_tuned,
         # Priors: the likelihood's (the Allan noise where measured).
         compass=calibration,
+        heading_floor=heading,
         acls_parameters=acls_parameters(
             acls_tuned,
             tuned.config,
@@ -449,6 +523,7 @@ NOT_PARAMETERS: Final = (
     "predictor",
     "compass",
     "noise_floors",
+    "heading_floor",
     "exports",
     "curves",
 )
@@ -482,6 +557,8 @@ def tune_summary(outcome: TuneOutcome) -> dict[str, Any]:
             name: {"variance_factor": f, "rejected": outcome.floors.shares[name]}
             for name, f in outcome.floors.factors.items()
         },
+        # The magnetometer heading noise's floor for its slow error (tuning.heading_floor).
+        "heading_floor": outcome.heading_floor.to_json() if outcome.heading_floor else None,
         "validation": outcome.validation,
         "warnings": outcome.warnings,
         "changed": outcome.diff(),
