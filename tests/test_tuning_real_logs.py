@@ -13,6 +13,14 @@ replay, gated as the user's filter gates, rejected 10–54 % of the GPS position
 farther from the onboard estimate than the default. Now each such source's noise is
 floored until its gate keeps the measurements; asserted below, with the note each floored
 key carries.
+
+The two ArduPilot logs carry the onboard EKF3's attitude, and issue 15 asks that the
+tuned replay agree with it better than the default does. It did not: the likelihood's
+heading σ (3.4° on copter43; 0.16°, gate-floored to 0.65°, on log 0036) trusted a compass
+whose error is mostly slow, and the replay was 2.27° → 2.56° and 1.51° → 12.3° RMS from
+EKF3 (on log 0036 the fit had raised the accelerometer-bias walk 80× to absorb the tilt the
+compass put in). Now the heading noise is floored for its slow error and θ refitted
+(tuning/heading_floor.py): 2.27° → 2.08° and 1.51° → 1.38°, asserted below.
 """
 
 from __future__ import annotations
@@ -23,6 +31,7 @@ from typing import Any
 import pytest
 
 from nav_tune.parsers.ingest import ingest
+from nav_tune.tuning.heading_floor import MIN_RHO
 from nav_tune.tuning.run import TuneOutcome, run_tune, tune_summary
 
 from .conftest import shared_data
@@ -36,6 +45,8 @@ PX4_TAGGED = ("px4-ulog", "sample_logging_tagged_and_default_params.ulg")  # sho
 PX4_NO_GPS = ("px4-ulog", "sample.ulg")  # no GPS at all
 FORUM_SLOW_IMU = ("ardupilot-forum", "sample.bin")  # IMU logged at 2.6 Hz
 
+# The logs with the onboard EKF3's attitude (XKF1/XKQ, NKF1): issue 15's comparison.
+ARDUPILOT = [COPTER43, FORUM_0036]
 # The logs that tune to a configuration worth checking value by value.
 TUNED = [COPTER43, FORUM_0036, PX4_EVENTS, PX4_TAGGED]
 # The logs whose tuned replay rejects far more GPS positions than the default's (a defect).
@@ -149,3 +160,34 @@ def test_a_log_without_gps_tunes_without_gps_parameters() -> None:
     assert any("dead reckoning" in w for w in summary["warnings"]), summary["warnings"]
     assert "mag.heading_var_rad2" in outcome.parameters
     assert all(math.isfinite(v) for p in outcome.parameters.values() for v in p.value)
+
+
+@pytest.mark.parametrize("parts", ARDUPILOT, ids=_id)
+def test_the_tuned_attitude_is_nearer_the_onboard_ekf(parts: tuple[str, str]) -> None:
+    """Issue 15's real-log criterion: the tuned replay's attitude RMS against the log's
+    onboard EKF (the estimate the vehicle flew on) is below the default configuration's.
+    Guards a tuning that trusts a sensor more than its slow error allows (the compass
+    here: 2.27° → 2.56° and 1.51° → 12.3° before its heading noise had a floor)."""
+    _, summary = _tuned(parts)
+    v = summary["validation"]["log"]
+    before = v["before"]["vs_onboard"]["attitude_rms_deg"]
+    after = v["after"]["vs_onboard"]["attitude_rms_deg"]
+    assert after < before, (before, after)
+
+
+@pytest.mark.parametrize("parts", ARDUPILOT, ids=_id)
+def test_a_compass_with_a_slow_error_has_its_heading_noise_floored(parts: tuple[str, str]) -> None:
+    """The heading innovations of these compasses are correlated from one reading to the
+    next (lag-1 ρ 0.65 and 0.48 with the optimal gain at the value the gates pass; 0.006 on
+    a simulated flight with a white compass): the floor raised the heading
+    variance by (1 + ρ)/(1 − ρ) and says so; the accelerometer-bias walk the first fit had
+    raised 80× on log 0036 stays within a factor of 10 of its prior."""
+    outcome, summary = _tuned(parts)
+    floor = summary["heading_floor"]
+    assert floor["lag1_autocorrelation"] >= MIN_RHO, floor
+    factor = (1 + floor["lag1_autocorrelation"]) / (1 - floor["lag1_autocorrelation"])
+    assert floor["variance_factor"] == pytest.approx(factor)
+    p = outcome.parameters["mag.heading_var_rad2"]
+    assert "slow" in p.note and p.value[0] >= factor * p.extra["likelihood_value"][0]
+    bias = outcome.parameters["process.accel_bias_var_m2ps5"]
+    assert bias.value[0] <= 10.0 * bias.prior[0], bias

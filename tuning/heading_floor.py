@@ -13,16 +13,22 @@ logs of ../shared/data the likelihood's heading σ came out at 3.4° (copter43, 
 0.65° (forum log 0036), and the tuned replay was 2.27° → 2.56° and 1.51° → 12.3° RMS from
 the onboard EKF3's attitude: the fit had also raised the accelerometer-bias random walk 80×
 to absorb the tilt the compass put in. The mag innovations at that optimum were strongly
-correlated from one reading to the next (lag-1 ρ 0.92 and 0.67; white would be 0).
+correlated from one reading to the next.
 
-So after the fit, the flight filter is replayed at the optimum; when its standardised
-heading innovations have a lag-1 autocorrelation ρ of :data:`MIN_RHO` or more, the heading
-variance is multiplied by (1 + ρ)/(1 − ρ) — what n readings of an AR(1) error with that ρ
+So after the fit (and the gate floor: at the likelihood's own σ the filter follows the
+compass so closely that its innovations look whiter than the error is), the tuned
+configuration is replayed with the optimal magnetometer gain; when its standardised heading
+innovations have a lag-1 autocorrelation ρ of :data:`MIN_RHO` or more, the heading variance
+is multiplied by (1 + ρ)/(1 − ρ) — what n readings of an AR(1) error with that ρ
 are worth against n independent ones, for their mean — and θ's other knobs are fitted
 again with it held (:func:`nav_tune.tuning.run.run_tune`). ρ is taken about zero, not
 about the mean: a constant heading offset is the slowest error of all and averages out as
-little. A flight whose compass error is white (the simulator's) has ρ near 0 and is left
-alone.
+little. Why the optimal gain: only a Kalman gain's innovations are white when the model
+is right (:mod:`nav_tune.tuning.predictor`); the flight filter's heading-only gain leaves
+its own past in them. On the simulated aggressive flight (120 s, seed 1, white compass
+noise) ρ was 0.81 with the heading-only gain and 0.006 with the optimal one; on copter43
+and log 0036, 0.92 and 0.68 with the heading-only gain, 0.65 and 0.48 with the optimal.
+A flight whose compass error is white is left alone.
 """
 
 from __future__ import annotations
@@ -37,6 +43,7 @@ from nav_tune.estimation import ACCEPTED, InitialState, InnovationColumns, Repla
 from nav_tune.replay import driver
 from nav_tune.replay.config import FilterConfig
 from nav_tune.tuning.parameter import Parameter
+from nav_tune.tuning.predictor import OPTIMAL_VALUES
 
 KEY: Final = "mag.heading_var_rad2"
 SENSOR: Final = "mag"
@@ -94,11 +101,12 @@ def heading_floor(
     inputs: ReplayInputs, init: InitialState, config: FilterConfig
 ) -> HeadingFloor | None:
     """The floor of the heading variance of ``config`` (module doc), from one replay of
-    ``inputs`` as the flight filter runs it (its own gates); None when the filter fused too
-    few headings to say."""
+    ``inputs`` with its gates and the optimal magnetometer gain; None when the filter fused
+    too few headings to say."""
     if not config.mag.enabled:
         return None
-    result = driver.replay(inputs, config.with_values({"replay.output_interval_s": 1e9}), init)
+    optimal = config.with_values({**OPTIMAL_VALUES, "replay.output_interval_s": 1e9})
+    result = driver.replay(inputs, optimal, init)
     rho, pairs = lag1_autocorrelation(result.innovations[SENSOR])
     if not math.isfinite(rho):
         return None
@@ -112,7 +120,7 @@ def floored_heading(p: Parameter, floor: HeadingFloor) -> Parameter:
     k = floor.factor
     before = p.extra.get("floor_factor", 1.0)  # the gate floor's, when it raised it first
     note = (
-        f"floored ×{k:.3g}: the heading innovations at the value the gates pass were correlated "
+        f"floored ×{k:.3g}: the heading innovations (optimal gain) at the value the gates pass were correlated "
         f"from one reading to the next (lag-1 ρ = {floor.rho:.2f} over {floor.pairs} pairs), "
         "so the compass's error is mostly slow and its readings are worth fewer independent "
         "headings than the white-noise fit counts; the other knobs were fitted again with it held"
