@@ -96,7 +96,7 @@ class TuneOutcome:
     acls: AclsFit  # at the tuned configuration: the third estimate of the noise
     acls_parameters: dict[str, Parameter]
     compass: CompassFit | None = None  # the compass calibration the fit started from
-    heading_floor: HeadingFloor | None = None  # the heading noise's floor (None: no compass)
+    heading_floor: HeadingFloor | None = None  # None: too few headings to judge
 
     def toml(self) -> str:
         """The tuned configuration as TOML (every key; the fitted ones commented with method,
@@ -432,9 +432,16 @@ def run_tune(
     fitted = _fit(setup, start_resolved, exclude)
     # The compass's heading noise floored for its slow error, and θ fitted again with it
     # held: the first fit's other knobs had made up for a compass trusted too much.
+    # (A heading variance θ does not hold, or the flight did not excite, stays the user's.)
+    fitted_heading = fitted.parameters.get(HEADING_KEY)
     heading = heading_floor(inputs, init, fitted.tuned.config)
-    if heading is not None and heading.factor > 1.0:
-        floored = floored_heading(fitted.parameters[HEADING_KEY], heading)
+    if (
+        heading is not None
+        and heading.factor > 1.0
+        and fitted_heading
+        and all(fitted_heading.excited)
+    ):
+        floored = floored_heading(fitted_heading, heading)
         again = start_resolved.config.with_values({HEADING_KEY: floored.value[0]})
         fitted = _fit(
             setup, dataclasses.replace(start_resolved, config=again), [*exclude, HEADING_KEY],
