@@ -4,8 +4,8 @@ Each log is the one the replay tests use (tests/test_replay_real_logs.py), tuned
 session from its default configuration (vehicle facts, then thesis Table 2). None of them
 has a ground truth, so what is asserted is plausibility — the bounds a real vehicle's
 values lie in — and consistency: the tuned replay's NIS is nearer its χ² expectation than
-the default's. The whole file runs in about a minute on two cores (the longest log,
-150 s of flight, tunes in ≈ 20 s).
+the default's. The whole file ran in 154 s on two shared cores (the two ArduPilot logs
+are tuned twice: tuning/heading_floor.py refits θ).
 
 What the tunings showed before the gate floor (tuning/floor.py): the GPS position σ came
 out at millimetres (the white part of a GPS error that is mostly slow), and the tuned
