@@ -42,7 +42,7 @@ class EkfGpsConfig:
     use_receiver_sigma: bool
     receiver_sigma_scale: float
     lever_arm_jacobian: bool
-    lever_arm_rate_noise: bool
+    lever_arm_gyro_var_rad2ps: float
     position_gate_chi2: float
     velocity_gate_chi2: float
     def __init__(self) -> None: ...

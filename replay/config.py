@@ -172,10 +172,11 @@ class GpsConfig:
     lever_arm_jacobian: bool = _leaf(
         False, "bool", "", "exact lever-arm Jacobian (false: eq. 13-14 correction, C = [I 0])"
     )
-    lever_arm_rate_noise: bool = _leaf(
-        False, "bool", "",
-        "velocity R holds the lever-arm term's gyro noise (from process.quat_var_ps; tune "
-        "turns it on: Table 2's attitude noise is far above a gyro's)",
+    lever_arm_gyro_var_rad2ps: float = _leaf(
+        0.0, "float", "rad²/s",
+        "gyro white-noise density N² the velocity's R holds through the lever-arm term "
+        "(0 = not modelled; tune sets it from the Allan deviation)",
+        NONNEG,
     )  # fmt: skip
     position_gate_chi2: float = _leaf(CHI2_DOF3, "float", "1", "NIS gate, 3 dof", POSITIVE)
     velocity_gate_chi2: float = _leaf(CHI2_DOF3, "float", "1", "NIS gate, 3 dof", POSITIVE)

@@ -187,7 +187,7 @@ class Params:
     use_receiver_sigma: bool
     receiver_sigma_scale: float
     lever_arm_jacobian: bool
-    lever_arm_rate_noise: bool
+    lever_arm_gyro_var_rad2ps: float
     position_gate_chi2: float
     velocity_gate_chi2: float
     mag_enabled: bool
@@ -238,7 +238,7 @@ class Params:
             use_receiver_sigma=bool(g.use_receiver_sigma),
             receiver_sigma_scale=float(g.receiver_sigma_scale),
             lever_arm_jacobian=bool(g.lever_arm_jacobian),
-            lever_arm_rate_noise=bool(g.lever_arm_rate_noise),
+            lever_arm_gyro_var_rad2ps=float(g.lever_arm_gyro_var_rad2ps),
             position_gate_chi2=float(g.position_gate_chi2),
             velocity_gate_chi2=float(g.velocity_gate_chi2),
             mag_enabled=bool(m.enabled),
@@ -816,7 +816,7 @@ class OracleFilter:
         self._last_accel = np.zeros(3)
         self._last_gyro = np.zeros(3)
         self._cov_dt = 0.0
-        self._imu_dt = 0.0  # the last IMU step without a gap, s (rate_variance)
+        self._imu_dt = 0.0  # the last IMU step without a gap, s (rate_span_s)
         self.baro_offset = BaroOffset()
 
     # -- initialisation
@@ -951,8 +951,10 @@ class OracleFilter:
             return rec
         h, hm = predict_gps_velocity(past[0], past[1], c.antenna_position_m, c.lever_arm_jacobian)
         r = self._gps_r(c.velocity_var_m2ps2, sigma)
-        if c.lever_arm_rate_noise:
-            r = r + lever_rate_r(past[0], c.antenna_position_m, self.rate_variance())
+        span = self.rate_span_s()
+        if c.lever_arm_gyro_var_rad2ps > 0.0 and span > 0.0:
+            var = c.lever_arm_gyro_var_rad2ps / span
+            r = r + lever_rate_r(past[0], c.antenna_position_m, var)
         self._apply(rec, vel_ned - h, hm, r, c.velocity_gate_chi2, heading_only=False)
         return rec
 
@@ -1066,12 +1068,10 @@ class OracleFilter:
             rec.status = UpdateStatus.NO_HISTORY
         return past
 
-    def rate_variance(self) -> float:
-        """Variance (rad²/s², each axis) of a past state's body rate from the gyro's white
-        noise: 4·quat_var_ps / max(rate_window_s, the last IMU step) (filter.hpp's
-        rate_variance says why)."""
-        span = max(self.cfg.rate_window_s, self._imu_dt)
-        return 4.0 * float(self.cfg.q_diag[QUAT][0]) / span if span > 0.0 else 0.0
+    def rate_span_s(self) -> float:
+        """The span (s) a past state's body rate is a mean over: the rate window or one IMU
+        step (filter.hpp's ready())."""
+        return max(self.cfg.rate_window_s, self._imu_dt)
 
     def _gps_r(self, configured: F64, sigma: F64) -> F64:
         var = configured.copy()

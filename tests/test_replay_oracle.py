@@ -78,7 +78,7 @@ def default_config() -> Any:
             use_receiver_sigma=False,
             receiver_sigma_scale=1.0,
             lever_arm_jacobian=False,
-            lever_arm_rate_noise=False,
+            lever_arm_gyro_var_rad2ps=0.0,
             position_gate_chi2=14.156,
             velocity_gate_chi2=14.156,
         ),
@@ -704,16 +704,15 @@ def test_lever_arm_rate_noise_is_the_sampled_covariance() -> None:
 
 def test_gps_velocity_r_holds_the_lever_arm_rate_noise() -> None:
     # R of each velocity update: the configured variances plus σ²_ω T(|r|²I − rrᵀ)Tᵀ with
-    # σ²_ω = 4·quat_var_ps / rate_window_s (a 50 ms window over a 100 Hz IMU).
+    # σ²_ω = N² / rate_window_s (a 50 ms window over a 100 Hz IMU).
     cfg = turn_config()
     cfg.gps.antenna_position_m = (0.5, 0.2, -0.3)
-    cfg.gps.lever_arm_rate_noise = True
-    cfg.process.quat_var_ps = 2.0e-5
+    cfg.gps.lever_arm_gyro_var_rad2ps = 8.0e-5
     tr, inputs = turn_inputs(cfg, duration=2.0)
     res = oracle.oracle_replay(inputs, cfg, given_init(tr))
     rec = res.innovations["gps_velocity"]
     arm = np.asarray(cfg.gps.antenna_position_m)
-    expected_var = 4.0 * 2.0e-5 / cfg.rate_window_s
+    expected_var = 8.0e-5 / cfg.rate_window_s
     configured = np.diag(np.asarray(cfg.gps.velocity_var_m2ps2, dtype=np.float64))
     fused = np.flatnonzero(np.isfinite(rec.r[:, 0, 0]))
     assert len(fused) > 5

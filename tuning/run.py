@@ -134,22 +134,30 @@ def _tuned_resolved(
     return ResolvedConfig(config, sources, resolved.path)
 
 
-RATE_NOISE_KEY: Final = "gps.lever_arm_rate_noise"
+RATE_NOISE_KEY: Final = "gps.lever_arm_gyro_var_rad2ps"
 
 
-def _with_rate_noise(resolved: ResolvedConfig) -> ResolvedConfig:
-    """``resolved`` with the GPS velocity's lever-arm rate noise modelled (unless the
-    user's file set it): the fit's gyro noise (process.quat_var_ps) is the gyro's, so the
-    velocity's R can hold what T (ω̄ × r) carries of it. Without it the receiver's σ came
-    out 2–4 % high on the aggressive flight with the antenna 1.3 m off the CG (20 seeds,
-    bench/bench_tune.py), the noise of the lever-arm term taken for the receiver's."""
-    if resolved.sources.get(RATE_NOISE_KEY) not in (None, "default"):
+def _with_rate_noise(resolved: ResolvedConfig, allan: AllanResult) -> ResolvedConfig:
+    """``resolved`` with the GPS velocity's lever-arm rate noise modelled at the gyro's
+    white-noise density N² the Allan deviation measured (the mean over the axes it found
+    N on), unless the user's file set it or there is no static stretch. Without it the
+    receiver's σ came out 2–4 % high on the aggressive flight with the antenna 1.3 m off
+    the CG (bench/bench_tune.py), the noise of the lever-arm term taken for the
+    receiver's. Not from the fitted process.quat_var_ps: coupled to the fit, R traded the
+    receiver's σ against the gyro's (a compass error that pushed the gyro's σ up took the
+    velocity's σ down with it)."""
+    if resolved.sources.get(RATE_NOISE_KEY) not in (None, "default") or not allan.ok:
         return resolved
+    density = allan.parameters["gyro_noise_density"]
+    found = [v for v, e in zip(density.value, density.excited, strict=True) if e]
+    if not found:
+        return resolved
+    n2 = float(np.mean(np.square(found)))
     sources = dict(resolved.sources)
-    sources[RATE_NOISE_KEY] = "tuned: the fitted gyro noise is the gyro's own"
-    return ResolvedConfig(
-        resolved.config.with_values({RATE_NOISE_KEY: True}), sources, resolved.path
+    sources[RATE_NOISE_KEY] = (
+        f"tuned: allan, the gyro's white noise N = {math.sqrt(n2):.3g} rad/s/√Hz"
     )
+    return ResolvedConfig(resolved.config.with_values({RATE_NOISE_KEY: n2}), sources, resolved.path)
 
 
 def _with_noise_model(tuned: ResolvedConfig, choice: NoiseModelChoice | None) -> ResolvedConfig:
@@ -421,7 +429,7 @@ def run_tune(
     resolved = resolve_for_log(log, config_path)
     input_cfg = resolved.config
     calibration = None
-    start_resolved = _with_rate_noise(resolved)
+    start_resolved = resolved
     if compass is not None:
         first = run_tune(
             log, config_path, progress=progress, workers=workers, exclude=exclude,
@@ -435,6 +443,8 @@ def run_tune(
     # The IMU's own noise, from its longest static stretch, is the prior of the process
     # noise (allan.likelihood_priors says why); without one, the configuration's.
     allan = analyse_imu(inputs.imu, process=cfg.process, min_duration_s=ALLAN_MIN_STATIC_S)
+    start_resolved = _with_rate_noise(start_resolved, allan)
+    cfg = start_resolved.config
     # The input configuration's replay: the validation's "before", and the floor's measure
     # of what the gates reject of this log anyway (one replay for both).
     before = (

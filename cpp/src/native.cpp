@@ -363,7 +363,7 @@ static void bind_ekf(nb::module_& m) {
       .def_rw("use_receiver_sigma", &ekf::GpsConfig::use_receiver_sigma)
       .def_rw("receiver_sigma_scale", &ekf::GpsConfig::receiver_sigma_scale)
       .def_rw("lever_arm_jacobian", &ekf::GpsConfig::lever_arm_jacobian)
-      .def_rw("lever_arm_rate_noise", &ekf::GpsConfig::lever_arm_rate_noise)
+      .def_rw("lever_arm_gyro_var_rad2ps", &ekf::GpsConfig::lever_arm_gyro_var_rad2ps)
       .def_rw("position_gate_chi2", &ekf::GpsConfig::position_gate_chi2)
       .def_rw("velocity_gate_chi2", &ekf::GpsConfig::velocity_gate_chi2);
   nb::class_<ekf::MagConfig>(m, "EkfMagConfig", "Magnetometer heading update (section 3.2.2).")

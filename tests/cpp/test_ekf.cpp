@@ -444,17 +444,17 @@ void test_gps_lever_arm() {
 
 void test_gps_velocity_lever_arm_noise() {
   // R of a velocity update holds the lever-arm term's noise: σ²_ω T(|r|²I − rrᵀ)Tᵀ with
-  // σ²_ω = 4·quat_var_ps / rate_window_s before any IMU step (aid/gps_velocity.hpp).
+  // σ²_ω = N² / rate_window_s before any IMU step (aid/gps_velocity.hpp).
   ekf::Config cfg = test_config();
   cfg.gps.velocity_latency_s = 0.0;
-  cfg.gps.lever_arm_rate_noise = true;
+  cfg.gps.lever_arm_gyro_var_rad2ps = 4e-4;
   Fixed f(cfg);
   f.initialise(0.0, level_state(M_PI / 2), initial_covariance());
   const ekf::InnovationRecord r = f.update<ekf::GpsVelocity>(0.0, {Vector3d::Zero()});
   const Vector3d arm = cfg.gps.antenna_position_m;
   const Eigen::Matrix3d rot = ekf::rotation_matrix(ekf::attitude(level_state(M_PI / 2)));
   const Vector3d arm_ned = rot * arm;
-  const double var = 4.0 * cfg.process.quat_var_ps / cfg.rate_window_s;
+  const double var = 4e-4 / cfg.rate_window_s;
   const Eigen::Matrix3d want =
       Eigen::Matrix3d(cfg.gps.velocity_var_m2ps2.asDiagonal()) +
       var * (arm.squaredNorm() * Eigen::Matrix3d::Identity() - arm_ned * arm_ned.transpose());

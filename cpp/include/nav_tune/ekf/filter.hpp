@@ -546,18 +546,10 @@ class Filter {
       const double h = 0.5 * cfg_.rate_window_s;
       past.gyro = history_.mean_gyro(rec.valid_time - h, rec.valid_time + h, past.gyro);
     }
-    past.gyro_var = rate_variance();
+    // The span the rate is a mean over: the window, or one IMU step (the GPS velocity's
+    // lever-arm noise, aid/gps_velocity.hpp).
+    past.rate_span_s = std::max(cfg_.rate_window_s, imu_dt_);
     return true;
-  }
-
-  /// The variance (rad²/s², each axis) of the body rate a past state carries from the
-  /// gyro's white noise, as the process noise models it: the attitude's Q = quat_var_ps
-  /// (1/s) is ¼ of the rate noise's density N² (rad²/s), and a mean over the rate window
-  /// W of samples dt apart holds N²/max(W, dt). The GPS velocity's lever-arm term adds it
-  /// to R (aid/gps_velocity.hpp).
-  double rate_variance() const {
-    const double span = std::max(cfg_.rate_window_s, imu_dt_);
-    return span > 0.0 ? 4.0 * cfg_.process.quat_var_ps / span : 0.0;
   }
 
   Config cfg_;
@@ -565,7 +557,7 @@ class Filter {
   bool have_gyro_ = false;
   double t_ = 0.0;
   double cov_dt_ = 0.0;
-  double imu_dt_ = 0.0;  ///< the last IMU step without a gap, s (rate_variance())
+  double imu_dt_ = 0.0;  ///< the last IMU step without a gap, s (PastState::rate_span_s)
   Vector3d last_accel_ = Vector3d::Zero();  ///< previous IMU sample (trapezoid mean)
   Vector3d last_gyro_ = Vector3d::Zero();
   StateVector x_ = StateVector::Zero();

@@ -71,9 +71,9 @@ struct PastState {
   double t = 0.0;  ///< filter time, s
   StateVector x;
   Vector3d gyro;
-  /// Variance of each axis of `gyro` from the IMU's white noise, rad²/s² (the filter's
+  /// The span `gyro` is a mean over, s: the filter's rate window or one IMU step (its
   /// ready() sets it; 0 from the history alone).
-  double gyro_var = 0.0;
+  double rate_span_s = 0.0;
 };
 
 /// Ring buffer of the last `Capacity` propagated states (one per IMU sample).

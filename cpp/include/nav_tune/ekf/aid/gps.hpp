@@ -28,12 +28,13 @@ struct GpsConfig {
   /// with the estimated attitude, C = [I 0]. true: the exact Jacobian, so the update
   /// also observes attitude (and gyro bias, for velocity) through the lever arm.
   bool lever_arm_jacobian = false;
-  /// true: the velocity's R also holds the noise the lever-arm term T (ω̄ × r) carries from
-  /// the gyro, with the gyro's white noise as process.quat_var_ps models it
-  /// (aid/gps_velocity.hpp). Off by default: Table 2's attitude process noise is far above
-  /// a gyro's white noise (it covers the model's errors too), and would swamp R; a tuned
-  /// quat_var_ps is the gyro's noise, and `nav-tune tune` turns it on.
-  bool lever_arm_rate_noise = false;
+  /// The gyro's white-noise density N² (rad²/s, each axis) the lever-arm term's body rate
+  /// carries: the velocity's R then also holds the noise of T (ω̄ × r)
+  /// (aid/gps_velocity.hpp). 0: not modelled (the default). Not process.quat_var_ps: that
+  /// knob carries the attitude model's errors too (Table 2's is 100× a gyro's noise), and a
+  /// fit that couples it to R trades the gyro's σ against the receiver's. `nav-tune tune`
+  /// sets it from the Allan deviation of a static stretch.
+  double lever_arm_gyro_var_rad2ps = 0.0;
   double position_gate_chi2 = kChi2Dof3;  ///< NIS threshold (3 dof)
   double velocity_gate_chi2 = kChi2Dof3;
 };

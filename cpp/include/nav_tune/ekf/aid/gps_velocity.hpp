@@ -4,11 +4,12 @@
 // bias-corrected body rate (rad/s) at the validity time (the rate stored with the past
 // state) and r_GPS the lever arm (body FRD about the CG, m). The thesis' C is [0 I 0]
 // (eq. 14); GpsConfig::lever_arm_jacobian adds the exact attitude and gyro-bias columns.
-// R: Table 2 or the receiver's σ (gps.hpp), plus (GpsConfig::lever_arm_rate_noise) the
-// lever-arm term's own noise: ω̄ carries the gyro's white noise (variance σ²_ω per axis,
-// PastState::gyro_var), so T (ω̄ × r) adds σ²_ω T [r]×[r]×ᵀ Tᵀ = σ²_ω T (|r|² I − r rᵀ) Tᵀ. Left
-// out, a receiver's σ fitted against this model came out 2–4 % high with the antenna 1.3 m off the
-// CG (bench/bench_tune.py). Formed at arrival − velocity_latency_s.
+// R: Table 2 or the receiver's σ (gps.hpp), plus (GpsConfig::lever_arm_gyro_var_rad2ps > 0)
+// the lever-arm term's own noise: ω̄ carries the gyro's white noise, σ²_ω = N² / the span it
+// is a mean over (PastState::rate_span_s), so T (ω̄ × r) adds σ²_ω T [r]×[r]×ᵀ Tᵀ =
+// σ²_ω T (|r|² I − r rᵀ) Tᵀ. Left out, a receiver's σ fitted against this model came out
+// 2–4 % high with the antenna 1.3 m off the CG (bench/bench_tune.py). Formed at arrival −
+// velocity_latency_s.
 #pragma once
 
 #include <Eigen/Core>
@@ -45,14 +46,15 @@ inline Prediction<3> predict_gps_velocity(const StateVector& x, const Vector3d& 
   return p;
 }
 
-/// The lever-arm term's noise in the antenna velocity, NED, m²/s²: σ²_ω T (|r|² I − r rᵀ) Tᵀ.
-inline Matrix3d lever_rate_r(const PastState& past, const Vector3d& r_gps) {
-  if (!(past.gyro_var > 0.0)) {
+/// The lever-arm term's noise in the antenna velocity, NED, m²/s²: σ²_ω T (|r|² I − r rᵀ) Tᵀ
+/// with σ²_ω = `gyro_var_rad2ps` (N², rad²/s) over the span the past rate is a mean over.
+inline Matrix3d lever_rate_r(const PastState& past, const Vector3d& r_gps, double gyro_var_rad2ps) {
+  if (!(gyro_var_rad2ps > 0.0 && past.rate_span_s > 0.0)) {
     return Matrix3d::Zero();
   }
-  const Matrix3d rot = rotation_matrix(attitude(past.x));
-  const Vector3d r_ned = rot * r_gps;
-  return past.gyro_var * (r_gps.squaredNorm() * Matrix3d::Identity() - r_ned * r_ned.transpose());
+  const double var = gyro_var_rad2ps / past.rate_span_s;
+  const Vector3d r_ned = rotation_matrix(attitude(past.x)) * r_gps;
+  return var * (r_gps.squaredNorm() * Matrix3d::Identity() - r_ned * r_ned.transpose());
 }
 
 /// The GPS velocity aid source (the interface: aid_sources.hpp).
@@ -79,8 +81,8 @@ struct GpsVelocity {
     pr = predict(c, past);
     obs.y = z.velocity_ned - pr.h;
     obs.r = gps_r(c, c.velocity_var_m2ps2, z.sigma);
-    if (c.lever_arm_rate_noise) {
-      obs.r += lever_rate_r(past, c.antenna_position_m);
+    if (c.lever_arm_gyro_var_rad2ps > 0.0) {
+      obs.r += lever_rate_r(past, c.antenna_position_m, c.lever_arm_gyro_var_rad2ps);
     }
     obs.gate_chi2 = c.velocity_gate_chi2;
     return true;
