@@ -413,8 +413,11 @@ def run_tune(
     exclude: Sequence[str] = (),
     validation_enabled: bool = True,
     compass: str | None = None,
+    start_from: ResolvedConfig | None = None,
 ) -> TuneOutcome:
     """Tune ``log`` (see the module doc); ``progress(n)`` is told of every n replays.
+    ``start_from``: the configuration the fit starts from instead of ``config_path``'s
+    (which stays the input: the validation's "before"); the compass rounds use it.
 
     ``compass``: also calibrate the compass (:mod:`nav_tune.tuning.compass`) against that
     reference attitude (one of its ``REFERENCES``; None: keep the configuration's). The
@@ -423,19 +426,32 @@ def run_tune(
     2–10° on the aggressive flight), so a first tune without the calibration gives them; the calibration is fitted at its configuration,
     and the tune is repeated from the input configuration with the calibration in it (the
     magnetometer's noise and latency then fitted to calibrated readings), and the compass
-    is calibrated once more at the tuned configuration (:func:`_recalibrated`): twice the
-    time and a smoothing."""
+    is calibrated once more at the tuned configuration (:func:`_recalibrated`).
+
+    That round is made twice before the final tune: the first calibration's reference is
+    smoothed at the noise a tune with the uncalibrated compass found, and what that
+    calibration left (on nav-tune demo's flight, seed 1: the hard iron 0.1 µT off, a
+    heading error of 0.2–0.3° that turns with the heading) the final fit let the gyro's
+    noise follow: its σ came out 14.6 mrad/s [12.1, 17.7] against the simulator's 10.
+    Started from the calibration of a second round, the same fit gives 10.5 [9.4, 11.8]
+    (the magnetometer latency 14.7 ms [13.9, 15.5] against 15.5). Three tunes' time and
+    three smoothings."""
     start = time.perf_counter()
     resolved = resolve_for_log(log, config_path)
     input_cfg = resolved.config
     calibration = None
-    start_resolved = resolved
+    start_resolved = resolved if start_from is None else start_from
     if compass is not None:
         first = run_tune(
             log, config_path, progress=progress, workers=workers, exclude=exclude,
             validation_enabled=False,
         )  # fmt: skip
         calibration = calibrate_log(log, first.tuned, compass)
+        second = run_tune(
+            log, config_path, progress=progress, workers=workers, exclude=exclude,
+            validation_enabled=False, start_from=calibrated_resolved(start_resolved, calibration),
+        )  # fmt: skip
+        calibration = calibrate_log(log, second.tuned, compass)
         start_resolved = calibrated_resolved(start_resolved, calibration)
     cfg = start_resolved.config
     inputs = driver.replay_inputs(log, cfg, resolved.sources)
