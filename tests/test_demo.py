@@ -58,6 +58,27 @@ def test_every_value_with_a_target_is_recovered_within_it(demo: dict[str, Any]) 
         assert row["met"], name
 
 
+def test_every_row_of_the_table_meets_its_target(demo: dict[str, Any]) -> None:
+    """Issue 17's criterion, every row: the IMU's σ within 15 % where the flight excited it
+    (an unexcited one keeps its prior and says so), the compass's terms and the
+    magnetometer's latency inside their 95 % intervals — the truths from the simulator's
+    record (the hard iron, the site's declination, the magnetometer's host-time delay)."""
+    truths = tuning_truths(load_log(demo["files"]["log"]), 0.008)
+    found = {r["parameter"]: r for r in demo["found"]}
+    for i, a in enumerate("xyz"):
+        row = found[f"compass hard iron {a}"]
+        assert row["lo"] <= truths[f"hard_iron{i}"] <= row["hi"], row
+    row = found["compass declination"]
+    assert row["lo"] <= truths["declination"] <= row["hi"], row
+    row = found["mag latency"]
+    assert row["lo"] <= truths["mag_lat"] <= row["hi"], row
+    row = found["IMU gyro σ"]
+    assert row["excited"] and abs(row["value"] / truths["gyro_sigma"] - 1.0) <= 0.15, row
+    for r in demo["found"]:
+        assert r["met"] is not False, r
+        assert r["met"] is not None or not r["excited"], r
+
+
 def test_the_tuned_configuration_beats_the_starting_one_against_truth(
     demo: dict[str, Any],
 ) -> None:
