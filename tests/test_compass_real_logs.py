@@ -73,10 +73,15 @@ def test_the_exported_offsets_are_the_logs_own_where_the_flight_cannot_place_the
     # The log's calibration is not visibly off: the field magnitude under it is within a few
     # per cent of the World Magnetic Model's.
     assert fit.field_rms_ut["before"] < field_ut < 0.05 * fit.intensity_t * 1e6
-    # Exported composed with the log's calibration: its own offsets and matrix come back,
-    # marked as not excited.
+    # Not excited: left out of the export (the vehicle keeps the calibration it flew with),
+    # and listed. Asked for, it is composed with the log's calibration: its own offsets and
+    # matrix come back, marked as not excited.
     tuned = from_resolved(with_calibration(resolve_for_log(log, None), fit))
-    result = export(tuned, "ardupilot", autopilot_version="4.3", log=log)
+    default = export(tuned, "ardupilot", autopilot_version="4.3", log=log)
+    assert not [name for name in ap_file.read(default.text) if name.startswith("COMPASS_OFS")]
+    left = {item.name: item.reason for item in default.left_out}
+    assert "not excited by the flight" in left["COMPASS_OFS_X"]
+    result = export(tuned, "ardupilot", autopilot_version="4.3", log=log, include_unexcited=True)
     params = ap_file.read(result.text)
     for axis, expected in zip("XYZ", offsets_mgauss, strict=True):
         assert params[f"COMPASS_OFS_{axis}"] == pytest.approx(expected, abs=1e-6), axis

@@ -125,7 +125,7 @@ def _lines_about(text: str, name: str) -> str:
 
 
 def test_px4_values_are_the_hand_conversions(known: Path) -> None:
-    result = export(read_tuned(known), "px4", mag_horizontal_gauss=H_GAUSS)
+    result = export(read_tuned(known), "px4", mag_horizontal_gauss=H_GAUSS, include_unexcited=True)
     assert result.text.startswith("# Onboard parameters for Vehicle 1\n")
     params = px4_file.read(result.text)
     assert set(params) == set(PX4_EXPECTED)
@@ -145,7 +145,9 @@ def test_px4_values_are_the_hand_conversions(known: Path) -> None:
 
 
 def test_ardupilot_values_are_the_hand_conversions(known: Path) -> None:
-    result = export(read_tuned(known), "ardupilot", mag_horizontal_gauss=H_GAUSS)
+    result = export(
+        read_tuned(known), "ardupilot", mag_horizontal_gauss=H_GAUSS, include_unexcited=True
+    )
     params = ap_file.read(result.text)
     assert set(params) == set(ARDUPILOT_EXPECTED)
     for name, expected in ARDUPILOT_EXPECTED.items():
@@ -160,9 +162,9 @@ def test_ardupilot_names_follow_the_version(known: Path) -> None:
     old = ap_file.read(export(tuned, "ardupilot", autopilot_version="4.5.7").text)
     new = ap_file.read(export(tuned, "ardupilot", autopilot_version="4.6.0").text)
     newest = ap_file.read(export(tuned, "ardupilot").text)
-    assert {"GPS_DELAY_MS", "GPS_POS1_X", "GPS_POS1_Y", "GPS_POS1_Z"} <= set(old)
+    assert {"GPS_DELAY_MS", "GPS_POS1_X", "GPS_POS1_Y"} <= set(old)  # (POS1_Z: unexcited)
     assert not {"GPS1_DELAY_MS", "GPS1_POS_X"} & set(old)
-    assert {"GPS1_DELAY_MS", "GPS1_POS_X", "GPS1_POS_Y", "GPS1_POS_Z"} <= set(new)
+    assert {"GPS1_DELAY_MS", "GPS1_POS_X", "GPS1_POS_Y"} <= set(new)
     assert not {"GPS_DELAY_MS", "GPS_POS1_X"} & set(new)
     assert new == newest and old["GPS_DELAY_MS"] == new["GPS1_DELAY_MS"] == 120.0
     assert parse_version("V4.5.7") == (4, 5, 7) and parse_version("4.6.0-beta2") == (4, 6, 0)
@@ -221,7 +223,7 @@ def test_parameter_files_round_trip(fmt: str, known: Path, tmp_path: Path) -> No
     """Export, read the file back, convert back: the configuration's elements (to the
     float formatting; the ArduPilot delays are whole ms, which the known file's are)."""
     tuned = read_tuned(known)
-    result = export(tuned, fmt, mag_horizontal_gauss=H_GAUSS)
+    result = export(tuned, fmt, mag_horizontal_gauss=H_GAUSS, include_unexcited=True)
     autopilot = PX4 if fmt == "px4" else ARDUPILOT
     read = px4_file.read if fmt == "px4" else ap_file.read
     back = inverse(
@@ -244,6 +246,30 @@ def test_parameter_files_round_trip(fmt: str, known: Path, tmp_path: Path) -> No
         loaded = mavparm.MAVParmDict()
         loaded.load(str(file))
         assert {k: float(v) for k, v in loaded.items()} == read(result.text)
+
+
+@pytest.mark.parametrize(
+    ("fmt", "unexcited"),
+    [
+        ("px4", {"EKF2_ACC_B_NOISE", "EKF2_HEAD_NOISE", "EKF2_MAG_NOISE", "EKF2_GPS_POS_Z"}),
+        ("ardupilot", {"EK3_ABIAS_P_NSE", "EK3_YAW_M_NSE", "EK3_MAG_M_NSE", "GPS1_POS_Z"}),
+    ],
+)
+def test_unexcited_values_are_left_out_unless_asked(
+    fmt: str, unexcited: set[str], known: Path
+) -> None:
+    # The known file's accelerometer-bias walk, heading noise and antenna height are the
+    # fit's priors ("kept (not excited)"): the flight said nothing of them.
+    read = px4_file.read if fmt == "px4" else ap_file.read
+    result = export(read_tuned(known), fmt, mag_horizontal_gauss=H_GAUSS)
+    asked = export(read_tuned(known), fmt, mag_horizontal_gauss=H_GAUSS, include_unexcited=True)
+    assert set(read(asked.text)) - set(read(result.text)) == unexcited
+    left = {item.name: item.reason for item in result.left_out}
+    for name in unexcited:
+        assert "not excited by the flight" in left[name] and "--include-unexcited" in left[name]
+        assert f"#   {name}: not excited by the flight" in result.text
+    # An excited element's row stays, whatever its neighbours (the antenna's x and y).
+    assert {"EKF2_GPS_POS_X", "EKF2_GPS_POS_Y"} & set(read(result.text)) or fmt != "px4"
 
 
 def test_defaults_and_unusable_values_are_left_out_and_listed(tmp_path: Path) -> None:
@@ -503,7 +529,7 @@ def test_px4_names_follow_the_version(known: Path) -> None:
     assert "1\t1\tEKF2_GPS_DELAY\t120\t9\n" in old
     assert not [name for name in px4_file.read(old) if name.startswith("SENS_GPS0")]
     assert "1\t1\tSENS_GPS0_DELAY\t120\t6\n" in new
-    assert px4_file.read(new)["SENS_GPS0_OFFZ"] == -0.45
+    assert px4_file.read(new)["SENS_GPS0_OFFY"] == -0.1  # (OFFZ: unexcited, left out)
     assert not {"EKF2_GPS_DELAY", "EKF2_GPS_POS_X"} & set(px4_file.read(new))
 
 

@@ -45,6 +45,12 @@ def add_export_options(parser: argparse.ArgumentParser) -> None:
         "a default says nothing about this vehicle)",
     )
     parser.add_argument(
+        "--include-unexcited",
+        action="store_true",
+        help="also export parameters only values the flight did not excite inform, at the "
+        "fit's prior (left out otherwise, and listed in the file)",
+    )
+    parser.add_argument(
         "--mag-horizontal-gauss", type=float, metavar="H", help=FIELD_HELP, default=None
     )
 
@@ -89,6 +95,7 @@ def export_from(
         fmt,
         autopilot_version=args.autopilot_version or version,
         include_defaults=args.include_defaults,
+        include_unexcited=args.include_unexcited,
         mag_horizontal_gauss=check_field(args.mag_horizontal_gauss),
         log=log,
     )

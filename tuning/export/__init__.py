@@ -85,6 +85,7 @@ def export(
     *,
     autopilot_version: str | None = None,
     include_defaults: bool = False,
+    include_unexcited: bool = False,
     mag_horizontal_gauss: float | None = None,
     log: Log | None = None,
 ) -> Export:
@@ -92,7 +93,9 @@ def export(
 
     ``autopilot_version`` (px4, ardupilot): the firmware the names are for (default the
     newest the table knows; :class:`~nav_tune.errors.NavTuneError` when unparseable).
-    ``include_defaults``: also write parameters whose every element is nav_tune's default.
+    ``include_defaults``: also write parameters whose every element is nav_tune's default;
+    ``include_unexcited``: also those only values the flight did not excite inform (at
+    the fit's prior).
     ``mag_horizontal_gauss``: the site's horizontal field, for the 3-axis field noise.
     ``log``: the flight the tuning came from, whose own compass calibration the exported
     compass parameters are composed with (:mod:`.compass`; None: the fit as is, said in the
@@ -113,6 +116,7 @@ def export(
         tuned,
         version=version,
         include_defaults=include_defaults,
+        include_unexcited=include_unexcited,
         mag_horizontal_gauss=mag_horizontal_gauss,
         onboard=onboard_compass(log, autopilot.name) if log is not None else None,
     )

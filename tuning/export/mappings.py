@@ -830,6 +830,7 @@ def evaluate(
     *,
     version: Version,
     include_defaults: bool = False,
+    include_unexcited: bool = False,
     mag_horizontal_gauss: float | None = None,
     onboard: OnboardCompass | None = None,
 ) -> tuple[list[Value], list[LeftOut], list[str]]:
@@ -838,8 +839,11 @@ def evaluate(
 
     A row whose every element is nav_tune's default is left out unless
     ``include_defaults``: a default says nothing about this vehicle (a compass row: when the
-    whole calibration, hard and soft iron, is the default). An unexcited tuned element is
-    exported at its prior, and its comment says so. ``onboard``: the log's own compass
+    whole calibration, hard and soft iron, is the default). A row that only unexcited
+    tuned values (and defaults) inform — the flight said nothing of it, the fit kept its
+    prior — is left out unless ``include_unexcited``; in a row that an excited value
+    informs too, an unexcited element is exported at its prior, and its comment says so
+    (the one GPS delay of two latencies takes the excited one's). ``onboard``: the log's own compass
     calibration the compass rows compose the fit with (None: not known, the fit as is)."""
     warnings: list[str] = []
     ctx = Context(
@@ -862,6 +866,9 @@ def evaluate(
         elements = tuple(element(tuned, ref) for ref in row.keys(ctx))
         if not include_defaults and _is_default(row, elements, tuned):
             left.append(LeftOut(name, "nav_tune's default: nothing known about this vehicle"))
+            continue
+        if not include_unexcited and _is_unexcited(row, elements, tuned):
+            left.append(LeftOut(name, UNEXCITED_REASON))
             continue
         ctx.warnings = []
         raw = row.forward(elements, ctx)
@@ -888,6 +895,22 @@ def evaluate(
 
 def _is_compass(row: Row) -> bool:
     return split_ref(row.refs[0])[0] in COMPASS_KEYS
+
+
+UNEXCITED_REASON: Final = (
+    "not excited by the flight: the fit kept its prior (--include-unexcited writes it)"
+)
+
+
+def _is_unexcited(row: Row, elements: Sequence[Element], tuned: TunedConfig) -> bool:
+    """Whether only unexcited tuned values (and defaults) inform ``row``."""
+    if _is_compass(row):
+        provenances = [p for key in COMPASS_KEYS for p in tuned.provenance[key]]
+    else:
+        provenances = [e.provenance for e in elements]
+    return any(p.unexcited for p in provenances) and all(
+        p.unexcited or p.source == "default" for p in provenances
+    )
 
 
 def _is_default(row: Row, elements: Sequence[Element], tuned: TunedConfig) -> bool:
