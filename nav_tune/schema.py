@@ -541,7 +541,8 @@ def read_toml(path: Path) -> dict[str, Any]:
 UNIT_SUFFIXES: Final = {
     "_s": "s", "_m": "m", "_m2": "m²", "_mps": "m/s", "_mps2": "m/s²", "_m2ps": "m²/s",
     "_m2ps2": "(m/s)²", "_m2ps3": "(m/s)²/s", "_m2ps5": "(m/s²)²/s", "_rad": "rad",
-    "_rad2": "rad²", "_radps": "rad/s", "_rad2ps3": "(rad/s)²/s", "_ps": "1/s", "_deg": "deg",
+    "_rad2": "rad²", "_radps": "rad/s", "_rad2ps": "rad²/s", "_rad2ps3": "(rad/s)²/s", "_ps": "1/s",
+    "_deg": "deg",
     "_t": "T", "_hz": "Hz", "baud": "bit/s", "_per_speed2_s": "s", "_pa": "Pa", "_c": "°C",
     "_a": "A", "_t_per_a": "T/A", "_m_per_sqrt_s": "m/√s", "_mps2_per_sqrt_s": "(m/s²)/√s", "_radps_per_sqrt_s": "(rad/s)/√s",
 }  # fmt: skip
