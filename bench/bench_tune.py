@@ -409,7 +409,8 @@ def main() -> None:
     if args.json == "-":
         print(json.dumps(result, default=float))
         return
-    _print_accuracy(result["accuracy"])
+    if runs:  # --seeds 0: the timing alone
+        _print_accuracy(result["accuracy"])
     if args.json is not None:
         Path(args.json).write_text(json.dumps(result, default=float, indent=1), encoding="utf-8")
         print(f"\nwritten to {args.json}")
