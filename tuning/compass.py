@@ -474,9 +474,14 @@ def _tilt_heading(problem: _Problem, x: F64) -> F64:
     return np.asarray(np.angle(np.exp(1j * (heading - yaw))), dtype=np.float64)
 
 
+def _field_residual(problem: _Problem, x: F64) -> F64:
+    """|field calibrated with ``x``| − F per reading (µT)."""
+    magnitude = np.linalg.norm(problem.calibrated(x), axis=1)
+    return np.asarray(magnitude - problem.intensity_t / _UT, dtype=np.float64)
+
+
 def _field_rms(problem: _Problem, x: F64) -> float:
-    field = problem.calibrated(x)
-    return float(np.sqrt(np.mean((np.linalg.norm(field, axis=1) - problem.intensity_t / _UT) ** 2)))
+    return float(np.sqrt(np.mean(_field_residual(problem, x) ** 2)))
 
 
 def _reference(ref_t_s: F64, ref_q_wxyz: F64) -> tuple[Slerp, tuple[float, float]]:
@@ -667,17 +672,16 @@ def compass_curves(fit: CompassFit) -> dict[str, Any]:
     calibrated, _ = _levelled(problem, problem.calibrated(x), x[11])
     intensity_ut = problem.intensity_t / _UT
 
-    def residual(v: F64) -> list[float]:
-        magnitude: F64 = np.linalg.norm(problem.calibrated(v), axis=1)
-        return [float(r) for r in magnitude - intensity_ut]
-
     return {
         "t_s": problem.t_s.tolist(),
         "heading_error_deg": {
             "before": np.degrees(_tilt_heading(problem, prior)).tolist(),
             "after": np.degrees(_tilt_heading(problem, x)).tolist(),
         },
-        "field_residual_ut": {"before": residual(prior), "after": residual(x)},
+        "field_residual_ut": {
+            "before": _field_residual(problem, prior).tolist(),
+            "after": _field_residual(problem, x).tolist(),
+        },
         "horizontal_ut": {
             "raw": [raw[:, 0].tolist(), raw[:, 1].tolist()],
             "calibrated": [calibrated[:, 0].tolist(), calibrated[:, 1].tolist()],

@@ -134,6 +134,8 @@ def _tuned_resolved(
     return ResolvedConfig(config, sources, resolved.path)
 
 
+# Tune-and-calibrate rounds of run_tune(compass=…) before its final fit (its doc says why two).
+COMPASS_ROUNDS: Final = 2
 RATE_NOISE_KEY: Final = "gps.lever_arm_gyro_var_rad2ps"
 
 
@@ -442,17 +444,15 @@ def run_tune(
     calibration = None
     start_resolved = resolved if start_from is None else start_from
     if compass is not None:
-        first = run_tune(
-            log, config_path, progress=progress, workers=workers, exclude=exclude,
-            validation_enabled=False,
-        )  # fmt: skip
-        calibration = calibrate_log(log, first.tuned, compass)
-        second = run_tune(
-            log, config_path, progress=progress, workers=workers, exclude=exclude,
-            validation_enabled=False, start_from=calibrated_resolved(start_resolved, calibration),
-        )  # fmt: skip
-        calibration = calibrate_log(log, second.tuned, compass)
-        start_resolved = calibrated_resolved(start_resolved, calibration)
+        begin: ResolvedConfig | None = None  # the first round: from the input
+        for _ in range(COMPASS_ROUNDS):
+            earlier = run_tune(
+                log, config_path, progress=progress, workers=workers, exclude=exclude,
+                validation_enabled=False, start_from=begin,
+            )  # fmt: skip
+            calibration = calibrate_log(log, earlier.tuned, compass)
+            begin = calibrated_resolved(start_resolved, calibration)
+        start_resolved = begin or start_resolved
     cfg = start_resolved.config
     inputs = driver.replay_inputs(log, cfg, resolved.sources)
     init = driver.initial_state(log, inputs, cfg)
