@@ -43,8 +43,11 @@ class EkfGpsConfig:
     receiver_sigma_scale: float
     lever_arm_jacobian: bool
     lever_arm_gyro_var_rad2ps: float
-    position_gate_chi2: float
+    horizontal_position_gate_chi2: float
+    vertical_position_gate_chi2: float
+    partial_position_fusion: bool
     velocity_gate_chi2: float
+    reset_timeout_s: float
     def __init__(self) -> None: ...
 
 class EkfMagConfig:

@@ -39,6 +39,16 @@ LatencyExcitation = Literal["horizontal_acceleration", "yaw_rate", "vertical_acc
 
 
 @dataclass(frozen=True)
+class Gate:
+    """One NIS gate of an aid source: its configuration key (a χ² threshold) and the
+    innovation rows it gates, on the NIS of their block of S; its degrees of freedom are
+    ``len(rows)``."""
+
+    key: str
+    rows: tuple[int, ...]
+
+
+@dataclass(frozen=True)
 class AidSource:
     """One aid source: what it is called, measures, reads and is configured by.
 
@@ -60,8 +70,11 @@ class AidSource:
       ``noise_keys`` of its measurement noise (a variance, or a range sensor's
       σ = sigma0_m + sigma_fraction · range); ``mount_keys`` of its mounting: a
       position in body FRD about the CG, m, or (the magnetometer) the sensor → body
-      rotation, dimensionless; ``gate_key`` of its NIS gate. These are the keys
-      tuning fits; every one carries its unit in its name.
+      rotation, dimensionless. These are the keys tuning fits; every one carries its
+      unit in its name.
+    * ``gates`` — its NIS gates (:class:`Gate`): one over the whole innovation, or the
+      GPS position's two, horizontal (N, E) and vertical (D), each fused when its own
+      gate passes (the C++ ``Observation::split_vertical``).
     * ``smoother_factor`` — the smoother's factor builder for it
       (``nav_tune.smoother.graph`` looks the name up).
     * ``latency_excitation`` — the motion that makes its latency observable
@@ -82,7 +95,7 @@ class AidSource:
     latency_key: str
     noise_keys: tuple[str, ...]
     mount_keys: tuple[str, ...]
-    gate_key: str
+    gates: tuple[Gate, ...]
     smoother_factor: str
     latency_excitation: LatencyExcitation
 
@@ -114,7 +127,7 @@ def _range_sensor(name: str, sensor_id: int, enumerator: str) -> AidSource:
         latency_key=f"{name}.latency_s",
         noise_keys=(f"{name}.sigma0_m", f"{name}.sigma_fraction"),
         mount_keys=(f"{name}.position_m",),
-        gate_key=f"{name}.gate_chi2",
+        gates=(Gate(f"{name}.gate_chi2", (0,)),),
         smoother_factor="range",
         latency_excitation="vertical_acceleration",
     )
@@ -136,7 +149,10 @@ AID_SOURCES: Final[tuple[AidSource, ...]] = (
         latency_key="gps.position_latency_s",
         noise_keys=("gps.position_var_m2",),
         mount_keys=("gps.antenna_position_m",),
-        gate_key="gps.position_gate_chi2",
+        gates=(
+            Gate("gps.horizontal_position_gate_chi2", (0, 1)),
+            Gate("gps.vertical_position_gate_chi2", (2,)),
+        ),
         smoother_factor="gps_position",
         latency_excitation="horizontal_acceleration",
     ),
@@ -155,7 +171,7 @@ AID_SOURCES: Final[tuple[AidSource, ...]] = (
         latency_key="gps.velocity_latency_s",
         noise_keys=("gps.velocity_var_m2ps2",),
         mount_keys=("gps.antenna_position_m",),
-        gate_key="gps.velocity_gate_chi2",
+        gates=(Gate("gps.velocity_gate_chi2", (0, 1, 2)),),
         smoother_factor="gps_velocity",
         latency_excitation="horizontal_acceleration",
     ),
@@ -174,7 +190,7 @@ AID_SOURCES: Final[tuple[AidSource, ...]] = (
         latency_key="mag.latency_s",
         noise_keys=("mag.heading_var_rad2",),
         mount_keys=("mag.rotation",),
-        gate_key="mag.gate_chi2",
+        gates=(Gate("mag.gate_chi2", (0,)),),
         smoother_factor="heading",
         latency_excitation="yaw_rate",
     ),
@@ -195,7 +211,7 @@ AID_SOURCES: Final[tuple[AidSource, ...]] = (
         latency_key="baro.latency_s",
         noise_keys=("baro.height_var_m2", "baro.offset_drift_var_m2ps"),
         mount_keys=(),  # a pressure port's lever arm is below what the offset absorbs
-        gate_key="baro.gate_chi2",
+        gates=(Gate("baro.gate_chi2", (0,)),),
         smoother_factor="baro",
         latency_excitation="vertical_acceleration",
     ),

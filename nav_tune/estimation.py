@@ -59,9 +59,41 @@ STATUS_NAMES: Final = (
     "degenerate",
     "disabled",
     "started_offset",
+    "rejected_vertical",
+    "rejected_horizontal",
+    "reset",
 )
 ACCEPTED: Final = STATUS_NAMES.index("accepted")
 REJECTED_GATE: Final = STATUS_NAMES.index("rejected_gate")
+# The split GPS position gate (aiding.Gate): one group rejected, the other fused.
+REJECTED_VERTICAL: Final = STATUS_NAMES.index("rejected_vertical")
+REJECTED_HORIZONTAL: Final = STATUS_NAMES.index("rejected_horizontal")
+# Rejected after [gps] reset_timeout_s without a fusion: the state reset to the measurement.
+RESET: Final = STATUS_NAMES.index("reset")
+# Every status in which a gate rejected the measurement or some of its rows.
+GATE_REJECTED: Final = (REJECTED_GATE, REJECTED_VERTICAL, REJECTED_HORIZONTAL, RESET)
+
+
+def gate_rejected(status: npt.NDArray[np.uint8]) -> npt.NDArray[np.bool_]:
+    """Which records a gate rejected, wholly or in part (:data:`GATE_REJECTED`)."""
+    return np.isin(status, GATE_REJECTED)
+
+
+def gate_ratios(
+    row: aiding.AidSource, innovation: F64, s: F64, thresholds: tuple[float, ...]
+) -> F64:
+    """Gate ratios as the filter forms them (fusion.hpp): per record the largest, over
+    ``row``'s gates, of the NIS of the gate's rows (their block of ``s``) over its χ²
+    ``thresholds`` (one per gate, in ``row.gates`` order). ``innovation`` (n×dim) and
+    ``s`` (n×dim×dim) in the sensor's units; dimensionless result (n)."""
+    out = np.zeros(len(innovation))
+    for gate, threshold in zip(row.gates, thresholds, strict=True):
+        rows = list(gate.rows)
+        y = innovation[:, rows]
+        block = s[:, rows][:, :, rows]
+        nis = np.einsum("ni,nij,nj->n", y, np.linalg.inv(block), y) if len(y) else out
+        out = np.maximum(out, nis / threshold)
+    return out
 
 
 def _empty(n: int = 0) -> F64:

@@ -69,7 +69,13 @@ _STATE_COLUMNS = _cols(
     _SENSOR_TIME,
     ("lat_deg", "float64", "deg", "WGS-84 latitude (NaN when the source gives NED only)", True),
     ("lon_deg", "float64", "deg", "WGS-84 longitude", True),
-    ("height_m", "float64", "m", "height above the WGS-84 ellipsoid", True),
+    (
+        "height_m",
+        "float64",
+        "m",
+        "height above the WGS-84 ellipsoid (MSL where meta reference.height_datum says msl)",
+        True,
+    ),
     *[(f"p{a}_m", "float64", "m", f"position {a.upper()} about the log origin") for a in _NED],
     *[(f"v{a}_mps", "float64", "m/s", f"velocity {a.upper()}") for a in _NED],
     *_QUAT,
@@ -122,6 +128,8 @@ def _matrix_columns(prefix: str, unit: str, what: str) -> list[tuple[str, str, s
     ]
 
 
+# Both flags are set by the readers, and by :func:`nav_tune.parsers.assemble.refer_to_log_origin`
+# from a stream's declared :class:`PositionReference` where that cannot be converted.
 # Meta of an ``onboard_estimate`` or ``truth`` stream: "false" when its NED origin is the
 # autopilot's (or the simulator's) own and the log does not say where that is (an ArduPilot
 # log without ORGN, a PX4 EKF that never set its origin), so its positions sit an unknown
@@ -133,6 +141,9 @@ ONBOARD_ORIGIN_IS_LOG_ORIGIN: Final = "ned_origin_is_log_origin"
 # reports its altitude as 0 m while its simulated GPS reports 488 m). Its vertical position
 # figures are then "not comparable"; the horizontal ones stand.
 HEIGHT_IS_LOG_DATUM: Final = "height_is_log_datum"
+# Why, in words, next to each flag above (the summary's "not comparable: <why>").
+ORIGIN_WHY: Final = "ned_origin"
+HEIGHT_WHY: Final = "height_datum"
 
 
 # One measurement update of nav_tune's filter, accepted or not (DESIGN.md's innovation
@@ -177,7 +188,13 @@ KINDS: dict[str, tuple[Column, ...]] = {
         _SENSOR_TIME,
         ("lat_deg", "float64", "deg", "WGS-84 latitude of the antenna"),
         ("lon_deg", "float64", "deg", "WGS-84 longitude of the antenna"),
-        ("height_m", "float64", "m", "antenna height above the WGS-84 ellipsoid"),
+        (
+            "height_m",
+            "float64",
+            "m",
+            "antenna height above the WGS-84 ellipsoid (MSL where meta "
+            "reference.height_datum says msl)",
+        ),
         *[
             (f"p{a}_m", "float64", "m", f"antenna position {a.upper()} about the log origin")
             for a in _NED
@@ -346,26 +363,151 @@ class Stream:
         )
 
 
+ELLIPSOID: Final = "ellipsoid"  # height above the WGS-84 ellipsoid
+MSL: Final = "msl"  # height above mean sea level (the geoid)
+HEIGHT_DATUMS: Final = (ELLIPSOID, MSL)
+
+
 @dataclass(frozen=True)
 class Origin:
-    """Geodetic origin of the log's local NED frame (WGS-84; height above the ellipsoid)."""
+    """Geodetic origin of a local NED frame: WGS-84 latitude and longitude (deg) and its
+    height (m) above ``height_datum``, the WGS-84 ellipsoid or mean sea level (an origin a
+    log states as MSL without the geoid undulation to convert it). Heights about the
+    origin (pd) are on its datum."""
 
     lat_deg: float
     lon_deg: float
     height_m: float
+    height_datum: str = ELLIPSOID
 
-    def as_dict(self) -> dict[str, float]:
-        return {"lat_deg": self.lat_deg, "lon_deg": self.lon_deg, "height_m": self.height_m}
+    def __post_init__(self) -> None:
+        if self.height_datum not in HEIGHT_DATUMS:
+            raise FormatError(
+                f"origin height datum must be one of {HEIGHT_DATUMS}, not {self.height_datum!r}"
+            )
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "lat_deg": self.lat_deg,
+            "lon_deg": self.lon_deg,
+            "height_m": self.height_m,
+            "height_datum": self.height_datum,
+        }
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Origin:
+        """The origin of an ``as_dict`` record; one without ``height_datum`` (files written
+        before it existed) is on the ellipsoid, as those files' origins were."""
         try:
             values = [float(d[k]) for k in ("lat_deg", "lon_deg", "height_m")]
         except (KeyError, TypeError, ValueError) as exc:
             raise FormatError(f"bad origin record {dict(d)!r}") from exc
         if not all(math.isfinite(v) for v in values):
             raise FormatError(f"origin must be finite, got {values}")
-        return cls(*values)
+        lat, lon, height = values
+        return cls(lat, lon, height, str(d.get("height_datum", ELLIPSOID)))
+
+
+# The declared reference of a position-carrying stream (``gps_position``,
+# ``onboard_estimate``, ``truth``), in its meta under these keys (written by the readers,
+# read by the assembler's :func:`~nav_tune.parsers.assemble.refer_to_log_origin`):
+REFERENCE_KIND: Final = "reference.kind"  # one of REFERENCE_KINDS
+REFERENCE_HEIGHT_DATUM: Final = "reference.height_datum"  # of lat/lon/height: HEIGHT_DATUMS
+REFERENCE_ORIGIN: Final = "reference.origin"  # kind "ned": "lat_deg,lon_deg,height_m,datum"
+REFERENCE_UNDULATION: Final = "reference.undulation_m"  # geoid undulation the log states
+REFERENCE_NOTE: Final = "reference.note"  # where the reader found it, in words
+# Kinds: "geodetic" (rows carry lat/lon/height; pn/pe/pd are derived), "ned" (pn/pe/pd
+# about a stated origin), "ned-unstated" (about an origin the log does not give),
+# "unknown" (nothing says what the positions are about).
+GEODETIC, NED, NED_UNSTATED, UNKNOWN = "geodetic", "ned", "ned-unstated", "unknown"
+REFERENCE_KINDS: Final = (GEODETIC, NED, NED_UNSTATED, UNKNOWN)
+
+
+@dataclass(frozen=True)
+class PositionReference:
+    """What a stream's positions are about, as its reader found it in the log.
+
+    ``kind`` (:data:`REFERENCE_KINDS`) says what its pn/pe/pd rows without a latitude
+    are about; rows with lat/lon/height are geodetic whatever the kind, their height above
+    ``height_datum`` (None: the log does not say). ``origin``: the stated NED origin (kind
+    "ned"), its height on its own datum. ``undulation_m``: the geoid undulation N
+    (ellipsoid − MSL height, m) the log itself states near the stream (a GPS's own
+    ``alt_ellipsoid − alt``, GGA's geoid separation, BESTPOS's undulation), None when it
+    states none: MSL and ellipsoidal heights are converted with it only, never a guessed
+    geoid model. ``note``: where the reader found this, in words."""
+
+    kind: str
+    height_datum: str | None = ELLIPSOID
+    origin: Origin | None = None
+    undulation_m: float | None = None
+    note: str = ""
+
+    def __post_init__(self) -> None:
+        if self.kind not in REFERENCE_KINDS:
+            raise FormatError(f"position reference kind must be one of {REFERENCE_KINDS}")
+        if self.height_datum is not None and self.height_datum not in HEIGHT_DATUMS:
+            raise FormatError(f"height datum must be one of {HEIGHT_DATUMS} or None")
+        if (self.kind == NED) != (self.origin is not None):
+            raise FormatError("a position reference has an origin exactly when its kind is ned")
+
+    def to_meta(self) -> dict[str, str]:
+        """The reference as stream meta (the keys above; absent values left out)."""
+        meta = {REFERENCE_KIND: self.kind, REFERENCE_HEIGHT_DATUM: self.height_datum or "unknown"}
+        if self.origin is not None:
+            o = self.origin
+            meta[REFERENCE_ORIGIN] = f"{o.lat_deg!r},{o.lon_deg!r},{o.height_m!r},{o.height_datum}"
+        if self.undulation_m is not None:
+            meta[REFERENCE_UNDULATION] = repr(self.undulation_m)
+        if self.note:
+            meta[REFERENCE_NOTE] = self.note
+        return meta
+
+    def to_port_meta(self, kind: str) -> dict[str, str]:
+        """The reference as the meta of a port that carries several kinds of stream (a
+        decoder's ``stream_meta``): each key prefixed by ``kind`` and a dot; the assembler
+        gives the stream of that kind the keys without the prefix (:func:`own_meta`)."""
+        return {f"{kind}.{k}": v for k, v in self.to_meta().items()}
+
+    @classmethod
+    def from_meta(cls, meta: Mapping[str, str]) -> PositionReference | None:
+        """The reference a stream's meta declares, None when it declares none."""
+        if REFERENCE_KIND not in meta:
+            return None
+        origin = None
+        if REFERENCE_ORIGIN in meta:
+            try:
+                lat, lon, h, datum = meta[REFERENCE_ORIGIN].split(",")
+                origin = Origin(float(lat), float(lon), float(h), datum)
+            except ValueError as exc:
+                raise FormatError(f"bad {REFERENCE_ORIGIN} {meta[REFERENCE_ORIGIN]!r}") from exc
+        datum = meta.get(REFERENCE_HEIGHT_DATUM, "unknown")
+        undulation = meta.get(REFERENCE_UNDULATION)
+        return cls(
+            meta[REFERENCE_KIND],
+            None if datum == "unknown" else datum,
+            origin,
+            None if undulation is None else float(undulation),
+            meta.get(REFERENCE_NOTE, ""),
+        )
+
+
+def own_meta(kind: str, meta: Mapping[str, str]) -> dict[str, str]:
+    """The meta of a stream of ``kind`` from its port's: the keys of
+    :meth:`PositionReference.to_port_meta` for ``kind`` without their prefix, those for
+    other kinds left out, every other key as it is."""
+    prefixes = tuple(f"{k}.{REFERENCE_KIND.split('.')[0]}." for k in _POSITION_KINDS)
+    mine = f"{kind}."
+    out = {}
+    for key, value in meta.items():
+        if key.startswith(prefixes):
+            if key.startswith(mine):
+                out[key[len(mine) :]] = value
+        else:
+            out[key] = value
+    return out
+
+
+_POSITION_KINDS = ("gps_position", "onboard_estimate", "truth")
 
 
 @dataclass

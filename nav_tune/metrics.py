@@ -31,7 +31,15 @@ import numpy.typing as npt
 from scipy.spatial.transform import Rotation, Slerp
 from scipy.stats import chi2
 
-from nav_tune.estimation import F64, SENSOR_DIMS, STATUS_NAMES, InnovationColumns
+from nav_tune.estimation import (
+    ACCEPTED,
+    F64,
+    GATE_REJECTED,
+    SENSOR_DIMS,
+    STATUS_NAMES,
+    InnovationColumns,
+    gate_rejected,
+)
 from nav_tune.log import HEIGHT_IS_LOG_DATUM, ONBOARD_ORIGIN_IS_LOG_ORIGIN
 
 log = logging.getLogger(__name__)
@@ -224,8 +232,11 @@ def _status_name(code: int) -> str:
 def sensor_summary(innov: InnovationColumns) -> dict[str, Any]:
     """Update counts and NIS statistics of one sensor.
 
-    ``updates`` records, ``accepted``, ``rejected`` (by the gate), ``other`` (count per
-    other status name, those seen only), ``mean_nis`` over accepted updates and
+    ``updates`` records, ``accepted``, ``rejected`` (by a gate, wholly or in part:
+    :func:`nav_tune.estimation.gate_rejected`, so a GPS fix whose height alone was rejected,
+    or that reset the state, counts), ``rejected_by`` (the rejected records' count per
+    status name: rejected_gate, rejected_vertical, rejected_horizontal, reset; those seen
+    only), ``other`` (count per status name of the rest, those seen only), ``mean_nis`` over accepted updates and
     ``nis_95_fraction``: the fraction of accepted NIS below the chi-square 95 % quantile
     for ``nis_dof`` = the sensor's dimension (expected 0.95 for a consistent filter).
     Both are over accepted updates only, so a tight gate biases them (mean low, fraction
@@ -241,8 +252,15 @@ def sensor_summary(innov: InnovationColumns) -> dict[str, Any]:
     return {
         "updates": len(status),
         "accepted": by_code.get(0, 0),
-        "rejected": by_code.get(1, 0),
-        "other": {_status_name(c): k for c, k in sorted(by_code.items()) if c not in (0, 1)},
+        "rejected": int(gate_rejected(status.astype(np.uint8)).sum()),
+        "rejected_by": {
+            _status_name(c): k for c, k in sorted(by_code.items()) if c in GATE_REJECTED
+        },
+        "other": {
+            _status_name(c): k
+            for c, k in sorted(by_code.items())
+            if c != ACCEPTED and c not in GATE_REJECTED
+        },
         "mean_nis": float(np.mean(nis)) if len(nis) else None,
         "nis_dof": dim,
         "nis_95_fraction": float(np.mean(nis < chi2.ppf(0.95, dim))) if len(nis) else None,

@@ -20,8 +20,8 @@ import numpy as np
 
 from nav_tune.estimatefile import SOURCE as ESTIMATE_SOURCE
 from nav_tune.estimatefile import estimate_log, estimate_stream
-from nav_tune.estimation import InitialState, ReplayInputs, ReplayResult
-from nav_tune.log import Log, Stream
+from nav_tune.estimation import RESET, InitialState, ReplayInputs, ReplayResult
+from nav_tune.log import HEIGHT_WHY, ORIGIN_WHY, Log, Stream
 from nav_tune.metrics import (
     consistency,
     errors_against,
@@ -93,12 +93,14 @@ def _comparable(summary: dict[str, Any], *streams: Stream) -> dict[str, Any]:
     for stream in streams:
         frame = position_frame(stream)
         if frame == "unknown":
-            why = f"the {stream.name} positions are about an origin the log does not give"
+            why = stream.meta.get(
+                ORIGIN_WHY, f"the {stream.name} positions are about an origin the log does not give"
+            )
             return not_comparable(summary, frame, why)
     for stream in streams:
         frame = position_frame(stream)
         if frame == "horizontal":
-            why = stream.meta.get("height_datum", f"the {stream.name} heights are on another datum")
+            why = stream.meta.get(HEIGHT_WHY, f"the {stream.name} heights are on another datum")
             return not_comparable(summary, frame, why)
     return summary
 
@@ -145,6 +147,30 @@ def input_warnings(inputs: ReplayInputs, *, log: bool = True) -> list[str]:
     return out
 
 
+# Reset times listed in a warning before it says "and n more".
+MAX_LISTED_RESETS: Final = 5
+
+
+def reset_warnings(result: ReplayResult, *, log: bool = True) -> list[str]:
+    """One warning per aid source whose gate rejected it for longer than ``[gps]
+    reset_timeout_s`` and whose state the filter then reset to the measurement (status
+    ``reset``), naming when (filter seconds, arrival times). ``log``: also logged."""
+    out = []
+    for name, innov in result.innovations.items():
+        t = np.asarray(innov.t_s)[np.asarray(innov.status) == RESET]
+        if len(t) == 0:
+            continue
+        listed = ", ".join(f"{v:.2f}" for v in t[:MAX_LISTED_RESETS])
+        more = f" and {len(t) - MAX_LISTED_RESETS} more" if len(t) > MAX_LISTED_RESETS else ""
+        out.append(
+            f"{name}: rejected by its gate for longer than [gps] reset_timeout_s, reset to "
+            f"the measurement {len(t)} time(s), at t = {listed}{more} s"
+        )
+    for w in out if log else ():
+        logger.warning("%s", w)
+    return out
+
+
 def summarize(
     log: Log, result: ReplayResult, inputs: ReplayInputs, init: InitialState, wall_s: float,
     *, log_warnings: bool = True,
@@ -160,6 +186,7 @@ def summarize(
         "warnings": [
             *input_warnings(inputs, log=log_warnings),
             *([init.fallback] if init.fallback else []),
+            *reset_warnings(result, log=log_warnings),
         ],
         "duration_s": duration_s,
         "imu_stream": inputs.imu_stream,

@@ -25,7 +25,24 @@ for the documented one. Fields used, after conversion:
   after the other, never together, so one stream per sampled IMU instance, named after
   the regular IMU streams (``imu.3`` for the first), holds both: accel columns are NaN on
   gyro samples and gyro columns NaN on accel samples. Meta ``segment: batch``,
-  ``imu_instance``, ``sample_rate_hz``; t_ns is each sample's own time.
+  ``imu_instance``, ``sample_rate_hz``, ``samples`` (what they are, by INS_LOG_BAT_OPT),
+  the layout (``batches``, ``batch_length_s``, ``batch_gap_s``: median gap between a
+  sensor's consecutive batches) and ``continuous_stretches``/``continuous_s``; t_ns is
+  each sample's own time. Where accel and gyro batches are both continuous
+  (parsers/imu_batches.py), those stretches follow as one more IMU stream per instance
+  (meta ``segment: continuous batches``, ``gaps``): gyro sample times, accel linearly
+  interpolated onto them. ArduPilot's own sampler never writes such a layout (it fills
+  one sensor's batch at a time, accel then gyro); other writers may.
+* Raw IMU samples (LOG_BITMASK bit 19, IMU_RAW: ``ACC`` and ``GYR`` with instance ``I``;
+  older firmware ``ACC1``…``ACC3``/``GYR1``…``GYR3``): SampleUS (µs, the sample's own
+  boot-clock time; a message whose TimeUS is before it or over 1 s after it is corrupt),
+  AccX..Z m/s², GyrX..Z rad/s, body FRD, at the backend rate before the INS low-pass and
+  notch filters. Accelerometer and gyro are separate messages at their own rates and
+  times: one IMU stream per instance with both, numbered after the batch streams, holds
+  the stretches where both are continuous (parsers/imu_batches.py) on the gyro's times,
+  the accelerometer linearly interpolated (meta ``segment: raw samples``,
+  ``sample_rate_hz``, ``accel_rate_hz``, ``log_delay_s`` (median TimeUS − SampleUS),
+  ``continuous_stretches``, ``gaps``, ``note``: the vibration they carry).
 * MAG (``I``; ``MAG``/``MAG2``/``MAG3``): MagX..Z mGauss → T, body frame with the
   autopilot's offsets, scaling and motor compensation applied.
 * BARO (``I``; ``BARO``/``BAR2``/``BAR3``): Press Pa, Temp cdegC → °C; ``sensor_time_ns``
@@ -122,7 +139,7 @@ import tempfile
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 import numpy.typing as npt
@@ -132,20 +149,26 @@ from pymavlink import DFReader
 from nav_tune import vehicle as vf
 from nav_tune.errors import FormatError
 from nav_tune.log import (
+    ELLIPSOID,
     FIX_2D,
     FIX_3D,
     HEIGHT_IS_LOG_DATUM,
+    MSL,
+    NED,
+    NED_UNSTATED,
     ONBOARD_ORIGIN_IS_LOG_ORIGIN,
     AnyArray,
     Log,
     Origin,
     PortStats,
+    PositionReference,
     Stream,
     sorted_stream,
 )
 from nav_tune.parsers import logformats
 from nav_tune.parsers.assemble import HEIGHT_DATUM_TOLERANCE_M, height_offset_from_gps_m
 from nav_tune.parsers.base import warn_damage
+from nav_tune.parsers.imu_batches import Stretches, continuous_stretches
 from nav_tune.parsers.mavlink_columns import euler_to_quaternion
 from nav_tune.progress import Advance
 
@@ -399,6 +422,8 @@ _REQUIRED: dict[str, tuple[str, ...]] = {
     "ORGN": ("Lat", "Lng", "Alt"),
     "ISBH": ("N", "type", "instance", "mul", "smp_cnt", "SampleUS", "smp_rate"),
     "ISBD": ("N", "seqno", "x", "y", "z"),
+    "ACC": ("SampleUS", "AccX", "AccY", "AccZ"),
+    "GYR": ("SampleUS", "GyrX", "GyrY", "GyrZ"),
     "PARM": ("Name", "Value"),
     "FMTU": ("FmtType", "UnitIds", "MultIds"),
     "XKQ": ("Q1", "Q2", "Q3", "Q4"),
@@ -760,8 +785,93 @@ def _imu_streams(dfl: _DataFlash) -> list[Stream]:
     return out
 
 
-def _batch_streams(dfl: _DataFlash, first: int) -> list[Stream]:
-    """High-rate IMU batches (ISBH/ISBD), one stream per sampled IMU instance."""
+# INS_LOG_BAT_OPT (ArduPilot's BatchSampler options) → what its batch samples are.
+_BATCH_SAMPLES: Final = {
+    0: "raw sensor samples at the backend rate, before the INS filters (INS_LOG_BAT_OPT 0)",
+    1: "raw sensor samples at the full sensor rate, before the INS filters (INS_LOG_BAT_OPT 1)",
+    2: "post-filter samples (INS_*_FILTER low-pass and notches applied) at the backend rate "
+    "(INS_LOG_BAT_OPT 2)",
+}
+_PRE_POST_FILTER: Final = 4  # INS_LOG_BAT_OPT bit 2: pre- and post-filter batches of one sensor
+_GAPS_LISTED: Final = 5  # gaps between continuous stretches named one by one in meta "gaps"
+
+
+def _batch_samples(params: Mapping[str, float]) -> str:
+    """What ArduPilot's batch samples are, by INS_LOG_BAT_OPT (post-filter wins over
+    sensor rate, as BatchSampler::update_doing_sensor_rate_logging decides)."""
+    if "INS_LOG_BAT_OPT" not in params:
+        return "not stated (the log has no INS_LOG_BAT_OPT)"
+    opt = int(params["INS_LOG_BAT_OPT"])
+    if opt & _PRE_POST_FILTER:
+        return f"pre- and post-filter batches of each sensor (INS_LOG_BAT_OPT {opt})"
+    return _BATCH_SAMPLES[2 if opt & 2 else opt & 1]
+
+
+def _batch_layout(head: _Table, stretches: Stretches) -> dict[str, str]:
+    """How one IMU's batches lie in time (meta of its batch stream): how many, the median
+    batch length (s) and the median gap (s) from the last sample of a batch to the first
+    of the next batch of the same sensor (one sample period when they abut), from
+    SampleUS, smp_cnt and smp_rate; and the stretches where accelerometer and gyro are
+    both continuous (count, total s)."""
+    start_s = head.col("SampleUS").astype(np.float64) * 1e-6
+    length_s = (head.col("smp_cnt").astype(np.float64) - 1) / head.col("smp_rate").astype(
+        np.float64
+    )
+    gaps = []
+    for sensor in (0, 1):
+        sel = head.col("type") == sensor
+        order = np.argsort(start_s[sel], kind="stable")
+        first, last = start_s[sel][order], (start_s + length_s)[sel][order]
+        gaps.append(first[1:] - last[:-1])
+    gap = np.concatenate(gaps)
+    return {
+        "batches": str(len(head)),
+        "batch_length_s": f"{float(np.median(length_s)):.4g}" if len(head) else "",
+        "batch_gap_s": f"{float(np.median(gap)):.4g}" if len(gap) else "",
+        "continuous_stretches": str(len(stretches.spans_ns)),
+        "continuous_s": f"{stretches.covered_s:.3f}",
+    }
+
+
+def _stretch_columns(stretches: Stretches) -> dict[str, AnyArray]:
+    """IMU stream columns of ``stretches``: gyro sample times (ns), accel m/s², gyro rad/s."""
+    cols: dict[str, AnyArray] = {"t_ns": stretches.t_ns}
+    for k, a in enumerate("xyz"):
+        cols[f"accel_{a}_mps2"] = stretches.accel[:, k]
+        cols[f"gyro_{a}_radps"] = stretches.gyro[:, k]
+    return cols
+
+
+def _stretch_meta(stretches: Stretches) -> dict[str, str]:
+    """How many continuous stretches, the time they cover (s) and the gaps between them
+    (boot-clock seconds), as the meta of a stream of ``stretches``."""
+    gaps = [f"{a * 1e-9:.3f}–{b * 1e-9:.3f} s" for a, b in stretches.gaps_ns.tolist()]
+    if len(gaps) > _GAPS_LISTED:  # the words go into the summary: the first few and a count
+        gaps = [*gaps[:_GAPS_LISTED], f"… {len(gaps)} gaps in all"]
+    return {
+        "continuous_stretches": str(len(stretches.spans_ns)),
+        "continuous_s": f"{stretches.covered_s:.3f}",
+        "gaps": "; ".join(gaps),
+    }
+
+
+def _continuous_stream(name: str, batch: Stream, stretches: Stretches, samples: str) -> Stream:
+    """The continuous stretches of one IMU's batches as an IMU stream: gyro sample times,
+    the accelerometer linearly interpolated onto them (parsers/imu_batches.py)."""
+    meta = {
+        "segment": "continuous batches",
+        "imu_instance": batch.meta["imu_instance"],
+        "samples": samples,
+        "time_reference": "gyro sample times of the batches; accelerometer linearly interpolated",
+        "source": f"ISBH/ISBD continuous stretches ({batch.name})",
+        **_stretch_meta(stretches),
+    }
+    return Stream(name, _stretch_columns(stretches), meta)
+
+
+def _batch_streams(dfl: _DataFlash, first: int, params: Mapping[str, float]) -> list[Stream]:
+    """High-rate IMU batches (ISBH/ISBD), one stream per sampled IMU instance, then one
+    stream per instance of the stretches where its batches are continuous (if any)."""
     head, body = dfl.table("ISBH"), dfl.table("ISBD")
     if head is None or body is None:
         return []
@@ -777,29 +887,160 @@ def _batch_streams(dfl: _DataFlash, first: int) -> list[Stream]:
     k = (body.col("seqno").astype(np.int64)[:, None] * 32 + np.arange(32)).reshape(-1)
     rate, mul = per_sample("smp_rate").astype(np.float64), per_sample("mul").astype(np.float64)
     use = (k < per_sample("smp_cnt")) & (mul > 0) & (rate > 0)
-    imu, sensor = per_sample("instance")[use], per_sample("type")[use]
-    t_us = per_sample("SampleUS")[use].astype(np.float64) + k[use] * 1e6 / rate[use]
-    xyz = [body.raw[a].reshape(-1)[use] / mul[use] for a in "xyz"]
+    imu, sensor, rate = per_sample("instance")[use], per_sample("type")[use], rate[use]
+    t_us = per_sample("SampleUS")[use].astype(np.float64) + k[use] * 1e6 / rate
+    xyz = np.stack([body.raw[a].reshape(-1)[use] / mul[use] for a in "xyz"], axis=1)
+    samples = _batch_samples(params)
     out: list[Stream] = []
+    continuous: list[tuple[Stream, Stretches]] = []
     for inst in np.unique(head.col("instance")[idx]).tolist():
         sel = imu == inst
         if not sel.any():
             continue
         accel, gyro = sensor[sel] == 0, sensor[sel] == 1
         cols: dict[str, AnyArray] = {"t_ns": np.round(t_us[sel] * 1000).astype(np.int64)}
-        for a, v in zip("xyz", xyz, strict=True):
+        for a, v in zip("xyz", xyz.T, strict=True):
             cols[f"accel_{a}_mps2"] = np.where(accel, v[sel], np.nan)
             cols[f"gyro_{a}_radps"] = np.where(gyro, v[sel], np.nan)
+        stretches = _stretches(cols["t_ns"], sensor[sel], xyz[sel], rate[sel], params)
         meta = {
             "segment": "batch",
             "imu_instance": str(inst),
-            "sample_rate_hz": f"{float(np.median(rate[use][sel])):.6g}",
+            "sample_rate_hz": f"{float(np.median(rate[sel])):.6g}",
+            "samples": samples,
             "time_reference": "autopilot boot time of each sample (ISBH SampleUS + k/smp_rate)",
             "columns": "accel NaN on gyro-batch samples, gyro NaN on accel-batch samples",
             "source": "ISBH/ISBD",
+            **_batch_layout(head.rows(head.col("instance") == inst), stretches),
         }
         out.append(_sorted(_name("imu", first + len(out)), cols, meta))
+        if len(stretches.t_ns):
+            continuous.append((out[-1], stretches))
+    for batch, stretches in continuous:
+        out.append(_continuous_stream(_name("imu", first + len(out)), batch, stretches, samples))
     return out
+
+
+def _stretches(
+    t_ns: I64, sensor: AnyArray, xyz: AnyArray, rate: AnyArray, params: Mapping[str, float]
+) -> Stretches:
+    """Where one IMU's accel (type 0) and gyro (type 1) batches are both continuous. None
+    with pre- and post-filter batches: two batches of one sensor then cover the same
+    time with different samples, and nothing in ISBH says which is which."""
+    known = (sensor == 0) | (sensor == 1)
+    if int(params.get("INS_LOG_BAT_OPT", 0)) & _PRE_POST_FILTER:
+        known[:] = False
+    return continuous_stretches(t_ns[known], sensor[known] == 1, xyz[known], rate[known])
+
+
+# A raw sample is logged as the backend reads it: TimeUS (logging time) minus SampleUS (the
+# sample's own time) beyond this, or negative, is a corrupt message, not a slow logger.
+_RAW_MAX_DELAY_US: Final = 1_000_000
+RAW_VIBRATION_NOTE: Final = (
+    "raw samples carry the vibration the onboard filter's IMU did not (it sees them through "
+    "the INS low-pass and notch filters): the replay's process noise may need tuning "
+    "(nav-tune tune fits it)"
+)
+
+
+def _raw_instances(dfl: _DataFlash, prefix: str) -> list[tuple[int, _Table]]:
+    """(instance, messages) of IMU_RAW's ``ACC``/``GYR`` (field ``I``), or of the older
+    numbered ``ACC1``/``ACC2``/``ACC3`` (instance 0, 1, 2)."""
+    table = dfl.table(prefix)
+    if table is not None and table.has("I"):
+        return _instances(dfl, (prefix,), "I")
+    return _instances(dfl, tuple(f"{prefix}{k}" for k in (1, 2, 3)), "I")
+
+
+@dataclass(frozen=True)
+class _RawSensor:
+    """One sensor's raw samples: their own times (ns, boot clock), values (n×3, SI, body
+    FRD), the sensor's rate (Hz, from the median sample spacing), the message name, the
+    median logging delay TimeUS − SampleUS (s)."""
+
+    t_ns: I64
+    xyz: F64
+    rate_hz: float
+    message: str
+    delay_s: float
+
+
+def _raw_sensor(dfl: _DataFlash, t: _Table, column: str) -> _RawSensor | None:
+    """The plausible raw samples of one ACC/GYR table (``column`` "Acc" or "Gyr"); None
+    when fewer than two are left or the layout has no SampleUS."""
+    if not t._integer("SampleUS"):
+        return None
+    sample_us, time_us = t.raw["SampleUS"].astype(np.int64), t.t_ns() // 1000
+    xyz = np.stack([t.si(f"{column}{a}") for a in "XYZ"], axis=1)
+    delay_us = time_us - sample_us
+    keep = (delay_us >= 0) & (delay_us <= _RAW_MAX_DELAY_US) & np.isfinite(xyz).all(axis=1)
+    dfl.implausible += int((~keep).sum())
+    if np.count_nonzero(keep) < 2:
+        return None
+    t_ns = sample_us[keep] * 1000
+    spacing = np.diff(np.sort(t_ns)).astype(np.float64)
+    if not (spacing > 0).any():
+        return None
+    period_ns = float(np.median(spacing[spacing > 0]))
+    return _RawSensor(
+        t_ns=t_ns,
+        xyz=xyz[keep],
+        rate_hz=1e9 / period_ns,
+        message=t.name,
+        delay_s=float(np.median(delay_us[keep])) * 1e-6,
+    )
+
+
+def _raw_streams(dfl: _DataFlash, first: int) -> list[Stream]:
+    """IMU_RAW (LOG_BITMASK bit 19): every accelerometer and gyro sample as ACC/GYR, one
+    IMU stream per instance with both, named after the IMU and batch streams (``first``:
+    the number of the first): the stretches where both are continuous, on the gyro's
+    SampleUS times with the accelerometer interpolated (parsers/imu_batches.py); gaps are
+    listed in meta ``gaps``, never bridged. An instance with no such stretch gets a warning."""
+    accels = dict(_raw_instances(dfl, "ACC"))
+    out: list[Stream] = []
+    for inst, gyr in _raw_instances(dfl, "GYR"):
+        if inst not in accels:
+            continue
+        accel, gyro = _raw_sensor(dfl, accels[inst], "Acc"), _raw_sensor(dfl, gyr, "Gyr")
+        if accel is None or gyro is None:
+            continue
+        stretches = continuous_stretches(
+            np.concatenate([accel.t_ns, gyro.t_ns]),
+            np.repeat([False, True], [len(accel.t_ns), len(gyro.t_ns)]),
+            np.concatenate([accel.xyz, gyro.xyz]),
+            np.repeat([accel.rate_hz, gyro.rate_hz], [len(accel.t_ns), len(gyro.t_ns)]),
+        )
+        if not len(stretches.t_ns):
+            log.warning(
+                "%s/%s (IMU instance %d): no stretch with accelerometer and gyro both "
+                "continuous; not an IMU stream",
+                accel.message, gyro.message, inst,
+            )  # fmt: skip
+            continue
+        meta = _raw_meta(inst, accel, gyro, stretches)
+        out.append(Stream(_name("imu", first + len(out)), _stretch_columns(stretches), meta))
+    return out
+
+
+def _raw_meta(
+    inst: int, accel: _RawSensor, gyro: _RawSensor, stretches: Stretches
+) -> dict[str, str]:
+    """What a raw IMU stream holds (module docstring)."""
+    return {
+        "segment": "raw samples",
+        "imu_instance": str(inst),
+        "samples": f"raw sensor samples at {gyro.rate_hz:.6g} Hz, before the INS low-pass "
+        "and notch filters (LOG_BITMASK bit 19, IMU_RAW)",
+        "note": RAW_VIBRATION_NOTE,
+        "source": f"{accel.message}/{gyro.message}",
+        "sample_rate_hz": f"{gyro.rate_hz:.6g}",
+        "accel_rate_hz": f"{accel.rate_hz:.6g}",
+        "time_reference": "gyro SampleUS (each sample's own time, autopilot boot clock); "
+        "accelerometer linearly interpolated",
+        "log_delay_s": f"{max(accel.delay_s, gyro.delay_s):.6f}",
+        **_stretch_meta(stretches),
+    }
 
 
 def _mag_streams(dfl: _DataFlash) -> list[Stream]:
@@ -1012,7 +1253,8 @@ def _origin(dfl: _DataFlash, fixes: Sequence[_Fix]) -> tuple[Origin | None, str]
             i = int(np.argmax(ok))
             if len(np.unique(np.stack([lat[ok], lon[ok], alt[ok]]), axis=1).T) > 1:
                 log.warning("%s: the EKF origin changes during the log; using the first", dfl.path)
-            return Origin(float(lat[i]), float(lon[i]), float(alt[i] - und)), "ORGN"
+            datum = ELLIPSOID if any(math.isfinite(f.undulation_m) for f in fixes) else MSL
+            return Origin(float(lat[i]), float(lon[i]), float(alt[i] - und), datum), "ORGN"
     first: tuple[int, Origin] | None = None
     for f in fixes:
         three_d = np.flatnonzero(f.columns["fix_type"] >= FIX_3D)
@@ -1021,7 +1263,12 @@ def _origin(dfl: _DataFlash, fixes: Sequence[_Fix]) -> tuple[Origin | None, str]
             c = f.columns
             cand = (
                 int(f.t_ns[i]),
-                Origin(float(c["lat_deg"][i]), float(c["lon_deg"][i]), float(c["height_m"][i])),
+                Origin(
+                    float(c["lat_deg"][i]),
+                    float(c["lon_deg"][i]),
+                    float(c["height_m"][i]),
+                    ELLIPSOID if math.isfinite(f.undulation_m) else MSL,
+                ),
             )
             first = cand if first is None or cand[0] < first[0] else first
     return (first[1], "first 3-D GPS fix") if first is not None else (None, "none")
@@ -1330,9 +1577,20 @@ def _imu_of_core(params: Mapping[str, float], core: _Core) -> str | None:
 
 
 def _estimate_streams(
-    dfl: _DataFlash, cores: Sequence[_Core], params: Mapping[str, float], origin_source: str
+    dfl: _DataFlash,
+    cores: Sequence[_Core],
+    params: Mapping[str, float],
+    origin: Origin | None,
+    origin_source: str,
 ) -> list[Stream]:
     out = []
+    reference = (
+        PositionReference(NED, origin.height_datum, origin, note="PN/PE/PD about ORGN")
+        if origin is not None and origin_source == "ORGN"
+        else PositionReference(
+            NED_UNSTATED, None, note="PN/PE/PD about an EKF origin the log does not give (no ORGN)"
+        )
+    )
     for n, core in enumerate(cores):
         s = core.state
         t_ns = s.t_ns()
@@ -1359,6 +1617,7 @@ def _estimate_streams(
                 else "the EKF origin, which this log does not give (no ORGN): not the log origin"
             ),
             ONBOARD_ORIGIN_IS_LOG_ORIGIN: "true" if origin_source == "ORGN" else "false",
+            **reference.to_meta(),
         }
         imu = _imu_of_core(params, core)
         if imu is not None:
@@ -1623,15 +1882,17 @@ def _log_of(dfl: _DataFlash) -> Log:
     first_batch = max((int(s.meta["instance"]) for s in imu), default=-1) + 1
     cores = _all_cores(dfl, params)
     gps = _gps_streams(dfl, fixes, origin)
+    batches = _batch_streams(dfl, first_batch, params)
     streams = [
         *imu,
-        *_batch_streams(dfl, first_batch),
+        *batches,
+        *_raw_streams(dfl, first_batch + len(batches)),
         *gps,
         *_mag_streams(dfl),
         *_baro_streams(dfl),
         *_power_streams(dfl),
         *_range_streams(dfl, params),
-        *_estimate_streams(dfl, cores, params, origin_source),
+        *_estimate_streams(dfl, cores, params, origin, origin_source),
         *_innovation_streams(dfl, cores, params),
         *_truth_streams(
             dfl, fixes, origin, next((s for s in gps if s.name == "gps_position"), None)

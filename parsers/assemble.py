@@ -3,7 +3,9 @@
 Records are grouped by (port, kind, instance). Stream names are given per
 kind in order of (port order, instance): the first group of a kind is
 ``kind``, the next ``kind.1`` and so on. Geodetic positions are projected onto
-the local NED tangent plane about the log origin with pymap3d.
+the local NED tangent plane about the log origin with pymap3d; a stream whose meta
+declares its :class:`~nav_tune.log.PositionReference` is referred to the log origin by
+:func:`refer_to_log_origin`, the one place that converts between references.
 """
 
 from __future__ import annotations
@@ -18,14 +20,23 @@ import numpy.typing as npt
 import pymap3d
 
 from nav_tune.log import (
+    ELLIPSOID,
     FIX_2D,
     FIX_3D,
+    HEIGHT_IS_LOG_DATUM,
+    HEIGHT_WHY,
     KINDS,
+    MSL,
+    NED,
+    ONBOARD_ORIGIN_IS_LOG_ORIGIN,
+    ORIGIN_WHY,
     AnyArray,
     Log,
     Origin,
+    PositionReference,
     Stream,
     instance_name,
+    own_meta,
     sorted_stream,
 )
 from nav_tune.parsers.records import Columns, Decoded, Record, record_kind
@@ -70,7 +81,12 @@ class StreamAssembler:
         for key, items in self._groups.items():
             found = _first_position(key[1], items)
             if found is not None:
-                candidates.append((found[0], found[1], key, found[2]))
+                reference = PositionReference.from_meta(own_meta(key[1], self._group_meta[key]))
+                datum = reference.height_datum if reference is not None else None
+                origin = Origin(
+                    found[2].lat_deg, found[2].lon_deg, found[2].height_m, datum or ELLIPSOID
+                )
+                candidates.append((found[0], found[1], key, origin))
         return min(candidates, key=lambda c: c[:3])[3] if candidates else None
 
     def build(self, log: Log) -> None:
@@ -164,6 +180,7 @@ def _to_stream(
     """One group's stream: its blocks concatenated (each column cast to its declared
     dtype by :class:`Stream`), pn/pe/pd (m) about ``origin``, sorted by t_ns."""
     kind = name.split(".", 1)[0]
+    meta = own_meta(kind, meta)
     blocks = list(_iter_blocks(items))
     columns: dict[str, Any] = {}
     for n in [*(k for k in blocks[0] if k != "sensor_time_ns"), "sensor_time_ns"]:
@@ -172,7 +189,11 @@ def _to_stream(
             continue  # some record carries none: no sensor_time_ns column
         columns[n] = parts[0] if len(parts) == 1 else np.concatenate([np.asarray(p) for p in parts])
     if kind in _GEODETIC_KINDS:
-        add_ned(columns, origin)
+        reference = PositionReference.from_meta(meta)
+        if reference is None:
+            add_ned(columns, origin)
+        else:
+            meta = {**meta, **refer_to_log_origin(columns, reference, origin)}
     if kind in ("onboard_estimate", "truth") and bool(
         np.all(np.isnan(np.asarray(columns["lat_deg"], dtype=float)))
     ):
@@ -182,8 +203,12 @@ def _to_stream(
     return sorted_stream(name, {k: v for k, v in columns.items() if k in known}, meta)
 
 
-def add_ned(columns: dict[str, Any], origin: Origin | None) -> None:
-    """Fill pn/pe/pd from lat/lon/height where the latter are finite."""
+def add_ned(
+    columns: dict[str, Any], origin: Origin | None, out: dict[str, Any] | None = None
+) -> None:
+    """Fill pn/pe/pd (m, NED about ``origin``) of ``out`` (default: ``columns``) from the
+    lat/lon/height of ``columns`` where the latter are finite (heights on the origin's
+    datum)."""
     lat = np.asarray(columns["lat_deg"], dtype=float)
     lon = np.asarray(columns["lon_deg"], dtype=float)
     h = np.asarray(columns["height_m"], dtype=float)
@@ -197,7 +222,111 @@ def add_ned(columns: dict[str, Any], origin: Origin | None) -> None:
         )
         pn, pe, pd = pn.copy(), pe.copy(), pd.copy()
         pn[geo], pe[geo], pd[geo] = n, e, d
+    target = columns if out is None else out
+    target["pn_m"], target["pe_m"], target["pd_m"] = pn, pe, pd
+
+
+def height_shift_m(
+    from_datum: str | None, to_datum: str, undulation_m: float | None
+) -> float | None:
+    """What to add (m) to a height above ``from_datum`` to have it above ``to_datum``:
+    0 on the same datum, ±N across MSL and the ellipsoid with the undulation N (ellipsoid −
+    MSL) the log states; None when the log does not say enough (an unknown datum, or no
+    undulation: a guessed geoid would be a wrong number)."""
+    if from_datum is None:
+        return None
+    if from_datum == to_datum:
+        return 0.0
+    if undulation_m is None:
+        return None
+    return undulation_m if (from_datum, to_datum) == (MSL, ELLIPSOID) else -undulation_m
+
+
+def refer_to_log_origin(
+    columns: dict[str, Any], reference: PositionReference, origin: Origin | None
+) -> dict[str, str]:
+    """Fill pn/pe/pd (m) of a position stream's ``columns`` about the log ``origin`` from
+    what ``reference`` says they are about, in place, and return the meta flags of what it
+    cannot convert (:data:`~nav_tune.log.ONBOARD_ORIGIN_IS_LOG_ORIGIN` "false" and
+    :data:`~nav_tune.log.HEIGHT_IS_LOG_DATUM` "false", each with its reason), so that the
+    comparisons say "not comparable" instead of giving a wrong number.
+
+    Rows with lat/lon/height: heights moved onto the origin's datum (:func:`height_shift_m`),
+    then projected with pymap3d. Rows with NED only: about the stated origin (kind "ned")
+    through geodetic (pymap3d ``ned2geodetic`` about it, its height moved onto the log
+    origin's datum, ``geodetic2ned`` about the log origin); about an origin the log does not
+    give (kinds "ned-unstated", "unknown") they stay as logged and are flagged."""
+    n = len(columns["t_ns"])
+    lat = np.asarray(columns.get("lat_deg", np.full(n, np.nan)), dtype=float)
+    geo = np.isfinite(lat)
+    local = ~geo & np.isfinite(np.asarray(columns.get("pn_m", np.full(n, np.nan)), dtype=float))
+    flags: dict[str, str] = {}
+    if local.any() and (reference.kind != NED or reference.origin is None):
+        flags[ONBOARD_ORIGIN_IS_LOG_ORIGIN] = "false"
+        flags[ORIGIN_WHY] = (
+            f"NED about an origin the log does not give ({reference.note or reference.kind})"
+        )
+    if "lat_deg" in columns:
+        _geodetic_about(columns, geo, reference, origin, flags)
+    if origin is not None and local.any() and reference.origin is not None:
+        flags.update(_ned_about(columns, local, reference.origin, origin, reference))
+    return flags
+
+
+def _geodetic_about(
+    columns: dict[str, Any],
+    geo: npt.NDArray[np.bool_],
+    reference: PositionReference,
+    origin: Origin | None,
+    flags: dict[str, str],
+) -> None:
+    """pn/pe/pd (m) of the rows with lat/lon/height about ``origin``, heights moved onto
+    its datum; the height flag into ``flags`` where they cannot be."""
+    if origin is None:
+        add_ned(columns, None)
+        return
+    shift = height_shift_m(reference.height_datum, origin.height_datum, reference.undulation_m)
+    h = np.asarray(columns["height_m"], dtype=float)
+    add_ned({**columns, "height_m": h + (shift or 0.0)}, origin, out=columns)
+    if shift is None and geo.any():
+        flags.update(_height_flag(reference.height_datum, origin, reference))
+
+
+def _ned_about(
+    columns: dict[str, Any],
+    rows: npt.NDArray[np.bool_],
+    stated: Origin,
+    origin: Origin,
+    reference: PositionReference,
+) -> dict[str, str]:
+    """pn/pe/pd of ``rows`` (about ``stated``, heights on its datum) about ``origin``."""
+    shift = height_shift_m(stated.height_datum, origin.height_datum, reference.undulation_m)
+    if (stated.lat_deg, stated.lon_deg) == (origin.lat_deg, origin.lon_deg) and (
+        shift is not None and abs(stated.height_m + shift - origin.height_m) < 1e-6
+    ):
+        return {}  # the same point on two datums: the rows are about the log origin already
+    pn, pe, pd = (np.array(columns[k], dtype=float) for k in ("pn_m", "pe_m", "pd_m"))
+    lat, lon, h = pymap3d.ned2geodetic(
+        pn[rows], pe[rows], pd[rows], stated.lat_deg, stated.lon_deg, stated.height_m
+    )
+    n, e, d = pymap3d.geodetic2ned(
+        lat, lon, h + (shift or 0.0), origin.lat_deg, origin.lon_deg, origin.height_m
+    )
+    pn[rows], pe[rows], pd[rows] = n, e, d
     columns["pn_m"], columns["pe_m"], columns["pd_m"] = pn, pe, pd
+    return {} if shift is not None else _height_flag(stated.height_datum, origin, reference)
+
+
+def _height_flag(datum: str | None, origin: Origin, reference: PositionReference) -> dict[str, str]:
+    """The flag and reason of heights that cannot be moved onto the log origin's datum."""
+    what = (
+        f"heights above {datum}" if datum is not None else "heights on a datum the log does not say"
+    )
+    return {
+        HEIGHT_IS_LOG_DATUM: "false",
+        HEIGHT_WHY: f"{what}, the log origin's above {origin.height_datum}, and no geoid "
+        f"undulation in the log to convert them ({reference.note or reference.kind})",
+    }
 
 
 # A stream whose heights sit further than this from the GPS's (median over the fixes) is on

@@ -37,7 +37,7 @@ import numpy as np
 import numpy.typing as npt
 
 from nav_tune.errors import FormatError
-from nav_tune.log import PortStats
+from nav_tune.log import REFERENCE_KIND, PortStats, PositionReference
 from nav_tune.parsers.records import Decoded, Record, records_of
 
 IntArray = npt.NDArray[np.int64]
@@ -75,6 +75,15 @@ class Decoder(abc.ABC):
         # IMU stream is bias-corrected); ingest copies them into every stream's meta.
         self.stream_meta: dict[str, str] = {}
         self._finished = False
+
+    def declare_reference(
+        self, kind: str, reference: PositionReference, *, replace: bool = False
+    ) -> None:
+        """Declare the reference of this port's ``kind`` positions in :attr:`stream_meta`
+        (the first declaration stands unless ``replace``: one that says less, e.g. MSL
+        heights without their undulation, replaces one that said more)."""
+        if replace or f"{kind}.{REFERENCE_KIND}" not in self.stream_meta:
+            self.stream_meta.update(reference.to_port_meta(kind))
 
     def feed(self, data: bytes, t_ns: int) -> list[Record]:
         """Decode one chunk received at host time ``t_ns``; return the records it completed."""

@@ -126,7 +126,18 @@ from pynmeagps import NMEAMessage, NMEAReader
 from pyrtcm import RTCMReader
 from pyubx2 import UBXReader
 
-from nav_tune.log import FIX_2D, FIX_3D, FIX_DGPS, FIX_NONE, FIX_RTK_FIXED, FIX_RTK_FLOAT
+from nav_tune.log import (
+    ELLIPSOID,
+    FIX_2D,
+    FIX_3D,
+    FIX_DGPS,
+    FIX_NONE,
+    FIX_RTK_FIXED,
+    FIX_RTK_FLOAT,
+    GEODETIC,
+    MSL,
+    PositionReference,
+)
 from nav_tune.parsers import registry
 from nav_tune.parsers.base import FramedDecoder, ProtocolSpec, Scan
 from nav_tune.parsers.records import NAN, Decoded, GpsPosition, GpsVelocity, ImuSample, Record
@@ -423,7 +434,7 @@ def _ubx_fix_type(fix_type: int, fix_ok: int, diff: int, carr: int) -> int:
 _GGA_FIX = {0: FIX_NONE, 1: FIX_3D, 2: FIX_DGPS, 3: FIX_3D, 4: FIX_RTK_FIXED, 5: FIX_RTK_FLOAT}
 _PVT_FIELDS = (
     "year", "month", "day", "hour", "min", "second", "nano", "validDate", "validTime",
-    "fullyResolved", "fixType", "gnssFixOk", "diffSoln", "carrSoln", "numSV", "height",
+    "fullyResolved", "fixType", "gnssFixOk", "diffSoln", "carrSoln", "numSV", "height", "hMSL",
     "hAcc", "vAcc", "velN", "velE", "velD", "sAcc", "invalidLlh",
 )  # fmt: skip
 _NAV_PVT_LENGTHS = (84, 92)  # protocol 14 (u-blox 7) and ≥ 15
@@ -595,6 +606,11 @@ class GnssDecoder(FramedDecoder):
             stime = _pvt_gps_ns(f)
         records: list[Record] = []
         if not f["invalidLlh"]:
+            undulation = (f["height"] - f["hMSL"]) * 1e-3  # the receiver's geoid, ellipsoid − MSL
+            note = "UBX NAV-PVT height (ellipsoidal), hMSL beside it"
+            self.declare_reference(
+                "gps_position", PositionReference(GEODETIC, ELLIPSOID, None, undulation, note)
+            )
             fix = _ubx_fix_type(f["fixType"], f["gnssFixOk"], f["diffSoln"], f["carrSoln"])
             sigma_h = f["hAcc"] * 1e-3 / math.sqrt(2.0)
             records.append(
@@ -695,6 +711,13 @@ class GnssDecoder(FramedDecoder):
         height = NAN if alt is None else alt + (sep or 0.0)
         if alt is not None and sep is None:
             self.stream_meta["gps_height_reference"] = HEIGHT_MSL_GGA
+            msl = PositionReference(GEODETIC, MSL, note="GGA altitude, no geoid separation")
+            self.declare_reference("gps_position", msl, replace=True)
+        elif alt is not None and "gps_height_reference" not in self.stream_meta:
+            note = "GGA altitude + geoid separation"
+            self.declare_reference(
+                "gps_position", PositionReference(GEODETIC, ELLIPSOID, None, sep, note)
+            )
         quality, sats = _int_attr(msg, "quality"), _int_attr(msg, "numSV")
         fix = GpsPosition(
             t_ns, lat, lon, height,

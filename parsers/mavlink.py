@@ -113,6 +113,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as dialect
 
 from nav_tune import _native
+from nav_tune.log import ELLIPSOID, GEODETIC, MSL, NED, NED_UNSTATED, Origin, PositionReference
 from nav_tune.parsers import mavlink_columns, registry
 from nav_tune.parsers.base import FramedDecoder, IntArray, ProtocolSpec, Scan, sniff_by_decoding
 from nav_tune.parsers.mavlink_columns import (
@@ -167,6 +168,38 @@ class ImplausibleMessageError(ValueError):
     """A checksum-valid message whose fields are not physically possible."""
 
 
+def link_references(
+    stream_meta: Mapping[str, str],
+    ekf_origin: Origin | None = None,
+    undulation_m: float | None = None,
+) -> dict[str, str]:
+    """The declared references of a link's position streams, as port meta
+    (:meth:`~nav_tune.log.PositionReference.to_port_meta`), from the facts in
+    ``stream_meta``: the GPS's heights above MSL where GPS_RAW_INT lacked alt_ellipsoid
+    (else not declared: ellipsoidal); the onboard estimate's LOCAL_POSITION_NED about
+    ``ekf_origin`` (GPS_GLOBAL_ORIGIN, an MSL altitude; a tlog reader knows it) or else
+    about an origin the link does not give, its GLOBAL_POSITION_INT heights above MSL. Both
+    with ``undulation_m``, the ellipsoid − MSL height GPS_RAW_INT states (None: not known)."""
+    out: dict[str, str] = {}
+    gps_datum = MSL if "gps_height_reference" in stream_meta else ELLIPSOID
+    if gps_datum == MSL or undulation_m is not None:
+        gps = PositionReference(GEODETIC, gps_datum, undulation_m=undulation_m, note="GPS_RAW_INT")
+        out.update(gps.to_port_meta("gps_position"))
+    if ekf_origin is not None:
+        note = "LOCAL_POSITION_NED about GPS_GLOBAL_ORIGIN; GLOBAL_POSITION_INT.alt MSL"
+        onboard = PositionReference(NED, MSL, ekf_origin, undulation_m, note)
+    elif "onboard_estimate_ned_origin" in stream_meta:
+        note = "LOCAL_POSITION_NED about the autopilot's EKF origin: no GPS_GLOBAL_ORIGIN"
+        onboard = PositionReference(NED_UNSTATED, MSL, None, undulation_m, note)
+    elif "onboard_estimate_height_reference" in stream_meta:
+        note = "GLOBAL_POSITION_INT.alt MSL"
+        onboard = PositionReference(GEODETIC, MSL, None, undulation_m, note)
+    else:
+        return out
+    out.update(onboard.to_port_meta("onboard_estimate"))
+    return out
+
+
 @dataclass
 class MavlinkState:
     """What one MAVLink link carries between messages: which source owns each stream.
@@ -187,6 +220,12 @@ class MavlinkState:
     seen: dict[tuple[int, int], int] = field(default_factory=dict)
     dropped: dict[str, int] = field(default_factory=dict)
     stream_meta: dict[str, str] = field(default_factory=dict)
+
+    def note_meta(self, fact: tuple[str, str]) -> None:
+        """Record a fact the records cannot carry (key, value) in :attr:`stream_meta`, with
+        the position references it implies (:func:`link_references`)."""
+        self.stream_meta[fact[0]] = fact[1]
+        self.stream_meta.update(link_references(self.stream_meta))
 
     def note(self, msg: Any) -> None:
         """Count ``msg`` for its source (every message, mapped or not)."""
@@ -528,7 +567,7 @@ def records_from_message(msg: Any, state: MavlinkState, t_ns: int) -> list[Recor
         if state.claim(msg, p.part, p.instance, p.family):
             out.append(p.record)
             if p.meta is not None:
-                state.stream_meta[p.meta[0]] = p.meta[1]
+                state.note_meta(p.meta)
     return out
 
 

@@ -800,7 +800,7 @@ def _claim(parts: list[_Part], head: Headers, noted: npt.NDArray[np.bool_], stat
         if p.meta is not None:
             with_meta = p.rows if p.meta_rows is None else p.rows & p.meta_rows
             if with_meta.any():
-                state.stream_meta[p.meta[0]] = p.meta[1]
+                state.note_meta(p.meta)
 
 
 def _claim_in_order(

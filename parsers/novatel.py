@@ -155,6 +155,7 @@ from dataclasses import dataclass
 from nav_tune import _native
 from nav_tune.errors import FormatError
 from nav_tune.log import (
+    ELLIPSOID,
     FIX_2D,
     FIX_3D,
     FIX_DGPS,
@@ -163,6 +164,8 @@ from nav_tune.log import (
     FIX_RTK_FIXED,
     FIX_RTK_FLOAT,
     FIX_STATIC,
+    GEODETIC,
+    PositionReference,
 )
 from nav_tune.parsers import registry
 from nav_tune.parsers.base import FramedDecoder, ProtocolSpec, Scan, sniff_by_decoding
@@ -504,6 +507,11 @@ class NovatelDecoder(FramedDecoder):
             self.stats.implausible += 1
             return None
         satellites = rest[4]  # satellites used in the solution
+        if fix != FIX_NONE:  # the undulation of a computed solution (before one: a default)
+            note = "BESTPOS hgt (MSL) + undulation"
+            self.declare_reference(
+                "gps_position", PositionReference(GEODETIC, ELLIPSOID, None, und, note)
+            )
         return GpsPosition(
             t_ns, lat, lon, height, s_lat, s_lon, s_hgt, fix, satellites, header.sensor_time_ns
         )

@@ -111,19 +111,23 @@ from nav_tune import mcapio
 from nav_tune import vehicle as vf
 from nav_tune.errors import FormatError
 from nav_tune.log import (
+    ELLIPSOID,
     FIX_2D,
     FIX_3D,
     FIX_DGPS,
     FIX_NONE,
     FIX_RTK_FLOAT,
+    GEODETIC,
+    NED_UNSTATED,
     AnyArray,
     Log,
     Origin,
     PortStats,
+    PositionReference,
     instance_name,
     sorted_stream,
 )
-from nav_tune.parsers.assemble import add_ned
+from nav_tune.parsers.assemble import refer_to_log_origin
 from nav_tune.parsers.logformats import LogFormatSpec, register
 from nav_tune.progress import Advance
 
@@ -771,6 +775,18 @@ def _stream_meta(t: _Topic, spec: _Type) -> dict[str, str]:
     return meta
 
 
+def _reference(kind: str, t: _Topic) -> PositionReference | None:
+    """The declared reference of a position topic: NavSatFix heights above the ellipsoid
+    (its definition); Odometry about the origin of its ``header.frame_id``, which ROS does
+    not relate to the earth in the log (so: not comparable with the log origin's NED)."""
+    if kind == "gps_position":
+        return PositionReference(GEODETIC, ELLIPSOID, note="NavSatFix.altitude")
+    if kind == "onboard_estimate":
+        note = f"Odometry about the origin of the ROS frame {t.frame_id!r}"
+        return PositionReference(NED_UNSTATED, None, note=note)
+    return None
+
+
 def _radiation_meta(types: set[int]) -> dict[str, str]:
     names = {0: "ultrasound", 1: "infrared"}
     meta = {"radiation_type": ",".join(names.get(r, f"unknown({r})") for r in sorted(types))}
@@ -823,11 +839,13 @@ def _build(reader: _Reader) -> Log:
     log.origin = _first_fix([c for _, c in by_kind.get("gps_position", [])])
     for kind in _KIND_ORDER:
         for n, (t, columns) in enumerate(by_kind.get(kind, [])):
-            if kind == "gps_position":
-                add_ned(columns, log.origin)
-            elif kind == "baro":
+            if kind == "baro":
                 _check_pressure(t, columns)
             meta = _stream_meta(t, TYPES[t.ros_type])
+            reference = _reference(kind, t)
+            if reference is not None:
+                meta.update(reference.to_meta())
+                meta.update(refer_to_log_origin(columns, reference, log.origin))
             log.add(sorted_stream(instance_name(kind, n), columns, meta))
     log.ports[reader.path.name] = reader.stats
     odometry = [

@@ -19,8 +19,15 @@ MAV_AUTOPILOT_ARDUPILOTMEGA), vehicle facts by
 bytewise in the float field and those are decoded as integers. Firmware from the first
 STATUSTEXT naming it (``ArduCopter V4.3.6 …``), else AUTOPILOT_VERSION. The log origin
 is the autopilot's EKF origin when the link carried ``GPS_GLOBAL_ORIGIN`` (MSL height,
-raised by the GPS undulation when GPS_RAW_INT gives ellipsoidal heights), and then
-LOCAL_POSITION_NED positions are about the log origin; otherwise the first GPS fix.
+raised by the GPS undulation when GPS_RAW_INT gives ellipsoidal heights, else an origin
+on MSL), and then LOCAL_POSITION_NED positions are about the log origin; otherwise the
+first GPS fix. Each position stream declares its reference
+(:class:`~nav_tune.log.PositionReference`, see
+:func:`~nav_tune.parsers.mavlink.link_references`): without
+GPS_GLOBAL_ORIGIN the onboard LOCAL_POSITION_NED positions are about an origin the log
+does not give, so their comparisons say "not comparable"; GLOBAL_POSITION_INT's MSL
+heights are moved onto the log origin's datum with GPS_RAW_INT's undulation, and are
+not comparable vertically without one.
 
 Damage: a record whose frame fails verification (CRC, length) is counted in
 ``crc_errors`` and its bytes as skipped; reading resumes at the next verified frame
@@ -44,7 +51,7 @@ from pymavlink.dialects.v20 import ardupilotmega as dialect
 
 from nav_tune import vehicle as vf
 from nav_tune.errors import FormatError
-from nav_tune.log import Log, Origin, PortStats
+from nav_tune.log import MSL, Log, Origin, PortStats
 from nav_tune.parsers import logformats, mavlink
 from nav_tune.parsers.ardupilot import FIRMWARE_PATTERN, param_value, vehicle_facts
 from nav_tune.parsers.assemble import StreamAssembler
@@ -243,6 +250,7 @@ def read_tlog(path: Path, advance: Advance) -> Log:
     origin = _origin(info, decoder.stream_meta)
     if origin is not None and "onboard_estimate_ned_origin" in meta:
         meta["onboard_estimate_ned_origin"] = ORIGIN_NOTE
+    meta.update(mavlink.link_references(decoder.stream_meta, _ekf_origin(info), info.undulation_m))
     assembler = StreamAssembler()
     assembler.add(path.name, records, meta)
     metadata: dict[str, dict[str, Any]] = {vf.PARAMETERS_RECORD: info.params}
@@ -259,14 +267,26 @@ def read_tlog(path: Path, advance: Advance) -> Log:
     return result
 
 
-def _origin(info: _Info, stream_meta: dict[str, str]) -> Origin | None:
+def _ekf_origin(info: _Info) -> Origin | None:
+    """GPS_GLOBAL_ORIGIN as it is: its altitude above MSL (None: absent or implausible)."""
     if info.origin is None:
         return None
     lat, lon, msl = info.origin
     if not (abs(lat) <= 90 and abs(lon) <= 180) or (lat, lon) == (0.0, 0.0):
         return None
+    return Origin(lat, lon, msl, MSL)
+
+
+def _origin(info: _Info, stream_meta: dict[str, str]) -> Origin | None:
+    """The log origin: the EKF origin, on the ellipsoid where the GPS's heights are (with
+    the undulation GPS_RAW_INT states), else on MSL as GPS_GLOBAL_ORIGIN gives it."""
+    ekf = _ekf_origin(info)
+    if ekf is None:
+        return None
     ellipsoidal = "gps_height_reference" not in stream_meta and info.undulation_m is not None
-    return Origin(lat, lon, msl + (info.undulation_m or 0.0) if ellipsoidal else msl)
+    if ellipsoidal:
+        return Origin(ekf.lat_deg, ekf.lon_deg, ekf.height_m + (info.undulation_m or 0.0))
+    return ekf
 
 
 def _stats(path: Path, buf: bytes, decoded: PortStats, found: _Walk) -> PortStats:

@@ -165,15 +165,20 @@ from pyulog import ULog, ULogException
 from nav_tune import vehicle as vf
 from nav_tune.errors import FormatError
 from nav_tune.log import (
+    ELLIPSOID,
     FIX_2D,
     FIX_3D,
     FIX_NONE,
+    GEODETIC,
     HEIGHT_IS_LOG_DATUM,
+    MSL,
+    NED_UNSTATED,
     ONBOARD_ORIGIN_IS_LOG_ORIGIN,
     AnyArray,
     Log,
     Origin,
     PortStats,
+    PositionReference,
     instance_name,
     sorted_stream,
 )
@@ -1097,6 +1102,7 @@ class _Reader:
                     float(lp["ref_lat"][i]),
                     float(lp["ref_lon"][i]),
                     float(lp["ref_alt"][i]) + height_fix,
+                    self.height_datum(),
                 )
                 return origin, "EKF origin (vehicle_local_position ref_lat/ref_lon/ref_alt)"
         first = gps.primary or (gps.per_sensor[0] if gps.per_sensor else None)
@@ -1105,8 +1111,14 @@ class _Reader:
             fixed = np.flatnonzero((pos["fix_type"] >= FIX_3D) & np.isfinite(pos["lat_deg"]))
             if len(fixed):
                 i = int(fixed[np.argmin(pos["t_ns"][fixed])])
+                datum = (
+                    MSL if first.meta.get("height_reference", "").startswith("MSL") else ELLIPSOID
+                )
                 origin = Origin(
-                    float(pos["lat_deg"][i]), float(pos["lon_deg"][i]), float(pos["height_m"][i])
+                    float(pos["lat_deg"][i]),
+                    float(pos["lon_deg"][i]),
+                    float(pos["height_m"][i]),
+                    datum,
                 )
                 return origin, f"first GPS fix of at least 3-D ({first.meta['source']})"
         return None, "none (no EKF origin, no GPS fix)"
@@ -1134,8 +1146,12 @@ class _Reader:
         )
         if lp is not None and "lat_deg" not in columns:  # x/y/z about an origin not logged
             meta[ONBOARD_ORIGIN_IS_LOG_ORIGIN] = "false"
+            note = "vehicle_local_position x/y/z: no ref_lat/ref_lon with xy_global"
+            meta.update(PositionReference(NED_UNSTATED, None, note=note).to_meta())
         if "lat_deg" in columns:
             meta["height_reference"] = self.height_reference()
+            note = "vehicle_local_position about its ref_lat/ref_lon/ref_alt (AMSL)"
+            meta.update(PositionReference(GEODETIC, self.height_datum(), note=note).to_meta())
         for i, axis in enumerate("ned"):
             v = (
                 base[f"v{'xyz'[i]}"].astype(np.float64)
@@ -1307,7 +1323,19 @@ class _Reader:
                     f"the simulator's heights sit {offset:+.1f} m from the GPS's: "
                     "not the same height datum"
                 )
+        meta.update(self.truth_reference(cols, meta).to_meta())
         self.add("truth", 0, cols, meta)
+
+    def truth_reference(self, cols: dict[str, AnyArray], meta: dict[str, str]) -> PositionReference:
+        """The ground truth's declared reference: geodetic where its local frame has a global
+        reference (heights on a datum the log does not name where they sit off the GPS's),
+        else NED about the simulator's own origin."""
+        if "lat_deg" not in cols:
+            note = "vehicle_local_position_groundtruth without ref_lat/ref_lon"
+            return PositionReference(NED_UNSTATED, None, note=note)
+        datum = None if meta.get(HEIGHT_IS_LOG_DATUM) == "false" else self.height_datum()
+        note = "vehicle_local_position_groundtruth about its ref_lat/ref_lon/ref_alt"
+        return PositionReference(GEODETIC, datum, note=note)
 
     # -- innovations
 
@@ -1471,6 +1499,11 @@ class _Reader:
             "height_reference": self.height_reference(),
             "undulation_m": None if math.isnan(self.undulation_m) else self.undulation_m,
         }
+
+    def height_datum(self) -> str:
+        """The datum of the origin's and the estimate's heights: the ellipsoid where the
+        log gives the GPS undulation to raise PX4's AMSL heights by, else MSL."""
+        return MSL if math.isnan(self.undulation_m) else ELLIPSOID
 
     def height_reference(self) -> str:
         """What the origin's and the estimate's heights are above."""

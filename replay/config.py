@@ -65,6 +65,7 @@ Mat3 = tuple[Vec3, Vec3, Vec3]
 
 # Chi-square thresholds at p = 0.9973 (measurement.hpp kChi2Dof1, kChi2Dof3).
 CHI2_DOF1: Final = 9.0
+CHI2_DOF2: Final = 11.829
 CHI2_DOF3: Final = 14.156
 # σ²_ψ = 1 deg², the literal of aid/mag_heading.hpp (the float64 nearest to it, one ulp above the
 # product (π/180)**2 computed in float64).
@@ -178,8 +179,28 @@ class GpsConfig:
         "(0 = not modelled; tune sets it from the Allan deviation)",
         NONNEG,
     )  # fmt: skip
-    position_gate_chi2: float = _leaf(CHI2_DOF3, "float", "1", "NIS gate, 3 dof", POSITIVE)
+    # Both at the one 3-dof gate's threshold they replaced (gps.hpp says why).
+    horizontal_position_gate_chi2: float = _leaf(
+        CHI2_DOF3, "float", "1", "NIS gate of the horizontal position (N, E), fused apart",
+        POSITIVE,
+    )  # fmt: skip
+    vertical_position_gate_chi2: float = _leaf(
+        CHI2_DOF3, "float", "1", "NIS gate of the height (D), fused apart", POSITIVE
+    )
+    partial_position_fusion: bool = _leaf(
+        True, "bool", "",
+        "fuse the horizontal position or the height alone when only its gate passes "
+        "(false: a fix is fused whole or not at all)",
+    )  # fmt: skip
     velocity_gate_chi2: float = _leaf(CHI2_DOF3, "float", "1", "NIS gate, 3 dof", POSITIVE)
+    reset_timeout_s: float = _leaf(
+        7.0,
+        "float",
+        "s",
+        "reset the horizontal position, the height or the velocity to the next fix its gate "
+        "rejects after this long without a fusion (0: never)",
+        NONNEG,
+    )
     min_fix_type: int = _leaf(
         3,
         "int",

@@ -110,28 +110,78 @@ class ImuChoice:
     candidates: dict[str, str]
 
 
-def _imu_offer(stream: Stream) -> tuple[str, float | None]:
+# Streams made of the continuous stretches of sensor samples (ArduPilot's batches, its
+# IMU_RAW ACC/GYR): replayed only as one stretch covering the flight.
+_STRETCH_SEGMENTS: Final = ("continuous batches", "raw samples")
+# A stream of the continuous stretches of batches must cover this fraction of the time the
+# log's continuous IMU streams cover to be replayed.
+_FULL_COVER: Final = 0.99
+
+
+def _imu_offer(stream: Stream, span_s: float) -> tuple[str, float | None]:
     """What an IMU stream offers a replay, in words, and its rate (Hz) over the samples
-    whose accelerometer and gyro are both finite (None: not usable)."""
+    whose accelerometer and gyro are both finite (None: not usable). ``span_s``: the
+    longest time (s) a continuous IMU stream of the log covers (0: none)."""
     source = stream.meta.get("source", stream.name)
-    if stream.meta.get("segment") == "batch":
-        # ArduPilot's ISBH/ISBD: accelerometer and gyro in separate bursts, never one row
-        # with both, and gaps between the bursts: nothing to integrate.
-        rate = stream.meta.get("sample_rate_hz", "?")
-        words = f"{len(stream):,} samples in batches at {rate} Hz ({source})"
-        return f"{words}: bursts, not a continuous series", None
+    segment = stream.meta.get("segment")
+    if segment == "batch":
+        return _batch_offer(stream), None
     t = stream.t_ns[_finite_rows(*(stream[c] for c in _IMU_COLUMNS))]
     if len(t) < 2 or t[-1] <= t[0]:
         return f"{len(t)} usable samples", None
     rate_hz = (len(t) - 1) / ((t[-1] - t[0]) * 1e-9)
-    return f"{rate_hz:.1f} Hz ({source})", rate_hz
+    if segment not in _STRETCH_SEGMENTS:
+        return f"{rate_hz:.1f} Hz ({source})", rate_hz
+    words = f"{rate_hz:.1f} Hz ({source}; {stream.meta.get('samples', 'samples not stated')})"
+    # The continuous stretches of ArduPilot's batches or raw samples are replayed only when
+    # one stretch covers the flight, never spliced into the regular IMU between stretches:
+    # those samples are the sensor's own (raw, or post-filter at the backend rate) while IMU
+    # holds filtered, decimated ones, so a spliced series would change its noise mid-flight
+    # under one set of filter noise values, and tuning would fit a blend of the two.
+    stretches, covered_s = int(stream.meta["continuous_stretches"]), float(t[-1] - t[0]) * 1e-9
+    if stretches > 1:
+        gaps = stream.meta.get("gaps", "")
+        return f"{words} in {stretches} stretches with gaps between ({gaps})", None
+    if covered_s < _FULL_COVER * span_s:
+        return f"{words} over {covered_s:.1f} s of the {span_s:.1f} s the IMU covers", None
+    return words, rate_hz
+
+
+def _batch_offer(stream: Stream) -> str:
+    """Why a stream of ArduPilot's ISBH/ISBD batches is not replayed, with their layout."""
+    meta = stream.meta
+    words = f"{len(stream):,} samples in batches at {meta.get('sample_rate_hz', '?')} Hz"
+    words += f" ({meta.get('source', stream.name)}): bursts, not a continuous series"
+    if "batches" not in meta:
+        return words
+    words += (
+        f" ({meta['batches']} batches of {meta['batch_length_s']} s; one sensor's "
+        f"batches {meta['batch_gap_s'] or '?'} s apart; "
+    )
+    if meta["continuous_stretches"] == "0":
+        return words + "no stretch with accelerometer and gyro both continuous)"
+    return words + f"continuous in {meta['continuous_stretches']} stretches)"
+
+
+def _continuous_span_s(log_: Log) -> float:
+    """The longest time (s) a regular (not batch) IMU stream of ``log_`` covers."""
+    spans = [
+        (s.t_ns[-1] - s.t_ns[0]) * 1e-9
+        for s in log_.of_kind("imu")
+        if "segment" not in s.meta and len(s) > 1
+    ]
+    return float(max(spans, default=0.0))
 
 
 def choose_imu_stream(log_: Log) -> ImuChoice | None:
     """The highest-rate usable IMU stream of ``log_`` (None: the log has none). Usable: a
-    continuous series (not ArduPilot's ISBH/ISBD batches) with at least two samples whose
-    accelerometer and gyro are both finite; of rates within 1 % the first stream."""
-    offers = {stream.name: _imu_offer(stream) for stream in log_.of_kind("imu")}
+    continuous series with at least two samples whose accelerometer and gyro are both
+    finite — not ArduPilot's ISBH/ISBD batches themselves, and their continuous stretches
+    (or those of its IMU_RAW ACC/GYR samples) only as one stretch covering the flight; of
+    rates within 1 % the first stream. For raw samples ``why`` says what they are and that
+    the process noise may need tuning for their vibration."""
+    span_s = _continuous_span_s(log_)
+    offers = {stream.name: _imu_offer(stream, span_s) for stream in log_.of_kind("imu")}
     rates = {name: rate for name, (_, rate) in offers.items() if rate is not None}
     if not rates:
         return None
@@ -140,6 +190,9 @@ def choose_imu_stream(log_: Log) -> ImuChoice | None:
     candidates = {n: words for n, (words, _) in offers.items()}
     others = "; ".join(f"{n} {words}" for n, words in candidates.items() if n != name)
     why = f"the highest-rate continuous IMU stream ({rates[name]:.1f} Hz"
+    chosen = log_[name].meta
+    if chosen.get("segment") == "raw samples":  # say what they are and what they cost
+        why += f", {chosen['samples']}; {chosen['note']}"
     why += f"; the others: {others})" if others else ")"
     return ImuChoice(name, rates[name], why, candidates)
 
@@ -150,10 +203,13 @@ FAITHFUL_IMU_RATE_HZ: Final = 100.0
 # What makes each autopilot log its IMU at full rate (vehicle fact autopilot.type).
 IMU_LOG_SETTINGS: Final = {
     "ArduPilot": (
-        "LOG_BITMASK bit 18 (IMU_FAST) logs IMU at the main loop rate (SCHED_LOOP_RATE); "
-        "INS_LOG_BAT_MASK/INS_LOG_BAT_OPT add full-rate ISBH/ISBD batches, but those are "
-        "bursts a replay cannot integrate, and LOG_REPLAY = 1 logs ArduPilot's own Replay "
-        "messages, which nav_tune does not read"
+        "LOG_BITMASK bit 19 (IMU_RAW) logs every sensor sample as ACC/GYR messages, which "
+        "nav_tune reads: the setting that gives a full-rate replay (raw samples, before the "
+        "INS filters); LOG_BITMASK bit 18 (IMU_FAST) logs IMU at the main loop rate "
+        "(SCHED_LOOP_RATE); no INS_LOG_BAT_MASK/INS_LOG_BAT_OPT setting gives a continuous "
+        "series: ArduPilot's batch sampler fills one sensor's batch at a time, accelerometer "
+        "and gyro in turn, so its ISBH/ISBD batches never hold both at once; LOG_REPLAY = 1 "
+        "(ArduPilot's own Replay messages) logs it too, but nav_tune does not read those"
     ),
     "PX4": (
         "SDLOG_PROFILE bit 1 (estimator replay, +2) logs sensor_combined at the rate EKF2 "
@@ -173,6 +229,9 @@ def _imu_note(log_: Log, name: str, rate_hz: float, sources: Mapping[str, str]) 
         why = "named by [replay] imu_stream"
         if choice is not None and choice.stream != name:  # the override costs rate: say so
             why += f" (the highest-rate continuous one: {choice.stream}, {choice.rate_hz:.1f} Hz)"
+        meta = log_[name].meta if name in log_ else {}
+        if meta.get("segment") == "raw samples":  # what the named samples cost, as the choice says
+            why += f"; {meta['note']}"
     elif choice is not None and choice.stream == name:
         why = choice.why
     else:
@@ -211,6 +270,12 @@ def _imu_stream(log_: Log, name: str) -> Stream:
         raise NavTuneError(
             f"stream {name!r} holds IMU batch segments (bursts, not a continuous series); "
             "choose a continuous IMU stream with [replay] imu_stream"
+        )
+    if stream.meta.get("continuous_stretches", "1") != "1":
+        raise NavTuneError(
+            f"stream {name!r} is continuous only in {stream.meta['continuous_stretches']} "
+            f"stretches (gaps: {stream.meta.get('gaps', '?')}); a replay would coast across "
+            "the gaps: choose another IMU stream with [replay] imu_stream"
         )
     if len(stream) < 2:
         raise NavTuneError(f"stream {name!r} has {len(stream)} samples: nothing to replay")

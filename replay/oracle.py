@@ -102,6 +102,9 @@ class UpdateStatus(IntEnum):
     DEGENERATE = 5
     DISABLED = 6
     STARTED_OFFSET = 7
+    REJECTED_VERTICAL = 8
+    REJECTED_HORIZONTAL = 9
+    RESET = 10
 
 
 class PropagateStatus(IntEnum):
@@ -188,8 +191,11 @@ class Params:
     receiver_sigma_scale: float
     lever_arm_jacobian: bool
     lever_arm_gyro_var_rad2ps: float
-    position_gate_chi2: float
+    horizontal_position_gate_chi2: float
+    vertical_position_gate_chi2: float
+    partial_position_fusion: bool
     velocity_gate_chi2: float
+    reset_timeout_s: float
     mag_enabled: bool
     declination_rad: float
     mag_rotation: F64
@@ -239,8 +245,11 @@ class Params:
             receiver_sigma_scale=float(g.receiver_sigma_scale),
             lever_arm_jacobian=bool(g.lever_arm_jacobian),
             lever_arm_gyro_var_rad2ps=float(g.lever_arm_gyro_var_rad2ps),
-            position_gate_chi2=float(g.position_gate_chi2),
+            horizontal_position_gate_chi2=float(g.horizontal_position_gate_chi2),
+            vertical_position_gate_chi2=float(g.vertical_position_gate_chi2),
+            partial_position_fusion=bool(g.partial_position_fusion),
             velocity_gate_chi2=float(g.velocity_gate_chi2),
+            reset_timeout_s=float(g.reset_timeout_s),
             mag_enabled=bool(m.enabled),
             declination_rad=float(m.declination_rad),
             mag_rotation=np.array(m.rotation, dtype=np.float64).reshape(3, 3),
@@ -756,8 +765,12 @@ class UpdateRecord:
     r: F64 = field(init=False)  # dim × dim
     nis: float = 0.0
     gate_ratio: float = 0.0
+    # Which gate groups passed (one, or horizontal and vertical); empty: none was formed.
+    passed: tuple[bool, ...] = ()
+    dx: F64 = field(init=False)  # the state correction the fusion applied (zero: none)
 
     def __post_init__(self) -> None:
+        self.dx = np.zeros(NUM_STATES)
         self.innovation = np.zeros(self.dim)
         self.s = np.zeros((self.dim, self.dim))
         self.r = np.zeros((self.dim, self.dim))
@@ -818,6 +831,8 @@ class OracleFilter:
         self._cov_dt = 0.0
         self._imu_dt = 0.0  # the last IMU step without a gap, s (rate_span_s)
         self.baro_offset = BaroOffset()
+        # Per GPS source and gate group, the arrival time of its last fusion or reset (s).
+        self.last_fused: dict[str, list[float]] = {}
 
     # -- initialisation
 
@@ -845,6 +860,7 @@ class OracleFilter:
         self._last_accel = np.zeros(3) if accel is None else np.array(accel, dtype=np.float64)
         self.correction_sum = np.zeros(NUM_STATES)
         self.baro_offset = BaroOffset()
+        self.last_fused = {"gps_position": [t, t], "gps_velocity": [t, t]}
         self.history.clear()
         self.history.push(t, self.x, self._last_gyro, self.correction_sum)
 
@@ -939,7 +955,17 @@ class OracleFilter:
             return rec
         h, hm = predict_gps_position(past[0], c.antenna_position_m, c.lever_arm_jacobian)
         r = self._gps_r(c.position_var_m2, sigma)
-        self._apply(rec, pos_ned - h, hm, r, c.position_gate_chi2, heading_only=False)
+        self._apply(
+            rec,
+            pos_ned - h,
+            hm,
+            r,
+            c.horizontal_position_gate_chi2,
+            heading_only=False,
+            vertical_gate=c.vertical_position_gate_chi2,
+            partial=c.partial_position_fusion,
+        )
+        self._reset_if_timed_out(rec, "gps_position", POS, r, vertical=True)
         return rec
 
     def update_gps_velocity(self, t: float, vel_ned: F64, sigma: F64) -> UpdateRecord:
@@ -956,6 +982,7 @@ class OracleFilter:
             var = c.lever_arm_gyro_var_rad2ps / span
             r = r + lever_rate_r(past[0], c.antenna_position_m, var)
         self._apply(rec, vel_ned - h, hm, r, c.velocity_gate_chi2, heading_only=False)
+        self._reset_if_timed_out(rec, "gps_velocity", VEL, r, vertical=False)
         return rec
 
     def update_mag(self, t: float, field_sensor: F64) -> UpdateRecord:
@@ -1082,9 +1109,24 @@ class OracleFilter:
         return np.diag(var)
 
     def _apply(
-        self, rec: UpdateRecord, y: F64, hm: F64, r: F64, gate: float, *, heading_only: bool
+        self,
+        rec: UpdateRecord,
+        y: F64,
+        hm: F64,
+        r: F64,
+        gate: float,
+        *,
+        heading_only: bool,
+        vertical_gate: float | None = None,
+        partial: bool = True,
     ) -> None:
-        """Gate on NIS, then K = P Hᵀ S⁻¹ (eq. 7), X ← X + K y (eq. 9), P Joseph-equivalent."""
+        """Gate on NIS, then K = P Hᵀ S⁻¹ (eq. 7), X ← X + K y (eq. 9), P Joseph-equivalent.
+
+        With ``vertical_gate`` (a 3-D NED vector) the horizontal rows (``gate``) and the
+        vertical row are gated apart, each on its own block of S, and only the rows whose
+        gate passes are fused (fusion.hpp; ``partial`` false: none, the whole fix rejected
+        when either gate rejects it): the record keeps the whole innovation, its NIS,
+        and the larger of the two gate ratios. ``rec.dx`` is the correction applied."""
         hp = hm @ self.p
         s = hp @ hm.T + r
         s = 0.5 * (s + s.T)  # exactly symmetric, as recorded (and as the C++)
@@ -1095,10 +1137,50 @@ class OracleFilter:
             rec.status = UpdateStatus.DEGENERATE
             return
         rec.nis = float(y @ s_inv @ y)
-        rec.gate_ratio = rec.nis / gate
-        if not rec.gate_ratio <= 1.0:
+        if vertical_gate is None:
+            rec.gate_ratio = rec.nis / gate
+            rec.passed = (rec.gate_ratio <= 1.0,)
+        else:
+            h_rows = slice(0, 2)
+            ratio_h = float(y[h_rows] @ np.linalg.solve(s[h_rows, h_rows], y[h_rows])) / gate
+            ratio_v = float(y[2] ** 2 / s[2, 2]) / vertical_gate
+            rec.gate_ratio = max(ratio_h, ratio_v)
+            rec.passed = (ratio_h <= 1.0, ratio_v <= 1.0)
+        if not all(rec.passed) and not (partial and any(rec.passed)):
             rec.status = UpdateStatus.REJECTED_GATE
+            rec.passed = tuple(False for _ in rec.passed)  # nothing fused: no clock restarts
             return
+        if all(rec.passed):
+            rec.dx = self._fuse(y, hm, r, hp=hp, s=s, s_inv=s_inv, heading_only=heading_only)
+            rec.status = UpdateStatus.ACCEPTED
+            return
+        # The passing rows alone, kept in the full dimension (the observer's updates all
+        # have the source's): the other rows of H and y zero and R's cross terms with them
+        # dropped, so their gain columns are zero and the update is the reduced one.
+        rejected = [2] if rec.passed[0] else [0, 1]
+        hm_part, y_part, r_part = hm.copy(), y.copy(), r.copy()
+        hm_part[rejected] = 0.0
+        y_part[rejected] = 0.0
+        for i in rejected:
+            keep = r[i, i]
+            r_part[i, :] = r_part[:, i] = 0.0
+            r_part[i, i] = keep
+        hp_part = hm_part @ self.p
+        s_part = hp_part @ hm_part.T + r_part
+        s_part = 0.5 * (s_part + s_part.T)
+        s_part_inv = spd_inverse(s_part)
+        assert s_part_inv is not None  # R's diagonal and a principal block of S: positive
+        rec.dx = self._fuse(
+            y_part, hm_part, r_part, hp=hp_part, s=s_part, s_inv=s_part_inv, heading_only=False
+        )
+        rec.status = (
+            UpdateStatus.REJECTED_VERTICAL if rec.passed[0] else UpdateStatus.REJECTED_HORIZONTAL
+        )
+
+    def _fuse(
+        self, y: F64, hm: F64, r: F64, *, hp: F64, s: F64, s_inv: F64, heading_only: bool
+    ) -> F64:
+        """Apply the update of innovation y (H, R, HP, S and S⁻¹ given); the correction."""
         k = (s_inv @ hp).T  # P Hᵀ S⁻¹, P and S symmetric
         if heading_only:
             # Rotations about Down: d/dδ [(cos δ/2, 0, 0, sin δ/2) ⊗ q] at δ = 0.
@@ -1111,7 +1193,42 @@ class OracleFilter:
             self.observer.updated(AppliedUpdate(self.sensor, self.time, y, hm, k, r, s, norm))
         self.x, self.p = normalize_attitude(self.x + dx, 0.5 * (p + p.T))
         self.correction_sum = self.correction_sum + dx
-        rec.status = UpdateStatus.ACCEPTED
+        return dx
+
+    def _reset_if_timed_out(
+        self, rec: UpdateRecord, source: str, block: slice, r: F64, *, vertical: bool
+    ) -> None:
+        """The reset after persistent rejection (filter.hpp, reset_persistently_rejected()):
+        a gate group that passed restarts its clock; one this record's gate rejected after
+        more than ``reset_timeout_s`` without a fusion has its states (``block``: the
+        position or the velocity, one per innovation row) moved so the prediction at the
+        validity time is the measurement, their P rows and columns cleared and their
+        variances set to R; status RESET."""
+        timeout = self.cfg.reset_timeout_s
+        if not timeout > 0.0 or not rec.passed:
+            return  # never reset, or nothing was gated (not initialised, degenerate, …)
+        last = self.last_fused[source]
+        groups = ([0, 1], [2]) if vertical else ([0, 1, 2],)
+        dx = np.zeros(NUM_STATES)
+        reset = False
+        for g, rows in enumerate(groups):
+            if rec.passed[g]:
+                last[g] = rec.time
+                continue
+            if not rec.time - last[g] > timeout:
+                continue
+            for i in rows:
+                j = block.start + i
+                dx[j] = rec.innovation[i] - rec.dx[j]
+                self.p[j, :] = 0.0
+                self.p[:, j] = 0.0
+                self.p[j, j] = r[i, i]
+            last[g] = rec.time
+            reset = True
+        if reset:
+            self.x = self.x + dx
+            self.correction_sum = self.correction_sum + dx
+            rec.status = UpdateStatus.RESET
 
 
 # ------------------------------------------------------------------------------ driver

@@ -375,6 +375,7 @@ COMPASS_TERMS: Final = (
     ("soft_iron", "soft iron", "1", 1.0, ("xx", "yy", "zz", "xy", "xz", "yz")),
     ("declination_rad", "declination", "deg", math.degrees(1.0), ("",)),
     ("inclination_rad", "inclination", "deg", math.degrees(1.0), ("",)),
+    ("intensity_t", "field intensity", "µT", 1e6, ("",)),
     ("latency_s", "latency", "ms", 1e3, ("",)),
 )
 MOTOR_UNITS: Final = {"T/A": "µT/A", "T": "µT at full throttle"}
@@ -382,7 +383,7 @@ MOTOR_UNITS: Final = {"T/A": "µT/A", "T": "µT at full throttle"}
 
 def compass_terms(compass: Mapping[str, Any] | None) -> list[dict[str, Any]]:
     """The compass calibration's table: one row per element (hard iron µT, soft iron,
-    declination and inclination deg, latency ms, the motor interference µT/A or µT at full
+    declination and inclination deg, the site's field intensity µT, latency ms, the motor interference µT/A or µT at full
     throttle where the log has a power stream to fit it against) with its value, 95 %
     interval, excitation, method and, for a held one, what would excite it."""
     if not compass:

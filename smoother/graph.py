@@ -223,14 +223,11 @@ def keyframe_times(
     t = np.asarray(times, dtype=np.float64)
     if smoother.keyframe_rate_hz is not None:
         return _densify(t, 1.0 / float(smoother.keyframe_rate_hz))
-    if len(t) < 3:
-        raise NavTuneError(
-            "no GPS position after the initialisation to place keyframes on; "
-            "set [smoother] keyframes to a rate in Hz"
-        )
     # Through a GPS outage, keyframes every MAX_KEYFRAME_GAP_S: the magnetometer and
     # altimeter samples of the outage then attach to a keyframe near them (not all to the
     # outage's two ends, fused into over-confident factors rotated over seconds of gyro).
+    # A log with no GPS at all is one outage: its reference is dead reckoning from the
+    # initial state's prior, which the summary's warnings say (it once stopped here).
     return _densify(t, MAX_KEYFRAME_GAP_S)
 
 

@@ -32,8 +32,8 @@ import numpy as np
 from gtsam.symbol_shorthand import B, T, V, X
 from scipy.spatial.transform import Rotation
 
-from nav_tune.aiding import AID_SOURCES
-from nav_tune.estimation import F64, NUM_STATES, InnovationColumns, ReplayResult
+from nav_tune.aiding import AID_SOURCES, aid_source
+from nav_tune.estimation import F64, NUM_STATES, InnovationColumns, ReplayResult, gate_ratios
 from nav_tune.replay.config import FilterConfig
 from nav_tune.smoother import factors
 from nav_tune.smoother.graph import SmootherGraph, Timeline, cumulative_trapezoid, with_cg_force
@@ -204,9 +204,10 @@ def keyframe_variances(sg: SmootherGraph, sol: Solution, ks: KeyframeStates) -> 
 # --- residuals ------------------------------------------------------------------------------
 
 
-def _gates(config: FilterConfig) -> dict[str, float]:
-    """The EKF's NIS gate of every aid source, by name: the residuals' gate ratios use it."""
-    return {row.name: float(config.get(row.gate_key)) for row in AID_SOURCES}
+def _gates(config: FilterConfig) -> dict[str, tuple[float, ...]]:
+    """The EKF's NIS gates of every aid source, by name, in its row's ``gates`` order: the
+    residuals' gate ratios use them."""
+    return {row.name: tuple(float(config.get(g.key)) for g in row.gates) for row in AID_SOURCES}
 
 
 def residual_columns(
@@ -217,7 +218,9 @@ def residual_columns(
     gates = _gates(config)
     for sensor, m in sg.measurements.items():
         n = len(m)
-        r = np.asarray(m.r, dtype=np.float64) if n else np.zeros((0, 1, 1))
+        row = aid_source(sensor)
+        # No measurement: the sensor's own shape (its gates index its rows).
+        r = np.asarray(m.r, dtype=np.float64) if n else np.zeros((0, row.dim, row.dim))
         dim = r.shape[1]
         y = np.zeros((n, dim))
         for j, i in enumerate(m.factor_index):
@@ -229,7 +232,7 @@ def residual_columns(
             valid_t_s=np.asarray(m.valid_t_s, dtype=np.float64),
             status=np.zeros(n, dtype=np.uint8),
             nis=nis,
-            gate_ratio=nis / gates[sensor],
+            gate_ratio=gate_ratios(row, y, r, gates[sensor]),
             innovation=y,
             s=r.copy(),
             r=r,

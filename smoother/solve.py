@@ -170,16 +170,50 @@ def solve_batch(
     return Solution(values, "batch", iterations, initial_error, error, marginals)
 
 
+class _ExactOrDamped:
+    """Marginal covariances from ``exact`` (gtsam.Marginals), switching once to the damped
+    system's (:func:`_damped_marginals`) when a query finds it indeterminate, and NaN for a
+    variable even that cannot give (a warning names it): GTSAM can factorise the whole
+    system and still fail on one variable's marginal (a 6 s PX4 log's first bias, which
+    only its prior and a few IMU factors constrain) — its trajectory stands without it."""
+
+    def __init__(self, exact: Any, graph: Any, values: Any, damping: _Damping) -> None:
+        self._current: Any = exact
+        self._fallback: tuple[Any, Any, _Damping] | None = (graph, values, damping)
+
+    def marginalCovariance(self, key: int) -> Any:  # noqa: N802 - gtsam.Marginals' name
+        try:
+            return self._current.marginalCovariance(key)
+        except RuntimeError as exc:
+            if "Indeterminate" not in str(exc):
+                raise
+        if self._fallback is not None:
+            damped, self._fallback = _damped_marginals(*self._fallback), None
+            if damped is not None:
+                self._current = damped
+                return self.marginalCovariance(key)
+        symbol = gtsam.Symbol(key)
+        logger.warning("marginals: %s is indeterminate; no σ for it", symbol.string())
+        dim = _KINDS[chr(symbol.chr()).upper()][0]
+        return np.full((dim, dim), math.nan)
+
+
 def _marginals(graph: Any, values: Any, damping: _Damping) -> Any:
     """gtsam.Marginals at the solution; when the system is too poorly conditioned for an
     exact factorisation (GTSAM's IndeterminateLinearSystem, e.g. a variable that only a
     25 Hz aliased IMU constrains), the marginals of the system with MARGINAL_DAMPING added,
     which changes well-determined σ negligibly; None, with a warning, when even that fails."""
     try:
-        return gtsam.Marginals(graph, values)
+        return _ExactOrDamped(gtsam.Marginals(graph, values), graph, values, damping)
     except RuntimeError as exc:
         if "Indeterminate" not in str(exc):
             raise
+    return _damped_marginals(graph, values, damping)
+
+
+def _damped_marginals(graph: Any, values: Any, damping: _Damping) -> Any:
+    """The marginals of the system with MARGINAL_DAMPING added (a warning says so); None,
+    with a warning, when even that is indeterminate."""
     try:
         damped = damping.damped(graph.linearize(values), MARGINAL_DAMPING)
         logger.warning(

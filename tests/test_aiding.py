@@ -225,13 +225,16 @@ def test_config_schema_has_every_rows_keys_with_units_in_their_names() -> None:
         assert row.section in SECTIONS, row.name
         assert STREAM_KINDS[row.stream_key] == row.stream_kind
         assert SPECS[row.latency_key].unit == "s" and row.latency_key.endswith("_s")
-        keys = (row.latency_key, *row.noise_keys, *row.mount_keys, row.gate_key)
+        gate_keys = tuple(g.key for g in row.gates)
+        keys = (row.latency_key, *row.noise_keys, *row.mount_keys, *gate_keys)
         for dotted in keys:
             spec = SPECS[dotted]  # KeyError: the table names a key the schema lacks
             assert spec.section == row.section and spec.native, dotted
             named = schema.named_unit(spec.key)
             dimensionless = spec.unit in ("1", "m/m")  # gates, σ fraction, a rotation
             assert named == spec.unit or (named is None and dimensionless), dotted
+        # The gates partition the innovation's rows, each row gated once.
+        assert sorted(i for g in row.gates for i in g.rows) == list(range(row.dim)), row.name
         for dotted in row.mount_keys:
             assert SPECS[dotted].kind in ("vec3", "mat3"), dotted
         # The innovation's unit is the noise's: a variance in unit², or a σ in unit.

@@ -322,13 +322,20 @@ def _write_gps(w: DataFlashWriter, modern: bool, t: int, k: int) -> None:
         w.msg("GPA", **gpa)
 
 
-def modern_log(path: Path) -> Path:
+def modern_writer(formats: dict[str, tuple[str, str, tuple[str, str] | None]]) -> DataFlashWriter:
+    """A writer with the units table and ``formats`` (name → format, columns, and the
+    FMTU unit and multiplier ids or None) defined, as a modern log defines them."""
     w = DataFlashWriter()
     w.units(UNITS, MULTS)
-    for name, (fmt, cols, ids) in MODERN.items():
+    for name, (fmt, cols, ids) in formats.items():
         w.fmt(name, fmt, cols)
         if ids is not None:
             w.fmtu(name, *ids)
+    return w
+
+
+def modern_log(path: Path) -> Path:
+    w = modern_writer(MODERN)
     w.msg("ORGN", TimeUS=T0_US, Type=0, Lat=ORIGIN[0], Lng=ORIGIN[1], Alt=ORIGIN[2])
     _write_common(w, modern=True)
     _write_batches(w)
@@ -820,6 +827,65 @@ def test_copter43_hand_checks(copter43: tuple[Path, Log, dict[str, list[Any]]]) 
     assert log_["baro"]["pressure_pa"][0] == pytest.approx(101_218, abs=1)
 
 
+def _batches(stream: Stream, column: str) -> list[np.ndarray]:
+    """Row indices of each batch of one sensor (its finite ``column``; > 10 ms apart)."""
+    rows = np.flatnonzero(np.isfinite(stream[column]))
+    return np.split(rows, np.flatnonzero(np.diff(stream.t_ns[rows]) > 10_000_000) + 1)
+
+
+def test_copter43_batches_alternate_and_are_in_si(
+    copter43: tuple[Path, Log, dict[str, list[Any]]],
+) -> None:
+    """INS_LOG_BAT_OPT 2 (post-filter): 1024-sample batches at 1975 Hz, accelerometer and
+    gyro in turn (ArduPilot's BatchSampler fills one sensor's batch at a time), so no
+    stretch has both; the values are m/s² and rad/s: each batch agrees with the 25 Hz IMU
+    of the same IMU over the same time."""
+    _, log_, _ = copter43
+    batch, imu = log_["imu.3"], log_["imu"]
+    meta = batch.meta
+    assert (meta["batches"], meta["batch_length_s"]) == ("153", "0.518")  # 1023 / 1975 Hz
+    assert float(meta["batch_gap_s"]) == pytest.approx(0.763, abs=0.002)
+    assert meta["continuous_stretches"] == "0" and "imu.4" not in log_
+    assert meta["samples"].startswith("post-filter") and meta["samples"].endswith(
+        "(INS_LOG_BAT_OPT 2)"
+    )
+    accel, gyro = _batches(batch, "accel_z_mps2"), _batches(batch, "gyro_z_radps")
+    assert (len(accel), len(gyro)) == (76, 77)
+    spans = np.array([batch.t_ns[b[[0, -1]]] for b in accel])  # no gyro sample inside one
+    at = np.searchsorted(spans[:, 0], batch.t_ns[np.concatenate(gyro)], side="right") - 1
+    assert np.all((at < 0) | (batch.t_ns[np.concatenate(gyro)] > spans[np.clip(at, 0, None), 1]))
+    # Mean specific force over each accelerometer batch = the IMU's over that time.
+    diff = np.array([_mean_over(batch, b, imu, "accel_{}_mps2") for b in accel])
+    assert np.all(np.abs(diff.mean(axis=0)) < 0.1) and np.all(np.sqrt((diff**2).mean(0)) < 0.5)
+    # The angle turned over each gyro batch (rad) = the 25 Hz IMU's over that time.
+    angle = np.array([_angles(batch, b, imu) for b in gyro]).reshape(-1, 2)
+    slope = np.dot(angle[:, 0], angle[:, 1]) / np.dot(angle[:, 1], angle[:, 1])
+    assert slope == pytest.approx(1.0, abs=0.04)  # in deg/s it would be 57
+    assert np.sqrt(np.mean((angle[:, 0] - angle[:, 1]) ** 2)) < 0.012
+
+
+def _mean_over(batch: Stream, rows: np.ndarray, imu: Stream, column: str) -> list[float]:
+    """Batch mean minus IMU mean of ``column`` (x, y, z) over the batch's time."""
+    inside = (imu.t_ns >= batch.t_ns[rows[0]]) & (imu.t_ns <= batch.t_ns[rows[-1]])
+    return [
+        float(np.mean(batch[column.format(a)][rows]) - np.mean(imu[column.format(a)][inside]))
+        for a in "xyz"
+    ]
+
+
+def _angles(batch: Stream, rows: np.ndarray, imu: Stream) -> list[tuple[float, float]]:
+    """Gyro integrated over the batch's time (rad, x y z): batch samples, IMU samples."""
+    t = batch.t_ns[rows] * 1e-9
+    grid = np.linspace(t[0], t[-1], 2000)
+    return [
+        (
+            float(np.trapezoid(batch[f"gyro_{a}_radps"][rows], t)),
+            float(np.trapezoid(np.interp(grid, imu.t_ns * 1e-9, imu[f"gyro_{a}_radps"]), grid)),
+        )
+        for a in "xyz"
+    ]
+
+
 def test_copter43_estimate_innovations_parameters(
     copter43: tuple[Path, Log, dict[str, list[Any]]],
 ) -> None:
@@ -959,15 +1025,16 @@ def modern_bytes(tmp_path_factory: pytest.TempPathFactory) -> bytes:
     return modern_log(tmp_path_factory.mktemp("df") / "base.bin").read_bytes()
 
 
-@settings(max_examples=40)
-@given(
-    edits=st.lists(
-        st.tuples(st.integers(0, 10**6), st.sampled_from(("flip", "insert", "delete", "header"))),
-        min_size=1,
-        max_size=12,
-    ),
-    cut=st.none() | st.floats(0.0, 1.0),
+DAMAGE_EDITS = st.lists(
+    st.tuples(st.integers(0, 10**6), st.sampled_from(("flip", "insert", "delete", "header"))),
+    min_size=1,
+    max_size=12,
 )
+DAMAGE_CUT = st.none() | st.floats(0.0, 1.0)
+
+
+@settings(max_examples=40)
+@given(edits=DAMAGE_EDITS, cut=DAMAGE_CUT)
 def test_property_damage_never_raises(
     tmp_path_factory: pytest.TempPathFactory,
     modern_bytes: bytes,
@@ -976,7 +1043,18 @@ def test_property_damage_never_raises(
 ) -> None:
     """Bit flips, inserted and deleted bytes, false message headers, truncation: a Log or a
     FormatError, never another exception; the statistics stay consistent."""
-    data = bytearray(modern_bytes)
+    read_damaged(tmp_path_factory, modern_bytes, edits, cut)
+
+
+def read_damaged(
+    tmp_path_factory: pytest.TempPathFactory,
+    original: bytes,
+    edits: list[tuple[int, str]],
+    cut: float | None,
+) -> Log | None:
+    """``original`` damaged by ``edits`` and cut at fraction ``cut``, read: the Log (its
+    statistics and time order checked), or None when the reader raised FormatError."""
+    data = bytearray(original)
     for where, what in edits:
         i = where % len(data)
         if what == "flip":
@@ -995,10 +1073,11 @@ def test_property_damage_never_raises(
     try:
         log_ = read(path)
     except FormatError:
-        return
+        return None
     finally:
         logging.disable(logging.NOTSET)
     port = log_.ports["damaged.bin"]
     assert port.frames == sum(port.messages.values()) and 0 <= port.skipped_bytes <= len(data)
     for s in log_:
         assert np.all(np.diff(s.t_ns) >= 0)
+    return log_

@@ -451,7 +451,8 @@ def test_tune_writes_the_exports_next_to_its_output(simulated_log: SimLog, tmp_p
     tuned = tmp_path / "tuned.toml"
     run = subprocess.run(
         [sys.executable, "-m", "nav_tune.cli", "tune", str(log), "--config", str(start),
-         "-o", str(tuned), "--export", "px4,ardupilot", "--autopilot-version", "4.5", "--json"],
+         "-o", str(tuned), "--export", "px4,ardupilot", "--autopilot-version", "4.5", "--json",
+         "--compass", "none"],
         capture_output=True, text=True, check=False, timeout=900,
     )  # fmt: skip
     assert run.returncode == 0, run.stderr

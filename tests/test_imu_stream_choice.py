@@ -126,7 +126,7 @@ def test_the_console_says_which_imu_stream_when_there_was_a_choice(
 
 @pytest.mark.parametrize(
     ("autopilot", "setting"),
-    [("ArduPilot", "LOG_BITMASK bit 18 (IMU_FAST)"), ("PX4", "SDLOG_PROFILE bit 1")],
+    [("ArduPilot", "LOG_BITMASK bit 19 (IMU_RAW)"), ("PX4", "SDLOG_PROFILE bit 1")],
 )
 def test_a_slow_autopilot_imu_names_the_log_setting_that_fixes_it(
     autopilot: str, setting: str
@@ -138,6 +138,11 @@ def test_a_slow_autopilot_imu_names_the_log_setting_that_fixes_it(
         "the log's IMU runs at 25.0 Hz, below the 100 Hz a faithful replay of the onboard "
         f"filter needs: log it at full rate next time ({autopilot}: {setting}"
     )
+    if autopilot == "ArduPilot":  # the raw samples nav_tune reads, and the loop-rate IMU
+        assert (
+            "ACC/GYR messages, which nav_tune reads: the setting that gives a full-rate " in fix[0]
+        )
+        assert "LOG_BITMASK bit 18 (IMU_FAST) logs IMU at the main loop rate" in fix[0]
 
 
 def test_a_fast_imu_or_a_simulated_log_gets_no_log_advice() -> None:
@@ -147,9 +152,18 @@ def test_a_fast_imu_or_a_simulated_log_gets_no_log_advice() -> None:
 
 
 def test_copter43_replays_its_25_hz_imu_and_says_why_not_the_batches() -> None:
+    """Its batches (INS_LOG_BAT_OPT 2) are accelerometer and gyro in turn: no continuous
+    stretch, so the 25 Hz IMU, and the warning says no batch setting would help."""
     log = ingest([shared_data("ardupilot-copter43", "2023-07-06_10-12-18.bin")])
     s = run_replay(log).summary
     imu = s["imu_stream"]
     assert imu["name"] == "imu" and imu["rate_hz"] == pytest.approx(25.0, abs=0.1)
-    assert "imu.3 155,904 samples in batches at 1975.03 Hz (ISBH/ISBD): bursts" in imu["why"]
-    assert any("INS_LOG_BAT_MASK" in w and "IMU_FAST" in w for w in s["warnings"])
+    assert imu["streams"]["imu.3"] == (
+        "155,904 samples in batches at 1975.03 Hz (ISBH/ISBD): bursts, not a continuous "
+        "series (153 batches of 0.518 s; one sensor's batches 0.7625 s apart; no stretch "
+        "with accelerometer and gyro both continuous)"
+    )
+    assert "imu.3 155,904 samples" in imu["why"] and "imu.4" not in imu["streams"]
+    fix = [w for w in s["warnings"] if "faithful replay" in w]
+    assert len(fix) == 1 and "IMU_FAST" in fix[0]
+    assert "no INS_LOG_BAT_MASK/INS_LOG_BAT_OPT setting gives a continuous series" in fix[0]

@@ -154,11 +154,15 @@ def _innov(status: list[int], nis: list[float], sensor: str = "gps_position") ->
 
 
 def test_sensor_summary_of_constructed_records() -> None:
-    summary = sensor_summary(_innov([0, 0, 0, 1, 2, 2, 5], [1, 2, 9, 20, 0, 0, math.nan]))
+    # A split gate's rejected height (8) and a reset (10) count as rejected, with the
+    # whole rejection (1), each named in rejected_by.
+    status = [0, 0, 0, 1, 2, 2, 5, 8, 10]
+    summary = sensor_summary(_innov(status, [1, 2, 9, 20, 0, 0, math.nan, 30, 40]))
     assert summary == {
-        "updates": 7,
+        "updates": 9,
         "accepted": 3,
-        "rejected": 1,
+        "rejected": 3,
+        "rejected_by": {"rejected_gate": 1, "rejected_vertical": 1, "reset": 1},
         "other": {"out_of_range": 2, "degenerate": 1},
         "mean_nis": 4.0,
         "nis_dof": 3,

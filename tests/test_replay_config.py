@@ -81,7 +81,12 @@ def test_defaults_are_table2_as_read_in_config_hpp() -> None:
     assert c.gps.velocity_var_m2ps2 == (0.0025, 0.0025, 0.0049)
     assert c.gps.position_latency_s == c.gps.velocity_latency_s == 0.0
     assert c.gps.receiver_sigma_scale == 1.0
-    assert c.gps.position_gate_chi2 == c.gps.velocity_gate_chi2 == 14.156
+    assert c.gps.velocity_gate_chi2 == 14.156  # 3 dof
+    # Both parts at the one 3-dof gate's threshold: every fix it accepted still passes.
+    assert c.gps.horizontal_position_gate_chi2 == 14.156
+    assert c.gps.vertical_position_gate_chi2 == 14.156
+    assert c.gps.reset_timeout_s == 7.0
+    assert c.gps.partial_position_fusion is True
     assert c.gps.min_fix_type == 3
     assert c.mag.heading_var_rad2 == 3.0461741978670859934e-4
     assert c.mag.heading_var_rad2 == pytest.approx((math.pi / 180) ** 2, rel=1e-15)
@@ -348,7 +353,9 @@ BAD_VALUES = [
     ("gps", "position_var_m2", "[1.0, -2.0, 3.0]", "element 1 must be >= 0"),
     ("gps", "position_var_m2", '"big"', "expected 3 numbers, got str"),
     ("gps", "antenna_position_m", '[1.0, "a", 3.0]', "expected a number"),
-    ("gps", "position_gate_chi2", "0.0", "must be > 0"),
+    ("gps", "horizontal_position_gate_chi2", "0.0", "must be > 0"),
+    ("gps", "vertical_position_gate_chi2", "-2.0", "must be > 0"),
+    ("gps", "reset_timeout_s", "-1.0", "must be >= 0"),
     ("gps", "velocity_gate_chi2", "-1.0", "must be > 0"),
     ("gps", "enabled", "1", "expected true or false"),
     ("gps", "min_fix_type", "7", "must be in [0, 6]"),

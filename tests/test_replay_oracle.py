@@ -79,8 +79,11 @@ def default_config() -> Any:
             receiver_sigma_scale=1.0,
             lever_arm_jacobian=False,
             lever_arm_gyro_var_rad2ps=0.0,
-            position_gate_chi2=14.156,
+            horizontal_position_gate_chi2=11.829,
+            vertical_position_gate_chi2=9.0,
+            partial_position_fusion=True,
             velocity_gate_chi2=14.156,
+            reset_timeout_s=7.0,
         ),
         mag=SimpleNamespace(
             enabled=True,
@@ -600,7 +603,7 @@ def test_gps_outlier_is_rejected_and_changes_nothing() -> None:
     truth = tr.position(np.array([5.1]))[0] + tr.rotation(np.array([5.1]))[0].apply(
         np.asarray(cfg.gps.antenna_position_m)
     )
-    bad = truth + np.array([0.0, 100.0 * 0.05, 0.0])  # 100σ east
+    bad = truth + np.array([0.0, 100.0 * 0.05, 100.0 * 0.07])  # 100σ east and down
     dirty_inputs = replace(inputs, gps_position=with_extra(inputs.gps_position, t_bad, bad))
     dirty = oracle.oracle_replay(dirty_inputs, cfg, given_init(tr))
     rec = dirty.innovations["gps_position"]

@@ -11,11 +11,13 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from nav_tune.errors import NavTuneError
 from nav_tune.parsers.ingest import ingest
 from nav_tune.replay.run import run_replay
+from nav_tune.smoother.run import run_smoother
 
 from .conftest import shared_data
 
@@ -72,3 +74,34 @@ def test_an_imu_batch_stream_is_refused(tmp_path: Path) -> None:
     assert log["imu.3"].meta.get("segment") == "batch"
     with pytest.raises(NavTuneError, match="batch"):
         run_replay(log, config)
+
+
+# Every autopilot log of ../shared/data but copter43, which test_smoother smooths (against
+# EKF3) and the tests above replay: issue 16's "every log replays and smooths".
+EVERY_LOG = [
+    ("ardupilot-forum", "log_0036_mechanical_failure.bin"),
+    ("ardupilot-forum", "sample.bin"),  # IMU logged at 2.6 Hz
+    ("px4-ulog", "sample.ulg"),  # no GPS: dead reckoning
+    ("px4-ulog", "sample_appended_multiple.ulg"),  # no GPS either
+    ("px4-ulog", "sample_log_small.ulg"),  # 6 s; its first velocity and bias are indeterminate
+    ("px4-ulog", "sample_logging_tagged_and_default_params.ulg"),
+    ("px4-ulog", "sample_px4_events.ulg"),
+    ("px4-ulog-fmuv5", "test.ulg"),
+]
+NO_GPS = {"sample.ulg", "sample_appended_multiple.ulg"}
+
+
+@pytest.mark.parametrize("parts", EVERY_LOG, ids=lambda p: p[1])
+def test_every_log_replays_and_smooths(parts: tuple[str, str]) -> None:
+    """Guards a log that stops the replay or the smoother with an error: a log without GPS
+    once had no keyframes to smooth on, an empty GPS a gate over rows it does not have, and
+    a 6 s log a marginal GTSAM could not factorise. Each now gives an estimate whose
+    position is finite wherever the filter ran, its weaknesses said in the warnings."""
+    log = ingest([shared_data(*parts)], progress=False)
+    replayed = run_replay(log)
+    smoothed = run_smoother(log)
+    for outcome in (replayed, smoothed):
+        x = outcome.result.x[:, :3]
+        assert len(x) > 0 and np.isfinite(x[-len(x) // 2 :]).all(), parts
+    if parts[1] in NO_GPS:
+        assert any("dead reckoning" in w for w in smoothed.summary["warnings"])

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from nav_tune.estimatefile import result_from_log
+from nav_tune.estimation import gate_rejected
 from nav_tune.log import Log, PortStats, Stream
 from nav_tune.logfile import load_log, save_log
 from nav_tune.metrics import errors_against, rms_summary
@@ -138,12 +139,13 @@ def tuned_report(flight: dict[str, Path], tuned: Path) -> tuple[Path, dict[str, 
 
 
 def _counts(estimate: Path) -> dict[str, tuple[int, int, int]]:
-    """(updates, accepted, gate-rejected) per sensor, read straight off the estimate file's
-    innovation streams."""
+    """(updates, accepted, gate-rejected wholly or in part, a reset included) per sensor,
+    read straight off the estimate file's innovation streams."""
     out = {}
     for s in load_log(estimate).of_kind("innovation"):
         status = s["status"]
-        out[s.meta["sensor"]] = (len(status), int(np.sum(status == 0)), int(np.sum(status == 1)))
+        rejected = int(np.sum(gate_rejected(status)))
+        out[s.meta["sensor"]] = (len(status), int(np.sum(status == 0)), rejected)
     return out
 
 
@@ -330,10 +332,14 @@ def test_write_report_takes_computed_inputs(flight: dict[str, Path], tmp_path: P
 def test_the_report_draws_progress_bars(tuned_report: tuple[Path, dict[str, Any], str]) -> None:
     """On a terminal every long part of the report draws its bar: the tuned replay's, and
     the smoother's (the reference it computed) through its solver's iterations. (A stage
-    shorter than the bar's refresh, a tenth of a second, may not be drawn.)"""
+    shorter than the bar's refresh, a tenth of a second, may not be drawn: on a loaded
+    machine the first iteration was not, and once the second was not.)"""
     terminal = tuned_report[2]
-    for stage in ("replay (tuned)", "smooth", "LM iteration 1, error", "LM iteration 2, error"):
+    for stage in ("replay (tuned)", "smooth"):
         assert stage in terminal, stage
+    # Which iterations are drawn depends on the machine's speed: two at least, each once.
+    drawn = set(re.findall(r"LM iteration (\d+), error", terminal))
+    assert len(drawn) >= 2, drawn
 
 
 def test_the_gps_latency_three_ways(
@@ -413,6 +419,9 @@ def test_the_magnetometer_fit(
     assert declination["value"] == pytest.approx(math.degrees(compass["declination_rad"]["value"]))
     assert abs(declination["value"] - math.degrees(truths["declination"])) < 0.5
     assert {"soft iron xx", "inclination", "latency"} <= set(terms)
+    intensity = terms["field intensity"]
+    assert intensity["unit"] == "µT"
+    assert intensity["value"] == pytest.approx(compass["intensity_t"]["value"] * 1e6)
     assert not any(t.startswith("motor") for t in terms)  # no power stream to fit it against
     n = compass["readings"]
     assert len(curves["t_s"]) == n

@@ -284,9 +284,10 @@ def test_noise_free_capture_decodes_cleanly(ideal: Run) -> None:
             0, 0, 0, 0,
         ), name  # fmt: skip
     assert len(ideal.log["imu"]) == 6001 and len(ideal.log["gps_position"]) == 301
-    assert ideal.log.origin is not None and ideal.log.origin.as_dict() == dict(
-        zip(("lat_deg", "lon_deg", "height_m"), ORIGIN, strict=True)
-    )
+    assert ideal.log.origin is not None and ideal.log.origin.as_dict() == {
+        **dict(zip(("lat_deg", "lon_deg", "height_m"), ORIGIN, strict=True)),
+        "height_datum": "ellipsoid",  # the simulator's GPS heights are ellipsoidal
+    }
     assert ideal.log.vehicle["imu_position_m"] == [0.05, 0.0, 0.1]
     assert ideal.log.vehicle["gps_antenna_position_m"] == [-1.2, 0.0, -0.6]
     np.testing.assert_allclose(ideal.log.vehicle["mag_rotation"], mount_matrix(*MAG_RPY_DEG))

@@ -63,11 +63,13 @@ def _truth_quaternion() -> tuple[float, float, float, float]:
 SIM_ROWS = 120  # 2.4 s: while the GPS track (1 m up per fix) is within 20 m of the truth
 
 
-def sitl_log(path: Path, *, alt_offset_m: float = 0.0, vn_slope: float = 0.0) -> Path:
+def sitl_log(
+    path: Path, *, alt_offset_m: float = 0.0, vn_slope: float = 0.0, orgn: bool = True
+) -> Path:
     """The synthetic ArduCopter 4.3 log of test_ardupilot plus SIM at 50 Hz (TimeUS as the
     IMU's) and SIM2 at 50 Hz 7 ms later over its first 2.4 s; ``alt_offset_m`` moves SIM's
     Alt off the GPS datum, ``vn_slope`` (m/s²) makes SIM2's VN grow with time so that
-    interpolation shows."""
+    interpolation shows; ``orgn`` False leaves the EKF origin out of the log."""
     w = DataFlashWriter()
     w.units(UNITS, MULTS)
     for name, (fmt, cols, ids) in {**MODERN, "SIM": (SIM[0], SIM[1], SIM[2:]),
@@ -75,7 +77,8 @@ def sitl_log(path: Path, *, alt_offset_m: float = 0.0, vn_slope: float = 0.0) ->
         w.fmt(name, fmt, cols)
         if ids is not None:
             w.fmtu(name, *ids)
-    w.msg("ORGN", TimeUS=T0_US, Type=0, Lat=ORIGIN[0], Lng=ORIGIN[1], Alt=ORIGIN[2])
+    if orgn:
+        w.msg("ORGN", TimeUS=T0_US, Type=0, Lat=ORIGIN[0], Lng=ORIGIN[1], Alt=ORIGIN[2])
     _write_common(w, modern=True)
     # the truth's geodetic position: MSL heights, as the simulated GPS reports them
     lat, lon, alt = pymap3d.ned2geodetic(*TRUTH_NED, ORIGIN[0], ORIGIN[1], ORIGIN[2])
@@ -157,9 +160,14 @@ def _east_3m(height_m: float) -> float:
     return 3.0 * (n + height_m) / 6_371_000.0
 
 
-def _px4_log(tmp_path: Path, *, truth_ref_alt: float, truth_global: bool = True) -> Log:
+def px4_log(
+    tmp_path: Path, *, truth_ref_alt: float, truth_global: bool = True,
+    onboard_global: bool = True,
+) -> Log:  # fmt: skip
     """Onboard estimate and ground truth about one reference (47° N, 8° E), the truth 3 m
-    east of the estimate and 5° further in yaw; GPS at 500 m (ellipsoid = MSL)."""
+    east of the estimate, 0.1 m/s faster north and 5° further in yaw; GPS at 500 m
+    (ellipsoid = MSL). ``truth_global``/``onboard_global`` false: that stream has no
+    global reference (xy_global false, no ref_lat)."""
     w = ULogWriter()
     for name in ("vehicle_local_position", "vehicle_local_position_groundtruth"):
         w.format(name, LOCAL_POSITION)
@@ -170,8 +178,10 @@ def _px4_log(tmp_path: Path, *, truth_ref_alt: float, truth_global: bool = True)
     for k in range(21):
         t_us = 1_000_000 + k * 100_000
         common = dict(timestamp=t_us, timestamp_sample=t_us, vx=1.0, vy=0.0, vz=0.0)
+        onboard_ref = ref if onboard_global else dict.fromkeys(ref, math.nan)
         w.write("vehicle_local_position", x=10.0 + 0.1 * k, y=0.0, z=-2.0,
-                xy_global=True, z_global=True, **ref, **common)  # fmt: skip
+                xy_global=onboard_global, z_global=onboard_global, **onboard_ref,
+                **common)  # fmt: skip
         truth_ref = {**ref, "ref_alt": truth_ref_alt} if truth_global else {
             "ref_lat": math.nan, "ref_lon": math.nan, "ref_alt": math.nan}  # fmt: skip
         w.write("vehicle_local_position_groundtruth", x=10.0 + 0.1 * k, y=3.0, z=-2.0,
@@ -189,7 +199,7 @@ def _px4_log(tmp_path: Path, *, truth_ref_alt: float, truth_global: bool = True)
 
 
 def test_px4_groundtruth_is_mapped_like_the_onboard_estimate(tmp_path: Path) -> None:
-    log = _px4_log(tmp_path, truth_ref_alt=500.0)
+    log = px4_log(tmp_path, truth_ref_alt=500.0)
     truth, onboard = log["truth"], log["onboard_estimate"]
     assert len(truth) == 21 and truth.meta.get(ONBOARD_ORIGIN_IS_LOG_ORIGIN) != "false"
     assert HEIGHT_IS_LOG_DATUM not in truth.meta
@@ -211,7 +221,7 @@ def test_px4_groundtruth_is_mapped_like_the_onboard_estimate(tmp_path: Path) -> 
 
 
 def test_px4_groundtruth_on_another_height_datum_gives_no_height_figures(tmp_path: Path) -> None:
-    log = _px4_log(tmp_path, truth_ref_alt=0.0)  # jMAVSim: the truth starts at 0 m
+    log = px4_log(tmp_path, truth_ref_alt=0.0)  # jMAVSim: the truth starts at 0 m
     assert log["truth"].meta[HEIGHT_IS_LOG_DATUM] == "false"
     errors = onboard_against_truth(log, log["onboard_estimate"])
     assert errors is not None
@@ -225,7 +235,7 @@ def test_px4_groundtruth_on_another_height_datum_gives_no_height_figures(tmp_pat
 
 
 def test_px4_groundtruth_without_a_reference_is_not_comparable(tmp_path: Path) -> None:
-    log = _px4_log(tmp_path, truth_ref_alt=500.0, truth_global=False)
+    log = px4_log(tmp_path, truth_ref_alt=500.0, truth_global=False)
     assert log["truth"].meta[ONBOARD_ORIGIN_IS_LOG_ORIGIN] == "false"
     errors = onboard_against_truth(log, log["onboard_estimate"])
     assert errors is not None

@@ -10,7 +10,9 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from rich.console import Console
 
+from nav_tune.commands import tune as tune_command
 from nav_tune.log import Log
 from nav_tune.logfile import save_log
 
@@ -39,7 +41,10 @@ def test_tune_writes_a_configuration_replay_reads(log_file: Path) -> None:
     """`tune -o tuned.toml --json`: the JSON keys the issue names, and a TOML that `replay`
     takes as is — its errors against truth below the untuned start's."""
     tuned = log_file.parent / "tuned.toml"
-    run = _cli("tune", log_file, "--config", log_file.parent / "start.toml", "-o", tuned, "--json")
+    run = _cli(
+        "tune", log_file, "--config", log_file.parent / "start.toml", "-o", tuned, "--json",
+        "--compass", "none",
+    )  # fmt: skip
     assert run.returncode == 0, run.stderr
     out: dict[str, Any] = json.loads(run.stdout)
     for key in ("position_latency_s", "velocity_latency_s", "lever_arm_m",
@@ -71,7 +76,7 @@ def test_validate_replays_another_flight_with_both_configurations(
     save_log(simulated_log("aggressive", 40.0, seed=6, **CLEAN), other)
     run = _cli(
         "tune", log_file, "--config", log_file.parent / "start.toml", "--validate", other,
-        "--json",
+        "--json", "--compass", "none",
     )  # fmt: skip
     assert run.returncode == 0, run.stderr
     validation = json.loads(run.stdout)["validation"]
@@ -82,8 +87,9 @@ def test_validate_replays_another_flight_with_both_configurations(
 
 def test_tune_text_output_shows_the_tables(log_file: Path) -> None:
     run = _cli(
-        "tune", log_file, "--config", log_file.parent / "start.toml", "--hold", "sonar.position_m"
-    )
+        "tune", log_file, "--config", log_file.parent / "start.toml", "--hold", "sonar.position_m",
+        "--compass", "none",
+    )  # fmt: skip
     assert run.returncode == 0, run.stderr
     assert "tuned parameters" in run.stdout and "validation: log (input → tuned)" in run.stdout
     assert "gps.position_latency_s" in run.stdout and "sonar.position_m" not in run.stdout
@@ -111,3 +117,13 @@ def test_latency_json_has_the_three_methods(log_file: Path) -> None:
 def test_a_missing_log_is_one_clear_error(tmp_path: Path) -> None:
     run = _cli("tune", tmp_path / "nope.mcap")
     assert run.returncode == 2 and run.stderr.count("\n") == 1, run.stderr
+
+
+def test_the_changed_keys_table_shows_a_matrix_by_rows() -> None:
+    """A calibrated soft iron is a 3×3 key: the text table shows its rows (it once stopped
+    `tune --compass` with an internal error after the fit, the TOML unwritten)."""
+    soft = {"key": "mag.soft_iron", "unit": "", "before": ((1.0, 0.0, 0.0),) * 3,
+            "after": [[1.02, 0.01, 0.0], [0.01, 0.98, 0.0], [0.0, 0.0, 1.0]]}  # fmt: skip
+    console = Console(width=200, record=True)
+    console.print(tune_command._diff_table([soft]))
+    assert "1.02, 0.01, 0; 0.01, 0.98, 0; 0, 0, 1" in console.export_text()

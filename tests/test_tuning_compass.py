@@ -28,6 +28,7 @@ from nav_tune.replay.config import ResolvedConfig
 from nav_tune.replay.run import resolve_for_log
 from nav_tune.tuning.compass import (
     MIN_YAW_COVERAGE_DEG,
+    auto_reference,
     calibrate_log,
     calibrated_resolved,
     site_field,
@@ -149,8 +150,50 @@ def test_a_hover_keeps_the_horizontal_iron_and_says_which_turns_would_place_it(
     assert all(math.isnan(x) for x in hard.ci95[0])
     assert f"turns through at least {MIN_YAW_COVERAGE_DEG:.0f}°" in hard.note
     assert not any(fit.parameters["soft_iron"].excited)
+    assert fit.parameters["intensity_t"].excited == (False,)
+    assert fit.parameters["intensity_t"].value == (fit.intensity_t,)  # the model's, kept
     # What the turns would have placed is not claimed, so the heading is not "fixed" either.
     assert fit.heading_rms_deg["after"] > 1.0
+
+
+def test_a_site_field_the_model_gets_wrong_is_measured_with_the_iron_configured(
+    simulated_log: SimLog,
+) -> None:
+    """The simulator's default field (47.5 µT) is 2 % weaker than the World Magnetic
+    Model's at its site. With the iron the configuration knows (the simulator's vehicle
+    facts), the field magnitude gives the site's intensity within its interval; the soft
+    iron, fitted with the model's F held (what the readings fix is S·F), comes out scaled
+    by F_site / F_model."""
+    log = simulated_log(
+        "aggressive", 60.0, seed=1, mag__hard_iron_t=HARD_IRON_T, mag__soft_iron=SOFT_IRON
+    )
+    fit = calibrate_log(log, resolve_for_log(log, None), "truth")
+    intensity = fit.parameters["intensity_t"]
+    site_t = 4.75e-5  # sim/config.py's mag.intensity_t
+    assert abs(fit.intensity_t - site_t) > 0.015 * site_t  # the model is wrong here
+    assert intensity.excited == (True,) and intensity.covers(site_t) == (True,), intensity
+    assert intensity.ci95[0][1] - intensity.ci95[0][0] < 0.002 * site_t
+    expected = np.array(_soft_elements(SOFT_IRON)) * site_t / fit.intensity_t
+    np.testing.assert_allclose(fit.parameters["soft_iron"].value, expected, atol=2e-3)
+
+
+def test_auto_calibrates_a_flight_that_turned_and_says_why_not_otherwise(
+    simulated_log: SimLog,
+) -> None:
+    """``tune --compass auto`` (the default): the aggressive flight turned through the whole
+    circle, so it is calibrated against the smoother; the fig18 hover did not, and a
+    configuration that does not fuse the compass is not calibrated either — each says why."""
+    turned = _iron_log(simulated_log, "aggressive", 60.0)
+    reference, why = auto_reference(turned, resolve_for_log(turned, None))
+    assert reference == "smoother" and why.startswith("calibrated against the smoother")
+    hover = _iron_log(simulated_log, "fig18", 45.0)
+    reference, why = auto_reference(hover, resolve_for_log(hover, None))
+    covered = float(why.split("covered ")[1].split("°")[0])
+    assert reference is None and covered < 90.0 and "--compass smoother" in why
+    off = resolve_for_log(turned, None)
+    off = ResolvedConfig(off.config.with_values({"mag.enabled": False}), off.sources, off.path)
+    reference, why = auto_reference(turned, off)
+    assert reference is None and "[mag] enabled = false" in why
 
 
 def test_yaw_coverage_counts_the_ten_degree_bins_visited() -> None:

@@ -9,7 +9,9 @@ Model (sensor axes, T): a reading taken at validity time t is
 with R the reference attitude (body → NED) at t, M the configured mount (``mag.rotation``,
 sensor → body), B = F·(cos I cos D, cos I sin D, sin I) the earth field in NED (F the
 World Magnetic Model's intensity, held: only the product S·F is observable, and the
-heading does not depend on the scale), h the hard-iron offset and S the soft-iron
+heading does not depend on the scale; :func:`_site_intensity` says what the field
+magnitude implies of the site's F),
+h the hard-iron offset and S the soft-iron
 matrix, symmetric (its antisymmetric part is a rotation about an axis, which is a mount
 or heading error, not iron), and k · p(t) the motors' field: p the battery current (A)
 where the log's power stream has one, else the throttle (0…1), at the reading's arrival;
@@ -116,6 +118,10 @@ _MOTOR: Final = slice(12, 15)
 PRIOR_SD: Final = np.array(
     [20.0, 20.0, 20.0, 0.1, 0.1, 0.1, 0.05, 0.05, 0.05, 0.2, 0.1, 0.05, 2.0, 2.0, 2.0]
 )
+# The prior's 1σ of the site's field intensity against the model's, as a ratio: the
+# World Magnetic Model's own error in F is ~0.3 % (145 nT), but crustal anomalies of a few
+# hundred nT and a sensor's gain error (which the ratio takes too) make a few % common.
+INTENSITY_PRIOR_SD: Final = 0.05
 # What the motor coefficient is fitted against: the power stream's column, its key, the
 # unit of the key, the prior σ (µT per unit) and the spread (5–95 %) that excites it.
 MIN_CURRENT_SPREAD_A: Final = 2.0
@@ -166,13 +172,17 @@ class CompassFit:
     ``parameters``: ``mag.hard_iron_t`` (T, sensor axes), ``mag.soft_iron`` (the 6 distinct
     elements of the symmetric S: xx, yy, zz, xy, xz, yz), ``mag.declination_rad`` and the
     field's inclination (rad, no configuration key: the flight code's heading update does
-    not use it), ``mag.latency_s`` (s, arrival − validity) and ``motor`` (the motor
+    not use it), ``mag.latency_s`` (s, arrival − validity), ``intensity_t`` (the site's
+    field intensity F if the configured soft iron's scale is right, T:
+    :func:`_site_intensity`; no configuration key) and ``motor`` (the motor
     interference per sensor axis under the key of its basis, ``mag.motor_t_per_a`` (T/A) or
     ``mag.motor_full_throttle_t`` (T); its note says which), each method ``compass``.
     ``heading_rms_deg``: RMS of the tilt-compensated compass heading minus the reference's,
     ``{"before", "after"}`` (the configuration's calibration, the fitted one);
-    ``field_rms_ut``: RMS of |calibrated field| − F (µT), before and after. ``yaw_coverage_deg``: the circle the reference heading covered in 10°
-    bins; ``readings`` used and ``outliers`` dropped; ``intensity_t``: the F held.
+    ``field_rms_ut``: RMS of |calibrated field| − F (µT), before and after.
+    ``yaw_coverage_deg``: the circle the reference heading covered in 10° bins;
+    ``readings`` used and ``outliers`` dropped; ``intensity_t`` (the attribute): the
+    model's F, which the fit holds (T).
     """
 
     parameters: dict[str, Parameter]
@@ -194,7 +204,7 @@ class CompassFit:
     def to_json(self) -> dict[str, Any]:
         """``nav-tune tune --json``'s ``compass``: each parameter by name, ``heading_rms_deg``
         and ``field_rms_ut`` ``{before, after}``, ``yaw_coverage_deg``, ``readings``,
-        ``outliers``, ``intensity_t`` and ``reference``."""
+        ``outliers`` and ``reference``."""
         return {
             **{name: p.to_json() for name, p in self.parameters.items()},
             "heading_rms_deg": self.heading_rms_deg,
@@ -202,7 +212,6 @@ class CompassFit:
             "yaw_coverage_deg": self.yaw_coverage_deg,
             "readings": self.readings,
             "outliers": self.outliers,
-            "intensity_t": self.intensity_t,
             "reference": self.reference,
             "motor_basis": self.motor_basis,
             "power_spread": self.power_spread,
@@ -415,6 +424,60 @@ def _with_reference_attitude(
     rho = _reference_correlation(centre[:, None] - centre[None, :])
     widened: F64 = cov + sum(summed[:, k].T @ rho[k] @ summed[:, k] for k in range(3))
     return widened
+
+
+_SOFT: Final = slice(3, 9)
+
+
+def _uniform_scale(soft: F64, prior_soft: F64) -> float:
+    """The uniform scale c of the soft iron ``soft`` over ``prior_soft`` (6 elements each):
+    (det S / det S_prior)^⅓."""
+    return float(
+        np.cbrt(np.linalg.det(_soft_matrix(soft)) / np.linalg.det(_soft_matrix(prior_soft)))
+    )
+
+
+def _site_intensity(
+    x: F64, prior: F64, cov: F64, free: npt.NDArray[np.intp], model_t: float
+) -> tuple[float, float]:
+    """The site's field intensity, (F in T, its σ), if the configuration's soft iron has the
+    right uniform scale: F = c·F_model (``model_t``) with c = (det S / det S_prior)^⅓.
+    The readings fix S·F only: the fit holds F at the model's and S takes the rest (as
+    an autopilot's calibration scales its field to the model's), which the exported soft
+    iron keeps; F here is what the field magnitude says of the site against a compass whose
+    gain the configuration already knew (a simulated compass under a 47.5 µT field, its S
+    configured, gave 47.49 µT against the model's 48.49). Only when the whole of S is
+    free (σ NaN otherwise). σ through the map's Jacobian, by central differences."""
+    if not np.isin(np.arange(_SOFT.start, _SOFT.stop), free).all():
+        return model_t, math.nan
+    grad = np.zeros(len(free))
+    for j, i in enumerate(free):
+        step = 1e-7 * max(1.0, abs(float(x[i])))
+        hi, lo = x.copy(), x.copy()
+        hi[i] += step
+        lo[i] -= step
+        grad[j] = _uniform_scale(hi[_SOFT], prior[_SOFT]) - _uniform_scale(lo[_SOFT], prior[_SOFT])
+        grad[j] /= 2 * step
+    c = _uniform_scale(x[_SOFT], prior[_SOFT])
+    return c * model_t, math.sqrt(max(float(grad @ cov @ grad), 0.0)) * model_t
+
+
+def _intensity_parameter(site: tuple[float, float], model_t: float) -> Parameter:
+    """The site's field intensity (T; no configuration key: the filter uses the field's
+    direction only), excited when the fit placed it well inside its prior."""
+    value, sd = site
+    excited = bool(math.isfinite(sd) and sd < _EXCITED_SHRINK * INTENSITY_PRIOR_SD * model_t)
+    ci = (value - _Z95 * sd, value + _Z95 * sd) if excited else (math.nan, math.nan)
+    note = (
+        "against the World Magnetic Model's, with the configuration's soft-iron scale: the "
+        "readings fix soft iron × intensity only, so a gain error of the compass the "
+        "configuration does not know shows here as the site's"
+    )
+    return Parameter(
+        "intensity_t", "", "T", (value if excited else model_t,), (ci,), (excited,),
+        "compass", (model_t,), note if excited else f"kept at the World Magnetic Model's: "
+        f"it needs the whole soft iron placed ({_TURNS}; {_TILTS})",
+    )  # fmt: skip
 
 
 def _fit_held(
@@ -638,9 +701,11 @@ def calibrate_compass(
     _, info = _sandwich(clean, x, free)
     free = free[_excited(info, free, coverage, prior_sd)]
     x, cov, free = _fit_held(clean, x, prior, free)
+    intensity = _intensity_parameter(_site_intensity(x, prior, cov, free, intensity_t), intensity_t)
     before, after = (_tilt_heading(clean, v) for v in (prior, x))
+    parameters = _parameters(x, prior, cov, free, coverage=coverage, motor=(motor, spread))
     return CompassFit(
-        parameters=_parameters(x, prior, cov, free, coverage=coverage, motor=(motor, spread)),
+        parameters={**parameters, "intensity_t": intensity},
         heading_rms_deg={
             "before": float(np.degrees(np.sqrt(np.mean(before**2)))),
             "after": float(np.degrees(np.sqrt(np.mean(after**2)))),
@@ -691,6 +756,46 @@ def compass_curves(fit: CompassFit) -> dict[str, Any]:
 
 
 REFERENCES: Final = ("smoother", "ekf", "truth")
+# ``nav-tune tune --compass``'s other choices: decide from the log (:func:`auto_reference`),
+# or keep the configuration's calibration.
+AUTO: Final = "auto"
+NONE: Final = "none"
+# The reference ``auto`` calibrates against: the product's own (GPS against the IMU).
+AUTO_REFERENCE: Final = "smoother"
+
+
+def auto_reference(log: Log, resolved: ResolvedConfig) -> tuple[str | None, str]:
+    """What ``--compass auto`` does with ``log``: (the reference to calibrate against, or
+    None to keep the configuration's calibration; why, in words). It calibrates when the
+    filter fuses the log's magnetometer, the log has GPS (the reference's heading) and an
+    origin (the model's field), and the heading of a replay with ``resolved`` covered at
+    least :data:`MIN_YAW_COVERAGE_DEG` of the circle: without the turns the horizontal iron
+    — what a calibration is mostly for — keeps its prior, and the calibration would cost
+    two more tunes for the declination alone (``--compass smoother`` still asks for it)."""
+    config = resolved.config
+    inputs = driver.replay_inputs(log, config, resolved.sources)
+    forced = f"--compass {AUTO_REFERENCE} calibrates anyway"
+    if len(inputs.mag.t_s) == 0 or not config.mag.enabled:
+        what = (
+            "the log has no magnetometer readings"
+            if len(inputs.mag.t_s) == 0
+            else ("the configuration does not fuse the magnetometer ([mag] enabled = false)")
+        )
+        return None, f"not calibrated: {what}"
+    if len(inputs.gps_position.t_s) == 0 or log.origin is None:
+        return None, "not calibrated: the log has no GPS (the reference's heading) or no origin"
+    result = driver.replay(inputs, config, driver.initial_state(log, inputs, config))
+    q = result.x[:, 6:10]
+    ok = np.isfinite(q).all(axis=1) & (np.linalg.norm(q, axis=1) > 0)
+    yaw = Rotation.from_quat(q[ok][:, [1, 2, 3, 0]]).as_euler("ZYX")[:, 0] if ok.any() else q[:0, 0]
+    coverage = yaw_coverage_deg(yaw)
+    turned = f"the heading covered {coverage:.0f}° of the circle"
+    if coverage < MIN_YAW_COVERAGE_DEG:
+        return None, (
+            f"not calibrated: {turned}, under the {MIN_YAW_COVERAGE_DEG:.0f}° that place the "
+            f"horizontal iron ({forced})"
+        )
+    return AUTO_REFERENCE, f"calibrated against the {AUTO_REFERENCE} ({turned})"
 
 
 @dataclass(frozen=True)

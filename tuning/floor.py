@@ -29,7 +29,7 @@ from dataclasses import dataclass, replace
 from typing import Any, Final
 
 from nav_tune.aiding import AID_SOURCES, AidSource
-from nav_tune.estimation import ACCEPTED, REJECTED_GATE, InitialState, ReplayInputs
+from nav_tune.estimation import ACCEPTED, InitialState, ReplayInputs, gate_rejected
 from nav_tune.replay import driver
 from nav_tune.replay.config import FilterConfig
 from nav_tune.tuning.parameter import Parameter
@@ -54,9 +54,9 @@ def rejected_shares(
     out = {}
     for row in AID_SOURCES:
         status = result.innovations[row.name].status
-        gated = int(((status == ACCEPTED) | (status == REJECTED_GATE)).sum())
+        gated = int(((status == ACCEPTED) | gate_rejected(status)).sum())
         if gated:
-            out[row.name] = float((status == REJECTED_GATE).sum()) / gated
+            out[row.name] = float(gate_rejected(status).sum()) / gated
     return out
 
 

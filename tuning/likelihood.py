@@ -46,11 +46,11 @@ from nav_tune.aiding import AID_SOURCES
 from nav_tune.estimation import (
     ACCEPTED,
     F64,
-    REJECTED_GATE,
     AidColumns,
     InitialState,
     ReplayInputs,
     ReplayResult,
+    gate_rejected,
 )
 from nav_tune.replay import driver
 from nav_tune.replay.config import FilterConfig
@@ -83,9 +83,22 @@ def gate_chi2(dim: int) -> float:
 OPEN_GATE: Final = 1e30
 
 
+# The tuning replays fuse a measurement whole or not at all, and never reset the state: the
+# screening's outliers leave whole measurements out of the scoring replays, so a screening
+# filter that fused a rejected fix's height, or moved its state to a fix by the reset after
+# persistent rejection, would drift from the filter the scoring then runs on the rest (and
+# the fit follow it: the miscalibrated-compass flight of tests/test_tuning.py then lost
+# three quarters of its GPS positions at the heading-only θ).
+WHOLE_FIXES: Final[dict[str, Any]] = {
+    "gps.partial_position_fusion": False,
+    "gps.reset_timeout_s": 0.0,
+}
+
+
 def scoring_config(config: FilterConfig) -> FilterConfig:
     """``config`` as the scoring replays run it: no gates (:data:`OPEN_GATE`) and (almost)
-    no estimate rows. The fusion order stays the real-time one (arrival): the filter
+    no estimate rows, every measurement fused whole and no reset (:data:`WHOLE_FIXES`).
+    The fusion order stays the real-time one (arrival): the filter
     tuned is the filter that flies. (``[replay] fusion_order = "validity"`` moves the
     fusion instant by one IMU sample whenever a validity time crosses a sample, a step
     in L of several units; arrival order keeps L continuous in a latency.)
@@ -95,7 +108,8 @@ def scoring_config(config: FilterConfig) -> FilterConfig:
     scored with the optimal gain, two agile simulated seeds recovered the IMU's σ within
     5 % (2× with the heading-only gain), but a real ArduPilot log's tuned replay then
     lost 53 % of its GPS to the gate and the 3-seed coverage fell to 38 of 45."""
-    values: dict[str, Any] = {row.gate_key: OPEN_GATE for row in AID_SOURCES}
+    values: dict[str, Any] = {g.key: OPEN_GATE for row in AID_SOURCES for g in row.gates}
+    values.update(WHOLE_FIXES)
     values["replay.output_interval_s"] = SCORING_OUTPUT_INTERVAL_S
     values["replay.fusion_order"] = "arrival"
     return config.with_values(values)
@@ -104,7 +118,7 @@ def scoring_config(config: FilterConfig) -> FilterConfig:
 def screening_config(config: FilterConfig) -> FilterConfig:
     """``config`` as the screening replay runs it: :func:`scoring_config` with every aid
     source's gate at :func:`gate_chi2` of its dimension."""
-    values = {row.gate_key: gate_chi2(row.dim) for row in AID_SOURCES}
+    values = {g.key: gate_chi2(row.dim) for row in AID_SOURCES for g in row.gates}
     return scoring_config(config).with_values(values)
 
 
@@ -187,7 +201,7 @@ def records_of(result: ReplayResult) -> dict[str, SensorRecords]:
             innovation=np.asarray(inn.innovation, dtype=np.float64).reshape(-1, d),
             s=np.asarray(inn.s, dtype=np.float64).reshape(-1, d, d),
             fused=status == ACCEPTED,
-            scored=(status == ACCEPTED) | (status == REJECTED_GATE),
+            scored=(status == ACCEPTED) | gate_rejected(status),
         )
     return out
 
@@ -254,7 +268,7 @@ class LikelihoodProblem:
         drop = {}
         for row in AID_SOURCES:
             inn = result.innovations[row.name]
-            drop[row.name] = (inn.status == REJECTED_GATE) | (inn.t_s < start + START_MARGIN_S)
+            drop[row.name] = gate_rejected(inn.status) | (inn.t_s < start + START_MARGIN_S)
         return drop
 
     def evaluate_many(self, us: Sequence[F64]) -> list[Evaluation]:

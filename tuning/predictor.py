@@ -39,7 +39,7 @@ from typing import Any, Final
 import numpy as np
 
 from nav_tune.aiding import AID_SOURCES
-from nav_tune.estimation import ACCEPTED, REJECTED_GATE
+from nav_tune.estimation import ACCEPTED, gate_rejected
 from nav_tune.replay import driver
 from nav_tune.tuning import likelihood as lk
 
@@ -145,16 +145,18 @@ def choose_predictor(
 def flight_rejected(problem: lk.LikelihoodProblem, u: np.ndarray) -> dict[str, float]:
     """The fraction of each sensor's measurements the flight filter — ``problem``'s input
     configuration with its own gates, at θ = ``u`` — rejects by its gate, of those it
-    gated (one replay of every measurement)."""
-    config = problem.space.config(problem.base_config, u)
+    gated (one replay of every measurement). The GPS reset after persistent rejection is
+    off here: it would accept the fixes after each reset and hide the disagreement between
+    the gate and the predictor this measures."""
+    config = problem.space.config(problem.base_config, u).with_values({"gps.reset_timeout_s": 0.0})
     result = driver.replay(problem.all_inputs, config, problem.init)
     problem.replays += 1
     out = {}
     for row in AID_SOURCES:
         status = result.innovations[row.name].status
-        gated = (status == ACCEPTED) | (status == REJECTED_GATE)
+        gated = (status == ACCEPTED) | gate_rejected(status)
         if gated.any():
-            out[row.name] = float((status == REJECTED_GATE).sum() / gated.sum())
+            out[row.name] = float(gate_rejected(status).sum() / gated.sum())
     return out
 
 

@@ -34,8 +34,11 @@ from nav_tune.tuning import likelihood as lk
 from nav_tune.tuning.acls import AclsFit, acls_parameters, fit_acls
 from nav_tune.tuning.allan import AllanCurve, AllanResult, analyse_imu, likelihood_priors
 from nav_tune.tuning.compass import (
+    AUTO,
     MOTOR_BASES,
+    NONE,
     CompassFit,
+    auto_reference,
     calibrate_log,
     calibrated_resolved,
     compass_curves,
@@ -97,6 +100,8 @@ class TuneOutcome:
     acls: AclsFit  # at the tuned configuration: the third estimate of the noise
     acls_parameters: dict[str, Parameter]
     compass: CompassFit | None = None  # the compass calibration the fit started from
+    # ``compass="auto"``'s decision in words (tuning.compass.auto_reference); "" otherwise.
+    compass_choice: str = ""
     heading_floor: HeadingFloor | None = None  # None: too few headings to judge
 
     def toml(self) -> str:
@@ -422,7 +427,8 @@ def run_tune(
     (which stays the input: the validation's "before"); the compass rounds use it.
 
     ``compass``: also calibrate the compass (:mod:`nav_tune.tuning.compass`) against that
-    reference attitude (one of its ``REFERENCES``; None: keep the configuration's). The
+    reference attitude (one of its ``REFERENCES``; None or ``"none"``: keep the
+    configuration's; ``"auto"``: decide from the log, :func:`~nav_tune.tuning.compass.auto_reference`). The
     reference's heading comes from GPS against the IMU, which needs the GPS latencies and
     lever arm right (left at 0 against 51 and 124 ms, they turned the smoother's heading by
     2–10° on the aggressive flight), so a first tune without the calibration gives them; the calibration is fitted at its configuration,
@@ -443,6 +449,11 @@ def run_tune(
     input_cfg = resolved.config
     calibration = None
     start_resolved = resolved if start_from is None else start_from
+    compass_choice = ""
+    if compass == AUTO:
+        compass, compass_choice = auto_reference(log, start_resolved)
+    elif compass == NONE:
+        compass = None
     if compass is not None:
         begin: ResolvedConfig | None = None  # the first round: from the input
         for _ in range(COMPASS_ROUNDS):
@@ -550,6 +561,7 @@ def run_tune(
         acls=acls_tuned,
         # Priors: the likelihood's (the Allan noise where measured).
         compass=calibration,
+        compass_choice=compass_choice,
         heading_floor=heading,
         acls_parameters=acls_parameters(
             acls_tuned,
@@ -574,6 +586,7 @@ NOT_PARAMETERS: Final = (
     "gps_noise_model",
     "predictor",
     "compass",
+    "compass_choice",
     "noise_floors",
     "heading_floor",
     "exports",
@@ -605,6 +618,8 @@ def tune_summary(outcome: TuneOutcome) -> dict[str, Any]:
         "predictor": outcome.predictor.to_json(),
         # The compass calibration (tuning.compass) the fit started from, when asked for.
         "compass": outcome.compass.to_json() if outcome.compass is not None else None,
+        # What --compass auto decided, and why ("" when the reference was given).
+        "compass_choice": outcome.compass_choice,
         "noise_floors": {
             name: {"variance_factor": f, "rejected": outcome.floors.shares[name]}
             for name, f in outcome.floors.factors.items()

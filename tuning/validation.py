@@ -84,7 +84,9 @@ def validate(
     ``sensors`` (per aid source: :func:`innovation_statistics`), ``truth`` and
     ``vs_onboard`` (position, velocity and attitude RMS) where the log has them."""
     result = driver.replay(inputs, config.with_values({"replay.output_interval_s": 0.0}), init)
-    summary = summarize(log, result, inputs, init, 0.0)
+    # Not logged: a tune validates each configuration, and says what weakens its inputs
+    # once, in its own warnings (the replay's summary would log them per validation).
+    summary = summarize(log, result, inputs, init, 0.0, log_warnings=False)
     out: dict[str, Any] = {
         "sensors": {
             name: innovation_statistics(result.innovations[name], counts)

@@ -364,8 +364,11 @@ static void bind_ekf(nb::module_& m) {
       .def_rw("receiver_sigma_scale", &ekf::GpsConfig::receiver_sigma_scale)
       .def_rw("lever_arm_jacobian", &ekf::GpsConfig::lever_arm_jacobian)
       .def_rw("lever_arm_gyro_var_rad2ps", &ekf::GpsConfig::lever_arm_gyro_var_rad2ps)
-      .def_rw("position_gate_chi2", &ekf::GpsConfig::position_gate_chi2)
-      .def_rw("velocity_gate_chi2", &ekf::GpsConfig::velocity_gate_chi2);
+      .def_rw("horizontal_position_gate_chi2", &ekf::GpsConfig::horizontal_position_gate_chi2)
+      .def_rw("vertical_position_gate_chi2", &ekf::GpsConfig::vertical_position_gate_chi2)
+      .def_rw("partial_position_fusion", &ekf::GpsConfig::partial_position_fusion)
+      .def_rw("velocity_gate_chi2", &ekf::GpsConfig::velocity_gate_chi2)
+      .def_rw("reset_timeout_s", &ekf::GpsConfig::reset_timeout_s);
   nb::class_<ekf::MagConfig>(m, "EkfMagConfig", "Magnetometer heading update (section 3.2.2).")
       .def(nb::init<>())
       .def_rw("enabled", &ekf::MagConfig::enabled)

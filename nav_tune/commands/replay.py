@@ -125,7 +125,9 @@ def render(result: dict[str, Any], console: Console) -> None:
     for col in ("sensor", "updates", "accepted", "rejected", "other", "mean NIS", "dof"):
         table.add_column(col, justify="left" if col in ("sensor", "other") else "right")
     for name, s in result["sensors"].items():
-        other = ", ".join(f"{k} {v}" for k, v in s["other"].items()) or "–"
+        # The rejected records that were not wholly rejected (a split gate's part, a reset).
+        parts = {k: v for k, v in s.get("rejected_by", {}).items() if k != "rejected_gate"}
+        other = ", ".join(f"{k} {v}" for k, v in {**parts, **s["other"]}.items()) or "–"
         table.add_row(
             name, str(s["updates"]), str(s["accepted"]), str(s["rejected"]), other,
             _fmt(s["mean_nis"]), str(s["nis_dof"]),

@@ -29,7 +29,7 @@ from nav_tune.estimatefile import jsonable as json_safe
 from nav_tune.log import Log
 from nav_tune.logfile import load_log
 from nav_tune.progress import progress_bar
-from nav_tune.tuning.compass import REFERENCES
+from nav_tune.tuning.compass import AUTO, AUTO_REFERENCE, MIN_YAW_COVERAGE_DEG, NONE, REFERENCES
 from nav_tune.tuning.export import FORMATS, TunedConfig, from_resolved
 from nav_tune.tuning.export.mappings import firmware_version, parse_version, show_version
 from nav_tune.tuning.run import (
@@ -85,11 +85,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--compass",
-        choices=REFERENCES,
+        choices=(AUTO, *REFERENCES, NONE),
+        default=AUTO,
         metavar="REFERENCE",
-        help="calibrate the compass first (hard and soft iron, declination, latency) against "
+        help="calibrate the compass (hard and soft iron, declination, latency) against "
         f"a reference attitude whose heading is not the compass's: {', '.join(REFERENCES)} "
-        "(the smoother with the magnetometer off; the EKF so; a simulation's truth)",
+        "(the smoother with the magnetometer off; the EKF so; a simulation's truth); "
+        f"{NONE}: keep the configuration's; {AUTO} (the default): against the "
+        f"{AUTO_REFERENCE} when the filter fuses the compass and the flight's heading "
+        f"covered {MIN_YAW_COVERAGE_DEG:.0f}° of the circle (two more tunes' time)",
     )
     add_export_options(parser)
 
@@ -181,8 +185,11 @@ def _num(x: Any) -> str:
 
 
 def _cell(value: Any) -> str:
-    if isinstance(value, list):
-        return ", ".join(_cell(v) for v in value)
+    """A value as a table cell: a vector's elements joined by commas, a matrix's rows
+    (the soft iron) by semicolons."""
+    if isinstance(value, list | tuple):
+        rows = any(isinstance(v, list | tuple) for v in value)
+        return ("; " if rows else ", ").join(_cell(v) for v in value)
     return _num(value)
 
 
@@ -252,6 +259,8 @@ def render(result: dict[str, Any], console: Console) -> None:
     console.print(_parameter_table(fitted))
     if result.get("compass"):
         _render_compass(result["compass"], console)
+    if result.get("compass_choice"):
+        say(console, f"compass: {result['compass_choice']}")
     allan = result.get("allan", {})
     if "reason" in allan:
         say(console, f"Allan deviation: {allan['reason']}")
@@ -319,9 +328,5 @@ def _diff_table(changed: list[dict[str, Any]]) -> Table:
     for col in ("key", "unit", "input", "tuned"):
         table.add_column(col, justify="left" if col in ("key", "unit") else "right")
     for c in changed:
-        table.add_row(c["key"], c["unit"], _cell(_listed(c["before"])), _cell(_listed(c["after"])))
+        table.add_row(c["key"], c["unit"], _cell(c["before"]), _cell(c["after"]))
     return table
-
-
-def _listed(value: Any) -> Any:
-    return list(value) if isinstance(value, (tuple, list)) else value

@@ -485,6 +485,47 @@ void test_gate() {
   check(ok.accepted && ok.gate_ratio < 1.0, "1σ measurement accepted");
 }
 
+void test_split_gate_and_reset() {
+  ekf::Config cfg = test_config();
+  cfg.gps.position_latency_s = 0.0;
+  cfg.gps.antenna_position_m.setZero();
+  cfg.gps.reset_timeout_s = 1.0;
+  Fixed f(cfg);
+  f.initialise(0.0, level_state(), initial_covariance());
+  const StateVector before = f.state();
+  const double sd = std::sqrt(1.0 + cfg.gps.position_var_m2[2]);  // P = 1 m² (initial_covariance)
+  // A good horizontal fix with a 10σ height: only the height is rejected.
+  ekf::InnovationRecord r = f.update<ekf::GpsPosition>(0.0, {Vector3d(0.3, -0.2, 10.0 * sd)});
+  check(!r.accepted && r.status == ekf::UpdateStatus::kRejectedVertical,
+        "bad height alone rejected");
+  check_near(r.gate_ratio, 100.0 / cfg.gps.vertical_position_gate_chi2, 1e-9, "vertical ratio");
+  check(f.state()[ekf::kPos] > 0.25 && f.state()[ekf::kPos + 1] < -0.15, "horizontal fused");
+  check_near(f.state()[ekf::kPos + 2], before[ekf::kPos + 2], 1e-12, "height untouched");
+  // Fused whole or not at all (the tune's screening): the same fix rejected, nothing moved.
+  ekf::Config whole_cfg = cfg;
+  whole_cfg.gps.partial_position_fusion = false;
+  Fixed whole(whole_cfg);
+  whole.initialise(0.0, level_state(), initial_covariance());
+  r = whole.update<ekf::GpsPosition>(0.0, {Vector3d(0.3, -0.2, 10.0 * sd)});
+  check(r.status == ekf::UpdateStatus::kRejectedGate, "whole fix rejected");
+  check_near((whole.state() - before).norm(), 0.0, 0.0, "state untouched");
+  // Rejected on both for longer than the timeout: reset to the measurement, P to R.
+  f.initialise(0.0, level_state(), initial_covariance());
+  const Vector3d far(100.0, -50.0, 30.0);
+  r = f.update<ekf::GpsPosition>(0.5, {far});
+  check(r.status == ekf::UpdateStatus::kRejectedGate, "within the timeout: rejected");
+  r = f.update<ekf::GpsPosition>(1.5, {far});
+  check(r.status == ekf::UpdateStatus::kReset, "after the timeout: reset");
+  for (int i = 0; i < 3; ++i) {
+    check_near(f.state()[ekf::kPos + i], far[i], 1e-9, "position reset to the fix");
+    check_near(f.covariance()(ekf::kPos + i, ekf::kPos + i), cfg.gps.position_var_m2[i], 0.0,
+               "variance reset to R");
+    check_near(f.covariance()(ekf::kPos + i, ekf::kVel), 0.0, 0.0, "cross-covariance cleared");
+  }
+  r = f.update<ekf::GpsPosition>(1.6, {far});
+  check(r.accepted, "the next fix fuses");
+}
+
 void test_latency_history() {
   ekf::Config cfg = test_config();
   cfg.imu_position_m.setZero();
@@ -956,6 +997,7 @@ int main() {
   test_gps_lever_arm();
   test_gps_velocity_lever_arm_noise();
   test_gate();
+  test_split_gate_and_reset();
   test_latency_history();
   test_heading_update();
   test_range_update();

@@ -328,9 +328,59 @@ class Filter {
  private:
   template <int M>
   void fuse_observation(const Prediction<M>& pr, const Observation<M>& obs, InnovationRecord& rec) {
-    StateVector dx;
-    if (fuse<M>(pr, obs, x_, p_, rec, dx)) {
+    StateVector dx = StateVector::Zero();
+    unsigned passed = 0;
+    const bool applied = fuse<M>(pr, obs, x_, p_, rec, dx, passed);
+    if (applied) {
       history_.apply_correction(dx);
+    }
+    if (obs.reset_timeout_s > 0.0 && rec.status != UpdateStatus::kDegenerate) {
+      reset_persistently_rejected<M>(obs, rec, passed, dx);
+    }
+  }
+
+  /// The reset after persistent rejection (Observation::reset_timeout_s; both autopilots
+  /// have one: PX4 EKF2 resets to GNSS when its position has not been fused for
+  /// EKF2's reset timeout, ArduPilot EKF3 calls ResetPosition/ResetVelocity after
+  /// posTimeout/velTimeout). A gate group whose gate passed restarts its clock; one that
+  /// rejected this measurement after more than reset_timeout_s without a fusion (since
+  /// the filter started, or its last fusion or reset) has the states its rows observe set
+  /// so that the prediction at the validity time equals the measurement (state
+  /// reset_state + i moved by y_i less what a fused group's correction dx_fused already
+  /// moved it: the history moves with it, as for a fusion), their rows and columns of P
+  /// cleared and their variances set to R_ii. Status kReset.
+  template <int M>
+  void reset_persistently_rejected(const Observation<M>& obs, InnovationRecord& rec,
+                                   unsigned passed, const StateVector& dx_fused) {
+    std::array<double, 2>& last = last_fused_[static_cast<std::size_t>(rec.sensor)];
+    const int groups = obs.split_vertical ? 2 : 1;
+    StateVector dx = StateVector::Zero();
+    bool reset = false;
+    for (int g = 0; g < groups; ++g) {
+      if ((passed & (1u << g)) != 0) {
+        last[g] = rec.time;
+        continue;
+      }
+      if (!(rec.time - last[g] > obs.reset_timeout_s)) {
+        continue;
+      }
+      const int first = obs.split_vertical && g == 1 ? 2 : 0;
+      const int end = obs.split_vertical && g == 0 ? 2 : M;
+      for (int i = first; i < end; ++i) {
+        const int j = obs.reset_state + i;
+        dx[j] = rec.innovation[i] - dx_fused[j];
+        p_.row(j).setZero();
+        p_.col(j).setZero();
+        p_(j, j) = obs.r(i, i);
+      }
+      last[g] = rec.time;
+      reset = true;
+    }
+    if (reset) {
+      x_ += dx;
+      history_.apply_correction(dx);
+      rec.accepted = false;
+      rec.status = UpdateStatus::kReset;
     }
   }
 
@@ -348,6 +398,9 @@ class Filter {
     last_gyro_ = sample != nullptr ? sample->gyro : Vector3d::Zero();
     history_.clear();
     history_.push(t_, x_, last_gyro_);
+    for (std::array<double, 2>& last : last_fused_) {
+      last = {t, t};
+    }
   }
 
   bool start_static(double t, const StaticAlignment& s, const ImuInput* sample) {
@@ -564,6 +617,9 @@ class Filter {
   Covariance p_ = Covariance::Zero();
   History history_;
   AidSources::AuxStates aux_{};  ///< the aid sources' own states (the barometer's offset)
+  /// Per aid source and gate group (0: whole or horizontal, 1: vertical), the arrival
+  /// time of its last fusion or reset, s (reset_persistently_rejected()).
+  std::array<std::array<double, 2>, kNumSensors> last_fused_{};
 };
 
 }  // namespace nav_tune::ekf

@@ -94,9 +94,18 @@ inline StateVector heading_only_gain(const StateVector& x, const StateVector& g,
 /// Fills rec's innovation, S, R, NIS, gate ratio and status; on acceptance (true) x and P
 /// are updated, q renormalised and P projected, and dx is the state correction (the
 /// caller moves its stored past states by it).
+///
+/// With Observation::split_vertical (M = 3) the horizontal rows 0–1 and the vertical row
+/// 2 are gated apart, each on the NIS of its own block of S (the record's gate_ratio is
+/// the larger of the two ratios; its NIS stays the whole innovation's). Both passing is
+/// the ordinary update above; one passing fuses only its rows (the other rows of H, y
+/// and R zeroed, R's diagonal 1 there: their columns of G and W are then exactly zero,
+/// so the update is the reduced one), with status kRejectedVertical or
+/// kRejectedHorizontal and `accepted` false. `passed` gets bit 0 set when the whole
+/// innovation (or its horizontal rows) passed its gate, bit 1 when the vertical row did.
 template <int M>
 inline bool fuse(const Prediction<M>& pr, const Observation<M>& obs, StateVector& x, Covariance& p,
-                 InnovationRecord& rec, StateVector& dx) {
+                 InnovationRecord& rec, StateVector& dx, unsigned& passed) {
   using MatM = Eigen::Matrix<double, M, M>;
   using VecM = Eigen::Matrix<double, M, 1>;
   using Gain = Eigen::Matrix<double, kNumStates, M>;
@@ -144,10 +153,59 @@ inline bool fuse(const Prediction<M>& pr, const Observation<M>& obs, StateVector
     z[i] /= l(i, i);
   }
   rec.nis = z.squaredNorm();
-  rec.gate_ratio = rec.nis / obs.gate_chi2;
-  if (!(rec.gate_ratio <= 1.0)) {
-    rec.status = UpdateStatus::kRejectedGate;
-    return false;
+  passed = 0;
+  if constexpr (M == 3) {
+    if (obs.split_vertical) {
+      // The horizontal 2×2 block's NIS in closed form (positive definite: S is), the
+      // vertical row's y²/S₂₂.
+      const double det = s(0, 0) * s(1, 1) - s(0, 1) * s(0, 1);
+      const double nis_h =
+          (s(1, 1) * y[0] * y[0] - 2.0 * s(0, 1) * y[0] * y[1] + s(0, 0) * y[1] * y[1]) / det;
+      const double ratio_h = nis_h / obs.gate_chi2;
+      const double ratio_v = y[2] * y[2] / s(2, 2) / obs.vertical_gate_chi2;
+      rec.gate_ratio = ratio_h > ratio_v ? ratio_h : ratio_v;
+      passed = (ratio_h <= 1.0 ? 1u : 0u) | (ratio_v <= 1.0 ? 2u : 0u);
+      if (passed == 0 || (passed != 3 && !obs.partial_fusion)) {
+        rec.status = UpdateStatus::kRejectedGate;
+        passed = 0;  // nothing fused: neither group's clock restarts
+        return false;
+      }
+      if (passed != 3) {  // fuse the passing rows alone (doc comment)
+        Prediction<3> pr_part = pr;
+        Observation<3> obs_part;
+        obs_part.y = y;
+        obs_part.r = r;
+        obs_part.gate_chi2 = INFINITY;
+        for (int i = 0; i < 3; ++i) {
+          if ((i < 2 ? passed & 1u : passed & 2u) == 0) {
+            pr_part.H.row(i).setZero();
+            obs_part.y[i] = 0.0;
+            obs_part.r.row(i).setZero();
+            obs_part.r.col(i).setZero();
+            obs_part.r(i, i) = 1.0;
+          }
+        }
+        InnovationRecord part = rec;
+        unsigned part_passed = 0;
+        if (!fuse<3>(pr_part, obs_part, x, p, part, dx, part_passed)) {
+          rec.status = part.status;
+          passed = 0;
+          return false;
+        }
+        rec.accepted = false;
+        rec.status =
+            passed == 1u ? UpdateStatus::kRejectedVertical : UpdateStatus::kRejectedHorizontal;
+        return true;
+      }
+    }
+  }
+  if (passed == 0) {
+    rec.gate_ratio = rec.nis / obs.gate_chi2;
+    if (!(rec.gate_ratio <= 1.0)) {
+      rec.status = UpdateStatus::kRejectedGate;
+      return false;
+    }
+    passed = obs.split_vertical ? 3u : 1u;
   }
   Gain w = g;  // W = G L⁻ᵀ, column by column
   for (int j = 0; j < M; ++j) {
@@ -176,6 +234,14 @@ inline bool fuse(const Prediction<M>& pr, const Observation<M>& obs, StateVector
   rec.accepted = true;
   rec.status = UpdateStatus::kAccepted;
   return true;
+}
+
+/// fuse() without the gate groups' outcome.
+template <int M>
+inline bool fuse(const Prediction<M>& pr, const Observation<M>& obs, StateVector& x, Covariance& p,
+                 InnovationRecord& rec, StateVector& dx) {
+  unsigned passed = 0;
+  return fuse<M>(pr, obs, x, p, rec, dx, passed);
 }
 
 }  // namespace nav_tune::ekf

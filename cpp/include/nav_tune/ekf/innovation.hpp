@@ -13,16 +13,22 @@ enum class SensorId : std::uint8_t;
 
 /// Why an update was or was not applied.
 enum class UpdateStatus : std::uint8_t {
-  kAccepted = 0,        ///< within the gate, applied to the current state
-  kRejectedGate = 1,    ///< NIS above the chi-square threshold; nothing applied
-  kOutOfRange = 2,      ///< range sensor: invalid echo or outside [min, max]; nothing applied
-  kNoHistory = 3,       ///< validity time older than the state history; nothing applied
-  kNotInitialised = 4,  ///< filter not initialised; nothing applied
-  kDegenerate = 5,      ///< S not positive definite or measurement unusable (e.g. no
-                        ///< horizontal magnetic field); nothing applied
-  kDisabled = 6,        ///< sensor disabled in the configuration; nothing applied
-  kStartedOffset = 7,   ///< the first measurement of a source with an offset (the
-                        ///< barometer): it set the offset; nothing applied
+  kAccepted = 0,            ///< within the gate, applied to the current state
+  kRejectedGate = 1,        ///< NIS above the chi-square threshold; nothing applied
+  kOutOfRange = 2,          ///< range sensor: invalid echo or outside [min, max]; nothing applied
+  kNoHistory = 3,           ///< validity time older than the state history; nothing applied
+  kNotInitialised = 4,      ///< filter not initialised; nothing applied
+  kDegenerate = 5,          ///< S not positive definite or measurement unusable (e.g. no
+                            ///< horizontal magnetic field); nothing applied
+  kDisabled = 6,            ///< sensor disabled in the configuration; nothing applied
+  kStartedOffset = 7,       ///< the first measurement of a source with an offset (the
+                            ///< barometer): it set the offset; nothing applied
+  kRejectedVertical = 8,    ///< split gate (Observation::split_vertical): the vertical
+                            ///< row rejected, the horizontal rows applied
+  kRejectedHorizontal = 9,  ///< split gate: the horizontal rows rejected, the vertical applied
+  kReset = 10,  ///< rejected after its gate group had not been fused for reset_timeout_s:
+                ///< the rejected rows' states reset to the measurement (P to R); rows
+                ///< whose gate passed applied as usual
 };
 
 /// One update, accepted or not. Unused rows/columns (beyond `dim`) are zero.

@@ -41,7 +41,23 @@ template <int M>
 struct Observation {
   Eigen::Matrix<double, M, 1> y;  ///< innovation z − h(X̂), the sensor's units
   Eigen::Matrix<double, M, M> r;  ///< measurement covariance R
-  double gate_chi2 = kChi2Dof1;   ///< NIS threshold
+  /// NIS threshold: of the whole innovation, or with split_vertical of its horizontal
+  /// rows 0–1 (their 2×2 block of S).
+  double gate_chi2 = kChi2Dof1;
+  /// M = 3 NED vectors only: gate the horizontal rows 0–1 (gate_chi2) and the vertical
+  /// row 2 (vertical_gate_chi2) on their own NIS, and fuse the rows whose gate passes —
+  /// a bad height does not throw away a good horizontal fix (PX4 EKF2 gates GNSS
+  /// horizontal position and height apart too). false: one gate on the whole innovation.
+  bool split_vertical = false;
+  double vertical_gate_chi2 = kChi2Dof1;  ///< NIS threshold of row 2 (split_vertical)
+  /// split_vertical: when one group's gate rejects, fuse the other's rows (true) or
+  /// reject the whole measurement (false: status kRejectedGate).
+  bool partial_fusion = true;
+  /// Reset after persistent rejection (Filter::update()): when a gate group has not
+  /// been fused for longer than this, s, a measurement it rejects resets the states
+  /// reset_state + row of its rows to the measurement instead (0: never reset).
+  double reset_timeout_s = 0.0;
+  int reset_state = -1;  ///< first state of the block the rows observe 1:1 (kPos, kVel)
   /// The heading-only gain of §3.2.2 (M = 1): its quaternion rows restricted to a
   /// rotation about Down, so roll and pitch never change by this update.
   bool heading_only = false;

@@ -35,8 +35,27 @@ struct GpsConfig {
   /// fit that couples it to R trades the gyro's σ against the receiver's. `nav-tune tune`
   /// sets it from the Allan deviation of a static stretch.
   double lever_arm_gyro_var_rad2ps = 0.0;
-  double position_gate_chi2 = kChi2Dof3;  ///< NIS threshold (3 dof)
+  /// NIS thresholds: the horizontal position (rows N, E: 2 dof) and the height (row D:
+  /// 1 dof) are gated apart (Observation::split_vertical), as PX4 EKF2 gates GNSS
+  /// horizontal position and height (EKF2_GPS_P_GATE on each) and ArduPilot EKF3 its
+  /// position and height (EK3_POS_I_GATE, EK3_HGT_I_GATE); the velocity as one (3 dof,
+  /// EKF2_GPS_V_GATE, EK3_VEL_I_GATE). Both position parts default to the one 3-dof
+  /// gate's threshold they replaced: a part's NIS never exceeds the whole's (a Schur
+  /// complement), so every fix that gate accepted still passes, and a bad height alone
+  /// no longer rejects a good horizontal fix.
+  double horizontal_position_gate_chi2 = kChi2Dof3;
+  double vertical_position_gate_chi2 = kChi2Dof3;
+  /// true: a fix one position gate passes and the other rejects has the passing rows fused
+  /// (Observation::partial_fusion). false: fused whole or not at all — the tune's screening
+  /// replays (tuning/likelihood.py), whose outliers leave whole fixes out of the scoring.
+  bool partial_position_fusion = true;
   double velocity_gate_chi2 = kChi2Dof3;
+  /// Reset after persistent rejection, s (Filter::reset_persistently_rejected()): a
+  /// position group (horizontal, vertical) or the velocity not fused for longer than
+  /// this is reset to the next measurement its gate rejects. 0: never. 7 s is both
+  /// autopilots' default (PX4 EKF2's reset_timeout_max, ArduPilot EKF3's
+  /// gpsRetryTimeNoTAS_ms).
+  double reset_timeout_s = 7.0;
 };
 
 /// R of a GPS update: diag(configured), or per axis the receiver's σ² (scaled) where the

@@ -67,7 +67,12 @@ struct GpsPosition {
     pr = predict(c, past);
     obs.y = z.position_ned - pr.h;
     obs.r = gps_r(c, c.position_var_m2, z.sigma);
-    obs.gate_chi2 = c.position_gate_chi2;
+    obs.gate_chi2 = c.horizontal_position_gate_chi2;
+    obs.split_vertical = true;
+    obs.partial_fusion = c.partial_position_fusion;
+    obs.vertical_gate_chi2 = c.vertical_position_gate_chi2;
+    obs.reset_timeout_s = c.reset_timeout_s;
+    obs.reset_state = kPos;
     return true;
   }
   static Measurement at(const Series& s, std::size_t j) { return {s.value_at(j), s.sigma_at(j)}; }

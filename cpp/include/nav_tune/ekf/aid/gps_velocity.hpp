@@ -85,6 +85,8 @@ struct GpsVelocity {
       obs.r += lever_rate_r(past, c.antenna_position_m, c.lever_arm_gyro_var_rad2ps);
     }
     obs.gate_chi2 = c.velocity_gate_chi2;
+    obs.reset_timeout_s = c.reset_timeout_s;
+    obs.reset_state = kVel;
     return true;
   }
   static Measurement at(const Series& s, std::size_t j) { return {s.value_at(j), s.sigma_at(j)}; }
