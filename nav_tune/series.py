@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+import numpy.typing as npt
 
 from nav_tune.estimation import F64
 
@@ -30,3 +33,16 @@ def time_derivative(values: F64, t_s: F64) -> F64:
     counts = np.bincount(which).reshape(-1, *([1] * (values.ndim - 1)))
     derivative: F64 = np.gradient(sums / counts, stamps, axis=0)[which]
     return derivative
+
+
+def strided_index(n: int, points: int) -> npt.NDArray[np.intp]:
+    """Indices of at most about ``points`` (+1) of ``n`` samples, evenly strided from the
+    first, the last always kept: every sample when ``n ≤ points``. What a plot or a stored
+    curve needs of a long series (the report's display, the tune sidecar's compass curves);
+    the numbers computed from the series use all of it."""
+    if points < 1:
+        raise ValueError(f"points must be at least 1, not {points}")
+    if n <= points:
+        return np.arange(n, dtype=np.intp)
+    idx = np.arange(0, n, math.ceil(n / points), dtype=np.intp)
+    return idx if idx[-1] == n - 1 else np.append(idx, np.intp(n - 1))

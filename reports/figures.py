@@ -34,6 +34,7 @@ from nav_tune.reports.data import (
     normalized_innovations,
     sensor_label,
 )
+from nav_tune.series import strided_index
 from nav_tune.tuning.allan import WALK_READ_TAU_S, WHITE_READ_TAU_S
 
 DISPLAY_POINTS: Final = 1500
@@ -70,12 +71,9 @@ def text(value: str) -> str:
 
 
 def display_index(n: int, points: int = DISPLAY_POINTS) -> np.ndarray:
-    """Indices of at most about ``points`` of ``n`` samples, evenly strided, the last kept."""
-    if n <= points:
-        return np.arange(n)
-    step = math.ceil(n / points)
-    idx = np.arange(0, n, step)
-    return idx if idx[-1] == n - 1 else np.append(idx, n - 1)
+    """Indices of at most about ``points`` of ``n`` samples, evenly strided, the last kept
+    (:func:`nav_tune.series.strided_index`)."""
+    return strided_index(n, points)
 
 
 def _f32(x: Any) -> np.ndarray:

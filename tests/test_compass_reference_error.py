@@ -153,3 +153,32 @@ def test_the_heading_widening_matches_refits_under_drawn_heading_errors() -> Non
         assert 0.7 < spread[i] / math.sqrt(added[i]) < 1.3, (i, spread[i], math.sqrt(added[i]))
     # The declination takes the bulk: the constant part whole, the slow part's mean.
     assert math.degrees(math.sqrt(added[9])) > 0.2
+
+
+def test_the_compass_curves_keep_every_strided_reading_and_say_how_many_they_stand_for() -> None:
+    """Guards the tune sidecar's size (eight numbers, ~180 B of JSON, per reading: 24 MB for
+    a 30-minute 75 Hz log before the curves were decimated): at most ``points`` (+ the last)
+    readings are kept, each exactly what the whole curve has at that reading, and
+    ``readings``/``stride`` say what they were taken from."""
+    fit = _fit(Rotation.identity())
+    whole = compass.compass_curves(fit, points=None)
+    some = compass.compass_curves(fit, points=500)
+    n = fit.readings
+    assert whole["readings"] == some["readings"] == n == len(whole["t_s"]) and n > 2000
+    assert whole["stride"] == 1 and some["stride"] == math.ceil(n / 500)
+    idx = np.arange(0, n, some["stride"])
+    idx = idx if idx[-1] == n - 1 else np.append(idx, n - 1)
+    assert len(some["t_s"]) == len(idx) <= 501
+    np.testing.assert_array_equal(some["t_s"], np.asarray(whole["t_s"])[idx])
+    for series in ("heading_error_deg", "field_residual_ut"):
+        for which in ("before", "after"):
+            np.testing.assert_array_equal(
+                some[series][which], np.asarray(whole[series][which])[idx]
+            )
+    for which in ("raw", "calibrated"):
+        np.testing.assert_array_equal(
+            some["horizontal_ut"][which], np.asarray(whole["horizontal_ut"][which])[:, idx]
+        )
+    assert some["horizontal_radius_ut"] == whole["horizontal_radius_ut"]
+    # The default keeps compass.CURVE_POINTS: a flight with more readings stays bounded.
+    assert compass.compass_curves(fit)["stride"] == max(1, math.ceil(n / compass.CURVE_POINTS))

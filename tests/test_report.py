@@ -424,7 +424,8 @@ def test_the_magnetometer_fit(
     assert intensity["value"] == pytest.approx(compass["intensity_t"]["value"] * 1e6)
     assert not any(t.startswith("motor") for t in terms)  # no power stream to fit it against
     n = compass["readings"]
-    assert len(curves["t_s"]) == n
+    # Fewer readings than compass.CURVE_POINTS: the curves hold every one.
+    assert curves["readings"] == n and curves["stride"] == 1 and len(curves["t_s"]) == n
     for which in ("before", "after"):
         heading = curves["heading_error_deg"][which]
         field = curves["field_residual_ut"][which]

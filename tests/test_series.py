@@ -1,12 +1,14 @@
-"""nav_tune.series.time_derivative: the derivative of a sampled series whose stamps repeat."""
+"""nav_tune.series: time_derivative, the derivative of a sampled series whose stamps repeat,
+and strided_index, the samples a plot or a stored curve keeps of a long series."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from nav_tune.series import time_derivative
+from nav_tune.series import strided_index, time_derivative
 
 
 def test_distinct_stamps_give_numpys_central_differences() -> None:
@@ -42,3 +44,25 @@ def test_a_shared_stamp_takes_the_mean_of_its_samples() -> None:
 
 def test_one_distinct_stamp_has_no_derivative() -> None:
     np.testing.assert_array_equal(time_derivative(np.ones((3, 2)), np.zeros(3)), np.zeros((3, 2)))
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    n=st.integers(min_value=0, max_value=100_000), points=st.integers(min_value=1, max_value=5_000)
+)
+def test_a_strided_index_keeps_at_most_points_plus_the_last_evenly(n: int, points: int) -> None:
+    """Guards a decimation that drops the last sample (a curve that ends early), keeps more
+    than asked (the sidecar's size bound), or strides unevenly; a short series whole."""
+    idx = strided_index(n, points)
+    if n <= points:
+        np.testing.assert_array_equal(idx, np.arange(n))
+        return
+    assert idx[0] == 0 and idx[-1] == n - 1
+    assert len(idx) <= points + 1
+    steps = np.diff(idx)
+    assert np.all(steps[:-1] == steps[0]) and 0 < steps[-1] <= steps[0]
+
+
+def test_a_strided_index_of_no_points_is_refused() -> None:
+    with pytest.raises(ValueError, match="at least 1"):
+        strided_index(10, 0)

@@ -67,6 +67,7 @@ from nav_tune.log import Log
 from nav_tune.replay import driver
 from nav_tune.replay.config import EarthField, FilterConfig, ResolvedConfig, decimal_year, wmm_field
 from nav_tune.replay.run import log_date
+from nav_tune.series import strided_index
 from nav_tune.smoother.config import ResolvedSmootherConfig, resolve_smoother_config
 from nav_tune.smoother.run import run_smoother
 from nav_tune.smoother.solve import Progress
@@ -721,35 +722,52 @@ def calibrate_compass(
     )
 
 
-def compass_curves(fit: CompassFit) -> dict[str, Any]:
-    """What the report plots of a calibration, per reading the fit used (outliers dropped),
-    before (the configuration's calibration) and after (the fitted one): ``t_s`` (s, replay
-    clock: from the log start), ``heading_error_deg`` (the tilt-compensated compass heading
-    minus the reference's, deg), ``field_residual_ut`` (|calibrated field| − F, µT), and
-    ``horizontal_ut``: the field levelled by the reference's roll and pitch (x forward, y
-    right; µT) of the ``raw`` readings and the ``calibrated`` ones, which lie on a circle of
-    radius ``horizontal_radius_ut`` = F cos I (the fitted inclination). Empty for a fit
-    without its data."""
+# The most readings :func:`compass_curves` keeps (evenly strided, the last kept): twice
+# what the report draws of a trace (reports/figures.py, DISPLAY_POINTS), so that a
+# 30-minute, 75 Hz log's sidecar holds ~0.5 MB of compass curves rather than ~24 MB
+# (eight numbers a reading, ~180 B of JSON).
+CURVE_POINTS: Final = 3000
+
+
+def compass_curves(fit: CompassFit, points: int | None = CURVE_POINTS) -> dict[str, Any]:
+    """What the report plots of a calibration, at the readings the fit used (outliers
+    dropped) — at most about ``points`` of them, evenly strided in reading order with the
+    last kept (None: every one) — before (the configuration's calibration) and after (the
+    fitted one): ``t_s`` (s, replay clock: from the log start), ``heading_error_deg`` (the
+    tilt-compensated compass heading minus the reference's, deg), ``field_residual_ut``
+    (|calibrated field| − F, µT), and ``horizontal_ut``: the field levelled by the
+    reference's roll and pitch (x forward, y right; µT) of the ``raw`` readings and the
+    ``calibrated`` ones, which lie on a circle of radius ``horizontal_radius_ut`` = F cos I
+    (the fitted inclination). ``readings``: how many the fit used (the RMS figures of
+    :class:`CompassFit` are over all of them), ``stride``: every how many one is kept.
+    Empty for a fit without its data."""
     if fit.fitted is None:
         return {}
     problem, prior, x = fit.fitted
+    n = len(problem.t_s)
+    idx = strided_index(n, n if points is None else points)
     raw, _ = _levelled(problem, problem.reading_ut, x[11])
     calibrated, _ = _levelled(problem, problem.calibrated(x), x[11])
     intensity_ut = problem.intensity_t / _UT
 
+    def kept(values: F64) -> list[float]:
+        return [float(v) for v in values[idx]]
+
     return {
-        "t_s": problem.t_s.tolist(),
+        "readings": n,
+        "stride": int(idx[1] - idx[0]) if len(idx) > 1 else 1,
+        "t_s": kept(problem.t_s),
         "heading_error_deg": {
-            "before": np.degrees(_tilt_heading(problem, prior)).tolist(),
-            "after": np.degrees(_tilt_heading(problem, x)).tolist(),
+            "before": kept(np.degrees(_tilt_heading(problem, prior))),
+            "after": kept(np.degrees(_tilt_heading(problem, x))),
         },
         "field_residual_ut": {
-            "before": _field_residual(problem, prior).tolist(),
-            "after": _field_residual(problem, x).tolist(),
+            "before": kept(_field_residual(problem, prior)),
+            "after": kept(_field_residual(problem, x)),
         },
         "horizontal_ut": {
-            "raw": [raw[:, 0].tolist(), raw[:, 1].tolist()],
-            "calibrated": [calibrated[:, 0].tolist(), calibrated[:, 1].tolist()],
+            "raw": [kept(raw[:, 0]), kept(raw[:, 1])],
+            "calibrated": [kept(calibrated[:, 0]), kept(calibrated[:, 1])],
         },
         "horizontal_radius_ut": float(intensity_ut * math.cos(x[10])),
     }
