@@ -26,7 +26,7 @@ from nav_tune.tuning import likelihood as lk
 from nav_tune.tuning.excitation import flight_excitation, unexcited_knobs
 from nav_tune.tuning.parameter import Parameter
 from nav_tune.tuning.recovery import effective_latencies, tuning_truths
-from nav_tune.tuning.run import TuneOutcome, run_tune, tune_summary
+from nav_tune.tuning.run import TuneOutcome, _validation_warnings, run_tune, tune_summary
 from nav_tune.tuning.space import RANGE_AXIAL_AXIS, parameter_space
 
 from .conftest import WHITE_NOISE
@@ -384,3 +384,25 @@ def test_parameter_json_is_the_interface() -> None:
     assert vector.covers((1.05, 2.5, 0.3)) == (True, False, False)
     with pytest.raises(ValueError, match="method"):
         Parameter.scalar("x", "k", "s", 0.0, (0.0, 0.0), excited=True, method="guess", prior=0.0)
+
+
+def test_the_validation_says_where_the_tuned_replay_is_farther_from_the_onboard_estimate() -> None:
+    """Guards the validation's onboard warnings (tuning.run._validation_warnings): position
+    and attitude each said when the tuned replay is more than twice and over the floor
+    (0.1 m, 1°) farther from the onboard estimate than the input's, and not otherwise."""
+
+    def validation(pos: tuple[float, float], att: tuple[float, float]) -> dict[str, Any]:
+        side = [
+            {"sensors": {}, "vs_onboard": {"position_rms_m": p, "attitude_rms_deg": a}}
+            for p, a in zip(pos, att, strict=True)
+        ]
+        return {"log": {"before": side[0], "after": side[1]}}
+
+    assert _validation_warnings(validation((0.0284, 0.161), (0.206, 3.0))) == [
+        "this log: the tuned replay's position is 0.161 m RMS from the onboard estimate, "
+        "the input configuration's 0.0284 m",
+        "this log: the tuned replay's attitude is 3° RMS from the onboard estimate, "
+        "the input configuration's 0.206°",
+    ]
+    assert _validation_warnings(validation((0.2, 0.3), (2.27, 2.08))) == []  # better, or < 2×
+    assert _validation_warnings(validation((0.01, 0.05), (0.2, 0.9))) == []  # under the floors

@@ -32,7 +32,13 @@ import pytest
 
 from nav_tune.parsers.ingest import ingest
 from nav_tune.tuning.heading_floor import MIN_RHO
-from nav_tune.tuning.run import TuneOutcome, run_tune, tune_summary
+from nav_tune.tuning.run import (
+    ONBOARD_WARN_MIN_DEG,
+    ONBOARD_WARN_RATIO,
+    TuneOutcome,
+    run_tune,
+    tune_summary,
+)
 
 from .conftest import shared_data
 
@@ -173,6 +179,27 @@ def test_the_tuned_attitude_is_nearer_the_onboard_ekf(parts: tuple[str, str]) ->
     before = v["before"]["vs_onboard"]["attitude_rms_deg"]
     after = v["after"]["vs_onboard"]["attitude_rms_deg"]
     assert after < before, (before, after)
+
+
+@pytest.mark.parametrize("parts", TUNED, ids=_id)
+def test_a_tuned_attitude_farther_from_the_onboard_estimate_is_said(parts: tuple[str, str]) -> None:
+    """Guards a tuning that makes the attitude worse without a word: where the tuned replay's
+    attitude is more than twice (and over a degree) farther from the onboard estimate than
+    the input configuration's, a warning gives both figures; where it is not, none does.
+    (On the PX4 SITL log sample_px4_events.ulg it was 0.21° → 3.0° from EKF2: the tuned
+    heading σ of 1° tilted the flight filter through its heading update — issue note.)"""
+    _, summary = _tuned(parts)
+    v = summary["validation"]["log"]
+    before = v["before"]["vs_onboard"]["attitude_rms_deg"]
+    after = v["after"]["vs_onboard"]["attitude_rms_deg"]
+    said = [w for w in summary["warnings"] if "the tuned replay's attitude is" in w]
+    if after > ONBOARD_WARN_RATIO * before and after > ONBOARD_WARN_MIN_DEG:
+        assert said == [
+            f"this log: the tuned replay's attitude is {after:.3g}° RMS from the onboard "
+            f"estimate, the input configuration's {before:.3g}°"
+        ], summary["warnings"]
+    else:
+        assert not said, summary["warnings"]
 
 
 @pytest.mark.parametrize("parts", ARDUPILOT, ids=_id)

@@ -233,8 +233,10 @@ def _warnings(parameters: Mapping[str, Parameter], fit: lk.LikelihoodFit) -> lis
 # the onboard estimate 0.03 → 1.3 m. Said, not hidden: the values are still reported.
 REJECTION_WARN_FRACTION: Final = 0.05  # rejected share of a sensor's scored updates
 REJECTION_WARN_RATIO: Final = 2.0  # … and this many times the input configuration's
-ONBOARD_WARN_RATIO: Final = 2.0  # position error against the onboard estimate, tuned/input
-ONBOARD_WARN_MIN_M: Final = 0.1  # … and at least this far from it
+ONBOARD_WARN_RATIO: Final = 2.0  # error against the onboard estimate, tuned/input
+ONBOARD_WARN_MIN_M: Final = 0.1  # … and at least this far from it (position)
+ONBOARD_WARN_MIN_DEG: Final = 1.0  # … (attitude: the PX4 SITL log sample_px4_events.ulg,
+# whose tuned heading σ of 1° tilted the flight filter by 3°, 0.21° → 3.0° from EKF2)
 
 
 def _validation_warnings(validation: Mapping[str, Any]) -> list[str]:
@@ -252,14 +254,21 @@ def _validation_warnings(validation: Mapping[str, Any]) -> list[str]:
                     f"{sensor} measurements ({fa:.0%}; the input configuration's {fb:.0%}): "
                     "its noise is tighter than this flight's errors — replay it before use"
                 )
-        b_err = before.get("vs_onboard", {}).get("position_rms_m")
-        a_err = after.get("vs_onboard", {}).get("position_rms_m")
-        worse = b_err is not None and a_err is not None and a_err > ONBOARD_WARN_RATIO * b_err
-        if worse and a_err > ONBOARD_WARN_MIN_M:
-            out.append(
-                f"{where}: the tuned replay is {a_err:.3g} m RMS from the onboard "
-                f"estimate, the input configuration's {b_err:.3g} m"
-            )
+        for figure, unit, least in (
+            ("position_rms_m", "m", ONBOARD_WARN_MIN_M),
+            ("attitude_rms_deg", "°", ONBOARD_WARN_MIN_DEG),
+        ):
+            b_err = before.get("vs_onboard", {}).get(figure)
+            a_err = after.get("vs_onboard", {}).get(figure)
+            if b_err is None or a_err is None:
+                continue
+            if a_err > ONBOARD_WARN_RATIO * b_err and a_err > least:
+                space = "" if unit == "°" else " "
+                out.append(
+                    f"{where}: the tuned replay's {figure.split('_')[0]} is {a_err:.3g}{space}"
+                    f"{unit} RMS from the onboard estimate, the input configuration's "
+                    f"{b_err:.3g}{space}{unit}"
+                )
     return out
 
 
