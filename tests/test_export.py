@@ -206,6 +206,49 @@ def test_one_gps_delay_from_two_latencies_is_their_weighted_mean(tmp_path: Path)
     assert "weighted mean" in result.warnings[0]
 
 
+def test_a_value_over_several_axes_is_the_excited_axes_alone(tmp_path: Path) -> None:
+    """Guards an axis kept at the fit's prior averaged into a value the others were fitted
+    for (copter43: the east GPS variance at its prior 0.25 m², the north's 1.6e-5 m², made
+    EKF2_GPS_P_NOISE 0.35 m): the RMS rows use the excited elements, and the comment names
+    the ones left out; with none excited the row is an unexcited one, left out."""
+    path = tmp_path / "mixed.toml"
+    path.write_text(
+        "[process]\n"
+        "accel_var_m2ps3 = [0.0009, 0.01, 0.01]  # (m/s)²/s; source: [0] tuned: likelihood, "
+        "95 % [0.0008, 0.001]; [1] tuned: kept (not excited), likelihood; [2] tuned: kept "
+        "(not excited), likelihood\n"
+        "[gps]\n"
+        "position_var_m2 = [0.0001, 0.25, 0.0004]  # m²; source: [0] tuned: likelihood, "
+        "95 % [8e-05, 0.00012]; [1] tuned: kept (not excited), likelihood; [2] tuned: "
+        "likelihood, 95 % [0.0003, 0.0005]\n"
+        "velocity_var_m2ps2 = [0.09, 0.09, 0.2]  # (m/s)²; source: tuned: kept (not excited), "
+        "likelihood\n",
+        encoding="utf-8",
+    )
+    for fmt, read, position, accel, dt in (
+        ("px4", px4_file.read, "EKF2_GPS_P_NOISE", "EKF2_ACC_NOISE", 0.01),
+        ("ardupilot", ap_file.read, "EK3_POSNE_M_NSE", "EK3_ACC_P_NSE", 0.012),
+    ):
+        result = export(read_tuned(path), fmt)
+        values = read(result.text)
+        assert values[position] == pytest.approx(0.01, rel=1e-12) or fmt == "ardupilot"
+        assert values[accel] == pytest.approx(math.sqrt(0.0009 / dt), rel=1e-12)
+        assert (
+            "gps.position_var_m2[1]: not excited by the flight, left out of this value"
+            in _lines_about(result.text, position)
+        )
+        assert (
+            "accel_var_m2ps3[1], process.accel_var_m2ps3[2]: not excited by the flight, left"
+            in (_lines_about(result.text, accel))
+        )
+        left = {item.name for item in result.left_out}
+        assert {"EKF2_GPS_V_NOISE", "EK3_VELNE_M_NSE"} & left  # every element unexcited
+    # EK3_POSNE_M_NSE's documented minimum is 0.1 m: the 1 cm comes out clamped, said.
+    ap = export(read_tuned(path), "ardupilot")
+    assert ap_file.read(ap.text)["EK3_POSNE_M_NSE"] == pytest.approx(0.1)
+    assert "CLAMPED from 0.01 " in _lines_about(ap.text, "EK3_POSNE_M_NSE")
+
+
 def _config_elements(path: Path) -> dict[str, float]:
     config = resolve_config(path, {}).config
     out: dict[str, float] = {}

@@ -31,6 +31,7 @@ from typing import Any
 import pytest
 
 from nav_tune.parsers.ingest import ingest
+from nav_tune.tuning.export.provenance import parse_source
 from nav_tune.tuning.heading_floor import MIN_RHO
 from nav_tune.tuning.run import (
     ONBOARD_WARN_MIN_DEG,
@@ -200,6 +201,31 @@ def test_a_tuned_attitude_farther_from_the_onboard_estimate_is_said(parts: tuple
         ], summary["warnings"]
     else:
         assert not said, summary["warnings"]
+
+
+@pytest.mark.parametrize("parts", TUNED, ids=_id)
+def test_the_tuned_notes_say_what_each_element_is(parts: tuple[str, str]) -> None:
+    """Guards the tuned TOML's ``source:`` notes, which the export reads back: a floored
+    key's note had replaced the per-element one, so copter43's east GPS variance, kept at
+    its prior, read back as fitted and went into EKF2_GPS_P_NOISE; and the receiver's σ
+    scale, floored ×128 for the gates, kept the interval of its unfloored value (1.2
+    against [0.07, 0.16]). Each fitted key's elements now read back with the fit's
+    excitation, and the scale inside its interval."""
+    outcome, _ = _tuned(parts)
+    sources = outcome.tuned.sources
+    checked = 0
+    for key, p in outcome.parameters.items():
+        read = parse_source(sources.get(key, ""), len(p.value))
+        if not any(x.source == "tuned" for x in read):
+            continue  # a key the table reports but the configuration does not hold
+        assert [not x.unexcited for x in read] == list(p.excited), (key, sources[key])
+        checked += 1
+    assert checked >= 5
+    if outcome.tuned.config.gps.use_receiver_sigma:
+        (scale,) = parse_source(sources["gps.receiver_sigma_scale"], 1)
+        assert scale.ci95 is not None
+        lo, hi = scale.ci95
+        assert lo <= outcome.tuned.config.gps.receiver_sigma_scale <= hi, sources
 
 
 @pytest.mark.parametrize("parts", ARDUPILOT, ids=_id)

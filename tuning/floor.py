@@ -32,6 +32,7 @@ from nav_tune.aiding import AID_SOURCES, AidSource
 from nav_tune.estimation import ACCEPTED, InitialState, ReplayInputs, gate_rejected
 from nav_tune.replay import driver
 from nav_tune.replay.config import FilterConfig
+from nav_tune.tuning.gps_noise import SCALE_KEY
 from nav_tune.tuning.parameter import Parameter
 
 REJECTED_LIMIT: Final = 0.02  # share of a source's gated updates its gate may reject
@@ -62,11 +63,11 @@ def rejected_shares(
 
 def _noise_values(row: AidSource, config: FilterConfig, factor: float) -> dict[str, Any]:
     """``row``'s noise keys scaled by ``factor`` in variance (a σ-type key by √factor); a GPS
-    on the receiver's σ scales that instead."""
+    on the receiver's σ scales that instead (one scale for its position and velocity)."""
     values: dict[str, Any] = {}
     keys = row.noise_keys
     if row.section == "gps" and config.gps.use_receiver_sigma:
-        keys = ("gps.receiver_sigma_scale",)
+        keys = (SCALE_KEY,)
     for key in keys:
         if key == "baro.offset_drift_var_m2ps":
             continue  # the offset's drift is no measurement noise
@@ -140,6 +141,18 @@ def floored_parameters(
                 f"floored, {s['floored']:.0%} — the likelihood fits the white part of the error, "
                 "the gate must also pass its slow part"
             )
+            if row.section == "gps" and floored.gps.use_receiver_sigma:
+                # _noise_values() floored the receiver's σ scale, which the tuned
+                # configuration uses instead of these variances: they are as fitted.
+                out[key] = replace(
+                    p,
+                    note="; ".join(
+                        n for n in (p.note, f"{note} (applied to {SCALE_KEY}: the "
+                                    "tuned configuration uses the receiver's σ, not this key)")
+                        if n
+                    ),
+                )  # fmt: skip
+                continue
             out[key] = replace(
                 p,
                 value=tuple(float(v) for v in values),

@@ -96,16 +96,21 @@ class Parameter:
         values = [float(truth)] * len(self.value) if isinstance(truth, (int, float)) else truth
         return tuple(lo <= t <= hi for (lo, hi), t in zip(self.ci95, values, strict=True))
 
-    def source_note(self) -> str:
+    def source_note(self, suffix: str = "") -> str:
         """The tuned TOML's ``source:`` comment of this parameter's key (an interface: the
         export reads it back): ``tuned: <method>, 95 % [lo, hi]`` or ``tuned: kept (not
-        excited), <method>``, per element ``[i] …; [j] …`` where the elements differ."""
+        excited), <method>``, each followed by ``, <suffix>`` when one is given (what else
+        moved the value: a floor), per element ``[i] …; [j] …`` where the elements differ."""
         notes = []
+        tail = f", {suffix}" if suffix else ""
         for (lo, hi), excited in zip(self.ci95, self.excited, strict=True):
             notes.append(
-                f"tuned: {self.method}, 95 % [{lo:.6g}, {hi:.6g}]"
-                if excited
-                else f"tuned: kept (not excited), {self.method}"
+                (
+                    f"tuned: {self.method}, 95 % [{lo:.6g}, {hi:.6g}]"
+                    if excited
+                    else f"tuned: kept (not excited), {self.method}"
+                )
+                + tail
             )
         if len(set(notes)) == 1:
             return notes[0]

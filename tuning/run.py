@@ -183,12 +183,27 @@ def _with_noise_model(tuned: ResolvedConfig, choice: NoiseModelChoice | None) ->
 
 
 def _floored_resolved(
-    tuned: ResolvedConfig, floored: FilterConfig, parameters: Mapping[str, Parameter]
+    tuned: ResolvedConfig,
+    floored: FilterConfig,
+    parameters: Mapping[str, Parameter],
+    gps_noise: NoiseModelChoice | None,
 ) -> ResolvedConfig:
+    """``floored`` with each floored key's source note: per element its excitation and
+    (floored) interval, as :meth:`Parameter.source_note` writes them, and the floor — and the
+    receiver's σ scale's floor where the GPS is on it (one key for position and velocity:
+    the product of the two rows' factors)."""
     sources = dict(tuned.sources)
     for key, p in parameters.items():
         if "floor_factor" in p.extra:
-            sources[key] = f"tuned: likelihood, floored ×{p.extra['floor_factor']:g} for the gate"
+            sources[key] = p.source_note(f"floored ×{p.extra['floor_factor']:g} for the gate")
+    before, after = tuned.config.get(SCALE_KEY), floored.get(SCALE_KEY)
+    if gps_noise is not None and floored.gps.use_receiver_sigma and after != before:
+        ratio = float(after) / float(before)
+        lo, hi = gps_noise.scale.ci95[0]
+        sources[SCALE_KEY] = (
+            f"tuned: likelihood, 95 % [{lo * ratio:.6g}, {hi * ratio:.6g}], floored "
+            f"×{ratio * ratio:.3g} in variance for the GPS gates"
+        )
     return ResolvedConfig(floored, sources, tuned.path)
 
 
@@ -412,7 +427,7 @@ def _fit(
     tuned = _with_noise_model(tuned, gps_noise)
     floored, floors = gate_floor(inputs, init, setup.input_shares, tuned.config)
     parameters = floored_parameters(parameters, floored, floors)
-    tuned = _floored_resolved(tuned, floored, parameters)
+    tuned = _floored_resolved(tuned, floored, parameters, gps_noise)
     for key in given or {}:  # a floor of its own (the heading's): said in its source
         factor = parameters[key].extra.get("floor_factor", 1.0)
         tuned.sources[key] = f"tuned: likelihood, floored ×{factor:.3g} for its slow error"

@@ -34,7 +34,16 @@ def value_comment(value: Value) -> Iterator[str]:
     yield f"{value.name} [{row.unit}] = {value.how}"
     yield f"  from {describe_elements(value)}"
     if value.unexcited:
-        yield "  not excited by the flight: exported at its prior, not a fitted value"
+        idle = [e.ref for e in value.elements if e.provenance.unexcited]
+        if len(idle) == len(value.elements):
+            yield "  not excited by the flight: exported at its prior, not a fitted value"
+        elif row.informed_only:
+            yield (
+                f"  {', '.join(idle)}: not excited by the flight, left out of this value "
+                "(the excited elements give it)"
+            )
+        else:
+            yield f"  {', '.join(idle)}: not excited by the flight, at its prior in this value"
     if value.clamped_from is not None:
         yield (
             f"  CLAMPED from {value.clamped_from:.6g} to the documented range "

@@ -185,7 +185,7 @@ class Row:
     ``lo``/``hi``: the documented range (±inf: none documented). ``how``: the conversion
     in words, for the file's comment. ``integer_since``: the first version whose parameter
     is an integer (None: always a float; its value is then rounded to whole units).
-    ``enabled``: the switch that must be on."""
+    ``enabled``: the switch that must be on. ``informed_only``: see the field."""
 
     names: tuple[tuple[Version, str], ...]
     refs: tuple[str, ...]
@@ -197,6 +197,9 @@ class Row:
     hi: float = INF
     integer_since: Version | None = None
     enabled: str | None = None
+    # Whether ``forward`` leaves the unexcited elements out when any element is excited
+    # (:func:`_informed`): the value comment then says so.
+    informed_only: bool = False
 
     def name(self, version: Version) -> str:
         return [n for since, n in self.names if since <= version][-1]
@@ -254,9 +257,19 @@ def _square_back(ref: str) -> Inverse:
     return lambda v, ctx: {ref: v * v}
 
 
+def _informed(e: Sequence[Element]) -> list[Element]:
+    """The elements the flight informed (all of them when it informed none): what a value
+    over several axes is made of. An axis kept at the fit's prior says nothing of the
+    others — copter43's east GPS variance, at its prior 0.25 m² against the north's fitted
+    1.6e-5 m², made EKF2_GPS_P_NOISE 0.35 m instead of 4 mm."""
+    informed = [x for x in e if not x.provenance.unexcited]
+    return informed or list(e)
+
+
 def _rms_sqrt(e: Sequence[Element], ctx: Context) -> float:
-    """√ of the mean of the variances: the RMS σ of several axes."""
-    return math.sqrt(sum(x.value for x in e) / len(e))
+    """√ of the mean of the variances the flight informed: the RMS σ of several axes."""
+    use = _informed(e)
+    return math.sqrt(sum(x.value for x in use) / len(use))
 
 
 def _square_all_back(refs: Sequence[str]) -> Inverse:
@@ -265,7 +278,12 @@ def _square_all_back(refs: Sequence[str]) -> Inverse:
 
 def _density_sigma(factor: float) -> Forward:
     """q (variance per second, RMS over the elements) → per-step σ = √(factor·q/dt)."""
-    return lambda e, ctx: math.sqrt(factor * sum(x.value for x in e) / len(e) / ctx.dt_s)
+
+    def forward(e: Sequence[Element], ctx: Context) -> float:
+        use = _informed(e)
+        return math.sqrt(factor * sum(x.value for x in use) / len(use) / ctx.dt_s)
+
+    return forward
 
 
 def _density_back(refs: Sequence[str], factor: float) -> Inverse:
@@ -556,7 +574,17 @@ def _imu_rows(
         (("process.gyro_bias_var_rad2ps3",), "rad/s²", 1.0, f"√(gyro_bias_var_rad2ps3/dt), {dt}"),
     ]
     return [
-        Row(_one(name), refs, unit, _density_sigma(f), _density_back(refs, f), how, lo, hi)
+        Row(
+            _one(name),
+            refs,
+            unit,
+            _density_sigma(f),
+            _density_back(refs, f),
+            how,
+            lo,
+            hi,
+            informed_only=True,
+        )
         for name, (lo, hi), (refs, unit, f, how) in zip(names, ranges, specs, strict=True)
     ]
 
@@ -665,7 +693,7 @@ def _px4_table() -> tuple[Row, ...]:
             gps_delay_ms, _gps_delay_back,
             "one delay for GPS position and velocity, (latency − imu_latency_s)·1000 "
             "(from PX4 v1.18 SENS_GPS0_DELAY, an int32)",
-            0.0, 300.0, integer_since=PX4_V1_18, enabled=gps),
+            0.0, 300.0, integer_since=PX4_V1_18, enabled=gps, informed_only=True),
         *_position_rows(
             lambda a: ((V0, f"EKF2_GPS_POS_{a}"), (PX4_V1_18, f"SENS_GPS0_OFF{a}")),
             "gps.antenna_position_m", gps,
@@ -678,11 +706,11 @@ def _px4_table() -> tuple[Row, ...]:
         ),
         Row(_one("EKF2_GPS_P_NOISE"), _GPS_NE_POS, "m", _rms_sqrt, _square_all_back(_GPS_NE_POS),
             "√(mean of position_var_m2 N, E); PX4 has no separate vertical value",
-            0.01, 10.0, enabled=gps),
+            0.01, 10.0, enabled=gps, informed_only=True),
         Row(_one("EKF2_GPS_V_NOISE"), _GPS_NE_VEL, "m/s", _rms_sqrt,
             _square_all_back(_GPS_NE_VEL),
             "√(mean of velocity_var_m2ps2 N, E); PX4 has no separate vertical value",
-            0.01, 5.0, enabled=gps),
+            0.01, 5.0, enabled=gps, informed_only=True),
         Row(_one("EKF2_HEAD_NOISE"), ("mag.heading_var_rad2",), "rad", _sqrt,
             _square_back("mag.heading_var_rad2"), "√heading_var_rad2 (heading fusion 1σ)",
             0.01, 1.0, enabled=mag),
@@ -724,7 +752,7 @@ def _ardupilot_table() -> tuple[Row, ...]:
         Row(((V0, "GPS_DELAY_MS"), (V4_6, "GPS1_DELAY_MS")), _GPS_LATENCIES, "ms",
             gps_delay_ms, _gps_delay_back,
             "one delay for GPS position and velocity, (latency − imu_latency_s)·1000, whole ms",
-            0.0, 250.0, integer_since=V0, enabled=gps),
+            0.0, 250.0, integer_since=V0, enabled=gps, informed_only=True),
         *_position_rows(
             lambda a: ((V0, f"GPS_POS1_{a}"), (V4_6, f"GPS1_POS_{a}")),
             "gps.antenna_position_m", gps, -5.0, 5.0,
@@ -736,12 +764,12 @@ def _ardupilot_table() -> tuple[Row, ...]:
             ARDUPILOT_DT_S,
         ),
         Row(_one("EK3_VELNE_M_NSE"), _GPS_NE_VEL, "m/s", _rms_sqrt, _square_all_back(_GPS_NE_VEL),
-            "√(mean of velocity_var_m2ps2 N, E)", 0.05, 5.0, enabled=gps),
+            "√(mean of velocity_var_m2ps2 N, E)", 0.05, 5.0, enabled=gps, informed_only=True),
         Row(_one("EK3_VELD_M_NSE"), ("gps.velocity_var_m2ps2[2]",), "m/s", _sqrt,
             _square_back("gps.velocity_var_m2ps2[2]"), "√velocity_var_m2ps2 D",
             0.05, 5.0, enabled=gps),
         Row(_one("EK3_POSNE_M_NSE"), _GPS_NE_POS, "m", _rms_sqrt, _square_all_back(_GPS_NE_POS),
-            "√(mean of position_var_m2 N, E)", 0.1, 10.0, enabled=gps),
+            "√(mean of position_var_m2 N, E)", 0.1, 10.0, enabled=gps, informed_only=True),
         Row(_one("EK3_YAW_M_NSE"), ("mag.heading_var_rad2",), "rad", _sqrt,
             _square_back("mag.heading_var_rad2"), "√heading_var_rad2 (yaw fusion 1σ)",
             0.05, 1.0, enabled=mag),
