@@ -491,23 +491,25 @@ class PositionReference:
         )
 
 
+# The stream kinds that carry positions, and so a PositionReference.
+POSITION_KINDS: Final = ("gps_position", "onboard_estimate", "truth")
+# The port-meta key prefixes of their references (PositionReference.to_port_meta).
+_REFERENCE_PREFIXES: Final = tuple(f"{k}.{REFERENCE_KIND.split('.')[0]}." for k in POSITION_KINDS)
+
+
 def own_meta(kind: str, meta: Mapping[str, str]) -> dict[str, str]:
     """The meta of a stream of ``kind`` from its port's: the keys of
     :meth:`PositionReference.to_port_meta` for ``kind`` without their prefix, those for
     other kinds left out, every other key as it is."""
-    prefixes = tuple(f"{k}.{REFERENCE_KIND.split('.')[0]}." for k in _POSITION_KINDS)
     mine = f"{kind}."
     out = {}
     for key, value in meta.items():
-        if key.startswith(prefixes):
+        if key.startswith(_REFERENCE_PREFIXES):
             if key.startswith(mine):
                 out[key[len(mine) :]] = value
         else:
             out[key] = value
     return out
-
-
-_POSITION_KINDS = ("gps_position", "onboard_estimate", "truth")
 
 
 @dataclass

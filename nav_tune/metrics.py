@@ -38,7 +38,6 @@ from nav_tune.estimation import (
     SENSOR_DIMS,
     STATUS_NAMES,
     InnovationColumns,
-    gate_rejected,
 )
 from nav_tune.log import HEIGHT_IS_LOG_DATUM, ONBOARD_ORIGIN_IS_LOG_ORIGIN
 
@@ -249,13 +248,12 @@ def sensor_summary(innov: InnovationColumns) -> dict[str, Any]:
     if dim is None:
         dim = int(np.asarray(innov.innovation).reshape(len(innov), -1).shape[1])
     nis = np.asarray(innov.nis, dtype=np.float64)[status == 0]
+    rejected_by = {_status_name(c): k for c, k in sorted(by_code.items()) if c in GATE_REJECTED}
     return {
         "updates": len(status),
         "accepted": by_code.get(0, 0),
-        "rejected": int(gate_rejected(status.astype(np.uint8)).sum()),
-        "rejected_by": {
-            _status_name(c): k for c, k in sorted(by_code.items()) if c in GATE_REJECTED
-        },
+        "rejected": sum(rejected_by.values()),
+        "rejected_by": rejected_by,
         "other": {
             _status_name(c): k
             for c, k in sorted(by_code.items())

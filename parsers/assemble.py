@@ -30,6 +30,7 @@ from nav_tune.log import (
     NED,
     ONBOARD_ORIGIN_IS_LOG_ORIGIN,
     ORIGIN_WHY,
+    POSITION_KINDS,
     AnyArray,
     Log,
     Origin,
@@ -41,7 +42,6 @@ from nav_tune.log import (
 )
 from nav_tune.parsers.records import Columns, Decoded, Record, record_kind
 
-_GEODETIC_KINDS = ("gps_position", "onboard_estimate", "truth")
 _NOT_COLUMNS = ("instance", "truth")
 
 
@@ -188,7 +188,7 @@ def _to_stream(
         if n == "sensor_time_ns" and any(isinstance(p, list) and None in p for p in parts):
             continue  # some record carries none: no sensor_time_ns column
         columns[n] = parts[0] if len(parts) == 1 else np.concatenate([np.asarray(p) for p in parts])
-    if kind in _GEODETIC_KINDS:
+    if kind in POSITION_KINDS:
         reference = PositionReference.from_meta(meta)
         if reference is None:
             add_ned(columns, origin)

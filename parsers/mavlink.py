@@ -223,7 +223,10 @@ class MavlinkState:
 
     def note_meta(self, fact: tuple[str, str]) -> None:
         """Record a fact the records cannot carry (key, value) in :attr:`stream_meta`, with
-        the position references it implies (:func:`link_references`)."""
+        the position references it implies (:func:`link_references`). Called per message
+        that carries a fact: the references are formed again only when the fact is new."""
+        if self.stream_meta.get(fact[0]) == fact[1]:
+            return
         self.stream_meta[fact[0]] = fact[1]
         self.stream_meta.update(link_references(self.stream_meta))
 

@@ -65,7 +65,6 @@ Mat3 = tuple[Vec3, Vec3, Vec3]
 
 # Chi-square thresholds at p = 0.9973 (measurement.hpp kChi2Dof1, kChi2Dof3).
 CHI2_DOF1: Final = 9.0
-CHI2_DOF2: Final = 11.829
 CHI2_DOF3: Final = 14.156
 # σ²_ψ = 1 deg², the literal of aid/mag_heading.hpp (the float64 nearest to it, one ulp above the
 # product (π/180)**2 computed in float64).

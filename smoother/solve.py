@@ -192,9 +192,8 @@ class _ExactOrDamped:
             if damped is not None:
                 self._current = damped
                 return self.marginalCovariance(key)
-        symbol = gtsam.Symbol(key)
-        logger.warning("marginals: %s is indeterminate; no σ for it", symbol.string())
-        dim = _KINDS[chr(symbol.chr()).upper()][0]
+        logger.warning("marginals: %s is indeterminate; no σ for it", gtsam.Symbol(key).string())
+        dim = _kind(key)[0]
         return np.full((dim, dim), math.nan)
 
 

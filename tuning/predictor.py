@@ -38,10 +38,8 @@ from typing import Any, Final
 
 import numpy as np
 
-from nav_tune.aiding import AID_SOURCES
-from nav_tune.estimation import ACCEPTED, gate_rejected
-from nav_tune.replay import driver
 from nav_tune.tuning import likelihood as lk
+from nav_tune.tuning.floor import rejected_shares
 
 HEADING_ONLY: Final = "heading_only"
 OPTIMAL: Final = "optimal"
@@ -149,15 +147,8 @@ def flight_rejected(problem: lk.LikelihoodProblem, u: np.ndarray) -> dict[str, f
     off here: it would accept the fixes after each reset and hide the disagreement between
     the gate and the predictor this measures."""
     config = problem.space.config(problem.base_config, u).with_values({"gps.reset_timeout_s": 0.0})
-    result = driver.replay(problem.all_inputs, config, problem.init)
     problem.replays += 1
-    out = {}
-    for row in AID_SOURCES:
-        status = result.innovations[row.name].status
-        gated = (status == ACCEPTED) | gate_rejected(status)
-        if gated.any():
-            out[row.name] = float(gate_rejected(status).sum() / gated.sum())
-    return out
+    return rejected_shares(problem.all_inputs, problem.init, config)
 
 
 def _guard(rejected: dict[str, dict[str, float]]) -> str:
